@@ -99,7 +99,8 @@ fn run_copies<T: ZeroCopySend + Debug + Copy + Stamped + 'static>(
             Base::Settled(hold) => real.settled(now, hold),
         };
         let Some(source) = source else { break };
-        let sample = alter(k, source, seq_base + k, now);
+        // Seq numbers follow what was sent, not the slots: a skipped slot is not a lost sample.
+        let sample = alter(k, source, seq_base + report.published, now);
         ipc::publish(&ports.publisher, &sample)?;
         report.note_published(now, sample.seq());
     }

@@ -122,7 +122,7 @@ pub(crate) fn run(ports: &mut TunePorts, ctx: &RunContext) -> Result<InjectRepor
     while let Some(k) = schedule.next_slot(ctx.stop, &mut || take_acks(telemetry, &mut sent)) {
         let (axis, kind) = bad_tune(k);
         let now = monotonic_ns();
-        let command = tune_command(axis, kind, seq_base + k, now);
+        let command = tune_command(axis, kind, seq_base + report.published, now);
         ipc::publish(&ports.publisher, &command)?;
         report.note_published(now, command.seq);
         sent.push(Sent { request_id: command.request_id, axis, kind, result: None });
