@@ -73,9 +73,24 @@ fn bad_samples_are_all_dropped_and_counted_and_the_flight_never_notices() {
     for r in s["faults"].as_array().unwrap() {
         assert!(r.get("error").is_none() && r["problems"] == serde_json::json!([]), "{r}");
     }
-    // Every NaN and flood sample was rejected, or drained as overflow in a flood cycle.
+    // Every bad pose sample was received, and each pose received was accepted, rejected for a reason or drained as overflow (the oldest in a flooded cycle).
+    let pose = &s["services"]["mocap/pose"];
+    let count = |key: &str| pose[key].as_u64().unwrap_or_else(|| panic!("mocap/pose.{key}: {pose}"));
+    let injected: u64 =
+        ["pose-nan", "pose-jump", "pose-stale", "pose-frozen", "pose-flood"].iter().map(|f| published(&s, f)).sum();
+    // (The driver publishes a few poses before control subscribes and after it stops; gaps in
+    // any publisher's sequence show as `lost`, checked below.)
+    assert!(count("received") >= injected && count("received") - injected <= count("published"), "{pose}");
+    let pose_rejected: u64 = ["pose_not_finite", "pose_jump", "pose_stale", "pose_frozen", "pose_untracked"]
+        .iter()
+        .map(|r| rejected(&s, r))
+        .sum();
+    assert_eq!(count("received"), count("accepted") + pose_rejected + count("overflowed"), "{pose} {}", s["rejected"]);
+    // Every NaN and flood sample was rejected, but those drained as overflow.
     let nan = published(&s, "pose-nan") + published(&s, "pose-flood");
-    assert_eq!(rejected(&s, "pose_not_finite") + rejected(&s, "input_overflow"), nan, "{}", s["rejected"]);
+    let not_finite = rejected(&s, "pose_not_finite");
+    assert!(not_finite <= nan && not_finite + count("overflowed") >= nan, "{nan} NaN: {pose} {}", s["rejected"]);
+    assert!(count("overflowed") * 10 < published(&s, "pose-flood"), "a flood is mostly checked, not dropped: {pose}");
     assert_eq!(rejected(&s, "pose_jump"), published(&s, "pose-jump"));
     assert_eq!(rejected(&s, "pose_stale"), published(&s, "pose-stale"));
     assert_eq!(rejected(&s, "pose_frozen"), published(&s, "pose-frozen"));

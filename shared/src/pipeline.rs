@@ -234,6 +234,11 @@ impl Pipeline {
         &self.rejected
     }
 
+    /// Samples that passed their input checks so far: pose, rc, servo.
+    pub fn accepted(&self) -> &[u64; 3] {
+        &self.accepted
+    }
+
     /// One control cycle at monotonic time `now` (ns).
     pub fn step(&mut self, now: u64, inputs: &Inputs) -> &Outputs {
         // Time never runs backwards inside the core, whatever the caller passes.

@@ -203,17 +203,20 @@ fn summary_json(control: &ControlLoop, status: &rt::RtStatus, skipped: u64, run_
     out.insert("rt".into(), status.to_json());
     let t = &control.traffic;
     let mut services = serde_json::Map::new();
-    for (name, tracker) in INPUT_NAMES.iter().zip(t.inputs.iter()) {
-        services.insert(
-            name.to_string(),
-            json!({
-                "received": tracker.received,
-                "lost": tracker.lost(),
-                "overflowed": tracker.overflowed,
-                "publishers": tracker.publishers(),
-                "untracked": tracker.untracked,
-            }),
-        );
+    let accepted = control.pipeline.accepted();
+    for (i, (name, tracker)) in INPUT_NAMES.iter().zip(t.inputs.iter()).enumerate() {
+        // Every sample received is accepted, rejected (counted by reason) or overflowed.
+        let mut entry = json!({
+            "received": tracker.received,
+            "lost": tracker.lost(),
+            "overflowed": tracker.overflowed,
+            "publishers": tracker.publishers(),
+            "untracked": tracker.untracked,
+        });
+        if let Some(n) = accepted.get(i) {
+            entry["accepted"] = json!(n);
+        }
+        services.insert(name.to_string(), entry);
     }
     for (name, published) in OUTPUT_NAMES.iter().zip(t.published.iter()) {
         services.insert(name.to_string(), json!({ "published": published }));
