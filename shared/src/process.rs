@@ -72,10 +72,12 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
-/// Waits for the absolute time `deadline_ns`: sleeps until `spin_ns` before it, runs `early`
-/// once (work that can be done ahead, such as warming caches), then spins to the deadline.
-/// With `spin_ns = 0` it only sleeps. Returns the time it woke (≥ the deadline).
-pub fn wait_until_ns(deadline_ns: u64, spin_ns: u64, early: impl FnOnce()) -> u64 {
+/// Waits for the absolute time `deadline_ns`: sleeps until `spin_ns` before it (so that a
+/// late timer wake-up costs no lateness unless it is later than that), spins until `early_ns`
+/// before it, runs `early` once (work that can be done ahead, such as warming caches: as late
+/// as possible, so they are still warm), then spins to the deadline. With `spin_ns = 0` it
+/// only sleeps. Returns the time it woke (≥ the deadline).
+pub fn wait_until_ns(deadline_ns: u64, spin_ns: u64, early_ns: u64, early: impl FnOnce()) -> u64 {
     if spin_ns == 0 {
         sleep_until_ns(deadline_ns);
         return monotonic_ns();
@@ -83,6 +85,10 @@ pub fn wait_until_ns(deadline_ns: u64, spin_ns: u64, early: impl FnOnce()) -> u6
     let wake_early = deadline_ns.saturating_sub(spin_ns);
     if monotonic_ns() < wake_early {
         sleep_until_ns(wake_early);
+    }
+    let start_early_work = deadline_ns.saturating_sub(early_ns.min(spin_ns));
+    while monotonic_ns() < start_early_work {
+        std::hint::spin_loop();
     }
     // Run even when woken late: the work is what keeps the cycle itself short.
     early();
@@ -167,8 +173,9 @@ mod tests {
     fn wait_until_runs_the_early_work_before_the_deadline_and_never_wakes_early() {
         let deadline = monotonic_ns() + 3_000_000;
         let mut early_at = 0;
-        let woke = wait_until_ns(deadline, 1_000_000, || early_at = monotonic_ns());
+        let woke = wait_until_ns(deadline, 1_000_000, 300_000, || early_at = monotonic_ns());
         assert!(woke >= deadline);
         assert!(early_at > 0 && early_at < deadline, "early work ran at {early_at}, deadline {deadline}");
+        assert!(early_at >= deadline - 300_000, "early work ran {} ns before the deadline", deadline - early_at);
     }
 }

@@ -49,7 +49,7 @@ impl LoopBench {
 }
 
 /// Number of alternating bare/control segments, so that both loops see the same machine.
-const SEGMENTS: u32 = 10;
+const SEGMENTS: u32 = 100;
 
 /// Runs the bare timer loop and the control loop alternately, `seconds` in all for each, at
 /// `rate_hz`, pinned to the configured CPU with SCHED_FIFO and locked memory when permitted.
@@ -80,17 +80,18 @@ pub fn bench_loop(cfg: &Config, seconds: f64, rate_hz: f64, no_rt: bool) -> Resu
     // Both loops wait the same way (config control_loop.spin_us: sleep, then spin to the
     // deadline); only the control loop has work to do.
     let spin_ns = quadpipe_shared::s_to_ns(lc.spin_us * 1e-6);
+    let warm_ns = quadpipe_shared::s_to_ns(lc.warm_up_us * 1e-6);
     for _ in 0..SEGMENTS {
         let mut next = monotonic_ns() + period;
         for _ in 0..per_segment {
-            let late = wait_until_ns(next, spin_ns, || {}).saturating_sub(next);
+            let late = wait_until_ns(next, spin_ns, warm_ns, || {}).saturating_sub(next);
             bare.saturating_record(late.max(1));
             bare_misses += (late > deadline_ns) as u64;
             next += period;
         }
         let mut next = monotonic_ns() + period;
         for _ in 0..per_segment {
-            let wake = wait_until_ns(next, spin_ns, || control.warm_up(next));
+            let wake = wait_until_ns(next, spin_ns, warm_ns, || control.warm_up(next));
             let late = wake.saturating_sub(next);
             control.run_cycle(next, wake);
             control_lateness.saturating_record(late.max(1));

@@ -8,6 +8,7 @@
 pub mod bench;
 pub mod cycle;
 pub mod latency;
+pub mod phase;
 pub mod rt;
 
 use clap::Parser;
@@ -110,9 +111,17 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
     let mut skipped = 0u64;
     let mut next = started + period;
     let spin_ns = quadpipe_shared::s_to_ns(lc.spin_us * 1e-6);
+    let warm_ns = quadpipe_shared::s_to_ns(lc.warm_up_us * 1e-6);
+    let mut aligner = (lc.pose_lead_us > 0.0).then(|| {
+        let us = |v: f64| quadpipe_shared::s_to_ns(v * 1e-6);
+        phase::PhaseAligner::new(period, us(lc.pose_lead_us), us(lc.phase_max_shift_us))
+    });
     while !stopping(&stop) && end.is_none_or(|e| next < e) {
-        let wake = process::wait_until_ns(next, spin_ns, || control.warm_up(next));
+        let wake = process::wait_until_ns(next, spin_ns, warm_ns, || control.warm_up(next));
         control.run_cycle(next, wake);
+        if let (Some(a), Some(stamp)) = (aligner.as_mut(), control.new_pose_stamp) {
+            next = next.wrapping_add_signed(-a.observe(next, stamp));
+        }
         next += period;
         let now = monotonic_ns();
         if now > next + period {
@@ -132,7 +141,18 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
         let _ = handle.join();
     }
 
-    let summary = summary_json(&control, &status, skipped, run_time);
+    let mut summary = summary_json(&control, &status, skipped, run_time);
+    summary["phase_alignment"] = match &aligner {
+        Some(a) => json!({
+            "pose_lead_us": lc.pose_lead_us,
+            "locked": a.locked(),
+            "concentration": a.concentration(),
+            "mean_pose_age_us": a.mean_age_ns() as f64 / 1e3,
+            "shifts": a.shifts,
+            "shifted_us": a.shifted_ns as f64 / 1e3,
+        }),
+        None => json!(null),
+    };
     if let Some(dir) = &args.run_dir {
         write_run_files(dir, &control, &summary, run_time);
     }

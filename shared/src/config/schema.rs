@@ -172,6 +172,13 @@ pub struct LoopConfig {
     /// Wake this long before each cycle, warm the caches with a rehearsal step, and spin to
     /// the deadline; 0: just sleep to the deadline.
     pub spin_us: f64,
+    /// Of that, start the warm-up this long before the deadline (caches go cold while spinning
+    /// beside a busy sibling CPU, so as late as the warm-up still fits).
+    pub warm_up_us: f64,
+    /// Shift the loop's phase (at most `phase_max_shift_us` per pose) so that poses arriving
+    /// at a fixed phase of the period arrive this long before a cycle; 0: never shift.
+    pub pose_lead_us: f64,
+    pub phase_max_shift_us: f64,
     pub deadlines: DeadlineConfig,
 }
 
