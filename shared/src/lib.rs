@@ -5,6 +5,7 @@
 //! never allocates and never panics on bad input. The realtime control service and the
 //! lockstep simulator drive the same code.
 
+pub mod alloc_count;
 pub mod config;
 pub mod control;
 pub mod devices;

@@ -3,39 +3,13 @@
 //! iceoryx2's, exactly one per loaned sample (three outputs per cycle).
 
 use quadpipe_control::cycle::{ControlLoop, Ports};
+use quadpipe_shared::alloc_count::allocations_during;
 use quadpipe_shared::config::Config;
 use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::msg::{Event, PoseSample, RcMode, RcSample, ServoStatus};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-
-struct Counting;
-
-static ARMED: AtomicBool = AtomicBool::new(false);
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if ARMED.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if ARMED.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static ALLOCATOR: quadpipe_shared::alloc_count::CountingAllocator = quadpipe_shared::alloc_count::CountingAllocator;
 
 #[test]
 fn a_control_cycle_allocates_only_iceoryx2_s_one_per_loaned_sample() {
@@ -76,12 +50,13 @@ fn a_control_cycle_allocates_only_iceoryx2_s_one_per_loaned_sample() {
         });
         ipc::publish(&servo, &s).unwrap();
 
-        ALLOCATIONS.store(0, Ordering::Relaxed);
-        ARMED.store(k > 1, Ordering::Relaxed);
-        control.warm_up(now);
-        control.run_cycle(now, now);
-        ARMED.store(false, Ordering::Relaxed);
-        allocations += ALLOCATIONS.load(Ordering::Relaxed);
+        let n = allocations_during(|| {
+            control.warm_up(now);
+            control.run_cycle(now, now);
+        });
+        if k > 1 {
+            allocations += n;
+        }
     }
     let loans = 3 * (CYCLES - 1);
     assert_eq!(allocations, loans, "allocations in {} cycles, against {loans} loaned samples", CYCLES - 1);

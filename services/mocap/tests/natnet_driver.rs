@@ -15,42 +15,10 @@ use std::sync::{mpsc, Arc};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-/// Counts this thread's heap allocations.
-mod alloc_count {
-    use std::alloc::{GlobalAlloc, Layout, System};
-    use std::cell::Cell;
-
-    thread_local! {
-        static COUNT: Cell<u64> = const { Cell::new(0) };
-    }
-
-    pub fn now() -> u64 {
-        COUNT.with(Cell::get)
-    }
-
-    pub struct Counting;
-
-    unsafe impl GlobalAlloc for Counting {
-        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-            System.alloc(layout)
-        }
-        unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-            System.alloc_zeroed(layout)
-        }
-        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-            System.realloc(ptr, layout, new_size)
-        }
-        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-            System.dealloc(ptr, layout)
-        }
-    }
-}
+use quadpipe_shared::alloc_count;
 
 #[global_allocator]
-static ALLOCATOR: alloc_count::Counting = alloc_count::Counting;
+static ALLOCATOR: quadpipe_shared::alloc_count::CountingAllocator = quadpipe_shared::alloc_count::CountingAllocator;
 
 const DEADLINE: Duration = Duration::from_secs(5);
 
@@ -393,11 +361,11 @@ fn handling_a_datagram_allocates_nothing() {
         server.send_frame(&world_frame(10 + i), dest, true).unwrap();
         rogue.send_to(&datagram(2, &[]), dest).unwrap();
     }
-    let before = alloc_count::now();
+    let before = alloc_count::allocations();
     for _ in 0..2 * N {
         driver.poll_once();
     }
-    let allocations = alloc_count::now() - before;
+    let allocations = alloc_count::allocations() - before;
     let stats = driver.stats();
     assert_eq!(stats.published, N + 1, "{stats:?}");
     assert_eq!(stats.rejected_wrong_source, N + 1, "{stats:?}");
@@ -417,11 +385,11 @@ fn allocations_per_publish(bus: &Bus) -> u64 {
     let publisher = bus.publisher(&ipc::POSE).unwrap();
     let sample = PoseSample::default();
     ipc::publish(&publisher, &sample).unwrap();
-    let before = alloc_count::now();
+    let before = alloc_count::allocations();
     for _ in 0..10 {
         ipc::publish(&publisher, &sample).unwrap();
     }
-    let per_publish = (alloc_count::now() - before) / 10;
+    let per_publish = (alloc_count::allocations() - before) / 10;
     assert!(per_publish <= 1, "iceoryx2 now allocates {per_publish} times per sample");
     per_publish
 }

@@ -8,46 +8,10 @@ use quadpipe_servo::driver::Driver;
 use quadpipe_shared::msg::{ServoGoal, SERVO_COUNT};
 use quadpipe_shared::process::monotonic_ns;
 
-/// Counts this thread's heap allocations (the simulated bus runs on its own thread).
-mod alloc_count {
-    use std::alloc::{GlobalAlloc, Layout, System};
-    use std::cell::Cell;
-
-    thread_local! {
-        static COUNT: Cell<u64> = const { Cell::new(0) };
-    }
-
-    pub fn now() -> u64 {
-        COUNT.with(Cell::get)
-    }
-
-    fn bump() {
-        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-    }
-
-    pub struct Counting;
-
-    unsafe impl GlobalAlloc for Counting {
-        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-            bump();
-            System.alloc(layout)
-        }
-        unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-            bump();
-            System.alloc_zeroed(layout)
-        }
-        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-            bump();
-            System.realloc(ptr, layout, new_size)
-        }
-        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-            System.dealloc(ptr, layout)
-        }
-    }
-}
+use quadpipe_shared::alloc_count;
 
 #[global_allocator]
-static ALLOCATOR: alloc_count::Counting = alloc_count::Counting;
+static ALLOCATOR: quadpipe_shared::alloc_count::CountingAllocator = quadpipe_shared::alloc_count::CountingAllocator;
 
 #[test]
 fn a_cycle_allocates_nothing() {
@@ -69,9 +33,9 @@ fn a_cycle_allocates_nothing() {
     };
     run(&mut driver, &mut bus, &mut goal, 5);
     sim.unplug(Some(2));
-    let before = alloc_count::now();
+    let before = alloc_count::allocations();
     run(&mut driver, &mut bus, &mut goal, 30);
-    let allocations = alloc_count::now() - before;
+    let allocations = alloc_count::allocations() - before;
     assert_eq!(allocations, 0, "{allocations} heap allocations in 30 cycles");
     assert!(driver.counters().fallback_reads > 0, "the fallback path ran");
     assert_eq!(driver.states()[2].responding, 0);

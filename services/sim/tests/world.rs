@@ -9,46 +9,10 @@ use quadpipe_shared::msg::{Event, GRIPPER};
 use quadpipe_shared::Config;
 use quadpipe_sim::world::{MocapFrame, Sticks, World, WorldSetup, START_NS};
 
-/// Counts this thread's heap allocations, so parallel tests do not disturb each other.
-mod alloc_count {
-    use std::alloc::{GlobalAlloc, Layout, System};
-    use std::cell::Cell;
-
-    thread_local! {
-        static COUNT: Cell<u64> = const { Cell::new(0) };
-    }
-
-    pub fn now() -> u64 {
-        COUNT.with(Cell::get)
-    }
-
-    fn bump() {
-        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-    }
-
-    pub struct Counting;
-
-    unsafe impl GlobalAlloc for Counting {
-        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-            bump();
-            System.alloc(layout)
-        }
-        unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-            bump();
-            System.alloc_zeroed(layout)
-        }
-        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-            bump();
-            System.realloc(ptr, layout, new_size)
-        }
-        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-            System.dealloc(ptr, layout)
-        }
-    }
-}
+use quadpipe_shared::alloc_count;
 
 #[global_allocator]
-static ALLOCATOR: alloc_count::Counting = alloc_count::Counting;
+static ALLOCATOR: quadpipe_shared::alloc_count::CountingAllocator = quadpipe_shared::alloc_count::CountingAllocator;
 
 const SEED: u64 = 7;
 const TICK_S: f64 = 1e-3;
@@ -936,7 +900,7 @@ fn ticking_and_every_call_allocate_nothing() {
     let mut world = build(&cfg, &w, Event::Chase, SEED);
     let mut bench = Bench::new();
     bench.take_block();
-    let before = alloc_count::now();
+    let before = alloc_count::allocations();
     for i in 0..20_000u32 {
         let wobble = 1400 + (i % 200) as u16;
         world.set_sticks(sticks(wobble, wobble, 3000 - wobble, wobble));
@@ -959,7 +923,7 @@ fn ticking_and_every_call_allocate_nothing() {
         bench.world.tick();
         let _ = bench.world.poll_mocap();
     }
-    assert_eq!(alloc_count::now(), before);
+    assert_eq!(alloc_count::allocations(), before);
     assert!(world.stats().drops_missed + world.stats().blocks_delivered == 0);
     assert_eq!(bench.world.stats().blocks_delivered, 1);
 }
