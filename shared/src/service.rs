@@ -50,3 +50,39 @@ pub fn parse_args<T: clap::Parser>(args: Vec<OsString>) -> Result<T, ExitCode> {
         }
     })
 }
+
+/// The life of a driver process once its arguments are parsed: the settings and instance
+/// `loaded` (an error exits 2), `start` opens its device and iceoryx2 ports (an error exits 1;
+/// the bus comes first so that it outlives the driver's ports), it logs `banner` and says READY,
+/// `serve`s until SIGINT/SIGTERM and prints its counts as the summary line
+/// `{summary_key: counts}`.
+pub fn run_driver<S, D, E: std::fmt::Display, R: serde::Serialize>(
+    name: &str,
+    summary_key: &str,
+    loaded: Result<(S, String), String>,
+    start: impl FnOnce(&S, &str) -> Result<(ipc::Bus, D), E>,
+    banner: impl FnOnce(&S, &str) -> String,
+    serve: impl FnOnce(&mut D, &std::sync::atomic::AtomicBool) -> R,
+) -> ExitCode {
+    let (settings, instance) = match loaded {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("{name}: {e}");
+            return ExitCode::from(EXIT_CONFIG);
+        }
+    };
+    let stop = crate::process::shutdown_flag();
+    let (_bus, mut driver) = match start(&settings, &instance) {
+        Ok(started) => started,
+        Err(e) => {
+            eprintln!("{name}: {e}");
+            return ExitCode::from(crate::process::EXIT_RUNTIME);
+        }
+    };
+    eprintln!("{name}: {}", banner(&settings, &instance));
+    crate::process::notify_ready();
+    let counts = serve(&mut driver, &stop);
+    eprintln!("{name}: stopping");
+    crate::process::print_summary(&serde_json::json!({ summary_key: counts }).to_string());
+    ExitCode::SUCCESS
+}

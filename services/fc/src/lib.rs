@@ -22,8 +22,7 @@ pub use driver::{DriverError, FcDriver, Settings, Stats};
 
 use clap::Parser;
 use quadpipe_shared::ipc::Bus;
-use quadpipe_shared::process::{self, EXIT_CONFIG, EXIT_RUNTIME};
-use quadpipe_shared::service::{parse_args, ServiceArgs};
+use quadpipe_shared::service::{parse_args, run_driver, ServiceArgs};
 use std::ffi::OsString;
 use std::process::ExitCode;
 
@@ -44,35 +43,23 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
         Ok(args) => args,
         Err(code) => return code,
     };
-    let (settings, instance) =
-        match args.service.load(None).map(|(cfg, instance)| (Settings::from_config(&cfg), instance)) {
-            Ok(s) => s,
-            Err(e) => {
-                eprintln!("{NAME}: {e}");
-                return ExitCode::from(EXIT_CONFIG);
-            }
-        };
-    let stop = process::shutdown_flag();
-    // The bus is declared first so that it outlives the driver's ports.
-    let (_bus, mut driver) = match start(&args.port, &settings, &instance) {
-        Ok(started) => started,
-        Err(e) => {
-            eprintln!("{NAME}: {e}");
-            return ExitCode::from(EXIT_RUNTIME);
-        }
-    };
-    eprintln!(
-        "{NAME}: S.BUS on {} every {:.1} ms, PWM watchdog {:.0} ms, RC timeout {:.0} ms, instance {instance}",
-        args.port,
-        settings.frame_period_ns as f64 / 1e6,
-        settings.pwm_watchdog_ns as f64 / 1e6,
-        settings.rc_timeout_ns as f64 / 1e6,
-    );
-    process::notify_ready();
-    let stats = driver.run(&stop);
-    eprintln!("{NAME}: stopping");
-    process::print_summary(&serde_json::json!({ "fc": stats }).to_string());
-    ExitCode::SUCCESS
+    let loaded = args.service.load(None).map(|(cfg, instance)| (Settings::from_config(&cfg), instance));
+    run_driver(
+        NAME,
+        "fc",
+        loaded,
+        |settings, instance| start(&args.port, settings, instance),
+        |settings, instance| {
+            format!(
+                "S.BUS on {} every {:.1} ms, PWM watchdog {:.0} ms, RC timeout {:.0} ms, instance {instance}",
+                args.port,
+                settings.frame_period_ns as f64 / 1e6,
+                settings.pwm_watchdog_ns as f64 / 1e6,
+                settings.rc_timeout_ns as f64 / 1e6,
+            )
+        },
+        FcDriver::run,
+    )
 }
 
 fn start(path: &str, settings: &Settings, instance: &str) -> Result<(Bus, FcDriver), DriverError> {

@@ -18,8 +18,7 @@ pub use receiver::{NatNetReceiver, Outcome, RejectReason, WorldBodies};
 
 use clap::Parser;
 use quadpipe_shared::ipc::Bus;
-use quadpipe_shared::process::{self, EXIT_CONFIG, EXIT_RUNTIME};
-use quadpipe_shared::service::{parse_args, ServiceArgs};
+use quadpipe_shared::service::{parse_args, run_driver, ServiceArgs};
 use std::ffi::OsString;
 use std::process::ExitCode;
 
@@ -56,33 +55,21 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
         Ok(args) => args,
         Err(code) => return code,
     };
-    let (settings, instance) = match settings(&args) {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("{NAME}: {e}");
-            return ExitCode::from(EXIT_CONFIG);
-        }
-    };
-    let stop = process::shutdown_flag();
-    // The bus is declared first so that it outlives the driver's publisher.
-    let (_bus, mut driver) = match start(&settings, &instance) {
-        Ok(started) => started,
-        Err(e) => {
-            eprintln!("{NAME}: {e}");
-            return ExitCode::from(EXIT_RUNTIME);
-        }
-    };
-    eprintln!(
-        "{NAME}: receiving NatNet on {} from {} (up axis {}), instance {instance}",
-        settings.listen,
-        settings.server,
-        if settings.up_axis_is_y { "y" } else { "z" }
-    );
-    process::notify_ready();
-    let stats = driver.run(&stop);
-    eprintln!("{NAME}: stopping");
-    process::print_summary(&serde_json::json!({ "mocap": stats }).to_string());
-    ExitCode::SUCCESS
+    run_driver(
+        NAME,
+        "mocap",
+        settings(&args),
+        start,
+        |settings, instance| {
+            format!(
+                "receiving NatNet on {} from {} (up axis {}), instance {instance}",
+                settings.listen,
+                settings.server,
+                if settings.up_axis_is_y { "y" } else { "z" }
+            )
+        },
+        MocapDriver::run,
+    )
 }
 
 fn start(settings: &Settings, instance: &str) -> Result<(Bus, MocapDriver), DriverError> {

@@ -18,8 +18,7 @@ pub use driver::{open, DriverError, RcDriver, Stats};
 use clap::Parser;
 use quadpipe_shared::config::RcConfig;
 use quadpipe_shared::ipc::Bus;
-use quadpipe_shared::process::{self, EXIT_CONFIG, EXIT_RUNTIME};
-use quadpipe_shared::service::{parse_args, ServiceArgs};
+use quadpipe_shared::service::{parse_args, run_driver, ServiceArgs};
 use std::ffi::OsString;
 use std::process::ExitCode;
 
@@ -40,31 +39,20 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
         Ok(args) => args,
         Err(code) => return code,
     };
-    let (cfg, instance) = match args.service.load(None).map(|(cfg, instance)| (cfg.rc.clone(), instance)) {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("{NAME}: {e}");
-            return ExitCode::from(EXIT_CONFIG);
-        }
-    };
-    let stop = process::shutdown_flag();
-    // The bus is declared first so that it outlives the driver's publisher.
-    let (_bus, mut driver) = match start(&args.port, &cfg, &instance) {
-        Ok(started) => started,
-        Err(e) => {
-            eprintln!("{NAME}: {e}");
-            return ExitCode::from(EXIT_RUNTIME);
-        }
-    };
-    eprintln!(
-        "{NAME}: reading Spektrum {}-resolution frames on {} at {} baud, instance {instance}",
-        cfg.resolution, args.port, cfg.baud
-    );
-    process::notify_ready();
-    let stats = driver.run(&stop);
-    eprintln!("{NAME}: stopping");
-    process::print_summary(&serde_json::json!({ "rc": stats }).to_string());
-    ExitCode::SUCCESS
+    let loaded = args.service.load(None).map(|(cfg, instance)| (cfg.rc.clone(), instance));
+    run_driver(
+        NAME,
+        "rc",
+        loaded,
+        |cfg, instance| start(&args.port, cfg, instance),
+        |cfg, instance| {
+            format!(
+                "reading Spektrum {}-resolution frames on {} at {} baud, instance {instance}",
+                cfg.resolution, args.port, cfg.baud
+            )
+        },
+        RcDriver::run,
+    )
 }
 
 fn start(path: &str, cfg: &RcConfig, instance: &str) -> Result<(Bus, RcDriver), DriverError> {
