@@ -18,6 +18,7 @@ pub mod pipeline;
 pub mod process;
 pub mod proto;
 pub mod service;
+pub mod test_support;
 
 pub use config::{Config, ConfigError};
 pub use pipeline::{Inputs, Outputs, Pipeline};

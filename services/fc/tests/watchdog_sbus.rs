@@ -9,64 +9,30 @@ use quadpipe_shared::ipc::{self, Bus, Svc};
 use quadpipe_shared::msg::{FcOutput, FcSource, PwmCommand, PwmMode, RcSample};
 use quadpipe_shared::process::monotonic_ns;
 use quadpipe_shared::s_to_ns;
+use quadpipe_shared::test_support::{InstanceResidue, ServingThread};
 use quadpipe_sim::emulate::sbus::SbusReceiver;
 use quadpipe_sim::world::Sticks;
 use serialport::{SerialPort, TTYPort};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{mpsc, Arc};
-use std::thread::JoinHandle;
 use std::time::Duration;
 
 const MS: u64 = 1_000_000;
 const DEADLINE_NS: u64 = 5_000 * MS;
 const RC_PERIOD_NS: u64 = 20 * MS;
 
-struct Running {
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<Stats>>,
-}
+type Running = ServingThread<Stats>;
 
-impl Running {
-    fn start(instance: &str, settings: &Settings, path: &str) -> Running {
-        let stop = Arc::new(AtomicBool::new(false));
-        let (ready_tx, ready_rx) = mpsc::channel();
-        let thread = {
-            let (stop, settings, path) = (Arc::clone(&stop), settings.clone(), path.to_string());
-            let instance = instance.to_string();
-            std::thread::spawn(move || {
-                let port = output::open(&path).expect("open the pty");
-                let bus = Bus::open(&instance, "fc").expect("bus");
-                let mut driver = FcDriver::new(&settings, port, &bus).expect("driver");
-                ready_tx.send(()).unwrap();
-                driver.run(&stop)
-            })
-        };
-        ready_rx.recv_timeout(Duration::from_secs(5)).expect("driver ready");
-        Running { stop, thread: Some(thread) }
-    }
-
-    fn stop(mut self) -> Stats {
-        self.stop.store(true, Ordering::Relaxed);
-        self.thread.take().unwrap().join().expect("driver thread")
-    }
-}
-
-impl Drop for Running {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(thread) = self.thread.take() {
-            let _ = thread.join();
-        }
-    }
-}
-/// Removes what the instance left in shared memory once every node is gone (declared first in
-/// a test, so it drops last, after the driver thread has been joined).
-struct Residue(String);
-
-impl Drop for Residue {
-    fn drop(&mut self) {
-        ipc::remove_instance_residue(&self.0);
-    }
+fn start_driver(instance: &str, settings: &Settings, path: &str) -> Running {
+    let (settings, path, instance) = (settings.clone(), path.to_string(), instance.to_string());
+    ServingThread::start(
+        Duration::from_secs(5),
+        move || {
+            let port = output::open(&path).expect("open the pty");
+            let bus = Bus::open(&instance, "fc").expect("bus");
+            let driver = FcDriver::new(&settings, port, &bus).expect("driver");
+            (bus, driver)
+        },
+        FcDriver::run,
+    )
 }
 
 /// Plays control (PWM every millisecond while on) and the RC driver (every 20 ms while on),
@@ -158,7 +124,7 @@ fn out_sticks(o: &FcOutput) -> [u16; 4] {
 #[test]
 fn forwards_pwm_falls_back_to_rc_within_the_watchdog_then_neutral() {
     let inst = format!("t{}fcwd", std::process::id());
-    let _residue = Residue(inst.clone());
+    let _residue = InstanceResidue(inst.clone());
     let cfg = Config::load_default().unwrap();
     let settings = Settings::from_config(&cfg);
     let watchdog_ns = s_to_ns(cfg.failsafe.pwm_watchdog_s);
@@ -166,7 +132,7 @@ fn forwards_pwm_falls_back_to_rc_within_the_watchdog_then_neutral() {
     let (master, slave) = TTYPort::pair().unwrap();
     let path = slave.name().unwrap();
     let fc = SbusReceiver::new(master, cfg.fc.channels).unwrap();
-    let driver = Running::start(&inst, &settings, &path);
+    let driver = start_driver(&inst, &settings, &path);
 
     let bus = Bus::open(&inst, "test").unwrap();
     let mut bench = Bench {

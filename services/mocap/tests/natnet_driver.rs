@@ -7,12 +7,10 @@ use quadpipe_shared::devices::role_ids;
 use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::msg::{Body, PoseSample};
 use quadpipe_shared::proto::natnet::{encode_frame, parse_frame, FrameSuffix, RigidBody};
+use quadpipe_shared::test_support::{InstanceResidue, ServingThread};
 use quadpipe_sim::emulate::natnet::NatNetServer;
 use quadpipe_sim::world::{MocapBody, MocapFrame};
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{mpsc, Arc};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use quadpipe_shared::alloc_count;
@@ -30,52 +28,19 @@ fn localhost() -> SocketAddr {
     "127.0.0.1:0".parse().unwrap()
 }
 
-/// The driver, serving in its own thread (iceoryx2 ports stay in the thread that made them).
-struct Running {
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<Stats>>,
-}
+type Running = ServingThread<Stats>;
 
-impl Running {
-    fn start(instance: &str, settings: Settings, socket: UdpSocket) -> Running {
-        let stop = Arc::new(AtomicBool::new(false));
-        let (ready_tx, ready_rx) = mpsc::channel();
-        let thread = {
-            let stop = Arc::clone(&stop);
-            let instance = instance.to_string();
-            std::thread::spawn(move || {
-                let bus = Bus::open(&instance, "mocap").expect("bus");
-                let mut driver = MocapDriver::new(&settings, socket, &bus).expect("driver");
-                ready_tx.send(()).unwrap();
-                driver.run(&stop)
-            })
-        };
-        ready_rx.recv_timeout(DEADLINE).expect("the driver became ready");
-        Running { stop, thread: Some(thread) }
-    }
-
-    fn stop(mut self) -> Stats {
-        self.stop.store(true, Ordering::Relaxed);
-        self.thread.take().unwrap().join().expect("driver thread")
-    }
-}
-
-impl Drop for Running {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(thread) = self.thread.take() {
-            let _ = thread.join();
-        }
-    }
-}
-/// Removes what the instance left in shared memory once every node is gone (declared first in
-/// a test, so it drops last, after the driver thread has been joined).
-struct Residue(String);
-
-impl Drop for Residue {
-    fn drop(&mut self) {
-        ipc::remove_instance_residue(&self.0);
-    }
+fn start_driver(instance: &str, settings: Settings, socket: UdpSocket) -> Running {
+    let instance = instance.to_string();
+    ServingThread::start(
+        DEADLINE,
+        move || {
+            let bus = Bus::open(&instance, "mocap").expect("bus");
+            let driver = MocapDriver::new(&settings, socket, &bus).expect("driver");
+            (bus, driver)
+        },
+        MocapDriver::run,
+    )
 }
 
 fn settings(server: SocketAddr, listen: SocketAddr, up_axis_is_y: bool) -> Settings {
@@ -153,11 +118,11 @@ fn datagram(frame_number: i32, bodies: &[RigidBody]) -> Vec<u8> {
 #[test]
 fn publishes_the_rigid_bodies_the_emulator_sent_in_the_world_frame() {
     let inst = instance("mcemu");
-    let _residue = Residue(inst.clone());
+    let _residue = InstanceResidue(inst.clone());
     let mut server = NatNetServer::bind(localhost()).unwrap();
     let socket = bind(localhost()).unwrap();
     let dest = socket.local_addr().unwrap();
-    let driver = Running::start(&inst, settings(server.local_addr(), dest, true), socket);
+    let driver = start_driver(&inst, settings(server.local_addr(), dest, true), socket);
     let bus = Bus::open(&inst, "test").unwrap();
     let sub = bus.subscriber(&ipc::POSE).unwrap();
 
@@ -190,11 +155,11 @@ fn publishes_the_rigid_bodies_the_emulator_sent_in_the_world_frame() {
 #[test]
 fn converts_motive_y_up_to_world_z_up_and_maps_roles_by_id() {
     let inst = instance("mcyup");
-    let _residue = Residue(inst.clone());
+    let _residue = InstanceResidue(inst.clone());
     let server = UdpSocket::bind(localhost()).unwrap();
     let socket = bind(localhost()).unwrap();
     let dest = socket.local_addr().unwrap();
-    let driver = Running::start(&inst, settings(server.local_addr().unwrap(), dest, true), socket);
+    let driver = start_driver(&inst, settings(server.local_addr().unwrap(), dest, true), socket);
     let bus = Bus::open(&inst, "test").unwrap();
     let sub = bus.subscriber(&ipc::POSE).unwrap();
 
@@ -227,11 +192,11 @@ fn converts_motive_y_up_to_world_z_up_and_maps_roles_by_id() {
 #[test]
 fn z_up_streams_pass_through_unrotated() {
     let inst = instance("mczup");
-    let _residue = Residue(inst.clone());
+    let _residue = InstanceResidue(inst.clone());
     let server = UdpSocket::bind(localhost()).unwrap();
     let socket = bind(localhost()).unwrap();
     let dest = socket.local_addr().unwrap();
-    let driver = Running::start(&inst, settings(server.local_addr().unwrap(), dest, false), socket);
+    let driver = start_driver(&inst, settings(server.local_addr().unwrap(), dest, false), socket);
     let bus = Bus::open(&inst, "test").unwrap();
     let sub = bus.subscriber(&ipc::POSE).unwrap();
     let quad = RigidBody {
@@ -250,13 +215,13 @@ fn z_up_streams_pass_through_unrotated() {
 #[test]
 fn ignores_datagrams_from_another_source_port_and_malformed_ones() {
     let inst = instance("mcsrc");
-    let _residue = Residue(inst.clone());
+    let _residue = InstanceResidue(inst.clone());
     let mut server = NatNetServer::bind(localhost()).unwrap();
     let rogue = UdpSocket::bind(localhost()).unwrap();
     assert_ne!(rogue.local_addr().unwrap(), server.local_addr());
     let socket = bind(localhost()).unwrap();
     let dest = socket.local_addr().unwrap();
-    let driver = Running::start(&inst, settings(server.local_addr(), dest, true), socket);
+    let driver = start_driver(&inst, settings(server.local_addr(), dest, true), socket);
     let bus = Bus::open(&inst, "test").unwrap();
     let sub = bus.subscriber(&ipc::POSE).unwrap();
 
@@ -284,11 +249,11 @@ fn ignores_datagrams_from_another_source_port_and_malformed_ones() {
 #[test]
 fn hostile_datagrams_from_the_server_are_counted_never_published() {
     let inst = instance("mchost");
-    let _residue = Residue(inst.clone());
+    let _residue = InstanceResidue(inst.clone());
     let server = UdpSocket::bind(localhost()).unwrap();
     let socket = bind(localhost()).unwrap();
     let dest = socket.local_addr().unwrap();
-    let driver = Running::start(&inst, settings(server.local_addr().unwrap(), dest, true), socket);
+    let driver = start_driver(&inst, settings(server.local_addr().unwrap(), dest, true), socket);
     let bus = Bus::open(&inst, "test").unwrap();
     let sub = bus.subscriber(&ipc::POSE).unwrap();
 
@@ -341,7 +306,7 @@ fn hostile_datagrams_from_the_server_are_counted_never_published() {
 #[test]
 fn handling_a_datagram_allocates_nothing() {
     let inst = instance("mcalloc");
-    let _residue = Residue(inst.clone());
+    let _residue = InstanceResidue(inst.clone());
     let mut server = NatNetServer::bind(localhost()).unwrap();
     let rogue = UdpSocket::bind(localhost()).unwrap();
     let socket = bind(localhost()).unwrap();

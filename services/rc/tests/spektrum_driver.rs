@@ -6,11 +6,9 @@ use quadpipe_shared::config::{Config, RcConfig};
 use quadpipe_shared::devices::rc_event_channel_us;
 use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::msg::{Event, RcMode, RcSample};
+use quadpipe_shared::test_support::{InstanceResidue, ServingThread};
 use quadpipe_sim::emulate::spektrum::SpektrumTransmitter;
 use serialport::{SerialPort, TTYPort};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{mpsc, Arc};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 const DEADLINE: Duration = Duration::from_secs(5);
@@ -25,52 +23,20 @@ fn rc_config(resolution: u16) -> RcConfig {
     rc
 }
 
-struct Running {
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<Stats>>,
-}
+type Running = ServingThread<Stats>;
 
-impl Running {
-    fn start(instance: &str, cfg: &RcConfig, path: &str) -> Running {
-        let stop = Arc::new(AtomicBool::new(false));
-        let (ready_tx, ready_rx) = mpsc::channel();
-        let thread = {
-            let (stop, cfg, path) = (Arc::clone(&stop), cfg.clone(), path.to_string());
-            let instance = instance.to_string();
-            std::thread::spawn(move || {
-                let port = open(&path, cfg.baud).expect("open the pty");
-                let bus = Bus::open(&instance, "rc").expect("bus");
-                let mut driver = RcDriver::new(&cfg, port, &bus).expect("driver");
-                ready_tx.send(()).unwrap();
-                driver.run(&stop)
-            })
-        };
-        ready_rx.recv_timeout(DEADLINE).expect("driver ready");
-        Running { stop, thread: Some(thread) }
-    }
-
-    fn stop(mut self) -> Stats {
-        self.stop.store(true, Ordering::Relaxed);
-        self.thread.take().unwrap().join().expect("driver thread")
-    }
-}
-
-impl Drop for Running {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(thread) = self.thread.take() {
-            let _ = thread.join();
-        }
-    }
-}
-/// Removes what the instance left in shared memory once every node is gone (declared first in
-/// a test, so it drops last, after the driver thread has been joined).
-struct Residue(String);
-
-impl Drop for Residue {
-    fn drop(&mut self) {
-        ipc::remove_instance_residue(&self.0);
-    }
+fn start_driver(instance: &str, cfg: &RcConfig, path: &str) -> Running {
+    let (cfg, path, instance) = (cfg.clone(), path.to_string(), instance.to_string());
+    ServingThread::start(
+        DEADLINE,
+        move || {
+            let port = open(&path, cfg.baud).expect("open the pty");
+            let bus = Bus::open(&instance, "rc").expect("bus");
+            let driver = RcDriver::new(&cfg, port, &bus).expect("driver");
+            (bus, driver)
+        },
+        RcDriver::run,
+    )
 }
 
 type Sub = iceoryx2::port::subscriber::Subscriber<ipc::Svc, RcSample, ()>;
@@ -114,12 +80,12 @@ fn channels(cfg: &RcConfig, sticks: [u16; 4], mode_us: u16, event: Event) -> [u1
 
 fn decodes_transmitter_frames(resolution: u16, suffix: &str) {
     let inst = instance(suffix);
-    let _residue = Residue(inst.clone());
+    let _residue = InstanceResidue(inst.clone());
     let cfg = rc_config(resolution);
     let (master, slave) = TTYPort::pair().unwrap();
     let path = slave.name().unwrap();
     let mut tx = SpektrumTransmitter::new(master, resolution).unwrap();
-    let driver = Running::start(&inst, &cfg, &path);
+    let driver = start_driver(&inst, &cfg, &path);
     let bus = Bus::open(&inst, "test").unwrap();
     let sub = bus.subscriber(&ipc::RC).unwrap();
 
@@ -161,12 +127,12 @@ fn decodes_1024_resolution_frames_into_rc_input() {
 #[test]
 fn a_receiver_reporting_lost_frames_publishes_nothing() {
     let inst = instance("rclost");
-    let _residue = Residue(inst.clone());
+    let _residue = InstanceResidue(inst.clone());
     let cfg = rc_config(2048);
     let (master, slave) = TTYPort::pair().unwrap();
     let path = slave.name().unwrap();
     let mut tx = SpektrumTransmitter::new(master, 2048).unwrap();
-    let driver = Running::start(&inst, &cfg, &path);
+    let driver = start_driver(&inst, &cfg, &path);
     let bus = Bus::open(&inst, "test").unwrap();
     let sub = bus.subscriber(&ipc::RC).unwrap();
 

@@ -25,16 +25,9 @@ pub fn instance(suffix: &str) -> String {
     format!("t{}{}", std::process::id() % 100_000, suffix)
 }
 
-/// Removes what the instance left in shared memory once every node is gone. Declare it
-/// first in a test so it drops last.
-pub struct Residue(pub String);
-
-impl Drop for Residue {
-    fn drop(&mut self) {
-        let _ = ipc::cleanup_dead_nodes(&self.0);
-        ipc::remove_instance_residue(&self.0);
-    }
-}
+/// Not every test binary that includes this module uses it.
+#[allow(unused_imports)]
+pub use quadpipe_shared::test_support::InstanceResidue as Residue;
 
 pub fn config() -> Config {
     Config::load_default().expect("the shipped config loads")
