@@ -77,6 +77,11 @@ pub fn sleep_until_ns(deadline_ns: u64) {
 /// before it, runs `early` once (work that can be done ahead, such as warming caches: as late
 /// as possible, so they are still warm), then spins to the deadline. With `spin_ns = 0` it
 /// only sleeps. Returns the time it woke (≥ the deadline).
+///
+/// A timer that wakes after the deadline skips `early`: the work only makes the cycle after it
+/// shorter, and running it then would make a cycle that is already late later by the work
+/// itself (in `bench loop` that alone gave the control loop more missed deadlines than the
+/// bare loop it is judged against).
 pub fn wait_until_ns(deadline_ns: u64, spin_ns: u64, early_ns: u64, early: impl FnOnce()) -> u64 {
     if spin_ns == 0 {
         sleep_until_ns(deadline_ns);
@@ -86,12 +91,16 @@ pub fn wait_until_ns(deadline_ns: u64, spin_ns: u64, early_ns: u64, early: impl 
     if monotonic_ns() < wake_early {
         sleep_until_ns(wake_early);
     }
-    let start_early_work = deadline_ns.saturating_sub(early_ns.min(spin_ns));
-    while monotonic_ns() < start_early_work {
+    let early_ns = early_ns.min(spin_ns);
+    let start_early_work = deadline_ns.saturating_sub(early_ns);
+    let mut now = monotonic_ns();
+    while now < start_early_work {
         std::hint::spin_loop();
+        now = monotonic_ns();
     }
-    // Run even when woken late: the work is what keeps the cycle itself short.
-    early();
+    if early_ns > 0 && now < deadline_ns {
+        early();
+    }
     loop {
         let now = monotonic_ns();
         if now >= deadline_ns {
@@ -177,5 +186,13 @@ mod tests {
         assert!(woke >= deadline);
         assert!(early_at > 0 && early_at < deadline, "early work ran at {early_at}, deadline {deadline}");
         assert!(early_at >= deadline - 300_000, "early work ran {} ns before the deadline", deadline - early_at);
+    }
+
+    #[test]
+    fn wait_until_skips_the_early_work_when_woken_too_late_for_it() {
+        let mut ran = false;
+        let past = monotonic_ns() - 1_000;
+        wait_until_ns(past, 1_000_000, 300_000, || ran = true);
+        assert!(!ran, "early work ran after the deadline");
     }
 }

@@ -62,17 +62,20 @@ impl Supervised {
         // Its own process group, so a terminal's Ctrl-C reaches only `up`, which then stops the
         // children in order; and SIGTERM if `up` itself dies, so none is orphaned.
         cmd.process_group(0);
-        // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
+        // The CPU set is applied before exec, so that every thread the child starts inherits it.
+        let cpus = self.cpus.as_deref().map(cpu_set);
+        // SAFETY: prctl and sched_setaffinity are async-signal-safe system calls on values made
+        // before the fork; nothing else runs between fork and exec.
         unsafe {
-            cmd.pre_exec(|| {
+            cmd.pre_exec(move || {
                 libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                if let Some(set) = &cpus {
+                    libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), set);
+                }
                 Ok(())
             });
         }
         let mut child = cmd.spawn()?;
-        if let Some(cpus) = &self.cpus {
-            set_affinity(child.id(), cpus);
-        }
         let name = self.name.clone();
         let generation = self.generation;
         if let Some(out) = child.stdout.take() {
@@ -164,15 +167,31 @@ pub fn describe_status(s: &ExitStatus) -> String {
     }
 }
 
-fn set_affinity(pid: u32, cpus: &[usize]) {
-    // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET and sched_setaffinity on it are sound.
+fn cpu_set(cpus: &[usize]) -> libc::cpu_set_t {
+    // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET on it is sound.
     unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
         for cpu in cpus {
             libc::CPU_SET(*cpu, &mut set);
         }
-        libc::sched_setaffinity(pid as libc::pid_t, std::mem::size_of::<libc::cpu_set_t>(), &set);
+        set
     }
+}
+
+/// Keeps every thread of this process (and every thread and child it starts later) on `cpus`,
+/// so that the supervisor's own wake-ups (log readers, the status loop) leave the control
+/// loop's core alone. Returns false when the system refused it.
+pub fn confine_this_process(cpus: &[usize]) -> bool {
+    let set = cpu_set(cpus);
+    let tids: Vec<libc::pid_t> = std::fs::read_dir("/proc/self/task")
+        .map(|dir| dir.filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok()).collect())
+        .unwrap_or_default();
+    let mut ok = !tids.is_empty();
+    for tid in tids {
+        // SAFETY: sched_setaffinity reads a cpu_set_t we own; a tid that has exited just fails.
+        ok &= unsafe { libc::sched_setaffinity(tid, std::mem::size_of::<libc::cpu_set_t>(), &set) } == 0;
+    }
+    ok
 }
 
 /// Waits for one child's READY (or its exit) for at most `timeout`; other events that arrive

@@ -3,7 +3,7 @@
 //! (restarts drivers by policy; on control's death lets the flight controller's watchdog take
 //! over for the grace period, then stops), and ends with the latency summary.
 
-use super::supervise::{describe_status, wait_ready, ChildEvent, Log, Supervised, INTERRUPTED};
+use super::supervise::{confine_this_process, describe_status, wait_ready, ChildEvent, Log, Supervised, INTERRUPTED};
 use super::{print_json, CliError, ConfigArg};
 use quadpipe_shared::config::Config;
 use quadpipe_shared::ipc::{self, Bus};
@@ -105,6 +105,11 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
         note(&log, &format!("removed the resources of {} dead node(s) of instance {instance}", cleanup.removed));
     }
     let stop = process::shutdown_flag();
+    if let Some(cpus) = non_control_cpus(&cfg, args.no_rt) {
+        if !confine_this_process(&cpus) {
+            note(&log, &format!("warning: could not keep the supervisor on CPUs {cpus:?}; it may share control's core"));
+        }
+    }
     let outcome = Run::new(&cfg, args, mission, &instance, &run_dir, &log, Arc::clone(&stop)).fly(&stop, schedule);
     let leftovers = finish_instance(&instance);
     let mut summary = outcome.summary;
@@ -119,6 +124,13 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
         None => Ok(()),
         Some(reason) => Err(CliError::Failed(reason)),
     }
+}
+
+/// CPUs for everything but control: all but control's, when there are at least two.
+fn non_control_cpus(cfg: &Config, no_rt: bool) -> Option<Vec<usize>> {
+    let n = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let control = cfg.control_loop.cpu;
+    (n > 1 && !no_rt).then(|| (0..n).filter(|c| *c != control).collect())
 }
 
 fn note(log: &Arc<Mutex<Log>>, line: &str) {
@@ -233,11 +245,8 @@ impl<'a> Run<'a> {
         vec!["--config".into(), self.cfg.system_file.display().to_string(), "--instance".into(), self.instance.clone()]
     }
 
-    /// CPUs for everything but control: all but control's, when there are at least two.
     fn non_control_cpus(&self) -> Option<Vec<usize>> {
-        let n = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-        let control = self.cfg.control_loop.cpu;
-        (n > 1 && !self.args.no_rt).then(|| (0..n).filter(|c| *c != control).collect())
+        non_control_cpus(self.cfg, self.args.no_rt)
     }
 
     fn start(&mut self, name: &str, args: Vec<String>, cpus: Option<Vec<usize>>) -> Result<(), String> {
@@ -308,7 +317,9 @@ impl<'a> Run<'a> {
         if self.args.no_rt {
             control_args.push("--no-rt".into());
         }
-        self.start("control", control_args, None)
+        // Born on its own core (it pins itself there too), not on the supervisor's.
+        let control_cpu = cpus.is_some().then(|| vec![self.cfg.control_loop.cpu]);
+        self.start("control", control_args, control_cpu)
     }
 
     /// Starts one thread per scheduled injection (each opens its own iceoryx2 node); their

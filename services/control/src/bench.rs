@@ -102,7 +102,8 @@ pub fn bench_loop(cfg: &Config, seconds: f64, rate_hz: f64, no_rt: bool) -> Resu
     rt::restore_normal_scheduling();
     stop.store(true, Ordering::Relaxed);
     let _ = feeder.join();
-    let control_stages = control.stages.to_json();
+    let mut control_stages = control.stages.to_json();
+    control_stages["warm_ups_skipped"] = json!(control.warm_ups_skipped());
     drop(control);
     drop(bus);
     let _ = ipc::cleanup_dead_nodes(&instance);

@@ -71,6 +71,8 @@ pub struct ControlLoop {
     pub cycles: u64,
     /// Cycles where any stage missed its deadline.
     pub cycles_missed: u64,
+    /// Warm-ups run (a cycle whose timer woke too late for one skips it).
+    pub warm_ups: u64,
     inputs: InputBuffers,
     /// Output samples loaned ahead of the deadline (shared memory already touched).
     loans: Loans,
@@ -87,6 +89,11 @@ pub struct ControlLoop {
 }
 
 impl ControlLoop {
+    /// Cycles that ran without a warm-up.
+    pub fn warm_ups_skipped(&self) -> u64 {
+        self.cycles.saturating_sub(self.warm_ups)
+    }
+
     pub fn new(cfg: &Config, ports: Ports) -> Self {
         Self {
             ports,
@@ -95,6 +102,7 @@ impl ControlLoop {
             traffic: Traffic::default(),
             cycles: 0,
             cycles_missed: 0,
+            warm_ups: 0,
             inputs: InputBuffers::default(),
             loans: Loans::default(),
             last_source_stamp: 0,
@@ -111,6 +119,7 @@ impl ControlLoop {
     /// core (no inputs, no effect) so that its code and data are in the cache when the cycle
     /// starts. A 1 ms sleep otherwise leaves them cold: several microseconds per step here.
     pub fn warm_up(&mut self, now_ns: u64) {
+        self.warm_ups += 1;
         self.drain_inputs();
         self.loans.take(&self.ports);
         self.loans.prewrite(self.pipeline.outputs());

@@ -50,14 +50,18 @@ pub fn apply(req: &RtRequest) -> RtStatus {
 }
 
 fn pin(cpu: usize, status: &mut RtStatus) {
-    let cores = core_affinity::get_core_ids().unwrap_or_default();
-    match cores.iter().find(|c| c.id == cpu) {
-        Some(core) if core_affinity::set_for_current(*core) => status.pinned_cpu = Some(cpu),
-        Some(_) => status.warnings.push(format!("could not pin to CPU {cpu}: the scheduler refused; running unpinned")),
-        None => status.warnings.push(format!(
-            "CPU {cpu} does not exist (this machine has {}); running unpinned — set control_loop.cpu",
-            cores.len()
-        )),
+    // Not `core_affinity::get_core_ids`: it lists only the CPUs this process may use now, and a
+    // process started confined elsewhere may still move itself to its configured core.
+    // SAFETY: sysconf has no preconditions.
+    let online = usize::try_from(unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }).unwrap_or(1);
+    if cpu >= online {
+        status.warnings.push(format!(
+            "CPU {cpu} does not exist (this machine has {online}); running unpinned — set control_loop.cpu"
+        ));
+    } else if core_affinity::set_for_current(core_affinity::CoreId { id: cpu }) {
+        status.pinned_cpu = Some(cpu);
+    } else {
+        status.warnings.push(format!("could not pin to CPU {cpu}: the scheduler refused; running unpinned"));
     }
 }
 
