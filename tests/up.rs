@@ -86,6 +86,51 @@ fn finish(child: Child) -> (Option<i32>, Value, String) {
     (out.status.code(), json, stderr)
 }
 
+/// The CPUs a thread may run on, from /proc (`Cpus_allowed_list`, e.g. `0`, `0-1`, `0,2-3`).
+/// `None` when the thread has gone.
+fn allowed_cpus(pid: u32, tid: u32) -> Option<Vec<usize>> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/status")).ok()?;
+    let list = status.lines().find_map(|l| l.strip_prefix("Cpus_allowed_list:"))?.trim();
+    let mut cpus = Vec::new();
+    for part in list.split(',').filter(|p| !p.is_empty()) {
+        let (a, b) = part.split_once('-').unwrap_or((part, part));
+        if let (Ok(a), Ok(b)) = (a.parse::<usize>(), b.parse::<usize>()) {
+            cpus.extend(a..=b);
+        }
+    }
+    Some(cpus)
+}
+
+fn threads(pid: u32) -> Vec<u32> {
+    std::fs::read_dir(format!("/proc/{pid}/task"))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| e.file_name().to_string_lossy().parse().ok())
+        .collect()
+}
+
+/// With more than one CPU, control runs alone on its configured CPU: every thread of the
+/// supervisor and of every other service is kept off it.
+fn assert_control_has_its_cpu_to_itself(inst: &str, up_pid: u32) {
+    let control_cpu = quadpipe_shared::config::Config::load_default().expect("default config").control_loop.cpu;
+    let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    if cpus <= control_cpu {
+        eprintln!("only {cpus} CPU(s): control_loop.cpu {control_cpu} cannot be kept free here");
+        return;
+    }
+    let control = wait_for_process(inst, "control", Duration::from_secs(10));
+    assert_eq!(allowed_cpus(control, control), Some(vec![control_cpu]), "control's loop thread");
+    let others = processes_of(inst).into_iter().map(|(pid, _)| pid).filter(|p| *p != control);
+    for pid in others.chain([up_pid]) {
+        for tid in threads(pid) {
+            if let Some(allowed) = allowed_cpus(pid, tid) {
+                assert!(!allowed.contains(&control_cpu), "pid {pid} thread {tid} may run on {allowed:?}");
+            }
+        }
+    }
+}
+
 fn count(v: &Value, stage: &str) -> f64 {
     v[stage]["count"].as_f64().unwrap_or_else(|| panic!("no {stage}.count in {v}"))
 }
@@ -100,8 +145,13 @@ fn assert_clean(inst: &str, summary: &Value) {
 fn hover_runs_every_stage_counts_every_event_and_leaves_nothing_behind() {
     let _one = common::one_up_at_a_time();
     let inst = instance("hover");
-    let (code, s, stderr) = finish(spawn_up(&up_args(&inst, "hover", "8")));
+    let up = spawn_up(&up_args(&inst, "hover", "8"));
+    wait_for_log(&inst, "all services ready", Duration::from_secs(30));
+    assert_control_has_its_cpu_to_itself(&inst, up.id());
+    let (code, s, stderr) = finish(up);
     assert_eq!(code, Some(0), "{stderr}");
+    let warnings = s["rt"]["warnings"].as_array().cloned().unwrap_or_default();
+    assert!(!warnings.iter().any(|w| w.as_str().is_some_and(|w| w.contains("does not exist"))), "{warnings:?}");
     let cycles = s["cycles"].as_f64().unwrap();
     let control_s = s["control_seconds"].as_f64().unwrap();
     let expected = control_s * 1000.0;

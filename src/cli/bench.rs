@@ -15,12 +15,12 @@ pub struct BenchArgs {
 enum BenchKind {
     /// Control-loop wake lateness against a bare timer loop (same pinning, priority, schedule).
     Loop {
-        /// Seconds of each loop (they alternate in ten segments).
+        /// Seconds of each loop (they take turns of 10 cycles, in random order).
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
         #[arg(long, default_value_t = 1000.0)]
         rate: f64,
-        /// Without pinning, SCHED_FIFO and mlockall.
+        /// Without pinning, SCHED_FIFO, mlockall and the zero CPU-latency request.
         #[arg(long)]
         no_rt: bool,
         #[arg(long)]

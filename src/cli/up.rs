@@ -42,7 +42,8 @@ pub struct UpArgs {
     /// Where logs, histograms and summaries go [default: runs/<time>-<instance>].
     #[arg(long, value_name = "DIR")]
     pub run_dir: Option<PathBuf>,
-    /// Run control without pinning, SCHED_FIFO or mlockall.
+    /// Run control without pinning, SCHED_FIFO, mlockall or the zero CPU-latency request, and the
+    /// other services on any CPU.
     #[arg(long)]
     pub no_rt: bool,
     /// Do not echo the children's logs (they are still written to the run directory).

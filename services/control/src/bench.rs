@@ -23,7 +23,7 @@ pub struct LoopBench {
     pub control_misses: u64,
     pub bare_misses: u64,
     pub rt: RtStatus,
-    pub segments: u32,
+    pub segments: u64,
     pub spin_us: f64,
     /// The control loop's own stage histograms over the run.
     pub control_stages: Value,
@@ -48,18 +48,22 @@ impl LoopBench {
     }
 }
 
-/// Number of alternating bare/control segments, so that both loops see the same machine.
-const SEGMENTS: u32 = 100;
+/// Cycles of one loop before the other takes over: short, so that both see the same machine
+/// (with 100 ms segments this VM's bursts of late wake-ups fell unevenly: miss counts of
+/// 111 vs 67 and 94 vs 150 between the loops in one run; with 10-cycle segments in random
+/// order, 110/118, 129/109, 129/130 in three 20 s runs).
+const SEGMENT_CYCLES: u64 = 10;
 
-/// Runs the bare timer loop and the control loop alternately, `seconds` in all for each, at
-/// `rate_hz`, pinned to the configured CPU with SCHED_FIFO and locked memory when permitted.
+/// Runs the bare timer loop and the control loop in turns of `SEGMENT_CYCLES` cycles,
+/// `seconds` in all for each, at `rate_hz`, pinned to the configured CPU with SCHED_FIFO,
+/// locked memory and /dev/cpu_dma_latency held at 0 when configured and permitted.
 /// The control loop gets live inputs from a publisher thread on another CPU (pose 120 Hz, RC
 /// 50 Hz in AUTO / HOVER, servo status 100 Hz) on a private iceoryx2 instance, so it flies the
 /// outer loop.
 pub fn bench_loop(cfg: &Config, seconds: f64, rate_hz: f64, no_rt: bool) -> Result<LoopBench, String> {
     let period = (1e9 / rate_hz).round() as u64;
-    let total_cycles = ((seconds * rate_hz).round() as u64).max(SEGMENTS as u64);
-    let per_segment = total_cycles / SEGMENTS as u64;
+    let per_segment = SEGMENT_CYCLES;
+    let segments = ((seconds * rate_hz).round() as u64 / per_segment).max(1);
     let instance = format!("bench{}", std::process::id());
     let bus = Bus::open(&instance, "quadpipe-bench-loop").map_err(|e| e.to_string())?;
     let mut control = ControlLoop::new(cfg, Ports::open(&bus).map_err(|e| e.to_string())?);
@@ -72,6 +76,7 @@ pub fn bench_loop(cfg: &Config, seconds: f64, rate_hz: f64, no_rt: bool) -> Resu
         cpu: (!no_rt).then_some(lc.cpu),
         priority: (!no_rt).then_some(lc.priority),
         lock_memory: lc.lock_memory && !no_rt,
+        zero_cpu_dma_latency: lc.zero_cpu_dma_latency && !no_rt,
     });
     let deadline_ns = (lc.deadlines.wake_lateness_us * 1000.0).round() as u64;
     let mut bare = new_histogram();
@@ -81,22 +86,30 @@ pub fn bench_loop(cfg: &Config, seconds: f64, rate_hz: f64, no_rt: bool) -> Resu
     // deadline); only the control loop has work to do.
     let spin_ns = quadpipe_shared::s_to_ns(lc.spin_us * 1e-6);
     let warm_ns = quadpipe_shared::s_to_ns(lc.warm_up_us * 1e-6);
-    for _ in 0..SEGMENTS {
-        let mut next = monotonic_ns() + period;
-        for _ in 0..per_segment {
-            let late = wait_until_ns(next, spin_ns, warm_ns, || {}).saturating_sub(next);
-            bare.saturating_record(late.max(1));
-            bare_misses += (late > deadline_ns) as u64;
-            next += period;
-        }
-        let mut next = monotonic_ns() + period;
-        for _ in 0..per_segment {
-            let wake = wait_until_ns(next, spin_ns, warm_ns, || control.warm_up(next));
-            let late = wake.saturating_sub(next);
-            control.run_cycle(next, wake);
-            control_lateness.saturating_record(late.max(1));
-            control_misses += (late > deadline_ns) as u64;
-            next += period;
+    // Which loop goes first in each pair is drawn at random (a fixed seed: the same order
+    // every run), so that nothing periodic on the machine lines up with one of them.
+    let mut order = 0x9E37_79B9_7F4A_7C15u64;
+    for _ in 0..segments {
+        order ^= order << 13;
+        order ^= order >> 7;
+        order ^= order << 17;
+        let bare_first = order & 1 == 0;
+        for control_turn in [!bare_first, bare_first] {
+            let mut next = monotonic_ns() + period;
+            for _ in 0..per_segment {
+                if control_turn {
+                    let wake = wait_until_ns(next, spin_ns, warm_ns, || control.warm_up(next));
+                    let late = wake.saturating_sub(next);
+                    control.run_cycle(next, wake);
+                    control_lateness.saturating_record(late.max(1));
+                    control_misses += (late > deadline_ns) as u64;
+                } else {
+                    let late = wait_until_ns(next, spin_ns, warm_ns, || {}).saturating_sub(next);
+                    bare.saturating_record(late.max(1));
+                    bare_misses += (late > deadline_ns) as u64;
+                }
+                next += period;
+            }
         }
     }
     rt::restore_normal_scheduling();
@@ -112,11 +125,11 @@ pub fn bench_loop(cfg: &Config, seconds: f64, rate_hz: f64, no_rt: bool) -> Resu
         control: control_lateness,
         bare,
         deadline_ns,
-        cycles: per_segment * SEGMENTS as u64,
+        cycles: per_segment * segments,
         control_misses,
         bare_misses,
         rt: status,
-        segments: SEGMENTS,
+        segments,
         spin_us: lc.spin_us,
         control_stages,
     })

@@ -40,7 +40,8 @@ pub struct Args {
     /// Where to write control.hlog (HdrHistogram interval log) and control.json.
     #[arg(long, value_name = "DIR")]
     pub run_dir: Option<PathBuf>,
-    /// Do not pin, raise the priority or lock memory (for shared development machines).
+    /// Do not pin, raise the priority, lock memory or request zero CPU latency (for shared
+    /// development machines).
     #[arg(long)]
     pub no_rt: bool,
     /// Print no live status line.
@@ -94,6 +95,7 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
         cpu: (!args.no_rt).then_some(lc.cpu),
         priority: (!args.no_rt).then_some(lc.priority),
         lock_memory: lc.lock_memory && !args.no_rt,
+        zero_cpu_dma_latency: lc.zero_cpu_dma_latency && !args.no_rt,
     });
     for w in &status.warnings {
         eprintln!("quadpipe-control: warning: {w}");

@@ -9,6 +9,8 @@ pub struct RtRequest {
     /// SCHED_FIFO priority, or `None` to stay SCHED_OTHER.
     pub priority: Option<i32>,
     pub lock_memory: bool,
+    /// Hold /dev/cpu_dma_latency at 0 (until `restore_normal_scheduling` or exit).
+    pub zero_cpu_dma_latency: bool,
 }
 
 /// What was actually granted.
@@ -17,6 +19,7 @@ pub struct RtStatus {
     pub pinned_cpu: Option<usize>,
     pub fifo_priority: Option<i32>,
     pub memory_locked: bool,
+    pub cpu_dma_latency_zero: bool,
     pub warnings: Vec<String>,
 }
 
@@ -26,6 +29,7 @@ impl RtStatus {
             "pinned_cpu": self.pinned_cpu,
             "sched_fifo_priority": self.fifo_priority,
             "memory_locked": self.memory_locked,
+            "cpu_dma_latency_zero": self.cpu_dma_latency_zero,
             "warnings": self.warnings,
         })
     }
@@ -44,6 +48,9 @@ pub fn apply(req: &RtRequest) -> RtStatus {
     }
     if req.lock_memory {
         lock_memory(&mut status);
+    }
+    if req.zero_cpu_dma_latency {
+        hold_zero_cpu_dma_latency(&mut status);
     }
     prefault_stack();
     status
@@ -87,6 +94,29 @@ fn lock_memory(status: &mut RtStatus) {
     }
 }
 
+/// The open /dev/cpu_dma_latency: the kernel keeps the request while it is open.
+static CPU_DMA_LATENCY: std::sync::Mutex<Option<std::fs::File>> = std::sync::Mutex::new(None);
+
+fn hold_zero_cpu_dma_latency(status: &mut RtStatus) {
+    use std::io::Write;
+    const PATH: &str = "/dev/cpu_dma_latency";
+    let held = std::fs::OpenOptions::new().write(true).open(PATH).and_then(|mut f| {
+        f.write_all(&0i32.to_ne_bytes())?;
+        Ok(f)
+    });
+    match held {
+        Ok(file) => {
+            if let Ok(mut slot) = CPU_DMA_LATENCY.lock() {
+                *slot = Some(file);
+                status.cpu_dma_latency_zero = true;
+            }
+        }
+        Err(err) => status.warnings.push(format!(
+            "cannot hold {PATH} at 0 ({err}); idle CPUs may halt and timer wake-ups come later — run as root, or set control_loop.zero_cpu_dma_latency = false"
+        )),
+    }
+}
+
 #[inline(never)]
 fn prefault_stack() {
     let mut buf = [0u8; STACK_PREFAULT_BYTES];
@@ -97,9 +127,37 @@ fn prefault_stack() {
     std::hint::black_box(&buf);
 }
 
-/// Back to SCHED_OTHER (used by tools that run a realtime phase inside a larger program).
+/// Back to SCHED_OTHER and no CPU latency request (used by tools that run a realtime phase
+/// inside a larger program).
 pub fn restore_normal_scheduling() {
+    if let Ok(mut slot) = CPU_DMA_LATENCY.lock() {
+        slot.take();
+    }
     let param = libc::sched_param { sched_priority: 0 };
     // SAFETY: as in set_fifo.
     unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn current_cpu_dma_latency() -> Option<i32> {
+        let bytes = std::fs::read("/dev/cpu_dma_latency").ok()?;
+        Some(i32::from_ne_bytes(bytes.get(..4)?.try_into().ok()?))
+    }
+
+    #[test]
+    fn zero_cpu_dma_latency_is_held_until_released_or_explained() {
+        let request = RtRequest { cpu: None, priority: None, lock_memory: false, zero_cpu_dma_latency: true };
+        let status = apply(&request);
+        if !status.cpu_dma_latency_zero {
+            assert!(status.warnings.iter().any(|w| w.contains("/dev/cpu_dma_latency")), "{:?}", status.warnings);
+            return;
+        }
+        assert_eq!(current_cpu_dma_latency(), Some(0), "the system's CPU latency target while held");
+        assert!(CPU_DMA_LATENCY.lock().unwrap().is_some());
+        restore_normal_scheduling();
+        assert!(CPU_DMA_LATENCY.lock().unwrap().is_none(), "the request outlived restore_normal_scheduling");
+    }
 }

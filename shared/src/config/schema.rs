@@ -169,6 +169,10 @@ pub struct LoopConfig {
     /// SCHED_FIFO priority, 1..99.
     pub priority: i32,
     pub lock_memory: bool,
+    /// Hold /dev/cpu_dma_latency at 0 while the loop runs, so that idle CPUs poll instead of
+    /// halting and a timer wakes the loop without an idle-state exit (the kernel drops the
+    /// request when the process ends, however it ends).
+    pub zero_cpu_dma_latency: bool,
     /// Wake this long before each cycle, warm the caches with a rehearsal step, and spin to
     /// the deadline; 0: just sleep to the deadline.
     pub spin_us: f64,
