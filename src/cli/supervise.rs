@@ -178,6 +178,19 @@ fn cpu_set(cpus: &[usize]) -> libc::cpu_set_t {
     }
 }
 
+/// The CPUs this thread may run on now (its affinity mask: a cgroup or `taskset` may have
+/// narrowed it, so not simply 0..N).
+pub fn cpus_allowed_now() -> Vec<usize> {
+    // SAFETY: sched_getaffinity fills a cpu_set_t we own; CPU_ISSET reads it within its size.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Vec::new();
+        }
+        (0..libc::CPU_SETSIZE as usize).filter(|&cpu| libc::CPU_ISSET(cpu, &set)).collect()
+    }
+}
+
 /// Keeps every thread of this process (and every thread and child it starts later) on `cpus`,
 /// so that the supervisor's own wake-ups (log readers, the status loop) leave the control
 /// loop's core alone. Returns false when the system refused it.

@@ -3,7 +3,9 @@
 //! (restarts drivers by policy; on control's death lets the flight controller's watchdog take
 //! over for the grace period, then stops), and ends with the latency summary.
 
-use super::supervise::{confine_this_process, describe_status, wait_ready, ChildEvent, Log, Supervised, INTERRUPTED};
+use super::supervise::{
+    confine_this_process, cpus_allowed_now, describe_status, wait_ready, ChildEvent, Log, Supervised, INTERRUPTED,
+};
 use super::{print_json, CliError, ConfigArg};
 use quadpipe_shared::config::Config;
 use quadpipe_shared::ipc::{self, Bus};
@@ -108,7 +110,10 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
     let stop = process::shutdown_flag();
     if let Some(cpus) = non_control_cpus(&cfg, args.no_rt) {
         if !confine_this_process(&cpus) {
-            note(&log, &format!("warning: could not keep the supervisor on CPUs {cpus:?}; it may share control's core"));
+            note(
+                &log,
+                &format!("warning: could not keep the supervisor on CPUs {cpus:?}; it may share control's core"),
+            );
         }
     }
     let outcome = Run::new(&cfg, args, mission, &instance, &run_dir, &log, Arc::clone(&stop)).fly(&stop, schedule);
@@ -127,11 +132,11 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
     }
 }
 
-/// CPUs for everything but control: all but control's, when there are at least two.
+/// CPUs for everything but control: those `up` may use, less control's, when any are left.
 fn non_control_cpus(cfg: &Config, no_rt: bool) -> Option<Vec<usize>> {
-    let n = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     let control = cfg.control_loop.cpu;
-    (n > 1 && !no_rt).then(|| (0..n).filter(|c| *c != control).collect())
+    let others: Vec<usize> = cpus_allowed_now().into_iter().filter(|c| *c != control).collect();
+    (!no_rt && !others.is_empty()).then_some(others)
 }
 
 fn note(log: &Arc<Mutex<Log>>, line: &str) {
