@@ -1,5 +1,6 @@
-//! Realtime setup of the calling thread: pin to a CPU, SCHED_FIFO, lock memory, prefault the
-//! stack. Each step that is not permitted is reported with a warning and the loop still runs.
+//! Realtime setup of the calling thread: pin to a CPU, SCHED_FIFO, lock memory, hold the CPU
+//! latency request at 0, prefault the stack. Each step that is not permitted is reported with
+//! a warning and the loop still runs.
 
 use serde_json::{json, Value};
 
