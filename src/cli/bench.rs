@@ -15,7 +15,7 @@ pub struct BenchArgs {
 enum BenchKind {
     /// Control-loop wake lateness against a bare timer loop (same pinning, priority, schedule).
     Loop {
-        /// Seconds of each loop (they take turns of 10 cycles, in random order).
+        /// Seconds of each loop (they take turns of one cycle on one schedule, in random order).
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
         #[arg(long, default_value_t = 1000.0)]
@@ -35,6 +35,23 @@ enum BenchKind {
         /// Simulated seconds to record and replay.
         #[arg(long, default_value_t = 60.0)]
         seconds: f64,
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        config: ConfigArg,
+    },
+    /// How often this machine interrupts control's CPU: a thread spinning there, with control's
+    /// pinning, priority and locked memory, records every gap between two clock reads.
+    Noise {
+        /// Seconds of spinning (in turns of 0.5 ms spinning, 0.5 ms asleep: the run takes twice as long).
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Gaps longer than this count as interruptions, ns.
+        #[arg(long, default_value_t = 500)]
+        threshold_ns: u64,
+        /// Without pinning, SCHED_FIFO, mlockall and the zero CPU-latency request.
+        #[arg(long)]
+        no_rt: bool,
         #[arg(long)]
         json: bool,
         #[command(flatten)]
@@ -91,6 +108,26 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
                 row("step", &v["step"]);
             }
         }
+        BenchKind::Noise { seconds, threshold_ns, no_rt, json, config } => {
+            if !(seconds.is_finite() && *seconds > 0.0 && *seconds <= 3600.0) {
+                return Err(CliError::Usage(format!("--seconds {seconds}: must be from 0 to 3600")));
+            }
+            if !(50..=1_000_000).contains(threshold_ns) {
+                return Err(CliError::Usage(format!("--threshold-ns {threshold_ns}: must be from 50 to 1000000")));
+            }
+            let cfg = config.load(None)?;
+            eprintln!("bench noise: spinning {seconds} s on CPU {} ...", cfg.control_loop.cpu);
+            let result = quadpipe_control::noise::bench_noise(&cfg, *seconds, *threshold_ns, *no_rt);
+            for w in &result.rt.warnings {
+                eprintln!("bench noise: warning: {w}");
+            }
+            let v = result.to_json();
+            if *json {
+                print_json(&v);
+            } else {
+                print_noise(&v);
+            }
+        }
         BenchKind::Ipc { messages, gap_us, json } => {
             if !(gap_us.is_finite() && *gap_us >= 1.0 && *gap_us <= 1e6) {
                 return Err(CliError::Usage(format!("--gap-us {gap_us}: must be from 1 to 1000000")));
@@ -138,6 +175,29 @@ fn print_loop(v: &Value) {
         v["control_misses"],
         v["bare_misses"]
     );
+    println!(
+        "  late by more than 1 us: control {}, bare {} (p99 lies in this tail only when it holds over 1 % of cycles)",
+        v["control_late_over_1us"], v["bare_late_over_1us"]
+    );
+}
+
+fn print_noise(v: &Value) {
+    println!(
+        "interruptions of CPU {} longer than {} ns in {} s of spinning: {:.0} per second, {:.2} % of the time",
+        v["cpu"],
+        v["threshold_ns"],
+        v["seconds"],
+        v["per_second"].as_f64().unwrap_or(0.0),
+        100.0 * v["lost_fraction"].as_f64().unwrap_or(0.0)
+    );
+    header();
+    row("length", &v["interruptions"]);
+    println!("  chance that a stage of this length is interrupted:");
+    for w in quadpipe_control::noise::WINDOWS_NS {
+        let p = v["window_hit_probability"][w.to_string()].as_f64().unwrap_or(0.0);
+        println!("  {:>6.0} us  {:>6.2} %", w as f64 / 1000.0, 100.0 * p);
+    }
+    println!("  (above 1 %, that stage's p99 is set by the machine, not by the code)");
 }
 
 fn print_ipc(v: &Value) {

@@ -32,6 +32,9 @@ pub struct LoopBench {
 impl LoopBench {
     pub fn to_json(&self) -> Value {
         let p99 = |h: &Histogram<u64>| h.value_at_quantile(0.99).max(1) as f64;
+        // Both loops spin to the deadline, so most cycles wake within nanoseconds of it and p99
+        // falls in the tail of host interruptions only when more than 1 % of cycles were late.
+        let late_over_1us = |h: &Histogram<u64>| h.len() - h.count_between(0, 1_000);
         json!({
             "control": summary(&self.control),
             "bare": summary(&self.bare),
@@ -40,6 +43,8 @@ impl LoopBench {
             "cycles": self.cycles,
             "control_misses": self.control_misses,
             "bare_misses": self.bare_misses,
+            "control_late_over_1us": late_over_1us(&self.control),
+            "bare_late_over_1us": late_over_1us(&self.bare),
             "segments": self.segments,
             "spin_us": self.spin_us,
             "rt": self.rt.to_json(),
@@ -48,11 +53,12 @@ impl LoopBench {
     }
 }
 
-/// Cycles of one loop before the other takes over: short, so that both see the same machine
-/// (with 100 ms segments this VM's bursts of late wake-ups fell unevenly: miss counts of
-/// 111 vs 67 and 94 vs 150 between the loops in one run; with 10-cycle segments in random
-/// order, 110/118, 129/109, 129/130 in three 20 s runs).
-const SEGMENT_CYCLES: u64 = 10;
+/// Cycles of one loop before the other takes over. This VM's late wake-ups come in bursts of
+/// 1–9 consecutive cycles (a host preemption of a few ms, then the catch-up cycles): with turns
+/// of 10 cycles a burst fell on one loop, and the two loops' miss counts differed by up to 34
+/// (of ~150) in 20 s runs; with turns of one cycle on one unbroken schedule a burst splits
+/// between them, leaving ±1 per burst of odd length.
+const SEGMENT_CYCLES: u64 = 1;
 
 /// Runs the bare timer loop and the control loop in turns of `SEGMENT_CYCLES` cycles,
 /// `seconds` in all for each, at `rate_hz`, pinned to the configured CPU with SCHED_FIFO,
@@ -89,13 +95,15 @@ pub fn bench_loop(cfg: &Config, seconds: f64, rate_hz: f64, no_rt: bool) -> Resu
     // Which loop goes first in each pair is drawn at random (a fixed seed: the same order
     // every run), so that nothing periodic on the machine lines up with one of them.
     let mut order = 0x9E37_79B9_7F4A_7C15u64;
+    // One absolute schedule for both: a cycle woken late is followed by catch-up cycles that
+    // wake at once, and those fall to both loops alike.
+    let mut next = monotonic_ns() + period;
     for _ in 0..segments {
         order ^= order << 13;
         order ^= order >> 7;
         order ^= order << 17;
         let bare_first = order & 1 == 0;
         for control_turn in [!bare_first, bare_first] {
-            let mut next = monotonic_ns() + period;
             for _ in 0..per_segment {
                 if control_turn {
                     let wake = wait_until_ns(next, spin_ns, warm_ns, || control.warm_up(next));

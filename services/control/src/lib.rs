@@ -8,6 +8,7 @@
 pub mod bench;
 pub mod cycle;
 pub mod latency;
+pub mod noise;
 pub mod phase;
 pub mod rt;
 

@@ -1,0 +1,67 @@
+//! The JSON contracts of `quadpipe bench loop`, `bench ipc` and `bench noise` (issue 5): every cycle
+//! and every message counted, for both sides of each comparison. Short runs without realtime
+//! scheduling: these check what the benchmarks report, not how fast this machine is.
+
+mod common;
+
+use common::quadpipe;
+use serde_json::Value;
+
+fn json_of(args: &[&str]) -> Value {
+    let out = quadpipe(args);
+    assert!(out.status.success(), "{args:?}: {out:?}");
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{args:?}: not JSON ({e}): {out:?}"))
+}
+
+fn assert_histogram(v: &Value, name: &str, count: u64) {
+    let h = &v[name];
+    assert_eq!(h["count"].as_u64(), Some(count), "{name}: {h}");
+    let (p50, p99, p999, max) =
+        (h["p50_ns"].as_u64(), h["p99_ns"].as_u64(), h["p999_ns"].as_u64(), h["max_ns"].as_u64());
+    assert!(p50 <= p99 && p99 <= p999 && p999 <= max && p50.is_some(), "{name}: {h}");
+}
+
+#[test]
+fn bench_loop_times_every_cycle_of_both_loops_and_control_flies_on_live_inputs() {
+    let v = json_of(&["bench", "loop", "--seconds", "0.4", "--no-rt", "--json"]);
+    assert_eq!(v["cycles"].as_u64(), Some(400), "{v}");
+    assert_histogram(&v, "control", 400);
+    assert_histogram(&v, "bare", 400);
+    assert!(v["p99_ratio"].as_f64().is_some_and(|r| r.is_finite() && r > 0.0), "{v}");
+    assert_eq!(v["deadline_ns"].as_u64(), Some(200_000), "the configured wake_lateness deadline: {v}");
+    for side in ["control", "bare"] {
+        let misses = v[format!("{side}_misses")].as_u64().unwrap();
+        let late = v[format!("{side}_late_over_1us")].as_u64().unwrap();
+        assert!(misses <= late && late <= 400, "{side}: misses {misses}, late over 1 us {late}");
+    }
+    let stages = &v["control_stages"];
+    assert_eq!(stages["cycle"]["count"].as_u64(), Some(400), "{stages}");
+    assert_eq!(stages["compute"]["count"].as_u64(), Some(400), "{stages}");
+    assert!(stages["pose_age"]["count"].as_u64().is_some_and(|n| n > 0), "the feeder's poses were used: {stages}");
+}
+
+#[test]
+fn bench_ipc_delivers_every_message_on_each_transport() {
+    let v = json_of(&["bench", "ipc", "--messages", "300", "--gap-us", "200", "--json"]);
+    for transport in ["iceoryx2", "udp", "uds"] {
+        assert_histogram(&v, transport, 300);
+    }
+    assert_eq!(v["payload_bytes"].as_u64(), Some(std::mem::size_of::<quadpipe_shared::msg::PoseSample>() as u64));
+    assert!(v["udp_over_iceoryx2_p50"].as_f64().is_some_and(|r| r.is_finite() && r > 0.0), "{v}");
+}
+
+#[test]
+fn bench_noise_reports_interruptions_and_window_chances_that_grow_with_the_window() {
+    let v = json_of(&["bench", "noise", "--seconds", "0.3", "--no-rt", "--json"]);
+    let count = v["interruptions"]["count"].as_u64().unwrap();
+    let per_second = v["per_second"].as_f64().unwrap();
+    assert!((per_second * 0.3 - count as f64).abs() <= 0.05 * count as f64 + 1.0, "{v}");
+    let lost = v["lost_fraction"].as_f64().unwrap();
+    assert!((0.0..1.0).contains(&lost), "{v}");
+    let chances: Vec<f64> = ["1000", "2000", "5000", "10000"]
+        .iter()
+        .map(|w| v["window_hit_probability"][*w].as_f64().unwrap_or_else(|| panic!("window {w}: {v}")))
+        .collect();
+    assert!(chances.windows(2).all(|p| p[0] <= p[1]) && chances[0] >= lost && chances[3] <= 1.0, "{chances:?}");
+    assert!(count == 0 || chances[0] > 0.0, "{v}");
+}
