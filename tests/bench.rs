@@ -62,6 +62,12 @@ fn bench_noise_reports_interruptions_and_window_chances_that_grow_with_the_windo
         .iter()
         .map(|w| v["window_hit_probability"][*w].as_f64().unwrap_or_else(|| panic!("window {w}: {v}")))
         .collect();
-    assert!(chances.windows(2).all(|p| p[0] <= p[1]) && chances[0] >= lost && chances[3] <= 1.0, "{chances:?}");
+    assert!(chances.windows(2).all(|p| p[0] <= p[1]) && chances[3] <= 1.0, "{chances:?}");
+    // A stage of W is interrupted when an interruption begins within W of its start: at most
+    // (interruptions × W) of the running time, and some of it when there were any.
+    let running_s = 0.3 * (1.0 - lost);
+    for (p, w_s) in chances.iter().zip([1e-6, 2e-6, 5e-6, 10e-6]) {
+        assert!(*p <= 1.05 * count as f64 * w_s / running_s + 1e-9, "{p} for {w_s} s: {v}");
+    }
     assert!(count == 0 || chances[0] > 0.0, "{v}");
 }

@@ -30,7 +30,7 @@ enum Command {
     /// Start every service against the simulated world and fly a mission in real time (the
     /// default command).
     Up(up::UpArgs),
-    /// Measure the realtime machinery: loop wake lateness, IPC hop latency, `Pipeline::step`.
+    /// Measure the realtime machinery: loop wake lateness, IPC hop latency, `Pipeline::step`, machine noise.
     Bench(bench::BenchArgs),
     /// Delta-arm kinematics with the configured geometry.
     Kin(kin::KinArgs),

@@ -3,8 +3,9 @@
 //! request, reads the clock in a tight loop (half of each millisecond, as control spins and
 //! sleeps); every gap between two reads longer than a threshold
 //! is time the CPU spent elsewhere (an interrupt, the hypervisor). From the gaps follows the
-//! chance that a stage taking W µs is interrupted at all: once that passes 1 %, the stage's p99 is
-//! the machine's, not the code's.
+//! chance that a stage taking W µs, started while the CPU is ours, is interrupted before it ends
+//! (an interruption begins within W): once that passes 1 %, the stage's p99 is the machine's,
+//! not the code's.
 
 use crate::latency::{new_histogram, summary};
 use crate::rt::{self, RtRequest, RtStatus};
@@ -22,7 +23,8 @@ pub struct NoiseBench {
     /// Lengths of the gaps longer than the threshold.
     pub gaps: Histogram<u64>,
     pub lost_ns: u64,
-    /// Per entry of `WINDOWS_NS`: the time from which a window of that length would overlap a gap.
+    /// Per entry of `WINDOWS_NS`: the running time from which a stage of that length would be
+    /// interrupted.
     pub exposed_ns: [u64; WINDOWS_NS.len()],
     /// Time spent spinning (the sleeps between spins are not watched).
     pub elapsed_ns: u64,
@@ -33,10 +35,11 @@ pub struct NoiseBench {
 impl NoiseBench {
     pub fn to_json(&self) -> Value {
         let elapsed = self.elapsed_ns.max(1) as f64;
+        let running = self.elapsed_ns.saturating_sub(self.lost_ns).max(1) as f64;
         let windows: serde_json::Map<String, Value> = WINDOWS_NS
             .iter()
             .zip(self.exposed_ns)
-            .map(|(w, exposed)| (w.to_string(), json!(exposed as f64 / elapsed)))
+            .map(|(w, exposed)| (w.to_string(), json!(exposed as f64 / running)))
             .collect();
         json!({
             "seconds": self.seconds,
@@ -51,19 +54,20 @@ impl NoiseBench {
     }
 }
 
-/// Time during which a window of some length, started then, would overlap a gap: the union of
-/// (gap start − length, gap end) over the gaps, fed in time order.
+/// Running time from which a stage of some length, started then, would still be running when
+/// an interruption begins: the union of (gap start − length, gap start) over the gaps, fed in
+/// time order, less the time inside earlier gaps (a stage cannot start while the CPU is away).
 #[derive(Default, Clone, Copy)]
 struct Exposure {
-    covered_until: u64,
+    not_before: u64,
     exposed: u64,
 }
 
 impl Exposure {
     fn add(&mut self, window: u64, start: u64, end: u64) {
-        let from = start.saturating_sub(window).max(self.covered_until);
-        self.exposed += end.saturating_sub(from);
-        self.covered_until = self.covered_until.max(end);
+        let from = start.saturating_sub(window).max(self.not_before);
+        self.exposed += start.saturating_sub(from);
+        self.not_before = self.not_before.max(end);
     }
 }
 
@@ -129,18 +133,19 @@ mod tests {
     use super::*;
 
     #[test]
-    fn exposure_is_the_union_of_the_widened_gaps() {
+    fn exposure_is_the_union_of_the_windows_before_each_gap_outside_the_gaps() {
         let mut e = Exposure::default();
-        e.add(10, 100, 105); // (90, 105): 15
-        e.add(10, 110, 112); // (100, 112) overlaps: 7 more
-        e.add(10, 200, 201); // (190, 201): 11 more
-        assert_eq!(e.exposed, 15 + 7 + 11);
+        e.add(10, 100, 105); // (90, 100): 10
+        e.add(10, 110, 112); // (100, 110), but (100, 105) was the CPU away: 5 more
+        e.add(10, 200, 201); // (190, 200): 10 more
+        assert_eq!(e.exposed, 10 + 5 + 10);
     }
 
     #[test]
     fn a_gap_at_time_zero_does_not_underflow() {
         let mut e = Exposure::default();
         e.add(1_000, 0, 50);
-        assert_eq!(e.exposed, 50);
+        e.add(1_000, 60, 70);
+        assert_eq!(e.exposed, 10);
     }
 }
