@@ -47,13 +47,14 @@ fn states_seen(s: &Value) -> Vec<String> {
         .collect()
 }
 
-/// The fault names of the failsafe events from the first nominal one on.
+/// The fault names of the failsafe events from the first one that is nominal with no fault on.
 fn faults_seen_once_flying(s: &Value) -> Vec<String> {
+    let all_clear = |e: &Value| e["failsafe"] == "nominal" && e["faults"].as_array().is_some_and(|f| f.is_empty());
     s["failsafe_events"]
         .as_array()
         .into_iter()
         .flatten()
-        .skip_while(|e| e["failsafe"] != "nominal")
+        .skip_while(|e| !all_clear(e))
         .flat_map(|e| e["faults"].as_array().cloned().unwrap_or_default())
         .filter_map(|f| f.as_str().map(str::to_string))
         .collect()
@@ -118,8 +119,8 @@ fn bad_samples_are_all_dropped_and_counted_and_the_flight_never_notices() {
     // stream back past its timeout (seen: 50 ms without a pose, once in six runs), which is the
     // failsafe working; so input timeouts are allowed, any other fault is not.
     // Until every input's first sample is in, the loop reports what it lacks (`rc_missing`,
-    // `servo_missing` for a few cycles after start): start-up, not a fault, so those events
-    // before the first nominal one are left out.
+    // `servo_missing` for a few cycles after start): start-up, not a fault, so the events
+    // before the first all-clear one are left out.
     let from_a_stall = ["pose_missing", "pose_resuming", "rc_missing", "input_overflow"];
     let faults = faults_seen_once_flying(&s);
     assert!(faults.iter().all(|f| from_a_stall.contains(&f.as_str())), "{}", s["failsafe_events"]);

@@ -4,7 +4,7 @@
 
 use crate::cycle::{ControlLoop, Ports};
 use crate::latency::{new_histogram, summary};
-use crate::rt::{self, RtRequest, RtStatus};
+use crate::rt::{self, RtStatus};
 use hdrhistogram::Histogram;
 use quadpipe_shared::config::Config;
 use quadpipe_shared::ipc::{self, Bus};
@@ -78,12 +78,7 @@ pub fn bench_loop(cfg: &Config, seconds: f64, rate_hz: f64, no_rt: bool) -> Resu
     let feeder = spawn_feeder(&instance, cfg.control_loop.cpu, Arc::clone(&stop))?;
 
     let lc = &cfg.control_loop;
-    let status = rt::apply(&RtRequest {
-        cpu: (!no_rt).then_some(lc.cpu),
-        priority: (!no_rt).then_some(lc.priority),
-        lock_memory: lc.lock_memory && !no_rt,
-        zero_cpu_dma_latency: lc.zero_cpu_dma_latency && !no_rt,
-    });
+    let status = rt::apply(&rt::RtRequest::from_config(lc, no_rt));
     let deadline_ns = (lc.deadlines.wake_lateness_us * 1000.0).round() as u64;
     let mut bare = new_histogram();
     let mut control_lateness = new_histogram();

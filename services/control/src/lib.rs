@@ -92,12 +92,7 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
     let reporter = (!args.quiet).then(|| spawn_reporter(Arc::clone(&snapshot)));
 
     let lc = &cfg.control_loop;
-    let status = rt::apply(&rt::RtRequest {
-        cpu: (!args.no_rt).then_some(lc.cpu),
-        priority: (!args.no_rt).then_some(lc.priority),
-        lock_memory: lc.lock_memory && !args.no_rt,
-        zero_cpu_dma_latency: lc.zero_cpu_dma_latency && !args.no_rt,
-    });
+    let status = rt::apply(&rt::RtRequest::from_config(lc, args.no_rt));
     for w in &status.warnings {
         eprintln!("quadpipe-control: warning: {w}");
     }

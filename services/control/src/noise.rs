@@ -8,7 +8,7 @@
 //! not the code's.
 
 use crate::latency::{new_histogram, summary};
-use crate::rt::{self, RtRequest, RtStatus};
+use crate::rt::{self, RtStatus};
 use hdrhistogram::Histogram;
 use quadpipe_shared::config::Config;
 use quadpipe_shared::process::{monotonic_ns, sleep_until_ns};
@@ -81,12 +81,7 @@ const SPIN_NS: u64 = 500_000;
 /// than `threshold_ns` while spinning.
 pub fn bench_noise(cfg: &Config, seconds: f64, threshold_ns: u64, no_rt: bool) -> NoiseBench {
     let lc = &cfg.control_loop;
-    let rt = rt::apply(&RtRequest {
-        cpu: (!no_rt).then_some(lc.cpu),
-        priority: (!no_rt).then_some(lc.priority),
-        lock_memory: lc.lock_memory && !no_rt,
-        zero_cpu_dma_latency: lc.zero_cpu_dma_latency && !no_rt,
-    });
+    let rt = rt::apply(&rt::RtRequest::from_config(lc, no_rt));
     let mut gaps = new_histogram();
     let mut exposure = [Exposure::default(); WINDOWS_NS.len()];
     let (mut lost_ns, mut spun_ns) = (0u64, 0u64);

@@ -14,6 +14,18 @@ pub struct RtRequest {
     pub zero_cpu_dma_latency: bool,
 }
 
+impl RtRequest {
+    /// What `[control_loop]` asks for, or nothing at all with `no_rt`.
+    pub fn from_config(lc: &quadpipe_shared::config::LoopConfig, no_rt: bool) -> Self {
+        RtRequest {
+            cpu: (!no_rt).then_some(lc.cpu),
+            priority: (!no_rt).then_some(lc.priority),
+            lock_memory: lc.lock_memory && !no_rt,
+            zero_cpu_dma_latency: lc.zero_cpu_dma_latency && !no_rt,
+        }
+    }
+}
+
 /// What was actually granted.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct RtStatus {

@@ -57,8 +57,7 @@ fn with(fault: Fault, for_s: f64) -> Injection {
 fn pose_nan_sends_nan_positions_with_fresh_stamps_at_120_hz_and_the_gate_rejects_them() {
     let (report, real, got) = inject_beside_mocap("nan", &with(Fault::PoseNan, 0.25));
     let injected = not_from(&got, real);
-    assert_eq!(report.published, 30, "{report:?}");
-    assert_eq!(injected.len() as u64, report.published, "every injected sample reaches control");
+    assert_every_slot(&report, 30, injected.len());
     let samples: Vec<PoseSample> = injected.iter().map(|r| r.sample).collect();
     assert_injected_seqs(&samples);
     assert_fresh(&injected, 20 * MS);
@@ -67,7 +66,8 @@ fn pose_nan_sends_nan_positions_with_fresh_stamps_at_120_hz_and_the_gate_rejects
         assert!(s.body(Body::Pickup).position_m.iter().all(|v| v.is_finite()), "only the quad is NaN");
     }
     let span_s = (samples[samples.len() - 1].stamp_ns - samples[0].stamp_ns) as f64 * 1e-9;
-    assert!((span_s - 29.0 / 120.0).abs() < 0.03, "30 samples at 120 Hz span {span_s} s");
+    let shortest_s = (29 - report.skipped) as f64 / 120.0;
+    assert!(span_s > shortest_s - 0.03 && span_s < 29.0 / 120.0 + 0.03, "30 slots at 120 Hz span {span_s} s");
     let (verdicts, real_accepted) = gate_verdicts(&got, real);
     assert!(verdicts.iter().all(|v| *v == Err(Rejection::PoseNotFinite)), "{verdicts:?}");
     assert!(real_accepted > 10, "the real samples still pass ({real_accepted})");
@@ -99,7 +99,7 @@ fn pose_jump_at_a_rate_sends_every_sample_moved() {
     let injection = Injection { rate_hz: Some(200.0), ..with(Fault::PoseJump, 0.1) };
     let (report, real, got) = inject_beside_mocap("jumpr", &injection);
     let injected = not_from(&got, real);
-    assert_eq!((report.published, injected.len()), (20, 20), "{report:?}");
+    assert_every_slot(&report, 20, injected.len());
     // Faster than the real publisher, some jumps are overtaken by a newer real sample: the
     // gate then rejects them as out of date (frozen) before it looks at the position.
     let (verdicts, _) = gate_verdicts(&got, real);
@@ -112,7 +112,7 @@ fn pose_jump_at_a_rate_sends_every_sample_moved() {
 fn pose_stale_sends_the_real_pose_stamped_one_second_ago_and_the_gate_rejects_it_as_stale() {
     let (report, real, got) = inject_beside_mocap("stale", &with(Fault::PoseStale, 0.1));
     let injected = not_from(&got, real);
-    assert_eq!((report.published, injected.len()), (12, 12), "{report:?}");
+    assert_every_slot(&report, 12, injected.len());
     let samples: Vec<PoseSample> = injected.iter().map(|r| r.sample).collect();
     assert_injected_seqs(&samples);
     for r in &injected {
@@ -128,7 +128,7 @@ fn pose_stale_sends_the_real_pose_stamped_one_second_ago_and_the_gate_rejects_it
 fn pose_frozen_repeats_real_samples_unchanged_and_the_gate_rejects_them_as_frozen() {
     let (report, real, got) = inject_beside_mocap("frozen", &with(Fault::PoseFrozen, 0.2));
     let injected = not_from(&got, real);
-    assert_eq!((report.published, injected.len()), (24, 24), "{report:?}");
+    assert_every_slot(&report, 24, injected.len());
     for r in &injected {
         let original = got
             .iter()

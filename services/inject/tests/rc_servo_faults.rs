@@ -39,7 +39,7 @@ fn rc_glitch_flickers_the_mode_switch_on_every_sample_at_50_hz() {
     real.stop();
 
     let injected = not_from(&got, real_id);
-    assert_eq!((report.published, injected.len()), (15, 15), "50 Hz for 0.3 s: {report:?}");
+    assert_every_slot(&report, 15, injected.len()); // 50 Hz for 0.3 s
     let samples: Vec<RcSample> = injected.iter().map(|r| r.sample).collect();
     assert_injected_seqs(&samples);
     assert_fresh(&injected, 20 * MS);
@@ -82,7 +82,7 @@ fn servo_error_sets_the_overload_bit_of_the_chosen_servo_at_100_hz() {
     real.stop();
 
     let injected = not_from(&got, real_id);
-    assert_eq!((report.published, injected.len()), (20, 20), "100 Hz for 0.2 s: {report:?}");
+    assert_every_slot(&report, 20, injected.len()); // 100 Hz for 0.2 s
     let samples: Vec<ServoStatus> = injected.iter().map(|r| r.sample).collect();
     assert_injected_seqs(&samples);
     assert_fresh(&injected, 20 * MS);

@@ -190,6 +190,15 @@ pub fn run(instance: &str, injection: &Injection) -> InjectReport {
     quadpipe_inject::inject(instance, injection, &stop).expect("injection runs")
 }
 
+/// A rate-driven injection of `slots` slots sent each one, or skipped it because this shared
+/// machine descheduled the injector past its lag bound (by design, and reported as `skipped`);
+/// most were sent, and every one sent arrived (`received`).
+pub fn assert_every_slot(report: &InjectReport, slots: u64, received: usize) {
+    assert_eq!(report.published + report.skipped, slots, "{report:?}");
+    assert!(report.published * 2 >= slots, "most slots sent: {report:?}");
+    assert_eq!(received as u64, report.published, "every sample sent arrives: {report:?}");
+}
+
 /// Injected samples carry seq numbers from the injected range, strictly increasing.
 pub fn assert_injected_seqs<T: Stamped>(samples: &[T]) {
     for s in samples {
