@@ -73,29 +73,17 @@ enum BenchKind {
 pub fn run(args: &BenchArgs) -> Result<(), CliError> {
     match &args.what {
         BenchKind::Loop { seconds, rate, no_rt, json, config } => {
-            if !(seconds.is_finite() && *seconds > 0.0 && *seconds <= 3600.0) {
-                return Err(CliError::Usage(format!("--seconds {seconds}: must be from 0 to 3600")));
-            }
+            check_seconds(*seconds, 3600.0)?;
             if !(rate.is_finite() && *rate >= 10.0 && *rate <= 10_000.0) {
                 return Err(CliError::Usage(format!("--rate {rate}: must be from 10 to 10000 Hz")));
             }
             let cfg = config.load(None)?;
             eprintln!("bench loop: {seconds} s of each loop at {rate} Hz, alternating ...");
             let result = bench::bench_loop(&cfg, *seconds, *rate, *no_rt).map_err(CliError::Failed)?;
-            for w in &result.rt.warnings {
-                eprintln!("bench loop: warning: {w}");
-            }
-            let v = result.to_json();
-            if *json {
-                print_json(&v);
-            } else {
-                print_loop(&v);
-            }
+            report("bench loop", &result.rt.warnings, &result.to_json(), *json, print_loop);
         }
         BenchKind::Step { mission, seconds, json, config } => {
-            if !(seconds.is_finite() && *seconds > 0.0 && *seconds <= 600.0) {
-                return Err(CliError::Usage(format!("--seconds {seconds}: must be from 0 to 600")));
-            }
+            check_seconds(*seconds, 600.0)?;
             let cfg = config.load(None)?;
             let world = cfg.load_world()?;
             let mission = quadpipe_shared::msg::Event::from_name(mission).unwrap_or_default();
@@ -109,24 +97,14 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             }
         }
         BenchKind::Noise { seconds, threshold_ns, no_rt, json, config } => {
-            if !(seconds.is_finite() && *seconds > 0.0 && *seconds <= 3600.0) {
-                return Err(CliError::Usage(format!("--seconds {seconds}: must be from 0 to 3600")));
-            }
+            check_seconds(*seconds, 3600.0)?;
             if !(50..=1_000_000).contains(threshold_ns) {
                 return Err(CliError::Usage(format!("--threshold-ns {threshold_ns}: must be from 50 to 1000000")));
             }
             let cfg = config.load(None)?;
             eprintln!("bench noise: spinning {seconds} s on CPU {} ...", cfg.control_loop.cpu);
             let result = quadpipe_control::noise::bench_noise(&cfg, *seconds, *threshold_ns, *no_rt);
-            for w in &result.rt.warnings {
-                eprintln!("bench noise: warning: {w}");
-            }
-            let v = result.to_json();
-            if *json {
-                print_json(&v);
-            } else {
-                print_noise(&v);
-            }
+            report("bench noise", &result.rt.warnings, &result.to_json(), *json, print_noise);
         }
         BenchKind::Ipc { messages, gap_us, json } => {
             if !(gap_us.is_finite() && *gap_us >= 1.0 && *gap_us <= 1e6) {
@@ -145,6 +123,26 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
         }
     }
     Ok(())
+}
+
+fn check_seconds(seconds: f64, max: f64) -> Result<(), CliError> {
+    if seconds.is_finite() && seconds > 0.0 && seconds <= max {
+        Ok(())
+    } else {
+        Err(CliError::Usage(format!("--seconds {seconds}: must be from 0 to {max}")))
+    }
+}
+
+/// The realtime setup's warnings on stderr, then the result as JSON or as a table.
+fn report(what: &str, warnings: &[String], v: &Value, json: bool, table: fn(&Value)) {
+    for w in warnings {
+        eprintln!("{what}: warning: {w}");
+    }
+    if json {
+        print_json(v);
+    } else {
+        table(v);
+    }
 }
 
 fn row(name: &str, h: &Value) {
