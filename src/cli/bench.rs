@@ -11,6 +11,18 @@ pub struct BenchArgs {
     what: BenchKind,
 }
 
+/// What the benchmarks that run on control's CPU share.
+#[derive(clap::Args, Debug)]
+struct RealtimeRun {
+    /// Without pinning, SCHED_FIFO, mlockall and the zero CPU-latency request.
+    #[arg(long)]
+    no_rt: bool,
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    config: ConfigArg,
+}
+
 #[derive(clap::Subcommand, Debug)]
 enum BenchKind {
     /// Control-loop wake lateness against a bare timer loop (same pinning, priority, schedule).
@@ -20,13 +32,8 @@ enum BenchKind {
         seconds: f64,
         #[arg(long, default_value_t = 1000.0)]
         rate: f64,
-        /// Without pinning, SCHED_FIFO, mlockall and the zero CPU-latency request.
-        #[arg(long)]
-        no_rt: bool,
-        #[arg(long)]
-        json: bool,
         #[command(flatten)]
-        config: ConfigArg,
+        run: RealtimeRun,
     },
     /// `Pipeline::step` alone, one timing per step, replaying a lockstep mission's inputs.
     Step {
@@ -49,13 +56,8 @@ enum BenchKind {
         /// Gaps longer than this count as interruptions, ns.
         #[arg(long, default_value_t = 500)]
         threshold_ns: u64,
-        /// Without pinning, SCHED_FIFO, mlockall and the zero CPU-latency request.
-        #[arg(long)]
-        no_rt: bool,
-        #[arg(long)]
-        json: bool,
         #[command(flatten)]
-        config: ConfigArg,
+        run: RealtimeRun,
     },
     /// One hop of a pose-sized sample: iceoryx2 against UDP on 127.0.0.1 and a Unix socket.
     Ipc {
@@ -72,7 +74,7 @@ enum BenchKind {
 
 pub fn run(args: &BenchArgs) -> Result<(), CliError> {
     match &args.what {
-        BenchKind::Loop { seconds, rate, no_rt, json, config } => {
+        BenchKind::Loop { seconds, rate, run: RealtimeRun { no_rt, json, config } } => {
             check_seconds(*seconds, 3600.0)?;
             if !(rate.is_finite() && *rate >= 10.0 && *rate <= 10_000.0) {
                 return Err(CliError::Usage(format!("--rate {rate}: must be from 10 to 10000 Hz")));
@@ -96,7 +98,7 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
                 row("step", &v["step"]);
             }
         }
-        BenchKind::Noise { seconds, threshold_ns, no_rt, json, config } => {
+        BenchKind::Noise { seconds, threshold_ns, run: RealtimeRun { no_rt, json, config } } => {
             check_seconds(*seconds, 3600.0)?;
             if !(50..=1_000_000).contains(threshold_ns) {
                 return Err(CliError::Usage(format!("--threshold-ns {threshold_ns}: must be from 50 to 1000000")));
