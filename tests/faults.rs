@@ -39,35 +39,28 @@ fn rejected(s: &Value, reason: &str) -> u64 {
 }
 
 fn states_seen(s: &Value) -> Vec<String> {
-    s["failsafe_events"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .map(|e| e["failsafe"].as_str().unwrap_or_default().to_string())
+    events(s).map(|e| e["failsafe"].as_str().unwrap_or_default().to_string()).collect()
+}
+
+fn fault_names<'a>(events: impl Iterator<Item = &'a Value>) -> Vec<String> {
+    events
+        .flat_map(|e| e["faults"].as_array().cloned().unwrap_or_default())
+        .filter_map(|f| f.as_str().map(str::to_string))
         .collect()
+}
+
+fn events(s: &Value) -> impl Iterator<Item = &Value> {
+    s["failsafe_events"].as_array().into_iter().flatten()
+}
+
+fn faults_seen(s: &Value) -> Vec<String> {
+    fault_names(events(s))
 }
 
 /// The fault names of the failsafe events from the first one that is nominal with no fault on.
 fn faults_seen_once_flying(s: &Value) -> Vec<String> {
-    let all_clear = |e: &Value| e["failsafe"] == "nominal" && e["faults"].as_array().is_some_and(|f| f.is_empty());
-    s["failsafe_events"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .skip_while(|e| !all_clear(e))
-        .flat_map(|e| e["faults"].as_array().cloned().unwrap_or_default())
-        .filter_map(|f| f.as_str().map(str::to_string))
-        .collect()
-}
-
-fn faults_seen(s: &Value) -> Vec<String> {
-    s["failsafe_events"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .flat_map(|e| e["faults"].as_array().cloned().unwrap_or_default())
-        .filter_map(|f| f.as_str().map(str::to_string))
-        .collect()
+    let all_clear = |e: &&Value| e["failsafe"] == "nominal" && e["faults"].as_array().is_some_and(|f| f.is_empty());
+    fault_names(events(s).skip_while(|e| !all_clear(e)))
 }
 
 fn assert_safe_and_recovered(s: &Value) {
