@@ -173,9 +173,16 @@ fn hover_runs_every_stage_counts_every_event_and_leaves_nothing_behind() {
         assert!(received > 0 && received <= published, "{input}: {svc}");
     }
     // The flight-controller driver runs before control starts and after it stops: every PWM
-    // sample control published reached it.
+    // sample control published reached it, unless the driver's loop stalled for longer than
+    // the PWM buffer holds (a host stall of its CPU; then it counts what it lost).
     let pwm = &s["services"]["control/pwm"];
-    assert_eq!(pwm["published"], pwm["received_by_fc"], "{pwm}");
+    let (published, received, lost) = (pwm["published"].as_u64(), pwm["received_by_fc"].as_u64(), pwm["lost_by_fc"].as_u64());
+    assert_eq!(published, received.zip(lost).map(|(r, l)| r + l), "{pwm}");
+    let fc = &s["drivers"]["fc"]["fc"];
+    let period_ns = quadpipe_shared::config::Config::load_default().expect("default config").period_ns();
+    let buffer_span_ns = u64::try_from(quadpipe_shared::ipc::PWM.buffer).unwrap() * period_ns;
+    let fc_kept_up = fc["longest_tick_gap_ns"].as_u64().unwrap() < buffer_span_ns;
+    assert!(lost == Some(0) || !fc_kept_up, "the fc driver kept up and still lost PWM: {pwm}, {fc}");
     assert_eq!(s["final_state"]["quad"], "hover");
     assert_eq!(s["mission_result"]["flyaway"], false);
     assert_clean(&inst, &s);

@@ -302,7 +302,8 @@ struct PublisherSeq {
 }
 
 impl SeqTracker {
-    fn note(&mut self, id: UniquePublisherId, seq: u64) {
+    /// Accounts one sample with sequence number `seq` from publisher `id`.
+    pub fn note(&mut self, id: UniquePublisherId, seq: u64) {
         self.received += 1;
         if let Some(p) = self.publishers.iter_mut().flatten().find(|p| p.id == id) {
             p.first = p.first.min(seq);

@@ -584,6 +584,7 @@ impl<'a> Run<'a> {
             ("rc", "published", ipc::RC.name, "published"),
             ("servo", "published", ipc::SERVO_STATUS.name, "published"),
             ("fc", "pwm_received", ipc::PWM.name, "received_by_fc"),
+            ("fc", "pwm_lost", ipc::PWM.name, "lost_by_fc"),
             ("fc", "frames_sent", ipc::FC_OUTPUT.name, "published"),
         ];
         for (driver, field, topic, key) in driver_counts {

@@ -5,7 +5,7 @@
 
 use crate::output::{frame, SbusPort, Written};
 use crate::watchdog::{RcMap, Selection, Watchdog};
-use quadpipe_shared::ipc::{self, Bus, IpcError, Svc};
+use quadpipe_shared::ipc::{self, Bus, IpcError, SeqTracker, Svc};
 use quadpipe_shared::msg::{FcOutput, FcSource, PwmCommand, RcSample};
 use quadpipe_shared::process::sched_fifo as try_sched_fifo;
 use quadpipe_shared::process::RateLimit;
@@ -69,11 +69,17 @@ pub struct Stats {
     pub write_errors: u64,
     pub publish_errors: u64,
     pub pwm_received: u64,
+    /// `control/pwm` samples that never arrived (gaps in control's sequence): overwritten in
+    /// the subscriber's buffer while this loop was not running.
+    pub pwm_lost: u64,
     pub rc_received: u64,
     /// Samples stamped in the future or older than the one held.
     pub samples_ignored: u64,
     /// Ticks that came so late the grid was restarted.
     pub late_ticks: u64,
+    /// The longest time between two ticks: above `control/pwm`'s buffer (16 periods of
+    /// control) this loop did not keep up, and PWM samples may be lost.
+    pub longest_tick_gap_ns: u64,
 }
 
 struct Ports {
@@ -89,6 +95,8 @@ pub struct FcDriver {
     watchdog: Watchdog,
     /// The source the watchdog picked last (logged on change).
     selected: Option<FcSource>,
+    pwm_seq: SeqTracker,
+    last_tick_ns: Option<u64>,
     /// The source of the last frame actually sent (a change is sent at once).
     sent: Option<FcSource>,
     next_frame_ns: u64,
@@ -112,6 +120,8 @@ impl FcDriver {
             settings: settings.clone(),
             watchdog: Watchdog::new(settings.pwm_watchdog_ns, settings.rc_timeout_ns, settings.rc_map),
             selected: None,
+            pwm_seq: SeqTracker::default(),
+            last_tick_ns: None,
             sent: None,
             next_frame_ns: 0,
             seq: 0,
@@ -122,7 +132,7 @@ impl FcDriver {
     }
 
     pub fn stats(&self) -> Stats {
-        Stats { samples_ignored: self.watchdog.ignored(), ..self.stats }
+        Stats { samples_ignored: self.watchdog.ignored(), pwm_lost: self.pwm_seq.lost(), ..self.stats }
     }
 
     /// Serves until `stop` is set, one [`FcDriver::tick`] per millisecond; returns the counts.
@@ -151,6 +161,10 @@ impl FcDriver {
 
     /// Takes the waiting samples, evaluates the watchdog, sends a frame if one is due.
     pub fn tick(&mut self) {
+        let started_ns = monotonic_ns();
+        if let Some(last) = self.last_tick_ns.replace(started_ns) {
+            self.stats.longest_tick_gap_ns = self.stats.longest_tick_gap_ns.max(started_ns.saturating_sub(last));
+        }
         self.take_samples();
         // Read after draining: every sample taken was stamped before this.
         let now_ns = monotonic_ns();
@@ -172,6 +186,7 @@ impl FcDriver {
                 break;
             };
             self.stats.pwm_received += 1;
+            self.pwm_seq.note(sample.origin(), sample.payload().seq);
             self.watchdog.take_pwm(monotonic_ns(), sample.payload());
         }
         for _ in 0..MAX_DRAIN {
