@@ -120,6 +120,7 @@ pub fn bench_loop(cfg: &Config, seconds: f64, rate_hz: f64, no_rt: bool) -> Resu
     let _ = feeder.join();
     let mut control_stages = control.stages.to_json();
     control_stages["warm_ups_skipped"] = json!(control.warm_ups_skipped());
+    control_stages["warm_up_stages_cut"] = json!(control.warm_up_stages_cut);
     drop(control);
     drop(bus);
     let _ = ipc::cleanup_dead_nodes(&instance);

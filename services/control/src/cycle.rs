@@ -17,6 +17,11 @@ use quadpipe_shared::{Inputs, Outputs, Pipeline};
 /// overflow).
 const DRAIN_LIMIT: usize = 256;
 const TUNE_PER_CYCLE: usize = 8;
+/// Time a warm-up stage must have left before the deadline to start. A stage took up to
+/// ~10 µs here (p99 of draining the inputs, of loaning the outputs, of the rehearsal step,
+/// each measured in a 20 s `bench loop`); after an interruption, on caches it has just evicted,
+/// the rest of a warm-up took up to hundreds of µs and made the cycle later than the bare loop.
+const WARM_UP_STAGE_RESERVE_NS: u64 = 10_000;
 
 pub struct Ports {
     pose: Subscriber<Svc, PoseSample, ()>,
@@ -73,6 +78,9 @@ pub struct ControlLoop {
     pub cycles_missed: u64,
     /// Warm-ups run (a cycle whose timer woke too late for one skips it).
     pub warm_ups: u64,
+    /// Warm-up stages not started because too little time was left (an interruption).
+    pub warm_up_stages_cut: u64,
+    warm_up_reserve_ns: u64,
     inputs: InputBuffers,
     /// Output samples loaned ahead of the deadline (shared memory already touched).
     loans: Loans,
@@ -103,6 +111,10 @@ impl ControlLoop {
             cycles: 0,
             cycles_missed: 0,
             warm_ups: 0,
+            warm_up_stages_cut: 0,
+            // Half the warm-up window at most, so that a short window still warms something.
+            warm_up_reserve_ns: WARM_UP_STAGE_RESERVE_NS
+                .min(quadpipe_shared::s_to_ns(cfg.control_loop.warm_up_us * 1e-6) / 2),
             inputs: InputBuffers::default(),
             loans: Loans::default(),
             last_source_stamp: 0,
@@ -118,12 +130,30 @@ impl ControlLoop {
     /// arrived so far, loans the output samples, and runs a step of a scratch copy of the flight
     /// core (no inputs, no effect) so that its code and data are in the cache when the cycle
     /// starts. A 1 ms sleep otherwise leaves them cold: several microseconds per step here.
-    pub fn warm_up(&mut self, now_ns: u64) {
+    /// Each of the three stages starts only while enough time is left before `deadline_ns`
+    /// (the rest is cut, and the cycle does it itself): an interruption during the warm-up must
+    /// not make the cycle late by the remaining warm-up.
+    pub fn warm_up(&mut self, deadline_ns: u64) {
+        const STAGES: u64 = 3;
         self.warm_ups += 1;
-        self.drain_inputs();
-        self.loans.take(&self.ports);
-        self.loans.prewrite(self.pipeline.outputs());
-        self.ports.refresh_connections();
+        for stage in 0..STAGES {
+            if monotonic_ns().saturating_add(self.warm_up_reserve_ns) > deadline_ns {
+                self.warm_up_stages_cut += STAGES - stage;
+                return;
+            }
+            match stage {
+                0 => self.drain_inputs(),
+                1 => {
+                    self.loans.take(&self.ports);
+                    self.loans.prewrite(self.pipeline.outputs());
+                    self.ports.refresh_connections();
+                }
+                _ => self.rehearse(deadline_ns),
+            }
+        }
+    }
+
+    fn rehearse(&mut self, now_ns: u64) {
         self.rehearsal.as_mut().clone_from(&self.pipeline);
         // Rehearse with the last cycle's samples, re-stamped, so the heavy paths (a new pose, the
         // arm's inverse kinematics) run too.

@@ -1,0 +1,42 @@
+//! The warm-up ahead of the deadline does its stages only while there is time for them: one
+//! that would start too close to the deadline is cut, and the cycle does that work itself.
+
+use quadpipe_control::cycle::{ControlLoop, Ports};
+use quadpipe_shared::config::Config;
+use quadpipe_shared::ipc::{self, Bus};
+use quadpipe_shared::msg::PoseSample;
+use quadpipe_shared::process::monotonic_ns;
+
+#[test]
+fn a_warm_up_without_time_left_is_cut_and_the_cycle_does_its_work() {
+    let cfg = Config::load_default().unwrap();
+    let instance = format!("t{}ctlwarm", std::process::id() % 100_000);
+    let bus = Bus::open(&instance, "control-under-test").unwrap();
+    let mut control = ControlLoop::new(&cfg, Ports::open(&bus).unwrap());
+    let feed = Bus::open(&instance, "feeder").unwrap();
+    let pose = feed.publisher(&ipc::POSE).unwrap();
+    let publish_pose = |seq| {
+        let p = PoseSample { stamp_ns: monotonic_ns(), seq, ..PoseSample::default() };
+        ipc::publish(&pose, &p).unwrap();
+    };
+
+    publish_pose(1);
+    let deadline = monotonic_ns();
+    control.warm_up(deadline);
+    assert_eq!(control.warm_up_stages_cut, 3, "no stage may start at the deadline");
+    assert_eq!(control.traffic.inputs[0].received, 0, "the cut warm-up drained the pose");
+    control.run_cycle(deadline, monotonic_ns());
+    assert_eq!(control.traffic.inputs[0].received, 1, "the cycle drains what the warm-up left");
+    assert_eq!(control.traffic.published, [1, 1, 1], "the cycle loans and sends its outputs itself");
+
+    publish_pose(2);
+    let deadline = monotonic_ns() + 1_000_000_000;
+    control.warm_up(deadline);
+    assert_eq!(control.warm_up_stages_cut, 3, "a warm-up with time left runs every stage");
+    assert_eq!(control.traffic.inputs[0].received, 2, "the warm-up drained the new pose");
+    assert_eq!(control.warm_ups, 2);
+
+    drop((pose, feed, control, bus));
+    let _ = ipc::cleanup_dead_nodes(&instance);
+    ipc::remove_instance_residue(&instance);
+}
