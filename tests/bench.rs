@@ -33,6 +33,11 @@ fn bench_loop_times_every_cycle_of_both_loops_and_control_flies_on_live_inputs()
         let misses = v[format!("{side}_misses")].as_u64().unwrap();
         let late = v[format!("{side}_late_over_1us")].as_u64().unwrap();
         assert!(misses <= late && late <= 400, "{side}: misses {misses}, late over 1 us {late}");
+        // Every late cycle, and every miss, has exactly one cause.
+        let causes = v[format!("{side}_late_causes")].as_object().cloned().unwrap_or_default();
+        assert_eq!(causes.len(), 3, "{side}: {causes:?}");
+        let sum = |key: &str| causes.values().map(|c| c[key].as_u64().unwrap()).sum::<u64>();
+        assert_eq!((sum("late"), sum("missed")), (late, misses), "{side}: {causes:?}");
     }
     let stages = &v["control_stages"];
     assert_eq!(stages["cycle"]["count"].as_u64(), Some(400), "{stages}");
@@ -45,6 +50,7 @@ fn bench_ipc_delivers_every_message_on_each_transport() {
     let v = json_of(&["bench", "ipc", "--messages", "300", "--gap-us", "200", "--json"]);
     for transport in ["iceoryx2", "udp", "uds"] {
         assert_histogram(&v, transport, 300);
+        assert_histogram(&v["send"], transport, 300);
     }
     assert_eq!(v["payload_bytes"].as_u64(), Some(std::mem::size_of::<quadpipe_shared::msg::PoseSample>() as u64));
     assert!(v["udp_over_iceoryx2_p50"].as_f64().is_some_and(|r| r.is_finite() && r > 0.0), "{v}");

@@ -179,6 +179,14 @@ fn print_loop(v: &Value) {
         "  late by more than 1 us: control {}, bare {} (p99 lies in this tail only when it holds over 1 % of cycles)",
         v["control_late_over_1us"], v["bare_late_over_1us"]
     );
+    println!("  what the late cycles were doing at the deadline (late / missed):");
+    for cause in ["timer_woke_after_deadline", "early_work_ended_after_deadline", "interrupted_in_the_last_spin"] {
+        let of = |side: &str| {
+            let c = &v[format!("{side}_late_causes")][cause];
+            format!("{} / {}", c["late"], c["missed"])
+        };
+        println!("    {:<33} control {:<12} bare {}", cause.replace('_', " "), of("control"), of("bare"));
+    }
 }
 
 fn print_noise(v: &Value) {
@@ -208,6 +216,10 @@ fn print_ipc(v: &Value) {
     header();
     for name in ["iceoryx2", "udp", "uds"] {
         row(name, &v[name]);
+    }
+    println!("  the sender's send call (stamp → returned; a socket's returns after waking the receiver):");
+    for name in ["iceoryx2", "udp", "uds"] {
+        row(name, &v["send"][name]);
     }
     println!(
         "  p50 ratios: udp/iceoryx2 {:.1}, uds/iceoryx2 {:.1}",

@@ -27,6 +27,47 @@ pub struct LoopBench {
     pub spin_us: f64,
     /// The control loop's own stage histograms over the run.
     pub control_stages: Value,
+    pub control_causes: LateCauses,
+    pub bare_causes: LateCauses,
+}
+
+/// What the cycles of one loop that woke more than 1 µs late were doing when the deadline
+/// passed, each as `[late, missed]` (missed: later than the deadline). Both loops wait the
+/// same way; only control has work (the warm-up) in its wait.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LateCauses {
+    /// The timer woke after the deadline: there was no spin and no warm-up.
+    pub timer_woke_after_deadline: [u64; 2],
+    /// The work before the deadline (control's warm-up) ended after it.
+    pub early_work_ended_after_deadline: [u64; 2],
+    /// The wait had done its work and was spinning: an interruption spanned the deadline.
+    pub interrupted_in_the_last_spin: [u64; 2],
+}
+
+impl LateCauses {
+    /// Accounts one cycle woken `late_ns` after its deadline; `early_work_end_ns` is when the
+    /// wait's early work ended (`None`: the timer woke too late for it).
+    fn note(&mut self, deadline_ns: u64, late_ns: u64, miss_ns: u64, early_work_end_ns: Option<u64>) {
+        if late_ns <= 1_000 {
+            return;
+        }
+        let cause = match early_work_end_ns {
+            None => &mut self.timer_woke_after_deadline,
+            Some(end) if end > deadline_ns => &mut self.early_work_ended_after_deadline,
+            Some(_) => &mut self.interrupted_in_the_last_spin,
+        };
+        cause[0] += 1;
+        cause[1] += u64::from(late_ns > miss_ns);
+    }
+
+    fn to_json(self) -> Value {
+        let pair = |[late, missed]: [u64; 2]| json!({ "late": late, "missed": missed });
+        json!({
+            "timer_woke_after_deadline": pair(self.timer_woke_after_deadline),
+            "early_work_ended_after_deadline": pair(self.early_work_ended_after_deadline),
+            "interrupted_in_the_last_spin": pair(self.interrupted_in_the_last_spin),
+        })
+    }
 }
 
 impl LoopBench {
@@ -45,6 +86,8 @@ impl LoopBench {
             "bare_misses": self.bare_misses,
             "control_late_over_1us": late_over_1us(&self.control),
             "bare_late_over_1us": late_over_1us(&self.bare),
+            "control_late_causes": self.control_causes.to_json(),
+            "bare_late_causes": self.bare_causes.to_json(),
             "segments": self.segments,
             "spin_us": self.spin_us,
             "rt": self.rt.to_json(),
@@ -87,6 +130,10 @@ pub fn bench_loop(cfg: &Config, seconds: f64, rate_hz: f64, no_rt: bool) -> Resu
     // deadline); only the control loop has work to do.
     let spin_ns = quadpipe_shared::s_to_ns(lc.spin_us * 1e-6);
     let warm_ns = quadpipe_shared::s_to_ns(lc.warm_up_us * 1e-6);
+    // The early work of both loops notes when it ended (for the late causes); with no warm-up
+    // configured it runs at the deadline and is only that note.
+    let early_ns = warm_ns.max(1);
+    let (mut control_causes, mut bare_causes) = (LateCauses::default(), LateCauses::default());
     // Which loop goes first in each pair is drawn at random (a fixed seed: the same order
     // every run), so that nothing periodic on the machine lines up with one of them.
     let mut order = 0x9E37_79B9_7F4A_7C15u64;
@@ -100,16 +147,25 @@ pub fn bench_loop(cfg: &Config, seconds: f64, rate_hz: f64, no_rt: bool) -> Resu
         let bare_first = order & 1 == 0;
         for control_turn in [!bare_first, bare_first] {
             for _ in 0..per_segment {
+                let mut early_end = None;
                 if control_turn {
-                    let wake = wait_until_ns(next, spin_ns, warm_ns, || control.warm_up(next));
+                    let wake = wait_until_ns(next, spin_ns, early_ns, || {
+                        if warm_ns > 0 {
+                            control.warm_up(next);
+                        }
+                        early_end = Some(monotonic_ns());
+                    });
                     let late = wake.saturating_sub(next);
                     control.run_cycle(next, wake);
                     control_lateness.saturating_record(late.max(1));
                     control_misses += (late > deadline_ns) as u64;
+                    control_causes.note(next, late, deadline_ns, early_end);
                 } else {
-                    let late = wait_until_ns(next, spin_ns, warm_ns, || {}).saturating_sub(next);
+                    let wake = wait_until_ns(next, spin_ns, early_ns, || early_end = Some(monotonic_ns()));
+                    let late = wake.saturating_sub(next);
                     bare.saturating_record(late.max(1));
                     bare_misses += (late > deadline_ns) as u64;
+                    bare_causes.note(next, late, deadline_ns, early_end);
                 }
                 next += period;
             }
@@ -136,6 +192,8 @@ pub fn bench_loop(cfg: &Config, seconds: f64, rate_hz: f64, no_rt: bool) -> Resu
         segments,
         spin_us: lc.spin_us,
         control_stages,
+        control_causes,
+        bare_causes,
     })
 }
 
@@ -201,7 +259,7 @@ fn spawn_feeder(
 /// Result of `bench ipc`: one-way latency of one pose-sized sample, sender stamp to the
 /// receiver holding it, per transport.
 pub struct IpcBench {
-    pub results: Vec<(&'static str, Histogram<u64>)>,
+    pub results: Vec<(&'static str, Hop)>,
     pub messages: u64,
     pub gap_us: f64,
 }
@@ -209,11 +267,14 @@ pub struct IpcBench {
 impl IpcBench {
     pub fn to_json(&self) -> Value {
         let mut out = serde_json::Map::new();
+        let mut send = serde_json::Map::new();
         for (name, h) in &self.results {
-            out.insert(name.to_string(), summary(h));
+            out.insert(name.to_string(), summary(&h.delivered));
+            send.insert(name.to_string(), summary(&h.send));
         }
+        out.insert("send".into(), Value::Object(send));
         let p50 = |name: &str| {
-            self.results.iter().find(|(n, _)| *n == name).map(|(_, h)| h.value_at_quantile(0.5).max(1) as f64)
+            self.results.iter().find(|(n, _)| *n == name).map(|(_, h)| h.delivered.value_at_quantile(0.5).max(1) as f64)
         };
         if let (Some(udp), Some(iox)) = (p50("udp"), p50("iceoryx2")) {
             out.insert("udp_over_iceoryx2_p50".into(), json!(udp / iox));
@@ -228,11 +289,19 @@ impl IpcBench {
     }
 }
 
+/// One transport's figures: stamp → the receiver holding the sample, and stamp → the sender's
+/// send call returned (iceoryx2's returns before the receiver looks; a socket's may return
+/// after the kernel has woken the receiver and handed it the datagram).
+pub struct Hop {
+    pub delivered: Histogram<u64>,
+    pub send: Histogram<u64>,
+}
+
 /// A one-way hop measured ping-pong style: the sender stamps and sends one sample, the
 /// receiver (on another CPU) takes it and records now − stamp, and only then, `gap_ns` after
 /// the previous one (as between real samples), does the sender send the next: no sample
 /// queues behind another, and a blocked receiver has gone idle again.
-fn hop<S, M, R>(messages: u64, gap_ns: u64, cpus: (usize, usize), mut send: S, make_recv: M) -> Histogram<u64>
+fn hop<S, M, R>(messages: u64, gap_ns: u64, cpus: (usize, usize), mut send: S, make_recv: M) -> Hop
 where
     S: FnMut(&PoseSample),
     M: FnOnce() -> R + Send,
@@ -246,6 +315,7 @@ where
     let ready = AtomicBool::new(false);
     let finished = AtomicBool::new(false);
     let mut hist = new_histogram();
+    let mut send_hist = new_histogram();
     std::thread::scope(|scope| {
         let (received, ready, finished) = (&received, &ready, &finished);
         let receiver = scope.spawn(move || {
@@ -280,6 +350,7 @@ where
             let mut p = PoseSample { seq: i, ..PoseSample::default() };
             p.stamp_ns = monotonic_ns();
             send(&p);
+            send_hist.saturating_record(monotonic_ns().saturating_sub(p.stamp_ns).max(1));
             // Spin for the receiver's acknowledgement, but not for long without yielding: the
             // kernel's network softirq may need this CPU to deliver a datagram.
             let give_up = p.stamp_ns + ACK_TIMEOUT_NS;
@@ -299,7 +370,7 @@ where
         finished.store(true, Ordering::Release);
         hist = receiver.join().unwrap_or_else(|_| new_histogram());
     });
-    hist
+    Hop { delivered: hist, send: send_hist }
 }
 
 fn pin(cpu: usize) {
@@ -391,4 +462,24 @@ pub fn bench_ipc(messages: u64, gap_us: f64) -> Result<IpcBench, String> {
         },
     );
     Ok(IpcBench { results: vec![("iceoryx2", iceoryx), ("udp", udp), ("uds", uds)], messages, gap_us })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::LateCauses;
+
+    #[test]
+    fn a_late_cycle_is_put_down_to_what_its_wait_was_doing_at_the_deadline() {
+        let mut c = LateCauses::default();
+        let (deadline, miss) = (1_000_000, 200_000);
+        c.note(deadline, 900, miss, None); // within 1 us: not late
+        c.note(deadline, 5_000, miss, None);
+        c.note(deadline, 300_000, miss, None);
+        c.note(deadline, 40_000, miss, Some(deadline + 39_000));
+        c.note(deadline, 3_000, miss, Some(deadline - 20_000));
+        c.note(deadline, 1_000, miss, Some(deadline + 1)); // exactly 1 us: not late
+        assert_eq!(c.timer_woke_after_deadline, [2, 1]);
+        assert_eq!(c.early_work_ended_after_deadline, [1, 0]);
+        assert_eq!(c.interrupted_in_the_last_spin, [1, 0]);
+    }
 }
