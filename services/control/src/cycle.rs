@@ -81,6 +81,8 @@ pub struct ControlLoop {
     /// Warm-up stages not started because too little time was left (an interruption).
     pub warm_up_stages_cut: u64,
     warm_up_reserve_ns: u64,
+    /// When the rehearsal step runs: this long before the deadline.
+    rehearse_lead_ns: u64,
     inputs: InputBuffers,
     /// Output samples loaned ahead of the deadline (shared memory already touched).
     loans: Loans,
@@ -112,9 +114,10 @@ impl ControlLoop {
             cycles_missed: 0,
             warm_ups: 0,
             warm_up_stages_cut: 0,
-            // Half the warm-up window at most, so that a short window still warms something.
+            // Half the rehearsal's lead at most, so that a short lead still rehearses.
             warm_up_reserve_ns: WARM_UP_STAGE_RESERVE_NS
-                .min(quadpipe_shared::s_to_ns(cfg.control_loop.warm_up_us * 1e-6) / 2),
+                .min(quadpipe_shared::s_to_ns(cfg.control_loop.rehearse_us * 1e-6) / 2),
+            rehearse_lead_ns: quadpipe_shared::s_to_ns(cfg.control_loop.rehearse_us * 1e-6),
             inputs: InputBuffers::default(),
             loans: Loans::default(),
             last_source_stamp: 0,
@@ -126,10 +129,13 @@ impl ControlLoop {
         }
     }
 
-    /// Work done ahead of the deadline, while waiting for it: takes the samples that have
-    /// arrived so far, loans the output samples, and runs a step of a scratch copy of the flight
-    /// core (no inputs, no effect) so that its code and data are in the cache when the cycle
-    /// starts. A 1 ms sleep otherwise leaves them cold: several microseconds per step here.
+    /// Work done ahead of the deadline, while waiting for it: now, take the samples that have
+    /// arrived so far and loan the output samples; then, at `rehearse_us` before the deadline
+    /// (spinning until then), run a step of a scratch copy of the flight core (no inputs, no
+    /// effect) so that its code and data are in the cache when the cycle starts. A 1 ms sleep
+    /// otherwise leaves them cold: several microseconds per step here. The draining and
+    /// loaning run earlier because work, unlike spinning, is made late by an interruption: the
+    /// earlier it ends, the longer an interruption it absorbs before the deadline.
     /// Each of the three stages starts only while enough time is left before `deadline_ns`
     /// (the rest is cut, and the cycle does it itself): an interruption during the warm-up must
     /// not make the cycle late by the remaining warm-up.
@@ -137,6 +143,15 @@ impl ControlLoop {
         const STAGES: u64 = 3;
         self.warm_ups += 1;
         for stage in 0..STAGES {
+            if stage == 2 {
+                if self.rehearse_lead_ns == 0 {
+                    return;
+                }
+                let rehearse_at = deadline_ns.saturating_sub(self.rehearse_lead_ns);
+                while monotonic_ns() < rehearse_at {
+                    std::hint::spin_loop();
+                }
+            }
             if monotonic_ns().saturating_add(self.warm_up_reserve_ns) > deadline_ns {
                 self.warm_up_stages_cut += STAGES - stage;
                 return;

@@ -1,5 +1,6 @@
 //! The warm-up ahead of the deadline does its stages only while there is time for them: one
-//! that would start too close to the deadline is cut, and the cycle does that work itself.
+//! that would start too close to the deadline is cut, and the cycle does that work itself; the
+//! rehearsal step waits until `rehearse_us` before the deadline.
 
 use quadpipe_control::cycle::{ControlLoop, Ports};
 use quadpipe_shared::config::Config;
@@ -30,8 +31,10 @@ fn a_warm_up_without_time_left_is_cut_and_the_cycle_does_its_work() {
     assert_eq!(control.traffic.published, [1, 1, 1], "the cycle loans and sends its outputs itself");
 
     publish_pose(2);
-    let deadline = monotonic_ns() + 1_000_000_000;
+    let deadline = monotonic_ns() + 2_000_000;
     control.warm_up(deadline);
+    let rehearse_lead = quadpipe_shared::s_to_ns(cfg.control_loop.rehearse_us * 1e-6);
+    assert!(monotonic_ns() >= deadline - rehearse_lead, "the rehearsal waits until rehearse_us before the deadline");
     assert_eq!(control.warm_up_stages_cut, 3, "a warm-up with time left runs every stage");
     assert_eq!(control.traffic.inputs[0].received, 2, "the warm-up drained the new pose");
     assert_eq!(control.warm_ups, 2);
