@@ -63,6 +63,16 @@ fn faults_seen_once_flying(s: &Value) -> Vec<String> {
     fault_names(events(s).skip_while(|e| !all_clear(e)))
 }
 
+/// An upper bound on the longest time between two of control's cycles (and so between two
+/// drains of its inputs): a period, plus the latest wake-up, the longest cycle and every
+/// cycle skipped after an overrun.
+fn longest_gap_between_cycles_ns(s: &Value) -> f64 {
+    let max = |stage: &str| s[stage]["max_ns"].as_f64().unwrap_or(f64::INFINITY);
+    let period_ns = quadpipe_shared::config::Config::load_default().expect("default config").period_ns() as f64;
+    let skipped = s["skipped_cycles"].as_f64().unwrap_or(f64::INFINITY);
+    period_ns * (1.0 + skipped) + max("wake_lateness") + max("cycle")
+}
+
 fn assert_safe_and_recovered(s: &Value) {
     assert_eq!(s["mission_result"]["flyaway"], false, "flyaway: {}", s["mission_result"]);
     assert_eq!(s["final_state"]["failsafe"], "nominal", "recovered: {}", s["final_state"]);
@@ -105,7 +115,13 @@ fn bad_samples_are_all_dropped_and_counted_and_the_flight_never_notices() {
     let glitches = published(&s, "rc-glitch");
     assert!(rejected(&s, "rc_mode_flicker") + 2 >= glitches / 2, "{}", s["rejected"]);
     // Nothing was lost: every real sample arrived, and the flight stayed nominal throughout.
-    assert_eq!(s["services"]["mocap/pose"]["lost"], 0);
+    // (Unless the host stalled control longer than the pose buffer holds of the 10 kHz flood;
+    // then the flood's overwritten samples show as lost, and the stall in control's stages.)
+    let flood_span_ns = quadpipe_shared::ipc::POSE.buffer as f64 / 10_000.0 * 1e9;
+    assert!(
+        s["services"]["mocap/pose"]["lost"] == 0 || longest_gap_between_cycles_ns(&s) >= flood_span_ns,
+        "poses lost while control kept up: {pose}"
+    );
     assert_eq!(s["services"]["rc/input"]["lost"], 0);
     // No bad sample raised a failsafe: the rejections above equal what was injected, so no real
     // sample was rejected in their place. A stall of this shared VM can still hold the real
