@@ -31,9 +31,10 @@ pub struct LoopBench {
     pub bare_causes: LateCauses,
 }
 
-/// What the cycles of one loop that woke more than 1 µs late were doing when the deadline
-/// passed, each as `[late, missed]` (missed: later than the deadline). Both loops wait the
-/// same way; only control has work (the warm-up) in its wait.
+/// What the cycles of one loop that woke more than 1 µs late were doing when their scheduled
+/// wake-up (the "deadline" of the names) passed, each as `[late, missed]` (missed: later than
+/// the `wake_lateness` deadline). Both loops wait the same way; only control has work (the
+/// warm-up) in its wait.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LateCauses {
     /// The timer woke after the deadline: there was no spin and no warm-up.
@@ -45,15 +46,15 @@ pub struct LateCauses {
 }
 
 impl LateCauses {
-    /// Accounts one cycle woken `late_ns` after its deadline; `early_work_end_ns` is when the
-    /// wait's early work ended (`None`: the timer woke too late for it).
-    fn note(&mut self, deadline_ns: u64, late_ns: u64, miss_ns: u64, early_work_end_ns: Option<u64>) {
+    /// Accounts one cycle woken `late_ns` after `scheduled_ns`; `early_work_end_ns` is when
+    /// the wait's early work ended (`None`: the timer woke too late for it).
+    fn note(&mut self, scheduled_ns: u64, late_ns: u64, miss_ns: u64, early_work_end_ns: Option<u64>) {
         if late_ns <= 1_000 {
             return;
         }
         let cause = match early_work_end_ns {
             None => &mut self.timer_woke_after_deadline,
-            Some(end) if end > deadline_ns => &mut self.early_work_ended_after_deadline,
+            Some(end) if end > scheduled_ns => &mut self.early_work_ended_after_deadline,
             Some(_) => &mut self.interrupted_in_the_last_spin,
         };
         cause[0] += 1;

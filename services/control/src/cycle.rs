@@ -17,10 +17,10 @@ use quadpipe_shared::{Inputs, Outputs, Pipeline};
 /// overflow).
 const DRAIN_LIMIT: usize = 256;
 const TUNE_PER_CYCLE: usize = 8;
-/// Time a warm-up stage must have left before the deadline to start. A stage took up to
+/// Time a warm-up stage must have left before the deadline to start: a stage took up to
 /// ~10 µs here (p99 of draining the inputs, of loaning the outputs, of the rehearsal step,
-/// each measured in a 20 s `bench loop`); after an interruption, on caches it has just evicted,
-/// the rest of a warm-up took up to hundreds of µs and made the cycle later than the bare loop.
+/// each on cold caches in a 20 s `bench loop`), so one started later would run into the
+/// deadline and make the cycle late by its own work.
 const WARM_UP_STAGE_RESERVE_NS: u64 = 10_000;
 
 pub struct Ports {
