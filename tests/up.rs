@@ -176,7 +176,8 @@ fn hover_runs_every_stage_counts_every_event_and_leaves_nothing_behind() {
     // sample control published reached it, unless the driver's loop stalled for longer than
     // the PWM buffer holds (a host stall of its CPU; then it counts what it lost).
     let pwm = &s["services"]["control/pwm"];
-    let (published, received, lost) = (pwm["published"].as_u64(), pwm["received_by_fc"].as_u64(), pwm["lost_by_fc"].as_u64());
+    let (published, received, lost) =
+        (pwm["published"].as_u64(), pwm["received_by_fc"].as_u64(), pwm["lost_by_fc"].as_u64());
     assert_eq!(published, received.zip(lost).map(|(r, l)| r + l), "{pwm}");
     let fc = &s["drivers"]["fc"]["fc"];
     let period_ns = quadpipe_shared::config::Config::load_default().expect("default config").period_ns();

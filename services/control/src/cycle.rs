@@ -19,7 +19,8 @@ const DRAIN_LIMIT: usize = 256;
 const TUNE_PER_CYCLE: usize = 8;
 /// Time a warm-up stage must have left before the deadline to start: a stage took up to
 /// ~10 µs here (p99 of draining the inputs, of loaning the outputs, of the rehearsal step,
-/// each on cold caches in a 20 s `bench loop`), so one started later would run into the
+/// each on cold caches, timed in an instrumented 20 s `bench loop` on 2026-12-16), so one
+/// started later would run into the
 /// deadline and make the cycle late by its own work.
 const WARM_UP_STAGE_RESERVE_NS: u64 = 10_000;
 
