@@ -2,10 +2,10 @@
 //! sets up its connections), the only heap allocations over many cycles with fresh inputs are
 //! iceoryx2's, exactly one per loaned sample (three outputs per cycle).
 
-use quadpipe_control::cycle::{ControlLoop, Ports};
+mod common;
+
 use quadpipe_shared::alloc_count::allocations_during;
-use quadpipe_shared::config::Config;
-use quadpipe_shared::ipc::{self, Bus};
+use quadpipe_shared::ipc;
 use quadpipe_shared::msg::{Event, PoseSample, RcMode, RcSample, ServoStatus};
 
 #[global_allocator]
@@ -13,11 +13,8 @@ static ALLOCATOR: quadpipe_shared::alloc_count::CountingAllocator = quadpipe_sha
 
 #[test]
 fn a_control_cycle_allocates_only_iceoryx2_s_one_per_loaned_sample() {
-    let cfg = Config::load_default().unwrap();
-    let instance = format!("t{}ctlalloc", std::process::id() % 100_000);
-    let bus = Bus::open(&instance, "control-under-test").unwrap();
-    let mut control = ControlLoop::new(&cfg, Ports::open(&bus).unwrap());
-    let feed = Bus::open(&instance, "feeder").unwrap();
+    let mut rig = common::Rig::new("ctlalloc");
+    let (control, feed) = (&mut rig.control, &rig.feed);
     let (pose, rc, servo) = (
         feed.publisher(&ipc::POSE).unwrap(),
         feed.publisher(&ipc::RC).unwrap(),
@@ -61,7 +58,6 @@ fn a_control_cycle_allocates_only_iceoryx2_s_one_per_loaned_sample() {
     let loans = 3 * (CYCLES - 1);
     assert_eq!(allocations, loans, "allocations in {} cycles, against {loans} loaned samples", CYCLES - 1);
     assert_eq!(control.pipeline.quad_state(), quadpipe_shared::fsm::QuadState::Hover, "the cycles flew AUTO");
-    drop((pose, rc, servo, feed, control, bus));
-    let _ = ipc::cleanup_dead_nodes(&instance);
-    ipc::remove_instance_residue(&instance);
+    drop((pose, rc, servo));
+    rig.finish();
 }

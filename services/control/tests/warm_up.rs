@@ -2,20 +2,18 @@
 //! that would start too close to the deadline is cut, and the cycle does that work itself; the
 //! rehearsal step waits until `rehearse_us` before the deadline.
 
-use quadpipe_control::cycle::{ControlLoop, Ports};
-use quadpipe_shared::config::Config;
-use quadpipe_shared::ipc::{self, Bus};
+mod common;
+
+use quadpipe_shared::ipc;
 use quadpipe_shared::msg::PoseSample;
 use quadpipe_shared::process::monotonic_ns;
 
 #[test]
 fn a_warm_up_without_time_left_is_cut_and_the_cycle_does_its_work() {
-    let cfg = Config::load_default().unwrap();
-    let instance = format!("t{}ctlwarm", std::process::id() % 100_000);
-    let bus = Bus::open(&instance, "control-under-test").unwrap();
-    let mut control = ControlLoop::new(&cfg, Ports::open(&bus).unwrap());
-    let feed = Bus::open(&instance, "feeder").unwrap();
-    let pose = feed.publisher(&ipc::POSE).unwrap();
+    let mut rig = common::Rig::new("ctlwarm");
+    let cfg = quadpipe_shared::config::Config::load_default().unwrap();
+    let control = &mut rig.control;
+    let pose = rig.feed.publisher(&ipc::POSE).unwrap();
     let publish_pose = |seq| {
         let p = PoseSample { stamp_ns: monotonic_ns(), seq, ..PoseSample::default() };
         ipc::publish(&pose, &p).unwrap();
@@ -39,7 +37,6 @@ fn a_warm_up_without_time_left_is_cut_and_the_cycle_does_its_work() {
     assert_eq!(control.traffic.inputs[0].received, 2, "the warm-up drained the new pose");
     assert_eq!(control.warm_ups, 2);
 
-    drop((pose, feed, control, bus));
-    let _ = ipc::cleanup_dead_nodes(&instance);
-    ipc::remove_instance_residue(&instance);
+    drop(pose);
+    rig.finish();
 }
