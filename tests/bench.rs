@@ -6,6 +6,9 @@ mod common;
 
 use common::quadpipe;
 use serde_json::Value;
+use std::io::{BufRead, BufReader, Read};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
 
 fn json_of(args: &[&str]) -> Value {
     let out = quadpipe(args);
@@ -39,10 +42,62 @@ fn bench_loop_times_every_cycle_of_both_loops_and_control_flies_on_live_inputs()
         let sum = |key: &str| causes.values().map(|c| c[key].as_u64().unwrap()).sum::<u64>();
         assert_eq!((sum("late"), sum("missed")), (late, misses), "{side}: {causes:?}");
     }
+    // Turns of one cycle: each pair holds one cycle of each loop, so the pairs add up to each
+    // loop's count.
+    for (pairs, of) in [("miss_pairs", "misses"), ("late_over_1us_pairs", "late_over_1us")] {
+        let p = &v[pairs];
+        let n = |k: &str| p[k].as_u64().unwrap_or_else(|| panic!("{pairs}.{k}: {v}"));
+        assert_eq!(n("both") + n("control_only"), v[format!("control_{of}")].as_u64().unwrap(), "{pairs}: {v}");
+        assert_eq!(n("both") + n("bare_only"), v[format!("bare_{of}")].as_u64().unwrap(), "{pairs}: {v}");
+        assert_eq!(p["excess"].as_i64(), Some(n("control_only") as i64 - n("bare_only") as i64), "{pairs}: {v}");
+    }
+    let target = &v["misses_target"];
+    assert!((target["allowed_excess"].as_f64().unwrap() - 0.04).abs() < 1e-9, "0.01 % of 400 cycles: {v}");
+    assert_eq!(target["met"].as_bool(), Some(v["miss_pairs"]["excess"].as_i64().unwrap() <= 0), "{v}");
+    assert_eq!(v["stopped_early"].as_bool(), Some(false), "{v}");
     let stages = &v["control_stages"];
     assert_eq!(stages["cycle"]["count"].as_u64(), Some(400), "{stages}");
     assert_eq!(stages["compute"]["count"].as_u64(), Some(400), "{stages}");
     assert!(stages["pose_age"]["count"].as_u64().is_some_and(|n| n > 0), "the feeder's poses were used: {stages}");
+    let stalls = &stages["warm_up_stalls"];
+    for stage in ["drain", "loans", "rehearsal", "second_round"] {
+        assert!(stalls[stage].as_u64().is_some_and(|n| n <= 400), "{stage}: {stalls}");
+    }
+    assert_eq!(stalls["over_ns"].as_u64(), Some(100_000), "{stalls}");
+}
+
+#[test]
+fn ctrl_c_stops_bench_loop_early_with_the_figures_of_the_cycles_run() {
+    let mut child = Command::new(common::quadpipe_bin())
+        .args(["bench", "loop", "--seconds", "600", "--no-rt", "--json"])
+        .current_dir(common::repo_root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("quadpipe runs");
+    // Its first line on stderr comes once SIGINT is handled.
+    let mut stderr = BufReader::new(child.stderr.take().unwrap());
+    let mut first = String::new();
+    stderr.read_line(&mut first).unwrap();
+    assert!(first.starts_with("bench loop:"), "{first}");
+    common::kill(child.id(), libc::SIGINT);
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        assert!(Instant::now() < deadline, "bench loop still running 30 s after SIGINT");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut out = String::new();
+    child.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    assert!(status.success(), "{status:?}: {out}");
+    let v: Value = serde_json::from_str(&out).unwrap_or_else(|e| panic!("not JSON ({e}): {out}"));
+    assert_eq!(v["stopped_early"].as_bool(), Some(true), "{v}");
+    let cycles = v["cycles"].as_u64().unwrap();
+    assert!(cycles < 600_000, "{v}");
+    assert_eq!(v["control"]["count"].as_u64(), Some(cycles), "{v}");
+    assert_eq!(v["bare"]["count"].as_u64(), Some(cycles), "{v}");
 }
 
 #[test]

@@ -1,9 +1,13 @@
 //! `quadpipe bench loop` and `quadpipe bench ipc` (issue 5): the realtime figures, each against
 //! its baseline measured in the same run.
 
+use super::supervise::{confine_this_thread, cpus_allowed_now};
 use super::{print_json, CliError, ConfigArg};
+use indicatif::{ProgressBar, ProgressStyle};
 use quadpipe_control::bench;
 use serde_json::Value;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
 
 #[derive(clap::Args, Debug)]
 pub struct BenchArgs {
@@ -80,8 +84,16 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
                 return Err(CliError::Usage(format!("--rate {rate}: must be from 10 to 10000 Hz")));
             }
             let cfg = config.load(None)?;
-            eprintln!("bench loop: {seconds} s of each loop at {rate} Hz, alternating ...");
-            let result = bench::bench_loop(&cfg, *seconds, *rate, *no_rt).map_err(CliError::Failed)?;
+            let stop = quadpipe_shared::process::shutdown_flag();
+            eprintln!("bench loop: {seconds} s of each loop at {rate} Hz, alternating (Ctrl-C stops it early) ...");
+            let pairs = bench::loop_pairs(*seconds, *rate);
+            let result = with_progress(pairs, cfg.control_loop.cpu, |done| {
+                bench::bench_loop(&cfg, *seconds, *rate, *no_rt, done, &stop)
+            })
+            .map_err(CliError::Failed)?;
+            if result.stopped_early {
+                eprintln!("bench loop: stopped early; the figures are of the {} cycles run", result.cycles);
+            }
             report("bench loop", &result.rt.warnings, &result.to_json(), *json, print_loop);
         }
         BenchKind::Step { mission, seconds, json, config } => {
@@ -125,6 +137,34 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
         }
     }
     Ok(())
+}
+
+/// Runs `work` with a progress bar on stderr (drawn only on a terminal) fed from its counter of
+/// `total` steps by a thread kept off `control_cpu`.
+fn with_progress<T>(total: u64, control_cpu: usize, work: impl FnOnce(&AtomicU64) -> T) -> T {
+    let done = AtomicU64::new(0);
+    let finished = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        scope.spawn(|| {
+            let others: Vec<usize> = cpus_allowed_now().into_iter().filter(|c| *c != control_cpu).collect();
+            if !others.is_empty() {
+                confine_this_thread(&others);
+            }
+            let bar = ProgressBar::new(total);
+            bar.set_style(
+                ProgressStyle::with_template("[{bar:30}] {percent}%, {elapsed} elapsed, ETA {eta}")
+                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            );
+            while !finished.load(Ordering::Acquire) {
+                bar.set_position(done.load(Ordering::Relaxed));
+                std::thread::park_timeout(Duration::from_millis(250));
+            }
+            bar.finish_and_clear();
+        });
+        let result = work(&done);
+        finished.store(true, Ordering::Release);
+        result
+    })
 }
 
 fn check_seconds(seconds: f64, max: f64) -> Result<(), CliError> {
@@ -178,6 +218,31 @@ fn print_loop(v: &Value) {
     println!(
         "  late by more than 1 us: control {}, bare {} (p99 lies in this tail only when it holds over 1 % of cycles)",
         v["control_late_over_1us"], v["bare_late_over_1us"]
+    );
+    let pairs = |key: &str, what: &str| {
+        let p = &v[key];
+        format!(
+            "excess {} (pairs where only control {what}: {}, only bare: {}; the random order alone gives ±{:.1} at 95 %)",
+            p["excess"],
+            p["control_only"],
+            p["bare_only"],
+            p["order_noise_95"].as_f64().unwrap_or(0.0)
+        )
+    };
+    println!("  late by more than 1 us, control − bare: {}", pairs("late_over_1us_pairs", "was late"));
+    println!("  missed, control − bare: {}", pairs("miss_pairs", "missed"));
+    let t = &v["misses_target"];
+    let verdict = match (t["met"].as_bool(), t["inside_order_noise"].as_bool()) {
+        (Some(true), _) => "met".to_string(),
+        (_, Some(true)) => format!(
+            "not met, but inside the random order's noise: resolving it takes ~{} cycles of each loop",
+            t["cycles_to_resolve"]
+        ),
+        _ => "not met: control misses more than the random order explains".to_string(),
+    };
+    println!(
+        "  misses target (excess ≤ {:.1}, 0.01 % of cycles): {verdict}",
+        t["allowed_excess"].as_f64().unwrap_or(0.0)
     );
     println!("  what the late cycles were doing at the deadline (late / missed):");
     for cause in ["timer_woke_after_deadline", "early_work_ended_after_deadline", "interrupted_in_the_last_spin"] {

@@ -207,6 +207,13 @@ pub fn confine_this_process(cpus: &[usize]) -> bool {
     ok
 }
 
+/// Keeps the calling thread on `cpus`. Returns false when the system refused it.
+pub fn confine_this_thread(cpus: &[usize]) -> bool {
+    let set = cpu_set(cpus);
+    // SAFETY: sched_setaffinity (0: the calling thread) reads a cpu_set_t we own.
+    unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0 }
+}
+
 /// Waits for one child's READY (or its exit) for at most `timeout`; other events that arrive
 /// meanwhile are handed to `other`.
 pub fn wait_ready(

@@ -23,12 +23,96 @@ pub struct LoopBench {
     pub control_misses: u64,
     pub bare_misses: u64,
     pub rt: RtStatus,
-    pub segments: u64,
     pub spin_us: f64,
     /// The control loop's own stage histograms over the run.
     pub control_stages: Value,
     pub control_causes: LateCauses,
     pub bare_causes: LateCauses,
+    /// Each pair of adjacent cycles (one of each loop) compared: missed the deadline, and late
+    /// by more than 1 µs.
+    pub miss_pairs: PairedCount,
+    pub late_pairs: PairedCount,
+    /// Stopped by SIGINT / SIGTERM before `seconds` had passed.
+    pub stopped_early: bool,
+}
+
+/// Pairs of adjacent cycles, one of each loop in random order, sorted by which of the two met a
+/// criterion (missed the deadline, say). Because the order is drawn independently of anything on
+/// the machine, if control's work changed nothing each pair where only one loop met it would be
+/// a fair coin: the excess (control − bare) then has mean 0 and standard deviation
+/// √(those pairs). That is the noise any run of this length carries, whatever the machine does.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PairedCount {
+    pub both: u64,
+    pub control_only: u64,
+    pub bare_only: u64,
+}
+
+impl PairedCount {
+    fn note(&mut self, control: bool, bare: bool) {
+        match (control, bare) {
+            (true, true) => self.both += 1,
+            (true, false) => self.control_only += 1,
+            (false, true) => self.bare_only += 1,
+            (false, false) => {}
+        }
+    }
+
+    /// Control's count minus bare's.
+    pub fn excess(&self) -> i64 {
+        self.control_only as i64 - self.bare_only as i64
+    }
+
+    /// Half-width of the two-sided 95 % band of the excess that the random order alone gives
+    /// (normal approximation of the fair coins).
+    pub fn order_noise_95(&self) -> f64 {
+        1.96 * ((self.control_only + self.bare_only) as f64).sqrt()
+    }
+
+    fn to_json(self) -> Value {
+        json!({
+            "both": self.both,
+            "control_only": self.control_only,
+            "bare_only": self.bare_only,
+            "excess": self.excess(),
+            "order_noise_95": self.order_noise_95(),
+        })
+    }
+}
+
+/// The target of SPEC §10 for misses: control's no more than bare's + this share of cycles.
+pub const ALLOWED_EXCESS_MISS_SHARE: f64 = 1e-4;
+
+/// The misses target read against the run's own noise.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MissVerdict {
+    pub allowed_excess: f64,
+    pub met: bool,
+    /// The excess lies inside the random order's 95 % band: no evidence that control misses more.
+    pub inside_order_noise: bool,
+    /// Cycles of each loop a run would need for the band to shrink to the allowance, at this
+    /// run's rate of pairs where only one loop missed (the band grows as √cycles, the allowance as
+    /// cycles).
+    pub cycles_to_resolve: u64,
+}
+
+impl MissVerdict {
+    pub fn of(pairs: &PairedCount, cycles: u64) -> MissVerdict {
+        let allowed_excess = ALLOWED_EXCESS_MISS_SHARE * cycles as f64;
+        let excess = pairs.excess() as f64;
+        let noise = pairs.order_noise_95();
+        let cycles_to_resolve = if noise <= allowed_excess || allowed_excess <= 0.0 {
+            cycles
+        } else {
+            (cycles as f64 * (noise / allowed_excess).powi(2)).ceil() as u64
+        };
+        MissVerdict {
+            allowed_excess,
+            met: excess <= allowed_excess,
+            inside_order_noise: excess <= noise,
+            cycles_to_resolve,
+        }
+    }
 }
 
 /// What the cycles of one loop that woke more than 1 µs late were doing when their scheduled
@@ -77,6 +161,7 @@ impl LoopBench {
         // Both loops spin to the deadline, so most cycles wake within nanoseconds of it and p99
         // falls in the tail of host interruptions only when more than 1 % of cycles were late.
         let late_over_1us = |h: &Histogram<u64>| h.len() - h.count_between(0, 1_000);
+        let verdict = MissVerdict::of(&self.miss_pairs, self.cycles);
         json!({
             "control": summary(&self.control),
             "bare": summary(&self.bare),
@@ -89,7 +174,15 @@ impl LoopBench {
             "bare_late_over_1us": late_over_1us(&self.bare),
             "control_late_causes": self.control_causes.to_json(),
             "bare_late_causes": self.bare_causes.to_json(),
-            "segments": self.segments,
+            "miss_pairs": self.miss_pairs.to_json(),
+            "late_over_1us_pairs": self.late_pairs.to_json(),
+            "misses_target": json!({
+                "allowed_excess": verdict.allowed_excess,
+                "met": verdict.met,
+                "inside_order_noise": verdict.inside_order_noise,
+                "cycles_to_resolve": verdict.cycles_to_resolve,
+            }),
+            "stopped_early": self.stopped_early,
             "spin_us": self.spin_us,
             "rt": self.rt.to_json(),
             "control_stages": self.control_stages,
@@ -97,29 +190,41 @@ impl LoopBench {
     }
 }
 
-/// Cycles of one loop before the other takes over. This VM's late wake-ups come in bursts of
-/// 1–9 consecutive cycles (a host preemption of a few ms, then the catch-up cycles): with turns
-/// of 10 cycles a burst fell on one loop, and the two loops' miss counts differed by up to 34
-/// (of ~150) in 20 s runs; with turns of one cycle on one unbroken schedule a burst splits
-/// between them, leaving ±1 per burst of odd length.
-const SEGMENT_CYCLES: u64 = 1;
+/// Pairs of cycles (one of each loop) that `bench_loop` runs for `seconds` of each at `rate_hz`.
+pub fn loop_pairs(seconds: f64, rate_hz: f64) -> u64 {
+    ((seconds * rate_hz).round() as u64).max(1)
+}
 
-/// Runs the bare timer loop and the control loop in turns of `SEGMENT_CYCLES` cycles,
-/// `seconds` in all for each, at `rate_hz`, pinned to the configured CPU with SCHED_FIFO,
+/// Runs the bare timer loop and the control loop in turns of one cycle, `seconds` in all for
+/// each, at `rate_hz`, pinned to the configured CPU with SCHED_FIFO,
 /// locked memory and /dev/cpu_dma_latency held at 0 when configured and permitted.
 /// The control loop gets live inputs from a publisher thread on another CPU (pose 120 Hz, RC
 /// 50 Hz in AUTO / HOVER, servo status 100 Hz) on a private iceoryx2 instance, so it flies the
 /// outer loop.
-pub fn bench_loop(cfg: &Config, seconds: f64, rate_hz: f64, no_rt: bool) -> Result<LoopBench, String> {
+///
+/// Turns of one cycle on one unbroken schedule: this VM's late wake-ups come in bursts of 1–9
+/// consecutive cycles (a host preemption of a few ms, then the catch-up cycles). With turns of
+/// 10 cycles a burst fell on one loop, and the two loops' miss counts differed by up to 34 (of
+/// ~150) in 20 s runs; with turns of one a burst splits between them.
+///
+/// `pairs_done` counts the pairs run (for a progress display on another thread); setting `stop`
+/// ends the run after the current pair, with the figures of the pairs run.
+pub fn bench_loop(
+    cfg: &Config,
+    seconds: f64,
+    rate_hz: f64,
+    no_rt: bool,
+    pairs_done: &AtomicU64,
+    stop: &AtomicBool,
+) -> Result<LoopBench, String> {
     let period = (1e9 / rate_hz).round() as u64;
-    let per_segment = SEGMENT_CYCLES;
-    let segments = ((seconds * rate_hz).round() as u64 / per_segment).max(1);
+    let pairs = loop_pairs(seconds, rate_hz);
     let instance = format!("bench{}", std::process::id());
     let bus = Bus::open(&instance, "quadpipe-bench-loop").map_err(|e| e.to_string())?;
     let mut control = ControlLoop::new(cfg, Ports::open(&bus).map_err(|e| e.to_string())?);
 
-    let stop = Arc::new(AtomicBool::new(false));
-    let feeder = spawn_feeder(&instance, cfg.control_loop.cpu, Arc::clone(&stop))?;
+    let feeder_stop = Arc::new(AtomicBool::new(false));
+    let feeder = spawn_feeder(&instance, cfg.control_loop.cpu, Arc::clone(&feeder_stop))?;
 
     let lc = &cfg.control_loop;
     let status = rt::apply(&rt::RtRequest::from_config(lc, no_rt));
@@ -140,44 +245,56 @@ pub fn bench_loop(cfg: &Config, seconds: f64, rate_hz: f64, no_rt: bool) -> Resu
     let mut order = 0x9E37_79B9_7F4A_7C15u64;
     // One absolute schedule for both: a cycle woken late is followed by catch-up cycles that
     // wake at once, and those fall to both loops alike.
+    let (mut miss_pairs, mut late_pairs) = (PairedCount::default(), PairedCount::default());
+    let mut pairs_run = 0;
     let mut next = monotonic_ns() + period;
-    for _ in 0..segments {
+    while pairs_run < pairs && !stop.load(Ordering::Relaxed) {
         order ^= order << 13;
         order ^= order >> 7;
         order ^= order << 17;
         let bare_first = order & 1 == 0;
+        // Whether each loop's cycle of this pair was late by over 1 µs / missed, [control, bare].
+        let (mut late_1us, mut missed) = ([false; 2], [false; 2]);
         for control_turn in [!bare_first, bare_first] {
-            for _ in 0..per_segment {
-                let mut early_end = None;
-                if control_turn {
-                    let wake = wait_until_ns(next, spin_ns, early_ns, || {
-                        if warm_ns > 0 {
-                            control.warm_up(next);
-                        }
-                        early_end = Some(monotonic_ns());
-                    });
-                    let late = wake.saturating_sub(next);
-                    control.run_cycle(next, wake);
-                    control_lateness.saturating_record(late.max(1));
-                    control_misses += (late > deadline_ns) as u64;
-                    control_causes.note(next, late, deadline_ns, early_end);
-                } else {
-                    let wake = wait_until_ns(next, spin_ns, early_ns, || early_end = Some(monotonic_ns()));
-                    let late = wake.saturating_sub(next);
-                    bare.saturating_record(late.max(1));
-                    bare_misses += (late > deadline_ns) as u64;
-                    bare_causes.note(next, late, deadline_ns, early_end);
-                }
-                next += period;
-            }
+            let mut early_end = None;
+            let late = if control_turn {
+                let wake = wait_until_ns(next, spin_ns, early_ns, || {
+                    if warm_ns > 0 {
+                        control.warm_up(next);
+                    }
+                    early_end = Some(monotonic_ns());
+                });
+                let late = wake.saturating_sub(next);
+                control.run_cycle(next, wake);
+                control_lateness.saturating_record(late.max(1));
+                control_misses += (late > deadline_ns) as u64;
+                control_causes.note(next, late, deadline_ns, early_end);
+                late
+            } else {
+                let wake = wait_until_ns(next, spin_ns, early_ns, || early_end = Some(monotonic_ns()));
+                let late = wake.saturating_sub(next);
+                bare.saturating_record(late.max(1));
+                bare_misses += (late > deadline_ns) as u64;
+                bare_causes.note(next, late, deadline_ns, early_end);
+                late
+            };
+            let side = usize::from(!control_turn);
+            late_1us[side] = late > 1_000;
+            missed[side] = late > deadline_ns;
+            next += period;
         }
+        late_pairs.note(late_1us[0], late_1us[1]);
+        miss_pairs.note(missed[0], missed[1]);
+        pairs_run += 1;
+        pairs_done.store(pairs_run, Ordering::Relaxed);
     }
     rt::restore_normal_scheduling();
-    stop.store(true, Ordering::Relaxed);
+    feeder_stop.store(true, Ordering::Relaxed);
     let _ = feeder.join();
     let mut control_stages = control.stages.to_json();
     control_stages["warm_ups_skipped"] = json!(control.warm_ups_skipped());
     control_stages["warm_up_stages_cut"] = json!(control.warm_up_stages_cut);
+    control_stages["warm_up_stalls"] = control.warm_up_stalls_json();
     drop(control);
     drop(bus);
     let _ = ipc::cleanup_dead_nodes(&instance);
@@ -186,15 +303,17 @@ pub fn bench_loop(cfg: &Config, seconds: f64, rate_hz: f64, no_rt: bool) -> Resu
         control: control_lateness,
         bare,
         deadline_ns,
-        cycles: per_segment * segments,
+        cycles: pairs_run,
         control_misses,
         bare_misses,
         rt: status,
-        segments,
         spin_us: lc.spin_us,
         control_stages,
         control_causes,
         bare_causes,
+        miss_pairs,
+        late_pairs,
+        stopped_early: pairs_run < pairs,
     })
 }
 
@@ -467,7 +586,39 @@ pub fn bench_ipc(messages: u64, gap_us: f64) -> Result<IpcBench, String> {
 
 #[cfg(test)]
 mod tests {
-    use super::LateCauses;
+    use super::{LateCauses, MissVerdict, PairedCount};
+
+    #[test]
+    fn pairs_sort_by_which_loop_missed_and_the_order_noise_grows_with_the_split_pairs() {
+        let mut p = PairedCount::default();
+        for (control, bare) in [(true, true), (true, false), (true, false), (false, true), (false, false)] {
+            p.note(control, bare);
+        }
+        assert_eq!((p.both, p.control_only, p.bare_only, p.excess()), (1, 2, 1, 1));
+        assert!((p.order_noise_95() - 1.96 * 3f64.sqrt()).abs() < 1e-12);
+        for _ in 0..97 {
+            p.note(false, true);
+        }
+        assert_eq!((p.excess(), p.order_noise_95()), (-96, 1.96 * 10.0));
+    }
+
+    #[test]
+    fn the_misses_target_is_read_against_the_allowance_and_the_runs_own_noise() {
+        let pairs = |control_only, bare_only| PairedCount { both: 10, control_only, bare_only };
+        // 20 000 cycles allow an excess of 2.
+        let met = MissVerdict::of(&pairs(21, 19), 20_000);
+        assert!(met.met && met.inside_order_noise, "{met:?}");
+        assert!((met.allowed_excess - 2.0).abs() < 1e-9);
+        // ±1.96·√40 ≈ ±12.4 is 6.2× the allowance: 6.2² × 20 000 cycles resolve it.
+        assert_eq!(met.cycles_to_resolve, (20_000.0 * (1.96 * 40f64.sqrt() / 2.0).powi(2)).ceil() as u64);
+        let noisy = MissVerdict::of(&pairs(25, 15), 20_000);
+        assert!(!noisy.met && noisy.inside_order_noise, "{noisy:?}");
+        let clear = MissVerdict::of(&pairs(40, 0), 20_000);
+        assert!(!clear.met && !clear.inside_order_noise, "{clear:?}");
+        // Once the noise is inside the allowance, this run was long enough.
+        let resolved = MissVerdict::of(&pairs(3, 1), 1_000_000);
+        assert_eq!(resolved.cycles_to_resolve, 1_000_000);
+    }
 
     #[test]
     fn a_late_cycle_is_put_down_to_what_its_wait_was_doing_at_the_deadline() {

@@ -23,6 +23,8 @@ const TUNE_PER_CYCLE: usize = 8;
 /// started later would run into the
 /// deadline and make the cycle late by its own work.
 const WARM_UP_STAGE_RESERVE_NS: u64 = 10_000;
+/// A warm-up stage (a few µs of work) that took longer than this stalled.
+pub const WARM_UP_STALL_NS: u64 = 100_000;
 
 pub struct Ports {
     pose: Subscriber<Svc, PoseSample, ()>,
@@ -81,6 +83,8 @@ pub struct ControlLoop {
     pub warm_ups: u64,
     /// Warm-up stages not started because too little time was left (an interruption).
     pub warm_up_stages_cut: u64,
+    /// Warm-up stages that took over `WARM_UP_STALL_NS`: [drain, loans, rehearsal, second round].
+    pub warm_up_stalls: [u64; 4],
     warm_up_reserve_ns: u64,
     /// When the rehearsal step runs: this long before the deadline.
     rehearse_lead_ns: u64,
@@ -105,6 +109,18 @@ impl ControlLoop {
         self.cycles.saturating_sub(self.warm_ups)
     }
 
+    /// `warm_up_stalls` by stage name, with the threshold.
+    pub fn warm_up_stalls_json(&self) -> serde_json::Value {
+        let [drain, loans, rehearsal, second_round] = self.warm_up_stalls;
+        serde_json::json!({
+            "over_ns": WARM_UP_STALL_NS,
+            "drain": drain,
+            "loans": loans,
+            "rehearsal": rehearsal,
+            "second_round": second_round,
+        })
+    }
+
     pub fn new(cfg: &Config, ports: Ports) -> Self {
         Self {
             ports,
@@ -115,6 +131,7 @@ impl ControlLoop {
             cycles_missed: 0,
             warm_ups: 0,
             warm_up_stages_cut: 0,
+            warm_up_stalls: [0; 4],
             // Half the rehearsal's lead at most, so that a short lead still rehearses.
             warm_up_reserve_ns: WARM_UP_STAGE_RESERVE_NS
                 .min(quadpipe_shared::s_to_ns(cfg.control_loop.rehearse_us * 1e-6) / 2),
@@ -130,21 +147,25 @@ impl ControlLoop {
         }
     }
 
-    /// Work done ahead of the deadline, while waiting for it: now, take the samples that have
-    /// arrived so far and loan the output samples; then, at `rehearse_us` before the deadline
-    /// (spinning until then), run a step of a scratch copy of the flight core (no inputs, no
-    /// effect) so that its code and data are in the cache when the cycle starts. A 1 ms sleep
-    /// otherwise leaves them cold: several microseconds per step here. The draining and
-    /// loaning run earlier because work, unlike spinning, is made late by an interruption: the
-    /// earlier it ends, the longer an interruption it absorbs before the deadline.
-    /// Each of the three stages starts only while enough time is left before `deadline_ns`
-    /// (the rest is cut, and the cycle does it itself): an interruption during the warm-up must
-    /// not make the cycle late by the remaining warm-up.
+    /// Work done ahead of the deadline, while waiting for it, in two rounds. At `warm_up_us`
+    /// before it, the first touch of what the cycle will touch: take the samples that have
+    /// arrived so far, loan and prewrite the output samples, and run a step of a scratch copy of
+    /// the flight core (no inputs, no effect). Then, at `rehearse_us` before it (spinning until
+    /// then), touch it all again but the loans (held): drain, prewrite, refresh the connections,
+    /// rehearse. A 1 ms sleep leaves the cycle's code and data cold (several microseconds per
+    /// step here), and on this VM a stage of the first touch now and then stalls for over
+    /// 100 µs, far more often per second of work than a spin is interrupted so
+    /// (`warm_up_stalls`). Made early, that stall is absorbed by the lead; the second round
+    /// stalls less, and refills the caches that the host's short interruptions of the spin
+    /// polluted.
+    /// Each stage starts only while enough time is left before `deadline_ns` (the rest is cut,
+    /// and the cycle does it itself): an interruption during the warm-up must not make the
+    /// cycle late by the remaining warm-up.
     pub fn warm_up(&mut self, deadline_ns: u64) {
-        const STAGES: u64 = 3;
+        const STAGES: u64 = 4;
         self.warm_ups += 1;
         for stage in 0..STAGES {
-            if stage == 2 {
+            if stage == 3 {
                 if self.rehearse_lead_ns == 0 {
                     return;
                 }
@@ -153,7 +174,8 @@ impl ControlLoop {
                     std::hint::spin_loop();
                 }
             }
-            if monotonic_ns().saturating_add(self.warm_up_reserve_ns) > deadline_ns {
+            let start = monotonic_ns();
+            if start.saturating_add(self.warm_up_reserve_ns) > deadline_ns {
                 self.warm_up_stages_cut += STAGES - stage;
                 return;
             }
@@ -164,7 +186,16 @@ impl ControlLoop {
                     self.loans.prewrite(self.pipeline.outputs());
                     self.ports.refresh_connections();
                 }
-                _ => self.rehearse(deadline_ns),
+                2 => self.rehearse(deadline_ns),
+                _ => {
+                    self.drain_inputs();
+                    self.loans.prewrite(self.pipeline.outputs());
+                    self.ports.refresh_connections();
+                    self.rehearse(deadline_ns);
+                }
+            }
+            if monotonic_ns().saturating_sub(start) > WARM_UP_STALL_NS {
+                self.warm_up_stalls[stage as usize] += 1;
             }
         }
     }

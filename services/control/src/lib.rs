@@ -219,6 +219,7 @@ fn summary_json(control: &ControlLoop, status: &rt::RtStatus, skipped: u64, run_
     out.insert("skipped_cycles".into(), json!(skipped));
     out.insert("warm_ups_skipped".into(), json!(control.warm_ups_skipped()));
     out.insert("warm_up_stages_cut".into(), json!(control.warm_up_stages_cut));
+    out.insert("warm_up_stalls".into(), control.warm_up_stalls_json());
     out.insert("run_seconds".into(), json!(run_time.as_secs_f64()));
     out.insert("rt".into(), status.to_json());
     let t = &control.traffic;

@@ -1,6 +1,6 @@
 //! The warm-up ahead of the deadline does its stages only while there is time for them: one
 //! that would start too close to the deadline is cut, and the cycle does that work itself; the
-//! rehearsal step waits until `rehearse_us` before the deadline.
+//! second round (drain, prewrite, rehearse again) waits until `rehearse_us` before the deadline.
 
 mod common;
 
@@ -22,7 +22,7 @@ fn a_warm_up_without_time_left_is_cut_and_the_cycle_does_its_work() {
     publish_pose(1);
     let deadline = monotonic_ns();
     control.warm_up(deadline);
-    assert_eq!(control.warm_up_stages_cut, 3, "no stage may start at the deadline");
+    assert_eq!(control.warm_up_stages_cut, 4, "no stage may start at the deadline");
     assert_eq!(control.traffic.inputs[0].received, 0, "the cut warm-up drained the pose");
     control.run_cycle(deadline, monotonic_ns());
     assert_eq!(control.traffic.inputs[0].received, 1, "the cycle drains what the warm-up left");
@@ -32,8 +32,8 @@ fn a_warm_up_without_time_left_is_cut_and_the_cycle_does_its_work() {
     let deadline = monotonic_ns() + 2_000_000;
     control.warm_up(deadline);
     let rehearse_lead = quadpipe_shared::s_to_ns(cfg.control_loop.rehearse_us * 1e-6);
-    assert!(monotonic_ns() >= deadline - rehearse_lead, "the rehearsal waits until rehearse_us before the deadline");
-    assert_eq!(control.warm_up_stages_cut, 3, "a warm-up with time left runs every stage");
+    assert!(monotonic_ns() >= deadline - rehearse_lead, "the second round waits until rehearse_us before the deadline");
+    assert_eq!(control.warm_up_stages_cut, 4, "a warm-up with time left runs every stage");
     assert_eq!(control.traffic.inputs[0].received, 2, "the warm-up drained the new pose");
     assert_eq!(control.warm_ups, 2);
 

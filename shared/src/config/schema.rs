@@ -176,11 +176,11 @@ pub struct LoopConfig {
     /// Wake this long before each cycle, warm the caches with a rehearsal step, and spin to
     /// the deadline; 0: just sleep to the deadline.
     pub spin_us: f64,
-    /// Of that, start the warm-up (drain the inputs, loan the outputs) this long before the
-    /// deadline.
+    /// Of that, start the warm-up this long before the deadline: the first touch of what the
+    /// cycle touches (drain the inputs, loan and prewrite the outputs, rehearse the step).
     pub warm_up_us: f64,
-    /// Of that, rehearse the step this long before the deadline (caches go cold while
-    /// spinning beside a busy sibling CPU, so as late as it still fits); 0: no rehearsal.
+    /// Of that, touch it all again this long before the deadline (caches go cold while
+    /// spinning on this VM, so as late as it still fits); 0: no second round.
     pub rehearse_us: f64,
     /// Shift the loop's phase (at most `phase_max_shift_us` per pose) so that poses arriving
     /// at a fixed phase of the period arrive this long before a cycle; 0: never shift.
