@@ -20,8 +20,6 @@ pub struct LoopBench {
     pub bare: Histogram<u64>,
     pub deadline_ns: u64,
     pub cycles: u64,
-    pub control_misses: u64,
-    pub bare_misses: u64,
     pub rt: RtStatus,
     pub spin_us: f64,
     /// The control loop's own stage histograms over the run.
@@ -168,8 +166,8 @@ impl LoopBench {
             "p99_ratio": p99(&self.control) / p99(&self.bare),
             "deadline_ns": self.deadline_ns,
             "cycles": self.cycles,
-            "control_misses": self.control_misses,
-            "bare_misses": self.bare_misses,
+            "control_misses": self.miss_pairs.both + self.miss_pairs.control_only,
+            "bare_misses": self.miss_pairs.both + self.miss_pairs.bare_only,
             "control_late_over_1us": late_over_1us(&self.control),
             "bare_late_over_1us": late_over_1us(&self.bare),
             "control_late_causes": self.control_causes.to_json(),
@@ -231,7 +229,6 @@ pub fn bench_loop(
     let deadline_ns = (lc.deadlines.wake_lateness_us * 1000.0).round() as u64;
     let mut bare = new_histogram();
     let mut control_lateness = new_histogram();
-    let (mut bare_misses, mut control_misses) = (0u64, 0u64);
     // Both loops wait the same way (config control_loop.spin_us: sleep, then spin to the
     // deadline); only the control loop has work to do.
     let spin_ns = quadpipe_shared::s_to_ns(lc.spin_us * 1e-6);
@@ -267,14 +264,12 @@ pub fn bench_loop(
                 let late = wake.saturating_sub(next);
                 control.run_cycle(next, wake);
                 control_lateness.saturating_record(late.max(1));
-                control_misses += (late > deadline_ns) as u64;
                 control_causes.note(next, late, deadline_ns, early_end);
                 late
             } else {
                 let wake = wait_until_ns(next, spin_ns, early_ns, || early_end = Some(monotonic_ns()));
                 let late = wake.saturating_sub(next);
                 bare.saturating_record(late.max(1));
-                bare_misses += (late > deadline_ns) as u64;
                 bare_causes.note(next, late, deadline_ns, early_end);
                 late
             };
@@ -304,8 +299,6 @@ pub fn bench_loop(
         bare,
         deadline_ns,
         cycles: pairs_run,
-        control_misses,
-        bare_misses,
         rt: status,
         spin_us: lc.spin_us,
         control_stages,
