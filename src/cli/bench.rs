@@ -1,7 +1,7 @@
 //! `quadpipe bench loop` and `quadpipe bench ipc` (issue 5): the realtime figures, each against
 //! its baseline measured in the same run.
 
-use super::supervise::{confine_this_thread, cpus_allowed_now};
+use super::supervise::{confine_this_thread, cpus_allowed_now_except};
 use super::{print_json, CliError, ConfigArg};
 use indicatif::{ProgressBar, ProgressStyle};
 use quadpipe_control::bench;
@@ -146,7 +146,7 @@ fn with_progress<T>(total: u64, control_cpu: usize, work: impl FnOnce(&AtomicU64
     let finished = AtomicBool::new(false);
     std::thread::scope(|scope| {
         scope.spawn(|| {
-            let others: Vec<usize> = cpus_allowed_now().into_iter().filter(|c| *c != control_cpu).collect();
+            let others = cpus_allowed_now_except(control_cpu);
             if !others.is_empty() {
                 confine_this_thread(&others);
             }

@@ -191,6 +191,11 @@ pub fn cpus_allowed_now() -> Vec<usize> {
     }
 }
 
+/// The CPUs this thread may run on now, less `cpu`.
+pub fn cpus_allowed_now_except(cpu: usize) -> Vec<usize> {
+    cpus_allowed_now().into_iter().filter(|c| *c != cpu).collect()
+}
+
 /// Keeps every thread of this process (and every thread and child it starts later) on `cpus`,
 /// so that the supervisor's own wake-ups (log readers, the status loop) leave the control
 /// loop's core alone. Returns false when the system refused it.

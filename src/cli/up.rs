@@ -4,7 +4,8 @@
 //! over for the grace period, then stops), and ends with the latency summary.
 
 use super::supervise::{
-    confine_this_process, cpus_allowed_now, describe_status, wait_ready, ChildEvent, Log, Supervised, INTERRUPTED,
+    confine_this_process, cpus_allowed_now_except, describe_status, wait_ready, ChildEvent, Log, Supervised,
+    INTERRUPTED,
 };
 use super::{print_json, CliError, ConfigArg};
 use quadpipe_shared::config::Config;
@@ -135,7 +136,7 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
 /// CPUs for everything but control: those `up` may use, less control's, when any are left.
 fn non_control_cpus(cfg: &Config, no_rt: bool) -> Option<Vec<usize>> {
     let control = cfg.control_loop.cpu;
-    let others: Vec<usize> = cpus_allowed_now().into_iter().filter(|c| *c != control).collect();
+    let others = cpus_allowed_now_except(control);
     (!no_rt && !others.is_empty()).then_some(others)
 }
 

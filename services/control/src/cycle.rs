@@ -20,8 +20,7 @@ const TUNE_PER_CYCLE: usize = 8;
 /// Time a warm-up stage must have left before the deadline to start: a stage took up to
 /// ~10 µs here (p99 of draining the inputs, of loaning the outputs, of the rehearsal step,
 /// each on cold caches, timed in an instrumented 20 s `bench loop` on 2026-12-16), so one
-/// started later would run into the
-/// deadline and make the cycle late by its own work.
+/// started later would run into the deadline and make the cycle late by its own work.
 const WARM_UP_STAGE_RESERVE_NS: u64 = 10_000;
 /// A warm-up stage (a few µs of work) that took longer than this stalled.
 pub const WARM_UP_STALL_NS: u64 = 100_000;
@@ -86,7 +85,7 @@ pub struct ControlLoop {
     /// Warm-up stages that took over `WARM_UP_STALL_NS`: [drain, loans, rehearsal, second round].
     pub warm_up_stalls: [u64; 4],
     warm_up_reserve_ns: u64,
-    /// When the rehearsal step runs: this long before the deadline.
+    /// When the warm-up's second round runs: this long before the deadline.
     rehearse_lead_ns: u64,
     inputs: InputBuffers,
     /// Output samples loaned ahead of the deadline (shared memory already touched).
