@@ -184,6 +184,11 @@ fn hover_runs_every_stage_counts_every_event_and_leaves_nothing_behind() {
     let buffer_span_ns = u64::try_from(quadpipe_shared::ipc::PWM.buffer).unwrap() * period_ns;
     let fc_kept_up = fc["longest_tick_gap_ns"].as_u64().unwrap() < buffer_span_ns;
     assert!(lost == Some(0) || !fc_kept_up, "the fc driver kept up and still lost PWM: {pwm}, {fc}");
+    // The simulator's ptys stay up for the whole run: no serial driver lost its line.
+    for driver in ["fc", "rc", "servo"] {
+        let line = &s["drivers"][driver][driver]["line"];
+        assert_eq!(line["line_failures"], 0, "{driver}: {line}");
+    }
     assert_eq!(s["final_state"]["quad"], "hover");
     assert_eq!(s["mission_result"]["flyaway"], false);
     assert_clean(&inst, &s);

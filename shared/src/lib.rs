@@ -17,6 +17,7 @@ pub mod msg;
 pub mod pipeline;
 pub mod process;
 pub mod proto;
+pub mod reconnect;
 pub mod service;
 pub mod test_support;
 

@@ -62,3 +62,43 @@ impl Drop for InstanceResidue {
         ipc::remove_instance_residue(&self.0);
     }
 }
+
+/// A device path that can be moved to another device, as udev's `/dev/serial/by-id/…` link
+/// follows an adapter unplugged and plugged back in: a symlink in a directory of its own,
+/// removed on drop.
+pub struct ReplugPath {
+    dir: std::path::PathBuf,
+    link: String,
+}
+
+impl ReplugPath {
+    /// A link named `name` pointing at `target`.
+    pub fn new(name: &str, target: &str) -> Self {
+        static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let n = NEXT.fetch_add(1, Ordering::Relaxed);
+        let dir = std::env::temp_dir().join(format!("quadpipe-replug-{}-{n}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("a directory for the device link");
+        let link = dir.join(name).to_string_lossy().into_owned();
+        let path = ReplugPath { dir, link };
+        path.plug(target);
+        path
+    }
+
+    pub fn path(&self) -> &str {
+        &self.link
+    }
+
+    /// Points the link at `target`, atomically (a reopen sees the old device or the new one).
+    pub fn plug(&self, target: &str) {
+        let staged = format!("{}.new", self.link);
+        let _ = std::fs::remove_file(&staged);
+        std::os::unix::fs::symlink(target, &staged).expect("stage the device link");
+        std::fs::rename(&staged, &self.link).expect("move the device link");
+    }
+}
+
+impl Drop for ReplugPath {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}

@@ -3,15 +3,16 @@
 //! configured rate, or at once when the source changes; publish `fc/output` for every frame
 //! sent.
 
-use crate::output::{frame, SbusPort, Written};
+use crate::output::{self, frame, SbusPort, Written};
 use crate::watchdog::{RcMap, Selection, Watchdog};
 use quadpipe_shared::ipc::{self, Bus, IpcError, SeqTracker, Svc};
 use quadpipe_shared::msg::{FcOutput, FcSource, PwmCommand, RcSample};
 use quadpipe_shared::process::sched_fifo as try_sched_fifo;
 use quadpipe_shared::process::RateLimit;
 use quadpipe_shared::process::{monotonic_ns, sleep_until_ns, stopping};
+use quadpipe_shared::reconnect::{LineStats, Reconnect};
 use quadpipe_shared::{s_to_ns, Config};
-use serialport::TTYPort;
+use serialport::{SerialPort, TTYPort};
 use std::fmt;
 use std::sync::atomic::AtomicBool;
 
@@ -66,7 +67,12 @@ pub struct Stats {
     pub source_changes: u64,
     /// Frames not sent because the port was still busy.
     pub frames_dropped: u64,
+    /// Writes that failed: each took the line down until it was reopened.
     pub write_errors: u64,
+    /// Frames not sent because the line was down.
+    pub frames_without_line: u64,
+    /// Failures of the serial line and its reopens.
+    pub line: LineStats,
     pub publish_errors: u64,
     pub pwm_received: u64,
     /// `control/pwm` samples that never arrived (gaps in control's sequence): overwritten in
@@ -89,7 +95,9 @@ struct Ports {
 }
 
 pub struct FcDriver {
-    port: SbusPort,
+    /// `None` while the line is down and being reopened.
+    port: Option<SbusPort>,
+    line: Reconnect,
     ports: Ports,
     settings: Settings,
     watchdog: Watchdog,
@@ -102,16 +110,19 @@ pub struct FcDriver {
     next_frame_ns: u64,
     seq: u64,
     stats: Stats,
-    write_log: RateLimit,
     publish_log: RateLimit,
 }
 
 impl FcDriver {
     /// Takes the opened port and creates the ports on the bus: after this the output stage is
-    /// serving (the binary prints READY).
+    /// serving (the binary prints READY). A line that fails later is reopened under the
+    /// port's path (see [`quadpipe_shared::reconnect`]); meanwhile no frame goes out, which a
+    /// flight controller takes as the loss of its receiver.
     pub fn new(settings: &Settings, port: TTYPort, bus: &Bus) -> Result<Self, DriverError> {
+        let path = port.name().unwrap_or_default();
         Ok(FcDriver {
-            port: SbusPort::new(port),
+            port: Some(SbusPort::new(port)),
+            line: Reconnect::new("quadpipe-fc", path),
             ports: Ports {
                 pwm: bus.subscriber(&ipc::PWM)?,
                 rc: bus.subscriber(&ipc::RC)?,
@@ -126,13 +137,17 @@ impl FcDriver {
             next_frame_ns: 0,
             seq: 0,
             stats: Stats::default(),
-            write_log: RateLimit::new(LOG_INTERVAL_NS),
             publish_log: RateLimit::new(LOG_INTERVAL_NS),
         })
     }
 
     pub fn stats(&self) -> Stats {
-        Stats { samples_ignored: self.watchdog.ignored(), pwm_lost: self.pwm_seq.lost(), ..self.stats }
+        Stats {
+            samples_ignored: self.watchdog.ignored(),
+            pwm_lost: self.pwm_seq.lost(),
+            line: self.line.stats(),
+            ..self.stats
+        }
     }
 
     /// Serves until `stop` is set, one [`FcDriver::tick`] per millisecond; returns the counts.
@@ -199,9 +214,19 @@ impl FcDriver {
     }
 
     fn send(&mut self, now_ns: u64, selection: &Selection, off_schedule: bool) {
+        if self.port.is_none() {
+            self.port = self.line.reopen(now_ns, output::open).map(SbusPort::new);
+        }
+        let Some(port) = self.port.as_mut() else {
+            // Counted once per frame period, as if sent: the next reopen is tried at the next.
+            self.stats.frames_without_line += 1;
+            self.sent = Some(selection.source);
+            self.next_frame_ns = next_on_grid(self.next_frame_ns, self.settings.frame_period_ns, now_ns);
+            return;
+        };
         let failsafe = selection.source == FcSource::Neutral;
         let bytes = frame(&selection.sticks, &self.settings.sbus_channels, failsafe);
-        match self.port.write_frame(&bytes) {
+        match port.write_frame(&bytes) {
             Ok(Written::Sent) => {}
             Ok(Written::Dropped) => {
                 self.stats.frames_dropped += 1;
@@ -209,12 +234,8 @@ impl FcDriver {
             }
             Err(e) => {
                 self.stats.write_errors += 1;
-                if let Some(held) = self.write_log.allow(now_ns) {
-                    eprintln!(
-                        "quadpipe-fc: writing the S.BUS frame failed: {e} ({} so far, {held} not shown)",
-                        self.stats.write_errors
-                    );
-                }
+                self.port = None;
+                self.line.failed(now_ns, &e);
                 return;
             }
         }

@@ -1,7 +1,8 @@
 //! The output stage against the simulator's S.BUS flight controller over a real pty: fresh
 //! PWM is forwarded, a silent control process hands over to the pilot's RC within the
 //! watchdog, PWM takes back over when it resumes, and with neither the line goes neutral
-//! with the failsafe flag. The emulator decodes every frame the driver writes.
+//! with the failsafe flag. The emulator decodes every frame the driver writes. A flight
+//! controller unplugged and plugged back in gets its frames again.
 
 use quadpipe_fc::{output, FcDriver, Settings, Stats};
 use quadpipe_shared::config::Config;
@@ -9,7 +10,7 @@ use quadpipe_shared::ipc::{self, Bus, Svc};
 use quadpipe_shared::msg::{FcOutput, FcSource, PwmCommand, PwmMode, RcSample};
 use quadpipe_shared::process::monotonic_ns;
 use quadpipe_shared::s_to_ns;
-use quadpipe_shared::test_support::{InstanceResidue, ServingThread};
+use quadpipe_shared::test_support::{InstanceResidue, ReplugPath, ServingThread};
 use quadpipe_sim::emulate::sbus::SbusReceiver;
 use quadpipe_sim::world::Sticks;
 use serialport::{SerialPort, TTYPort};
@@ -55,6 +56,24 @@ struct Bench {
 }
 
 impl Bench {
+    fn new(bus: &Bus, fc: SbusReceiver, cfg: &Config) -> Bench {
+        Bench {
+            pwm_pub: bus.publisher(&ipc::PWM).unwrap(),
+            rc_pub: bus.publisher(&ipc::RC).unwrap(),
+            out_sub: bus.subscriber(&ipc::FC_OUTPUT).unwrap(),
+            fc,
+            pwm: None,
+            rc: None,
+            rc_map: [cfg.rc.thrust_channel, cfg.rc.roll_channel, cfg.rc.pitch_channel, cfg.rc.yaw_channel],
+            pwm_seq: 0,
+            rc_seq: 0,
+            last_pwm_ns: 0,
+            last_rc_ns: 0,
+            fc_sticks: None,
+            outputs: Vec::new(),
+        }
+    }
+
     fn publish_due(&mut self, now: u64) {
         if let Some([thrust_us, roll_us, pitch_us, yaw_us]) = self.pwm {
             self.pwm_seq += 1;
@@ -135,21 +154,7 @@ fn forwards_pwm_falls_back_to_rc_within_the_watchdog_then_neutral() {
     let driver = start_driver(&inst, &settings, &path);
 
     let bus = Bus::open(&inst, "test").unwrap();
-    let mut bench = Bench {
-        pwm_pub: bus.publisher(&ipc::PWM).unwrap(),
-        rc_pub: bus.publisher(&ipc::RC).unwrap(),
-        out_sub: bus.subscriber(&ipc::FC_OUTPUT).unwrap(),
-        fc,
-        pwm: None,
-        rc: None,
-        rc_map: [cfg.rc.thrust_channel, cfg.rc.roll_channel, cfg.rc.pitch_channel, cfg.rc.yaw_channel],
-        pwm_seq: 0,
-        rc_seq: 0,
-        last_pwm_ns: 0,
-        last_rc_ns: 0,
-        fc_sticks: None,
-        outputs: Vec::new(),
-    };
+    let mut bench = Bench::new(&bus, fc, &cfg);
 
     // Nothing yet: neutral, failsafe flag on the wire.
     let got = bench.until(|b| b.first_output(0, FcSource::Neutral));
@@ -239,4 +244,36 @@ fn forwards_pwm_falls_back_to_rc_within_the_watchdog_then_neutral() {
     assert!(bench.fc.frames() > 0);
     assert_eq!(stats.frames_sent, bench.fc.frames(), "frames sent vs decoded by the flight controller");
     assert_eq!(bench.fc.bytes_discarded(), 0);
+}
+
+#[test]
+fn a_flight_controller_unplugged_and_plugged_back_in_gets_frames_again() {
+    let inst = format!("t{}fcreplug", std::process::id());
+    let _residue = InstanceResidue(inst.clone());
+    let cfg = Config::load_default().unwrap();
+    let (master, slave) = TTYPort::pair().unwrap();
+    let device = ReplugPath::new("sbus", &slave.name().unwrap());
+    let driver = start_driver(&inst, &Settings::from_config(&cfg), device.path());
+    let bus = Bus::open(&inst, "test").unwrap();
+    let mut bench = Bench::new(&bus, SbusReceiver::new(master, cfg.fc.channels).unwrap(), &cfg);
+    let control = [1600, 1450, 1550, 1520];
+    bench.pwm = Some(control);
+    let got = bench.until(|b| (b.fc_sticks == Some(sticks(control))).then_some(()));
+    assert!(got.is_some(), "the first flight controller flies control's sticks");
+
+    // Unplugged: both ends of its pty close, so the driver's next write fails; another flight
+    // controller appears under the same path.
+    drop(slave);
+    let (master, slave) = TTYPort::pair().unwrap();
+    bench.fc = SbusReceiver::new(master, cfg.fc.channels).unwrap();
+    bench.fc_sticks = None;
+    device.plug(&slave.name().unwrap());
+    let got = bench.until(|b| (b.fc_sticks == Some(sticks(control))).then_some(()));
+    assert!(got.is_some(), "the flight controller plugged back in flies control's sticks");
+
+    drop(slave);
+    let stats = driver.stop();
+    assert_eq!((stats.line.line_failures, stats.line.reopened, stats.write_errors), (1, 1, 1), "{stats:?}");
+    assert!(stats.frames_without_line >= 1, "{stats:?}");
+    assert!(bench.fc.frames() > 0);
 }

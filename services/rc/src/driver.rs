@@ -9,6 +9,7 @@ use quadpipe_shared::msg::{RcSample, RC_CHANNELS};
 use quadpipe_shared::process::RateLimit;
 use quadpipe_shared::process::{monotonic_ns, stopping};
 use quadpipe_shared::proto::spektrum::Resolution;
+use quadpipe_shared::reconnect::{LineStats, Reconnect};
 use serialport::{ClearBuffer, DataBits, FlowControl, Parity, SerialPort, StopBits, TTYPort};
 use std::io::{self, Read};
 use std::sync::atomic::AtomicBool;
@@ -62,6 +63,8 @@ pub struct Stats {
     pub published: u64,
     pub publish_errors: u64,
     pub read_errors: u64,
+    /// Failures of the serial line and its reopens.
+    pub line: LineStats,
 }
 
 struct Publishing {
@@ -92,19 +95,22 @@ impl Publishing {
 }
 
 pub struct RcDriver {
-    port: TTYPort,
+    /// `None` while the line is down and being reopened.
+    port: Option<TTYPort>,
+    baud: u32,
+    line: Reconnect,
     assembler: Assembler,
     out: Publishing,
     buf: [u8; READ_CHUNK],
     read_errors: u64,
-    read_log: RateLimit,
     rejected_log: RateLimit,
     rejected_reported: u64,
 }
 
 impl RcDriver {
     /// Takes the opened port and creates the `rc/input` publisher: after this the driver is
-    /// serving (the binary prints READY).
+    /// serving (the binary prints READY). A line that fails later is reopened under the
+    /// port's path (see [`quadpipe_shared::reconnect`]).
     pub fn new(cfg: &RcConfig, port: TTYPort, bus: &Bus) -> Result<Self, DriverError> {
         let required = [
             cfg.thrust_channel,
@@ -116,8 +122,11 @@ impl RcDriver {
         ];
         let mut assembler = Assembler::new(resolution(cfg), &required);
         assembler.quiet_since(monotonic_ns());
+        let path = port.name().unwrap_or_default();
         Ok(RcDriver {
-            port,
+            port: Some(port),
+            baud: cfg.baud,
+            line: Reconnect::new("quadpipe-rc", path),
             assembler,
             out: Publishing {
                 publisher: bus.publisher(&ipc::RC)?,
@@ -129,7 +138,6 @@ impl RcDriver {
             },
             buf: [0; READ_CHUNK],
             read_errors: 0,
-            read_log: RateLimit::new(LOG_INTERVAL_NS),
             rejected_log: RateLimit::new(LOG_INTERVAL_NS),
             rejected_reported: 0,
         })
@@ -141,6 +149,7 @@ impl RcDriver {
             published: self.out.published,
             publish_errors: self.out.errors,
             read_errors: self.read_errors,
+            line: self.line.stats(),
         }
     }
 
@@ -152,9 +161,14 @@ impl RcDriver {
         self.stats()
     }
 
-    /// One read (waits up to [`READ_TIMEOUT`]) and the samples it completes.
+    /// One read (waits up to [`READ_TIMEOUT`]) and the samples it completes; with the line
+    /// down, a reopen when one is due.
     pub fn poll_once(&mut self) {
-        match self.port.read(&mut self.buf) {
+        let Some(port) = self.port.as_mut() else {
+            self.reopen();
+            return;
+        };
+        match port.read(&mut self.buf) {
             Ok(n) => {
                 let now_ns = monotonic_ns();
                 let bytes = self.buf.get(..n).unwrap_or(&[]);
@@ -163,14 +177,23 @@ impl RcDriver {
                 self.report_rejected(now_ns);
             }
             Err(e) if e.kind() == io::ErrorKind::TimedOut => {}
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
             Err(e) => {
                 self.read_errors += 1;
-                if let Some(held) = self.read_log.allow(monotonic_ns()) {
-                    eprintln!("quadpipe-rc: reading the receiver failed: {e} ({held} more not shown)");
-                }
-                // A hung-up port fails at once; do not spin on it.
-                std::thread::sleep(READ_TIMEOUT);
+                self.port = None;
+                self.line.failed(monotonic_ns(), &e);
             }
+        }
+    }
+
+    fn reopen(&mut self) {
+        let baud = self.baud;
+        self.port = self.line.reopen(monotonic_ns(), |path| open(path, baud));
+        if self.port.is_some() {
+            // Whatever arrived before the outage belongs to no frame that can be finished.
+            self.assembler.quiet_since(monotonic_ns());
+        } else {
+            std::thread::sleep(READ_TIMEOUT);
         }
     }
 

@@ -1,12 +1,13 @@
 //! The RC driver against the simulator's Spektrum receiver over a real pseudo-terminal, at
-//! both resolutions: channels, mode and event reach `rc/input`; lost frames publish nothing.
+//! both resolutions: channels, mode and event reach `rc/input`; lost frames publish nothing;
+//! a receiver unplugged and plugged back in is served again.
 
 use quadpipe_rc::{open, RcDriver, Stats};
 use quadpipe_shared::config::{Config, RcConfig};
 use quadpipe_shared::devices::rc_event_channel_us;
 use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::msg::{Event, RcMode, RcSample};
-use quadpipe_shared::test_support::{InstanceResidue, ServingThread};
+use quadpipe_shared::test_support::{InstanceResidue, ReplugPath, ServingThread};
 use quadpipe_sim::emulate::spektrum::SpektrumTransmitter;
 use serialport::{SerialPort, TTYPort};
 use std::time::{Duration, Instant};
@@ -160,4 +161,34 @@ fn a_receiver_reporting_lost_frames_publishes_nothing() {
     drop(slave);
     let stats = driver.stop();
     assert!(stats.assembly.lost_cycles >= 10, "{stats:?}");
+}
+
+#[test]
+fn a_receiver_unplugged_and_plugged_back_in_is_reopened_and_rc_input_resumes() {
+    let inst = instance("rcreplug");
+    let _residue = InstanceResidue(inst.clone());
+    let cfg = rc_config(2048);
+    let (master, slave) = TTYPort::pair().unwrap();
+    let device = ReplugPath::new("spektrum", &slave.name().unwrap());
+    let mut tx = SpektrumTransmitter::new(master, 2048).unwrap();
+    let driver = start_driver(&inst, &cfg, device.path());
+    let bus = Bus::open(&inst, "test").unwrap();
+    let sub = bus.subscriber(&ipc::RC).unwrap();
+    let before = channels(&cfg, [1500; 4], 1000, Event::Hover);
+    let got = transmit_until(&mut tx, &sub, &before, |s| s.channels_us.iter().zip(before).all(|(a, b)| near(*a, b)));
+    assert!(got.is_some(), "the first receiver works");
+
+    // Unplugged: both ends of its pty close, so the driver's line hangs up; another receiver
+    // appears under the same path.
+    drop((tx, slave));
+    let (master, slave) = TTYPort::pair().unwrap();
+    device.plug(&slave.name().unwrap());
+    let mut tx = SpektrumTransmitter::new(master, 2048).unwrap();
+    let after = channels(&cfg, [1700, 1400, 1600, 1450], 2000, Event::PickPlace);
+    let got = transmit_until(&mut tx, &sub, &after, |s| s.channels_us.iter().zip(after).all(|(a, b)| near(*a, b)));
+    assert!(got.is_some(), "rc/input resumes from the receiver plugged back in");
+    drop(slave);
+    let stats = driver.stop();
+    assert_eq!((stats.line.line_failures, stats.line.reopened), (1, 1), "{stats:?}");
+    assert!(stats.line.longest_outage_ns >= quadpipe_shared::reconnect::FIRST_RETRY_NS, "{stats:?}");
 }

@@ -184,6 +184,14 @@ impl<P: Port> ServoBus<P> {
         self.port
     }
 
+    /// Reopens the line under its name (see [`Port::reopen`]); what the old one left half
+    /// received is dropped.
+    pub fn reopen(&mut self) -> std::io::Result<()> {
+        self.port.reopen(&self.name, self.timing.baud)?;
+        self.decoder = StreamDecoder::new();
+        Ok(())
+    }
+
     // ------------------------------------------------------------------ single-servo exchanges
 
     /// PING: the servo's model number and firmware version.

@@ -170,6 +170,19 @@ impl Driver {
         &self.states
     }
 
+    /// False from a cycle whose line failed until one on which it works again.
+    pub fn line_up(&self) -> bool {
+        self.port_ok
+    }
+
+    /// The line was replaced by a reopened one: torque enable is written again on the next
+    /// cycle (servos powered down meanwhile come back limp), goals as usual.
+    pub fn line_reopened(&mut self) {
+        for servo in &mut self.servos {
+            servo.torque_written = None;
+        }
+    }
+
     /// Pings every servo (reporting what answers), then enables torque on all of them. A
     /// servo that does not answer is lost from the start; the others are served.
     pub fn start<P: Port>(

@@ -20,6 +20,9 @@ pub trait Port {
     /// Waits up to `timeout` for bytes and reads what is there into `buf`; `Ok(0)` when
     /// nothing arrived in time.
     fn receive(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize>;
+    /// Replaces a failed line by the device now at `path` (a USB adapter plugged back in);
+    /// on error the port is left as it was.
+    fn reopen(&mut self, path: &str, baud: u32) -> io::Result<()>;
 }
 
 impl Port for TTYPort {
@@ -58,6 +61,14 @@ impl Port for TTYPort {
             io::ErrorKind::WouldBlock | io::ErrorKind::Interrupted => Ok(0),
             _ => Err(e),
         }
+    }
+
+    fn reopen(&mut self, path: &str, baud: u32) -> io::Result<()> {
+        // Our own lock on the old descriptor would make the same device look busy.
+        // SAFETY: flock on a descriptor this port owns.
+        unsafe { libc::flock(self.as_raw_fd(), libc::LOCK_UN) };
+        *self = open(path, baud).map_err(io::Error::other)?;
+        Ok(())
     }
 }
 
@@ -113,6 +124,10 @@ impl<T: Read + Write> Port for IoPort<T> {
             }
             Err(e) => Err(e),
         }
+    }
+
+    fn reopen(&mut self, _path: &str, _baud: u32) -> io::Result<()> {
+        Err(io::Error::new(io::ErrorKind::Unsupported, "an in-memory line cannot be reopened"))
     }
 }
 

@@ -11,6 +11,7 @@ use quadpipe_shared::config::ServoConfig;
 use quadpipe_shared::ipc::{self, IpcError, Svc};
 use quadpipe_shared::msg::{ServoGoal, ServoStatus};
 use quadpipe_shared::process::{monotonic_ns, sleep_until_ns, stopping};
+use quadpipe_shared::reconnect::{LineStats, Reconnect};
 use std::fmt;
 use std::sync::atomic::AtomicBool;
 
@@ -36,20 +37,28 @@ pub struct ServeSummary {
     pub published: u64,
     pub publish_errors: u64,
     pub overruns: u64,
+    pub line: LineStats,
 }
 
 impl fmt::Display for ServeSummary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "{} cycles, {} status samples published ({} failed), {} overruns, {} goals taken",
-            self.driver.cycles, self.published, self.publish_errors, self.overruns, self.driver.goals_taken
+            "{} cycles, {} status samples published ({} failed), {} overruns, {} goals taken, line reopened {} times",
+            self.driver.cycles,
+            self.published,
+            self.publish_errors,
+            self.overruns,
+            self.driver.goals_taken,
+            self.line.reopened
         )
     }
 }
 
 /// Serves the bus until `stop` is set: opens the instance's IPC, pings the servos and enables
-/// torque, calls `ready`, then cycles at `cfg.rate_hz`. Torque is left as it is on the way out.
+/// torque, calls `ready`, then cycles at `cfg.rate_hz`. A line that fails is reopened under its
+/// name (see [`quadpipe_shared::reconnect`]); meanwhile every servo is published as not
+/// responding. Torque is left as it is on the way out.
 pub fn serve<P: Port>(
     bus: &mut ServoBus<P>,
     cfg: &ServoConfig,
@@ -62,6 +71,7 @@ pub fn serve<P: Port>(
     let goals = node.subscriber(&ipc::SERVO_GOAL)?;
     let mut log = StderrLog::new(bus.port_name(), monotonic_ns());
     let mut driver = Driver::new(cfg);
+    let mut line = Reconnect::new("quadpipe-servo", bus.port_name());
     driver.start(bus, &mut |e| log.event(&e)).map_err(|e| line_error(bus, &e))?;
     ready();
 
@@ -73,6 +83,13 @@ pub fn serve<P: Port>(
     while !stopping(stop) {
         let goal = newest(&goals);
         status.servos = driver.cycle(bus, goal.as_ref(), next_ns + bus_ns, &mut |e| log.event(&e));
+        if !driver.line_up() {
+            let now = monotonic_ns();
+            line.failed(now, &"no servo can be reached through it");
+            if line.reopen(now, |_| bus.reopen()).is_some() {
+                driver.line_reopened();
+            }
+        }
         status.seq += 1;
         status.stamp_ns = monotonic_ns();
         match ipc::publish(&publisher, &status) {
@@ -107,6 +124,7 @@ pub fn serve<P: Port>(
         sleep_until_ns(next_ns);
     }
     summary.driver = driver.counters();
+    summary.line = line.stats();
     Ok(summary)
 }
 

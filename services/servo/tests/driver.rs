@@ -4,12 +4,13 @@ mod common;
 
 use common::{eventually, relaxed_servo_config, SimBus, PATIENCE};
 use quadpipe_servo::driver::{Driver, DriverEvent};
-use quadpipe_servo::serve::serve;
-use quadpipe_servo::ServoBus;
+use quadpipe_servo::serve::{serve, ServeError, ServeSummary};
+use quadpipe_servo::{ServoBus, Timing};
 use quadpipe_shared::config::ServoConfig;
 use quadpipe_shared::ipc;
 use quadpipe_shared::msg::{ServoGoal, ServoState, ServoStatus, SERVO_COUNT};
 use quadpipe_shared::process::monotonic_ns;
+use quadpipe_shared::test_support::ReplugPath;
 use serialport::TTYPort;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
@@ -191,24 +192,40 @@ fn a_hardware_error_is_reported_in_the_same_cycle() {
     assert!(log.contains(&Seen::HardwareError(2, 0x01)), "{log:?}");
 }
 
+/// The driver loop (`serve`) in a thread of its own.
+struct Serving {
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<Result<ServeSummary, ServeError>>,
+}
+
+impl Serving {
+    fn start(mut bus: ServoBus<TTYPort>, cfg: &ServoConfig, instance: &str) -> Serving {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = mpsc::channel();
+        let thread = {
+            let (cfg, instance, stop) = (cfg.clone(), instance.to_string(), Arc::clone(&stop));
+            std::thread::spawn(move || {
+                serve(&mut bus, &cfg, &instance, &stop, move || {
+                    let _ = ready_tx.send(());
+                })
+            })
+        };
+        ready_rx.recv_timeout(PATIENCE).expect("the driver gets ready");
+        Serving { stop, thread }
+    }
+
+    fn stop(self) -> ServeSummary {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.join().expect("the driver thread ends").expect("the driver loop ends cleanly")
+    }
+}
+
 #[test]
 fn the_driver_loop_serves_goals_and_publishes_status() {
     let sim = SimBus::start();
     let cfg = relaxed_servo_config();
     let instance = format!("t{}servo_e2e", std::process::id());
-    let stop = Arc::new(AtomicBool::new(false));
-    let (ready_tx, ready_rx) = mpsc::channel();
-    let driver = {
-        let bus = sim.open(&cfg);
-        let (cfg, instance, stop) = (cfg.clone(), instance.clone(), Arc::clone(&stop));
-        std::thread::spawn(move || {
-            let mut bus = bus;
-            serve(&mut bus, &cfg, &instance, &stop, move || {
-                let _ = ready_tx.send(());
-            })
-        })
-    };
-    ready_rx.recv_timeout(PATIENCE).expect("the driver gets ready");
+    let driver = Serving::start(sim.open(&cfg), &cfg, &instance);
 
     let node = ipc::Bus::open(&instance, "servo_test").expect("the test node");
     let goals = node.publisher(&ipc::SERVO_GOAL).expect("goal publisher");
@@ -233,8 +250,7 @@ fn the_driver_loop_serves_goals_and_publishes_status() {
         let last = samples.last()?;
         (0..SERVO_COUNT).all(|i| last.servos[i].position == goal.goal[i]).then_some(*last)
     });
-    stop.store(true, Ordering::Relaxed);
-    let summary = driver.join().expect("the driver thread ends").expect("the driver loop ends cleanly");
+    let summary = driver.stop();
 
     assert!(reached.servos.iter().all(|s| s.responding == 1));
     for pair in samples.windows(2) {
@@ -251,6 +267,44 @@ fn the_driver_loop_serves_goals_and_publishes_status() {
     assert!(summary.driver.goals_taken >= 1);
     assert_eq!(summary.publish_errors, 0);
     drop((goals, status, node));
+    ipc::remove_instance_residue(&instance);
+    assert!(ipc::residual_files(&instance).is_empty(), "{:?}", ipc::residual_files(&instance));
+}
+
+#[test]
+fn a_bus_unplugged_and_plugged_back_in_is_reopened_and_served_again() {
+    let cfg = relaxed_servo_config();
+    let instance = format!("t{}servo_replug", std::process::id());
+    let first = SimBus::start();
+    let device = ReplugPath::new("servo-bus", &first.path);
+    let port = quadpipe_servo::port::open(device.path(), cfg.baud).expect("the pty opens");
+    let driver = Serving::start(ServoBus::new(port, device.path(), Timing::from_config(&cfg)), &cfg, &instance);
+    let node = ipc::Bus::open(&instance, "servo_test").expect("the test node");
+    let status = node.subscriber(&ipc::SERVO_STATUS).expect("status subscriber");
+    let newest_where = |what: &str, want: fn(&ServoState) -> bool| {
+        eventually(what, || {
+            let mut hit = None;
+            while let Ok(Some(s)) = status.receive() {
+                if s.payload().servos.iter().all(want) {
+                    hit = Some(*s.payload());
+                }
+            }
+            hit
+        })
+    };
+    newest_where("every servo answering on the first bus", |s| s.responding == 1);
+
+    // Unplugged: the bus's pty closes and the driver's line fails; every servo is published
+    // as not responding until another bus appears under the same path.
+    drop(first);
+    newest_where("every servo published as not responding", |s| s.responding == 0);
+    let second = SimBus::start();
+    device.plug(&second.path);
+    newest_where("every servo answering on the bus plugged back in", |s| s.responding == 1);
+
+    let summary = driver.stop();
+    assert_eq!((summary.line.line_failures, summary.line.reopened), (1, 1), "{:?}", summary.line);
+    drop((status, node));
     ipc::remove_instance_residue(&instance);
     assert!(ipc::residual_files(&instance).is_empty(), "{:?}", ipc::residual_files(&instance));
 }
