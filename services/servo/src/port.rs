@@ -21,7 +21,7 @@ pub trait Port {
     /// nothing arrived in time.
     fn receive(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize>;
     /// Replaces a failed line by the device now at `path` (a USB adapter plugged back in);
-    /// on error the port is left as it was.
+    /// on error the old line is kept (a serial port's own lock on it released).
     fn reopen(&mut self, path: &str, baud: u32) -> io::Result<()>;
 }
 
