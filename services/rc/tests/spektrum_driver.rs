@@ -42,6 +42,46 @@ fn start_driver(instance: &str, cfg: &RcConfig, path: &str) -> Running {
 
 type Sub = iceoryx2::port::subscriber::Subscriber<ipc::Svc, RcSample, ()>;
 
+/// One test's driver: a transmitter on a fresh pty, the driver reading its slave end on an
+/// instance of its own, and a subscriber to what it publishes. Fields drop in order, the
+/// instance's residue last.
+struct Rig {
+    cfg: RcConfig,
+    tx: SpektrumTransmitter,
+    slave: TTYPort,
+    sub: Sub,
+    _bus: Bus,
+    driver: Running,
+    _residue: InstanceResidue,
+}
+
+impl Rig {
+    fn start(suffix: &str, resolution: u16) -> Rig {
+        let (master, slave) = TTYPort::pair().unwrap();
+        let path = slave.name().unwrap();
+        Rig::on(suffix, resolution, (master, slave), &path)
+    }
+
+    /// The driver opens `path`, which leads to `pty`'s slave end.
+    fn on(suffix: &str, resolution: u16, (master, slave): (TTYPort, TTYPort), path: &str) -> Rig {
+        let inst = instance(suffix);
+        let residue = InstanceResidue(inst.clone());
+        let cfg = rc_config(resolution);
+        let tx = SpektrumTransmitter::new(master, resolution).unwrap();
+        let driver = start_driver(&inst, &cfg, path);
+        let bus = Bus::open(&inst, "test").unwrap();
+        let sub = bus.subscriber(&ipc::RC).unwrap();
+        Rig { cfg, tx, slave, sub, _bus: bus, driver, _residue: residue }
+    }
+
+    /// Closes the test's slave end, stops the driver and returns its counts.
+    fn stop(self) -> Stats {
+        let Rig { slave, driver, .. } = self;
+        drop(slave);
+        driver.stop()
+    }
+}
+
 /// Sends `channels` at the receiver's frame rate until a sample satisfies `want`.
 fn transmit_until(
     tx: &mut SpektrumTransmitter,
@@ -80,15 +120,8 @@ fn channels(cfg: &RcConfig, sticks: [u16; 4], mode_us: u16, event: Event) -> [u1
 }
 
 fn decodes_transmitter_frames(resolution: u16, suffix: &str) {
-    let inst = instance(suffix);
-    let _residue = InstanceResidue(inst.clone());
-    let cfg = rc_config(resolution);
-    let (master, slave) = TTYPort::pair().unwrap();
-    let path = slave.name().unwrap();
-    let mut tx = SpektrumTransmitter::new(master, resolution).unwrap();
-    let driver = start_driver(&inst, &cfg, &path);
-    let bus = Bus::open(&inst, "test").unwrap();
-    let sub = bus.subscriber(&ipc::RC).unwrap();
+    let mut rig = Rig::start(suffix, resolution);
+    let cfg = rig.cfg.clone();
 
     let cases = [
         ([1500, 1500, 1500, 1500], 1000, Event::Hover, RcMode::Manual),
@@ -99,8 +132,9 @@ fn decodes_transmitter_frames(resolution: u16, suffix: &str) {
     let mut last: Option<RcSample> = None;
     for (sticks, mode_us, event, mode) in cases {
         let ch = channels(&cfg, sticks, mode_us, event);
-        let got = transmit_until(&mut tx, &sub, &ch, |s| s.channels_us.iter().zip(ch).all(|(a, b)| near(*a, b)))
-            .unwrap_or_else(|| panic!("{resolution}: no sample carrying {ch:?}"));
+        let got =
+            transmit_until(&mut rig.tx, &rig.sub, &ch, |s| s.channels_us.iter().zip(ch).all(|(a, b)| near(*a, b)))
+                .unwrap_or_else(|| panic!("{resolution}: no sample carrying {ch:?}"));
         assert_eq!(got.mode(), Some(mode), "{resolution}: {got:?}");
         assert_eq!(got.event(), Some(event), "{resolution}: {got:?}");
         assert_eq!(got.receiver_failsafe, 0);
@@ -109,8 +143,7 @@ fn decodes_transmitter_frames(resolution: u16, suffix: &str) {
         }
         last = Some(got);
     }
-    drop(slave);
-    let stats = driver.stop();
+    let stats = rig.stop();
     assert!(stats.published >= 4, "{stats:?}");
     assert_eq!(stats.assembly.lost_cycles, 0, "{stats:?}");
 }
@@ -127,18 +160,11 @@ fn decodes_1024_resolution_frames_into_rc_input() {
 
 #[test]
 fn a_receiver_reporting_lost_frames_publishes_nothing() {
-    let inst = instance("rclost");
-    let _residue = InstanceResidue(inst.clone());
-    let cfg = rc_config(2048);
-    let (master, slave) = TTYPort::pair().unwrap();
-    let path = slave.name().unwrap();
-    let mut tx = SpektrumTransmitter::new(master, 2048).unwrap();
-    let driver = start_driver(&inst, &cfg, &path);
-    let bus = Bus::open(&inst, "test").unwrap();
-    let sub = bus.subscriber(&ipc::RC).unwrap();
+    let mut rig = Rig::start("rclost", 2048);
+    let (cfg, tx, sub) = (rig.cfg.clone(), &mut rig.tx, &rig.sub);
 
     let normal = channels(&cfg, [1500; 4], 1000, Event::Hover);
-    let got = transmit_until(&mut tx, &sub, &normal, |s| near(s.channels_us[0], 1500));
+    let got = transmit_until(tx, sub, &normal, |s| near(s.channels_us[0], 1500));
     assert!(got.is_some(), "the link works");
 
     // Every frame pair reports a new loss while carrying full throttle.
@@ -156,39 +182,34 @@ fn a_receiver_reporting_lost_frames_publishes_nothing() {
         }
     }
     // The link recovers: the same channels now get through.
-    let got = transmit_until(&mut tx, &sub, &fading, |s| near(s.channels_us[0], 1900));
+    let got = transmit_until(tx, sub, &fading, |s| near(s.channels_us[0], 1900));
     assert!(got.is_some(), "published again once no frames are lost");
-    drop(slave);
-    let stats = driver.stop();
+    let stats = rig.stop();
     assert!(stats.assembly.lost_cycles >= 10, "{stats:?}");
 }
 
 #[test]
 fn a_receiver_unplugged_and_plugged_back_in_is_reopened_and_rc_input_resumes() {
-    let inst = instance("rcreplug");
-    let _residue = InstanceResidue(inst.clone());
-    let cfg = rc_config(2048);
-    let (master, slave) = TTYPort::pair().unwrap();
-    let device = ReplugPath::new("spektrum", &slave.name().unwrap());
-    let mut tx = SpektrumTransmitter::new(master, 2048).unwrap();
-    let driver = start_driver(&inst, &cfg, device.path());
-    let bus = Bus::open(&inst, "test").unwrap();
-    let sub = bus.subscriber(&ipc::RC).unwrap();
+    let pty = TTYPort::pair().unwrap();
+    let device = ReplugPath::new("spektrum", &pty.1.name().unwrap());
+    let mut rig = Rig::on("rcreplug", 2048, pty, device.path());
+    let cfg = rig.cfg.clone();
     let before = channels(&cfg, [1500; 4], 1000, Event::Hover);
-    let got = transmit_until(&mut tx, &sub, &before, |s| s.channels_us.iter().zip(before).all(|(a, b)| near(*a, b)));
+    let got =
+        transmit_until(&mut rig.tx, &rig.sub, &before, |s| s.channels_us.iter().zip(before).all(|(a, b)| near(*a, b)));
     assert!(got.is_some(), "the first receiver works");
 
     // Unplugged: both ends of its pty close, so the driver's line hangs up; another receiver
     // appears under the same path.
-    drop((tx, slave));
     let (master, slave) = TTYPort::pair().unwrap();
-    device.plug(&slave.name().unwrap());
-    let mut tx = SpektrumTransmitter::new(master, 2048).unwrap();
+    rig.slave = slave;
+    rig.tx = SpektrumTransmitter::new(master, 2048).unwrap();
+    device.plug(&rig.slave.name().unwrap());
     let after = channels(&cfg, [1700, 1400, 1600, 1450], 2000, Event::PickPlace);
-    let got = transmit_until(&mut tx, &sub, &after, |s| s.channels_us.iter().zip(after).all(|(a, b)| near(*a, b)));
+    let got =
+        transmit_until(&mut rig.tx, &rig.sub, &after, |s| s.channels_us.iter().zip(after).all(|(a, b)| near(*a, b)));
     assert!(got.is_some(), "rc/input resumes from the receiver plugged back in");
-    drop(slave);
-    let stats = driver.stop();
+    let stats = rig.stop();
     assert_eq!((stats.line.line_failures, stats.line.reopened), (1, 1), "{stats:?}");
     assert!(stats.line.longest_outage_ns >= quadpipe_shared::reconnect::FIRST_RETRY_NS, "{stats:?}");
 }
