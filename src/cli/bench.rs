@@ -63,7 +63,8 @@ enum BenchKind {
         #[command(flatten)]
         run: RealtimeRun,
     },
-    /// One hop of a pose-sized sample: iceoryx2 against UDP on 127.0.0.1 and a Unix socket.
+    /// One hop of a pose-sized sample, CPU 0 to CPU 1: iceoryx2 against UDP on 127.0.0.1 and a
+    /// Unix socket (receivers blocking, and UDP polled), and a bare shared-memory slot (the floor).
     Ipc {
         /// Messages per transport.
         #[arg(long, default_value_t = 5_000)]
@@ -279,17 +280,19 @@ fn print_ipc(v: &Value) {
         v["payload_bytes"], v["messages"], v["gap_us"]
     );
     header();
-    for name in ["iceoryx2", "udp", "uds"] {
+    for name in ["iceoryx2", "udp", "udp_polled", "uds", "floor"] {
         row(name, &v[name]);
     }
+    println!("  floor: the pose through one slot of shared memory, no transport (the least any shared-memory hop costs here)");
     println!("  the sender's send call (stamp → returned; a socket's returns after waking the receiver):");
-    for name in ["iceoryx2", "udp", "uds"] {
+    for name in ["iceoryx2", "udp", "udp_polled", "uds", "floor"] {
         row(name, &v["send"][name]);
     }
     println!(
-        "  p50 ratios: udp/iceoryx2 {:.1}, uds/iceoryx2 {:.1}",
+        "  p50 ratios: udp/iceoryx2 {:.1}, uds/iceoryx2 {:.1}; udp/floor {:.1} (no shared-memory transport can be further below UDP here)",
         v["udp_over_iceoryx2_p50"].as_f64().unwrap_or(0.0),
-        v["uds_over_iceoryx2_p50"].as_f64().unwrap_or(0.0)
+        v["uds_over_iceoryx2_p50"].as_f64().unwrap_or(0.0),
+        v["udp_over_floor_p50"].as_f64().unwrap_or(0.0)
     );
 }
 

@@ -320,9 +320,8 @@ fn spawn_feeder(
     ipc::validate_instance(instance).map_err(|e| e.to_string())?;
     let instance = instance.to_string();
     Ok(std::thread::spawn(move || {
-        if let Some(core) = core_affinity::get_core_ids().unwrap_or_default().into_iter().find(|c| c.id != control_cpu)
-        {
-            core_affinity::set_for_current(core);
+        if let Some(cpu) = (0..rt::online_cpus()).find(|&c| c != control_cpu) {
+            rt::pin_current_thread(cpu);
         }
         let Ok(bus) = Bus::open(&instance, "quadpipe-bench-feeder") else { return };
         let (Ok(pose), Ok(rc), Ok(servo)) =
@@ -381,11 +380,17 @@ impl IpcBench {
     pub fn to_json(&self) -> Value {
         let mut out = serde_json::Map::new();
         let mut send = serde_json::Map::new();
+        let mut gave_up = serde_json::Map::new();
+        let mut cpus = serde_json::Map::new();
         for (name, h) in &self.results {
             out.insert(name.to_string(), summary(&h.delivered));
             send.insert(name.to_string(), summary(&h.send));
+            gave_up.insert(name.to_string(), json!(h.gave_up));
+            cpus.insert(name.to_string(), json!({"sender": h.sender_cpu, "receiver": h.receiver_cpu}));
         }
         out.insert("send".into(), Value::Object(send));
+        out.insert("sender_gave_up".into(), Value::Object(gave_up));
+        out.insert("cpus".into(), Value::Object(cpus));
         let p50 = |name: &str| {
             self.results.iter().find(|(n, _)| *n == name).map(|(_, h)| h.delivered.value_at_quantile(0.5).max(1) as f64)
         };
@@ -394,6 +399,9 @@ impl IpcBench {
         }
         if let (Some(uds), Some(iox)) = (p50("uds"), p50("iceoryx2")) {
             out.insert("uds_over_iceoryx2_p50".into(), json!(uds / iox));
+        }
+        if let (Some(udp), Some(floor)) = (p50("udp"), p50("floor")) {
+            out.insert("udp_over_floor_p50".into(), json!(udp / floor));
         }
         out.insert("messages".into(), json!(self.messages));
         out.insert("gap_us".into(), json!(self.gap_us));
@@ -408,6 +416,12 @@ impl IpcBench {
 pub struct Hop {
     pub delivered: Histogram<u64>,
     pub send: Histogram<u64>,
+    /// Samples the sender stopped waiting for (the receiver had not taken them in 5 ms) before
+    /// sending the next; a queue delivers them later, the one-slot floor may not.
+    pub gave_up: u64,
+    /// The CPUs the sender and the receiver ran on at the end.
+    pub sender_cpu: Option<usize>,
+    pub receiver_cpu: Option<usize>,
 }
 
 /// A one-way hop measured ping-pong style: the sender stamps and sends one sample, the
@@ -429,10 +443,12 @@ where
     let finished = AtomicBool::new(false);
     let mut hist = new_histogram();
     let mut send_hist = new_histogram();
+    let mut gave_up = 0;
+    let (mut sender_cpu, mut receiver_cpu) = (None, None);
     std::thread::scope(|scope| {
         let (received, ready, finished) = (&received, &ready, &finished);
         let receiver = scope.spawn(move || {
-            pin(cpus.1);
+            rt::pin_current_thread(cpus.1);
             let mut recv = make_recv();
             let mut h = new_histogram();
             ready.store(true, Ordering::Release);
@@ -442,9 +458,9 @@ where
                     received.store(sample.seq, Ordering::Release);
                 }
             }
-            h
+            (h, rt::current_cpu())
         });
-        pin(cpus.0);
+        rt::pin_current_thread(cpus.0);
         while !ready.load(Ordering::Acquire) {
             std::hint::spin_loop();
         }
@@ -471,6 +487,7 @@ where
             while received.load(Ordering::Acquire) < i {
                 let now = monotonic_ns();
                 if now >= give_up {
+                    gave_up += 1;
                     break;
                 }
                 if now < spin_until {
@@ -481,15 +498,10 @@ where
             }
         }
         finished.store(true, Ordering::Release);
-        hist = receiver.join().unwrap_or_else(|_| new_histogram());
+        sender_cpu = rt::current_cpu();
+        (hist, receiver_cpu) = receiver.join().unwrap_or_else(|_| (new_histogram(), None));
     });
-    Hop { delivered: hist, send: send_hist }
-}
-
-fn pin(cpu: usize) {
-    if let Some(core) = core_affinity::get_core_ids().unwrap_or_default().into_iter().find(|c| c.id == cpu) {
-        core_affinity::set_for_current(core);
-    }
+    Hop { delivered: hist, send: send_hist, gave_up, sender_cpu, receiver_cpu }
 }
 
 fn as_bytes(p: &PoseSample) -> &[u8] {
@@ -507,14 +519,54 @@ fn from_bytes(b: &[u8]) -> Option<PoseSample> {
     Some(p)
 }
 
+const POSE_WORDS: usize = std::mem::size_of::<PoseSample>() / 8;
+const _: () = assert!(POSE_WORDS * 8 == std::mem::size_of::<PoseSample>());
+
+/// One pose-sized slot in memory both CPUs see, and a sequence number stored after it: no
+/// transport at all, only the cache lines a pose fills moving from one CPU to the other. Any
+/// shared-memory hop (iceoryx2's included) costs at least this on the machine, so UDP's hop over
+/// this one is the most any shared-memory transport could be below UDP here.
+#[repr(C, align(64))]
+struct SharedSlot {
+    words: [AtomicU64; POSE_WORDS],
+    seq: AtomicU64,
+}
+
+impl SharedSlot {
+    fn new() -> Self {
+        Self { words: std::array::from_fn(|_| AtomicU64::new(0)), seq: AtomicU64::new(0) }
+    }
+
+    fn write(&self, p: &PoseSample) {
+        for (word, bytes) in self.words.iter().zip(as_bytes(p).chunks_exact(8)) {
+            word.store(u64::from_ne_bytes(bytes.try_into().unwrap_or_default()), Ordering::Relaxed);
+        }
+        self.seq.store(p.seq, Ordering::Release);
+    }
+
+    /// The pose, once its sequence number differs from `last_seq`. The sender writes the next
+    /// only after this one was taken (or given up on), so a read is never torn in practice.
+    fn read_new(&self, last_seq: &mut u64) -> Option<PoseSample> {
+        let seq = self.seq.load(Ordering::Acquire);
+        if seq == *last_seq {
+            return None;
+        }
+        *last_seq = seq;
+        let mut bytes = [0u8; POSE_WORDS * 8];
+        for (word, out) in self.words.iter().zip(bytes.chunks_exact_mut(8)) {
+            out.copy_from_slice(&word.load(Ordering::Relaxed).to_ne_bytes());
+        }
+        from_bytes(&bytes)
+    }
+}
+
 /// iceoryx2 (the receiver polls, as the control loop does) against UDP on 127.0.0.1 and a Unix
-/// datagram socket (the receivers block, as LCM's do).
+/// datagram socket (the receivers block, as LCM's do), UDP once more with its receiver polling
+/// too, and the floor under any shared-memory hop on this machine ([`SharedSlot`]). Sender on
+/// CPU 0, receiver on CPU 1, as the drivers and control run.
 pub fn bench_ipc(messages: u64, gap_us: f64) -> Result<IpcBench, String> {
     let gap_ns = quadpipe_shared::s_to_ns(gap_us * 1e-6).max(1_000);
-    let cpus = match core_affinity::get_core_ids().unwrap_or_default().len() {
-        0 | 1 => (0, 0),
-        _ => (0, 1),
-    };
+    let cpus = if rt::online_cpus() > 1 { (0, 1) } else { (0, 0) };
     let instance = format!("benchipc{}", std::process::id());
     let bus = Bus::open(&instance, "quadpipe-bench-ipc-tx").map_err(|e| e.to_string())?;
     let publisher = bus.publisher(&ipc::POSE).map_err(|e| e.to_string())?;
@@ -559,6 +611,21 @@ pub fn bench_ipc(messages: u64, gap_us: f64) -> Result<IpcBench, String> {
             move || rx.recv(&mut buf).ok().and_then(|n| from_bytes(&buf[..n]))
         },
     );
+    // The same socket read as iceoryx2 is, polled without blocking: no wake-up in the hop.
+    let (tx, rx) = udp_pair()?;
+    rx.set_nonblocking(true).map_err(|e| e.to_string())?;
+    let udp_polled = hop(
+        messages,
+        gap_ns,
+        cpus,
+        |p| {
+            let _ = tx.send(as_bytes(p));
+        },
+        move || {
+            let mut buf = [0u8; 1024];
+            move || rx.recv(&mut buf).ok().and_then(|n| from_bytes(&buf[..n]))
+        },
+    );
 
     let (a, b) = std::os::unix::net::UnixDatagram::pair().map_err(|e| e.to_string())?;
     b.set_read_timeout(Some(std::time::Duration::from_millis(2))).map_err(|e| e.to_string())?;
@@ -574,7 +641,22 @@ pub fn bench_ipc(messages: u64, gap_us: f64) -> Result<IpcBench, String> {
             move || b.recv(&mut buf).ok().and_then(|n| from_bytes(&buf[..n]))
         },
     );
-    Ok(IpcBench { results: vec![("iceoryx2", iceoryx), ("udp", udp), ("uds", uds)], messages, gap_us })
+    let slot = &SharedSlot::new();
+    let floor = hop(
+        messages,
+        gap_ns,
+        cpus,
+        |p| slot.write(p),
+        move || {
+            let mut last_seq = 0;
+            move || slot.read_new(&mut last_seq)
+        },
+    );
+    Ok(IpcBench {
+        results: vec![("iceoryx2", iceoryx), ("udp", udp), ("udp_polled", udp_polled), ("uds", uds), ("floor", floor)],
+        messages,
+        gap_us,
+    })
 }
 
 #[cfg(test)]

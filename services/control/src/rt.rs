@@ -69,16 +69,32 @@ pub fn apply(req: &RtRequest) -> RtStatus {
     status
 }
 
-fn pin(cpu: usize, status: &mut RtStatus) {
-    // Not `core_affinity::get_core_ids`: it lists only the CPUs this process may use now, and a
-    // process started confined elsewhere may still move itself to its configured core.
+/// CPUs online on the machine, whatever this thread is allowed now.
+pub fn online_cpus() -> usize {
     // SAFETY: sysconf has no preconditions.
-    let online = usize::try_from(unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }).unwrap_or(1);
+    usize::try_from(unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }).unwrap_or(1).max(1)
+}
+
+/// Moves the calling thread to `cpu`. Not through `core_affinity::get_core_ids`: that lists
+/// only the CPUs this thread may use now, so a thread spawned by one already pinned (which
+/// inherits its mask) could never move to another CPU.
+pub fn pin_current_thread(cpu: usize) -> bool {
+    cpu < online_cpus() && core_affinity::set_for_current(core_affinity::CoreId { id: cpu })
+}
+
+/// The CPU the calling thread is running on.
+pub fn current_cpu() -> Option<usize> {
+    // SAFETY: sched_getcpu has no preconditions.
+    usize::try_from(unsafe { libc::sched_getcpu() }).ok()
+}
+
+fn pin(cpu: usize, status: &mut RtStatus) {
+    let online = online_cpus();
     if cpu >= online {
         status.warnings.push(format!(
             "CPU {cpu} does not exist (this machine has {online}); running unpinned — set control_loop.cpu"
         ));
-    } else if core_affinity::set_for_current(core_affinity::CoreId { id: cpu }) {
+    } else if pin_current_thread(cpu) {
         status.pinned_cpu = Some(cpu);
     } else {
         status.warnings.push(format!("could not pin to CPU {cpu}: the scheduler refused; running unpinned"));
@@ -158,6 +174,18 @@ mod tests {
     fn current_cpu_dma_latency() -> Option<i32> {
         let bytes = std::fs::read("/dev/cpu_dma_latency").ok()?;
         Some(i32::from_ne_bytes(bytes.get(..4)?.try_into().ok()?))
+    }
+
+    #[test]
+    fn a_thread_spawned_by_a_pinned_thread_can_still_move_to_another_cpu() {
+        if online_cpus() < 2 {
+            return;
+        }
+        let moved = std::thread::spawn(|| {
+            assert!(pin_current_thread(0));
+            std::thread::spawn(|| pin_current_thread(1).then(current_cpu)).join().unwrap()
+        });
+        assert_eq!(moved.join().unwrap(), Some(Some(1)));
     }
 
     #[test]
