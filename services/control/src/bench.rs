@@ -591,41 +591,32 @@ pub fn bench_ipc(messages: u64, gap_us: f64) -> Result<IpcBench, String> {
     let _ = ipc::cleanup_dead_nodes(&instance);
     ipc::remove_instance_residue(&instance);
 
-    let udp_pair = || -> Result<(std::net::UdpSocket, std::net::UdpSocket), String> {
+    // Blocking, as LCM's receivers do; then polled without blocking, as iceoryx2 is read, so
+    // that the wake-up of a blocked receiver shows on its own.
+    let udp_hop = |polled: bool| -> Result<Hop, String> {
         let rx = std::net::UdpSocket::bind("127.0.0.1:0").map_err(|e| e.to_string())?;
         let tx = std::net::UdpSocket::bind("127.0.0.1:0").map_err(|e| e.to_string())?;
         tx.connect(rx.local_addr().map_err(|e| e.to_string())?).map_err(|e| e.to_string())?;
-        rx.set_read_timeout(Some(std::time::Duration::from_millis(2))).map_err(|e| e.to_string())?;
-        Ok((tx, rx))
+        if polled {
+            rx.set_nonblocking(true).map_err(|e| e.to_string())?;
+        } else {
+            rx.set_read_timeout(Some(std::time::Duration::from_millis(2))).map_err(|e| e.to_string())?;
+        }
+        Ok(hop(
+            messages,
+            gap_ns,
+            cpus,
+            |p| {
+                let _ = tx.send(as_bytes(p));
+            },
+            move || {
+                let mut buf = [0u8; 1024];
+                move || rx.recv(&mut buf).ok().and_then(|n| from_bytes(&buf[..n]))
+            },
+        ))
     };
-    let (tx, rx) = udp_pair()?;
-    let udp = hop(
-        messages,
-        gap_ns,
-        cpus,
-        |p| {
-            let _ = tx.send(as_bytes(p));
-        },
-        move || {
-            let mut buf = [0u8; 1024];
-            move || rx.recv(&mut buf).ok().and_then(|n| from_bytes(&buf[..n]))
-        },
-    );
-    // The same socket read as iceoryx2 is, polled without blocking: no wake-up in the hop.
-    let (tx, rx) = udp_pair()?;
-    rx.set_nonblocking(true).map_err(|e| e.to_string())?;
-    let udp_polled = hop(
-        messages,
-        gap_ns,
-        cpus,
-        |p| {
-            let _ = tx.send(as_bytes(p));
-        },
-        move || {
-            let mut buf = [0u8; 1024];
-            move || rx.recv(&mut buf).ok().and_then(|n| from_bytes(&buf[..n]))
-        },
-    );
+    let udp = udp_hop(false)?;
+    let udp_polled = udp_hop(true)?;
 
     let (a, b) = std::os::unix::net::UnixDatagram::pair().map_err(|e| e.to_string())?;
     b.set_read_timeout(Some(std::time::Duration::from_millis(2))).map_err(|e| e.to_string())?;
