@@ -219,6 +219,23 @@ fn control_killed_hands_over_to_rc_passthrough_then_up_stops_and_the_next_up_is_
 }
 
 #[test]
+fn ctrl_c_during_controls_grace_period_still_ends_the_run_as_failed() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("killint");
+    let child = spawn_up(&up_args(&inst, "hover", "20"));
+    wait_for_log(&inst, "all services ready", Duration::from_secs(20));
+    let control = wait_for_process(&inst, "control", Duration::from_secs(5));
+    common::kill(control, libc::SIGKILL);
+    wait_for_log(&inst, "control is dead", Duration::from_secs(5));
+    common::kill(child.id(), libc::SIGINT);
+    let (code, s, stderr) = finish(child);
+    assert_ne!(code, Some(0), "control died, then Ctrl-C in its grace period: {stderr}");
+    assert!(s["result"].as_str().is_some_and(|r| r.contains("control died")), "{}", s["result"]);
+    assert!(s["control_died"]["status"].as_str().unwrap().contains("SIGKILL"), "{}", s["control_died"]);
+    assert_clean(&inst, &s);
+}
+
+#[test]
 fn a_killed_mocap_driver_is_restarted_and_the_pose_stream_resumes() {
     let _one = common::one_up_at_a_time();
     let inst = instance("mocap");

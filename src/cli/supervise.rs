@@ -82,25 +82,25 @@ impl Supervised {
             let events = events.clone();
             let name = name.clone();
             std::thread::spawn(move || {
-                for line in BufReader::new(out).lines().map_while(Result::ok) {
+                for_each_line(out, |line| {
                     let line = line.trim();
                     if line == quadpipe_shared::process::READY_LINE {
                         let _ = events.send(ChildEvent::Ready { name: name.clone(), generation });
                     } else if let Ok(json) = serde_json::from_str::<serde_json::Value>(line) {
                         let _ = events.send(ChildEvent::Summary { name: name.clone(), json });
                     }
-                }
+                });
                 let _ = events.send(ChildEvent::Exited { name, generation });
             });
         }
         if let Some(err) = child.stderr.take() {
             let log = Arc::clone(log);
             std::thread::spawn(move || {
-                for line in BufReader::new(err).lines().map_while(Result::ok) {
+                for_each_line(err, |line| {
                     if let Ok(mut l) = log.lock() {
-                        l.child_line(&name, &line);
+                        l.child_line(&name, line);
                     }
-                }
+                });
             });
         }
         self.child = Some(child);
@@ -263,8 +263,9 @@ impl Log {
     }
 
     pub fn child_line(&mut self, name: &str, line: &str) {
+        // Not eprintln!: a closed terminal must not panic the supervisor.
         if self.echo {
-            eprintln!("[{name}] {line}");
+            let _ = writeln!(std::io::stderr(), "[{name}] {line}");
         }
         let path = self.dir.join(format!("{name}.log"));
         let file = self.files.entry(name.to_string()).or_insert_with(|| {
@@ -279,9 +280,29 @@ impl Log {
 
     /// A line of the supervisor's own: always to the terminal, and to up.log.
     pub fn note(&mut self, line: &str) {
-        eprintln!("up: {line}");
+        let _ = writeln!(std::io::stderr(), "up: {line}");
         let echo = std::mem::replace(&mut self.echo, false);
         self.child_line("up", line);
         self.echo = echo;
+    }
+}
+
+/// Calls `f` with each line a child writes, until the pipe closes. A line that is not UTF-8 is
+/// passed on with replacement characters: it must neither end the reading (the child, still
+/// running, would then die of a broken pipe on its next line) nor look like the child's exit.
+fn for_each_line(pipe: impl std::io::Read, mut f: impl FnMut(&str)) {
+    let mut reader = BufReader::new(pipe);
+    let mut buf = Vec::with_capacity(256);
+    loop {
+        buf.clear();
+        match reader.read_until(b'\n', &mut buf) {
+            Ok(0) => return,
+            Ok(_) => {
+                let text = String::from_utf8_lossy(&buf);
+                f(text.trim_end_matches(['\n', '\r']));
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(_) => return,
+        }
     }
 }

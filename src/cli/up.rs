@@ -83,7 +83,8 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
     let mission =
         Event::from_name(&args.mission).ok_or_else(|| CliError::Usage(format!("unknown mission {}", args.mission)))?;
     if let Some(d) = args.duration {
-        if !(d.is_finite() && d > 0.0) {
+        let fits = Duration::try_from_secs_f64(d).ok().and_then(|span| Instant::now().checked_add(span)).is_some();
+        if !(d.is_finite() && d > 0.0 && fits) {
             return Err(CliError::Usage(format!("--duration {d}: must be a positive number of seconds")));
         }
     }
@@ -391,7 +392,11 @@ impl<'a> Run<'a> {
         }
         let injections_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
         let scheduled = schedule.len();
-        let reports = if failure.is_none() { Some(self.start_injections(schedule, &injections_stop)) } else { None };
+        let reports = if failure.is_none() && !interrupted {
+            Some(self.start_injections(schedule, &injections_stop))
+        } else {
+            None
+        };
         let end = self.args.duration.map(|d| started + Duration::from_secs_f64(d));
         let grace = Duration::from_secs_f64(self.cfg.supervisor.control_grace_s);
         let mut last_status = Instant::now();
@@ -497,6 +502,10 @@ impl<'a> Run<'a> {
                 Ok(e) => self.handle_bookkeeping(e),
                 Err(_) => {}
             }
+        }
+        // Stopped (Ctrl-C, --duration) during control's grace period: still a failed run.
+        if let (None, Some((_, _, desc))) = (&failure, &control_death) {
+            failure = Some(format!("control died ({desc})"));
         }
         injections_stop.store(true, std::sync::atomic::Ordering::Relaxed);
         let mut fault_reports = Vec::new();
@@ -629,7 +638,7 @@ impl<'a> Run<'a> {
                 json!({
                     "pwm_age_at_switch_ms": f.pwm_age_ns as f64 / 1e6,
                     "after_death_ms": (f.stamp_ns as f64 - *died_ns as f64) / 1e6,
-                    "after_last_pwm_frame_ms": watch.last_control_fc.map(|l| (f.stamp_ns - l.stamp_ns) as f64 / 1e6),
+                    "after_last_pwm_frame_ms": watch.last_control_fc.map(|l| (f.stamp_ns as f64 - l.stamp_ns as f64) / 1e6),
                 })
             });
             out.insert("control_died".into(), json!({ "status": status, "passthrough": switch }));
