@@ -122,7 +122,8 @@ fn bench_ipc_delivers_every_message_on_each_transport() {
     }
     assert_eq!(v["payload_bytes"].as_u64(), Some(std::mem::size_of::<quadpipe_shared::msg::PoseSample>() as u64));
     assert!(v["udp_over_iceoryx2_p50"].as_f64().is_some_and(|r| r.is_finite() && r > 0.0), "{v}");
-    assert!(v["udp_over_floor_p50"].as_f64().is_some_and(|r| r.is_finite() && r > 0.0), "{v}");
+    assert!(v["udp_over_floor_p50"].as_f64().is_some_and(|r| r.is_finite() && r > 0.0) || floor_taken < 300, "{v}");
+    assert!(v["warnings"].as_array().is_some_and(|w| w.len() == usize::from(floor_taken < 300)), "{v}");
 }
 
 #[test]

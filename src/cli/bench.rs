@@ -31,9 +31,12 @@ struct RealtimeRun {
 enum BenchKind {
     /// Control-loop wake lateness against a bare timer loop (same pinning, priority, schedule).
     Loop {
-        /// Seconds of each loop (they take turns of one cycle on one schedule, in random order).
+        /// Seconds' worth of cycles of each loop at --rate. They take turns of one cycle, in random
+        /// order, on one schedule at --rate, so each wakes every other period on average and the
+        /// run takes twice as long.
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
+        /// The schedule's rate, Hz.
         #[arg(long, default_value_t = 1000.0)]
         rate: f64,
         #[command(flatten)]
@@ -86,7 +89,11 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             }
             let cfg = config.load(None)?;
             let stop = quadpipe_shared::process::shutdown_flag();
-            eprintln!("bench loop: {seconds} s of each loop at {rate} Hz, alternating (Ctrl-C stops it early) ...");
+            eprintln!(
+                "bench loop: {} cycles of each loop, taking turns on one {rate} Hz schedule: {:.1} s in all (Ctrl-C stops it early) ...",
+                bench::loop_pairs(*seconds, *rate),
+                2.0 * seconds
+            );
             let pairs = bench::loop_pairs(*seconds, *rate);
             let result = with_progress(pairs, cfg.control_loop.cpu, |done| {
                 bench::bench_loop(&cfg, *seconds, *rate, *no_rt, done, &stop)
@@ -117,7 +124,8 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
                 return Err(CliError::Usage(format!("--threshold-ns {threshold_ns}: must be from 50 to 1000000")));
             }
             let cfg = config.load(None)?;
-            eprintln!("bench noise: spinning {seconds} s on CPU {} ...", cfg.control_loop.cpu);
+            let place = if *no_rt { "unpinned".to_string() } else { format!("on CPU {}", cfg.control_loop.cpu) };
+            eprintln!("bench noise: spinning {seconds} s {place} ...");
             let result = quadpipe_control::noise::bench_noise(&cfg, *seconds, *threshold_ns, *no_rt);
             report("bench noise", &result.rt.warnings, &result.to_json(), *json, print_noise);
         }
@@ -129,12 +137,8 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
                 return Err(CliError::Usage(format!("--messages {messages}: must be from 100 to 10000000")));
             }
             eprintln!("bench ipc: {messages} messages per transport, one every {gap_us} us ...");
-            let v = bench::bench_ipc(*messages, *gap_us).map_err(CliError::Failed)?.to_json();
-            if *json {
-                print_json(&v);
-            } else {
-                print_ipc(&v);
-            }
+            let result = bench::bench_ipc(*messages, *gap_us).map_err(CliError::Failed)?;
+            report("bench ipc", &result.warnings(), &result.to_json(), *json, print_ipc);
         }
     }
     Ok(())
@@ -257,8 +261,8 @@ fn print_loop(v: &Value) {
 
 fn print_noise(v: &Value) {
     println!(
-        "interruptions of CPU {} longer than {} ns in {} s of spinning: {:.0} per second, {:.2} % of the time",
-        v["cpu"],
+        "interruptions of {} longer than {} ns in {} s of spinning: {:.0} per second, {:.2} % of the time",
+        v["cpu"].as_u64().map_or("an unpinned thread".to_string(), |cpu| format!("CPU {cpu}")),
         v["threshold_ns"],
         v["seconds"],
         v["per_second"].as_f64().unwrap_or(0.0),

@@ -193,9 +193,11 @@ pub fn loop_pairs(seconds: f64, rate_hz: f64) -> u64 {
     ((seconds * rate_hz).round() as u64).max(1)
 }
 
-/// Runs the bare timer loop and the control loop in turns of one cycle, `seconds` in all for
-/// each, at `rate_hz`, pinned to the configured CPU with SCHED_FIFO,
-/// locked memory and /dev/cpu_dma_latency held at 0 when configured and permitted.
+/// Runs the bare timer loop and the control loop in turns of one cycle on one schedule at
+/// `rate_hz`, `seconds × rate_hz` cycles each (so each loop wakes every other period on
+/// average, 1 to 3 periods apart, and the run takes `2 × seconds`), pinned to the configured
+/// CPU with SCHED_FIFO, locked memory and /dev/cpu_dma_latency held at 0 when configured and
+/// permitted.
 /// The control loop gets live inputs from a publisher thread on another CPU (pose 120 Hz, RC
 /// 50 Hz in AUTO / HOVER, servo status 100 Hz) on a private iceoryx2 instance, so it flies the
 /// outer loop.
@@ -377,6 +379,29 @@ pub struct IpcBench {
 }
 
 impl IpcBench {
+    /// What makes a transport's figures untrustworthy: samples that never arrived (a broken
+    /// receiver leaves an empty histogram, whose p50 reads 0), or both ends on one CPU.
+    pub fn warnings(&self) -> Vec<String> {
+        let two_cpus = rt::online_cpus() > 1;
+        let mut out = Vec::new();
+        for (name, h) in &self.results {
+            let taken = h.delivered.len();
+            if taken < self.messages {
+                out.push(format!("{name}: {taken} of {} samples arrived; its ratios are left out", self.messages));
+            }
+            if two_cpus && (h.sender_cpu.is_none() || h.sender_cpu == h.receiver_cpu) {
+                out.push(format!("{name}: sender and receiver ran on one CPU ({:?}): pinning failed", h.sender_cpu));
+            }
+        }
+        out
+    }
+
+    fn complete(&self, name: &str) -> Option<&Hop> {
+        self.results.iter().find(|(n, h)| *n == name && h.delivered.len() >= self.messages).map(|(_, h)| h)
+    }
+}
+
+impl IpcBench {
     pub fn to_json(&self) -> Value {
         let mut out = serde_json::Map::new();
         let mut send = serde_json::Map::new();
@@ -391,9 +416,7 @@ impl IpcBench {
         out.insert("send".into(), Value::Object(send));
         out.insert("sender_gave_up".into(), Value::Object(gave_up));
         out.insert("cpus".into(), Value::Object(cpus));
-        let p50 = |name: &str| {
-            self.results.iter().find(|(n, _)| *n == name).map(|(_, h)| h.delivered.value_at_quantile(0.5).max(1) as f64)
-        };
+        let p50 = |name: &str| self.complete(name).map(|h| h.delivered.value_at_quantile(0.5).max(1) as f64);
         if let (Some(udp), Some(iox)) = (p50("udp"), p50("iceoryx2")) {
             out.insert("udp_over_iceoryx2_p50".into(), json!(udp / iox));
         }
@@ -406,6 +429,7 @@ impl IpcBench {
         out.insert("messages".into(), json!(self.messages));
         out.insert("gap_us".into(), json!(self.gap_us));
         out.insert("payload_bytes".into(), json!(std::mem::size_of::<PoseSample>()));
+        out.insert("warnings".into(), json!(self.warnings()));
         Value::Object(out)
     }
 }
@@ -652,7 +676,31 @@ pub fn bench_ipc(messages: u64, gap_us: f64) -> Result<IpcBench, String> {
 
 #[cfg(test)]
 mod tests {
-    use super::{LateCauses, MissVerdict, PairedCount};
+    use super::{Hop, IpcBench, LateCauses, MissVerdict, PairedCount};
+    use crate::latency::new_histogram;
+
+    #[test]
+    fn a_transport_whose_samples_did_not_all_arrive_gets_no_ratio_and_a_warning() {
+        let hop = |taken: u64| {
+            let mut delivered = new_histogram();
+            for _ in 0..taken {
+                delivered.saturating_record(5_000);
+            }
+            Hop { delivered, send: new_histogram(), gave_up: 0, sender_cpu: Some(0), receiver_cpu: Some(1) }
+        };
+        let all = IpcBench {
+            results: vec![("iceoryx2", hop(100)), ("udp", hop(100)), ("uds", hop(100)), ("floor", hop(100))],
+            messages: 100,
+            gap_us: 1000.0,
+        };
+        assert!(all.warnings().is_empty(), "{:?}", all.warnings());
+        assert_eq!(all.to_json()["udp_over_iceoryx2_p50"], 1.0);
+        // A receiver that never got going: an empty histogram, whose p50 reads 0.
+        let broken = IpcBench { results: vec![("iceoryx2", hop(0)), ("udp", hop(100))], ..all };
+        let v = broken.to_json();
+        assert!(v.get("udp_over_iceoryx2_p50").is_none(), "{v}");
+        assert_eq!(v["warnings"].as_array().map(Vec::len), Some(1), "{v}");
+    }
 
     #[test]
     fn pairs_sort_by_which_loop_missed_and_the_order_noise_grows_with_the_split_pairs() {

@@ -28,7 +28,9 @@ pub struct NoiseBench {
     pub exposed_ns: [u64; WINDOWS_NS.len()],
     /// Time spent spinning (the sleeps between spins are not watched).
     pub elapsed_ns: u64,
-    pub cpu: usize,
+    /// The CPU the spinning thread was pinned to; `None` when it was not (`--no-rt`, or the
+    /// pin refused), so the gaps include migrations.
+    pub cpu: Option<usize>,
     pub rt: RtStatus,
 }
 
@@ -92,6 +94,10 @@ pub fn bench_noise(cfg: &Config, seconds: f64, threshold_ns: u64, no_rt: bool) -
         let start = monotonic_ns();
         let end = start + SPIN_NS;
         let mut previous = start;
+        // A stage cannot have started while this thread slept.
+        for e in &mut exposure {
+            e.not_before = e.not_before.max(start);
+        }
         loop {
             let now = monotonic_ns();
             let gap = now.saturating_sub(previous);
@@ -118,7 +124,7 @@ pub fn bench_noise(cfg: &Config, seconds: f64, threshold_ns: u64, no_rt: bool) -
         lost_ns,
         exposed_ns: exposure.map(|e| e.exposed),
         elapsed_ns: spun_ns,
-        cpu: lc.cpu,
+        cpu: rt.pinned_cpu,
         rt,
     }
 }
