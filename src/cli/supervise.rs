@@ -64,11 +64,16 @@ impl Supervised {
         cmd.process_group(0);
         // The CPU set is applied before exec, so that every thread the child starts inherits it.
         let cpus = self.cpus.as_deref().map(cpu_set);
-        // SAFETY: prctl and sched_setaffinity are async-signal-safe system calls on values made
-        // before the fork; nothing else runs between fork and exec.
+        let supervisor = std::process::id();
+        // SAFETY: prctl, getppid, _exit and sched_setaffinity are async-signal-safe system calls
+        // on values made before the fork; nothing else runs between fork and exec.
         unsafe {
             cmd.pre_exec(move || {
                 libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                // `up` died between the fork and the prctl: no signal will come, so go now.
+                if u32::try_from(libc::getppid()).ok() != Some(supervisor) {
+                    libc::_exit(1);
+                }
                 if let Some(set) = &cpus {
                     libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), set);
                 }
