@@ -15,9 +15,22 @@ use std::time::{Duration, Instant};
 /// Something that happened to a child.
 #[derive(Debug)]
 pub enum ChildEvent {
-    Ready { name: String, generation: u32 },
-    Summary { name: String, json: serde_json::Value },
-    Exited { name: String, generation: u32 },
+    Ready {
+        name: String,
+        generation: u32,
+    },
+    Summary {
+        name: String,
+        json: serde_json::Value,
+    },
+    /// Its stdout closed: it exited (`at`, `at_ns`: when the reader saw that, which may be
+    /// well before the supervisor gets to the event, during another child's restart).
+    Exited {
+        name: String,
+        generation: u32,
+        at: Instant,
+        at_ns: u64,
+    },
 }
 
 /// How `up` finds the binary of a service: the `quadpipe-NAME` beside this executable when it
@@ -95,7 +108,8 @@ impl Supervised {
                         let _ = events.send(ChildEvent::Summary { name: name.clone(), json });
                     }
                 });
-                let _ = events.send(ChildEvent::Exited { name, generation });
+                let (at, at_ns) = (Instant::now(), quadpipe_shared::process::monotonic_ns());
+                let _ = events.send(ChildEvent::Exited { name, generation, at, at_ns });
             });
         }
         if let Some(err) = child.stderr.take() {
@@ -242,7 +256,7 @@ pub fn wait_ready(
         let left = deadline.saturating_duration_since(Instant::now()).min(Duration::from_millis(20));
         match events.recv_timeout(left) {
             Ok(ChildEvent::Ready { name: n, generation: g }) if n == name && g == generation => return Ok(()),
-            Ok(ChildEvent::Exited { name: n, generation: g }) if n == name && g == generation => {
+            Ok(ChildEvent::Exited { name: n, generation: g, .. }) if n == name && g == generation => {
                 return Err(format!("{name} exited before it was ready (see its log)"));
             }
             Ok(e) => other(e),

@@ -11,7 +11,7 @@ use super::{print_json, CliError, ConfigArg};
 use quadpipe_shared::config::Config;
 use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::msg::{Event, FcOutput, FcSource, SimTruth};
-use quadpipe_shared::process::{self, monotonic_ns};
+use quadpipe_shared::process;
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -473,7 +473,7 @@ impl<'a> Run<'a> {
                 None => self.events.1.recv_timeout(Duration::from_millis(20)),
             };
             match event {
-                Ok(ChildEvent::Exited { name, generation }) => {
+                Ok(ChildEvent::Exited { name, generation, at, at_ns }) => {
                     let current = self.children.get(&name).map(|c| c.generation) == Some(generation);
                     if !current {
                         continue;
@@ -482,7 +482,7 @@ impl<'a> Run<'a> {
                     let desc = status.as_ref().map(describe_status).unwrap_or_else(|| "unknown".into());
                     note(&self.log, &format!("{name} exited: {desc}"));
                     if name == "control" {
-                        control_death = Some((Instant::now(), monotonic_ns(), desc));
+                        control_death = Some((at, at_ns, desc));
                         note(
                             &self.log,
                             &format!(
