@@ -194,16 +194,21 @@ fn hover_runs_every_stage_counts_every_event_and_leaves_nothing_behind() {
     assert_clean(&inst, &s);
 }
 
+/// Starts a 20 s hover, lets it fly a little, then SIGKILLs its control process.
+fn up_with_control_killed(inst: &str) -> Child {
+    let child = spawn_up(&up_args(inst, "hover", "20"));
+    wait_for_log(inst, "all services ready", Duration::from_secs(20));
+    let control = wait_for_process(inst, "control", Duration::from_secs(5));
+    std::thread::sleep(Duration::from_millis(500));
+    common::kill(control, libc::SIGKILL);
+    child
+}
+
 #[test]
 fn control_killed_hands_over_to_rc_passthrough_then_up_stops_and_the_next_up_is_clean() {
     let _one = common::one_up_at_a_time();
     let inst = instance("kill");
-    let child = spawn_up(&up_args(&inst, "hover", "20"));
-    wait_for_log(&inst, "all services ready", Duration::from_secs(20));
-    let control = wait_for_process(&inst, "control", Duration::from_secs(5));
-    std::thread::sleep(Duration::from_millis(500)); // fly a little first
-    common::kill(control, libc::SIGKILL);
-    let (code, s, stderr) = finish(child);
+    let (code, s, stderr) = finish(up_with_control_killed(&inst));
     assert_ne!(code, Some(0), "up must fail when control dies: {stderr}");
     let died = &s["control_died"];
     assert!(died["status"].as_str().unwrap().contains("SIGKILL"), "{died}");
@@ -222,10 +227,7 @@ fn control_killed_hands_over_to_rc_passthrough_then_up_stops_and_the_next_up_is_
 fn ctrl_c_during_controls_grace_period_still_ends_the_run_as_failed() {
     let _one = common::one_up_at_a_time();
     let inst = instance("killint");
-    let child = spawn_up(&up_args(&inst, "hover", "20"));
-    wait_for_log(&inst, "all services ready", Duration::from_secs(20));
-    let control = wait_for_process(&inst, "control", Duration::from_secs(5));
-    common::kill(control, libc::SIGKILL);
+    let child = up_with_control_killed(&inst);
     wait_for_log(&inst, "control is dead", Duration::from_secs(5));
     common::kill(child.id(), libc::SIGINT);
     let (code, s, stderr) = finish(child);
