@@ -258,6 +258,26 @@ fn a_killed_mocap_driver_is_restarted_and_the_pose_stream_resumes() {
 }
 
 #[test]
+fn a_driver_that_cannot_start_again_is_retried_as_the_policy_allows_then_up_gives_up() {
+    let _one = common::one_up_at_a_time();
+    let config = common::temp_config_dir("uprestart").join("default.toml");
+    let inst = instance("restart");
+    let mut args = up_args(&inst, "hover", "20");
+    args.extend(["--config".to_string(), config.display().to_string()]);
+    let child = spawn_up(&args);
+    wait_for_log(&inst, "all services ready", Duration::from_secs(20));
+    let mocap = wait_for_process(&inst, "mocap", Duration::from_secs(5));
+    // Every mocap driver started from now on finds its configuration broken and exits at once.
+    std::fs::write(&config, "not = [toml").unwrap();
+    common::kill(mocap, libc::SIGKILL);
+    let (code, s, stderr) = finish(child);
+    assert_ne!(code, Some(0), "{stderr}");
+    assert_eq!(s["processes"]["mocap"]["starts"], 4, "the first start and 3 restarts: {}", s["processes"]);
+    assert!(s["result"].as_str().is_some_and(|r| r.contains("mocap failed more than 3 times")), "{}", s["result"]);
+    assert_clean(&inst, &s);
+}
+
+#[test]
 fn bad_config_stops_up_before_anything_starts() {
     let _one = common::one_up_at_a_time();
     let dir = common::temp_config_dir("upbad");

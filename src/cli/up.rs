@@ -537,19 +537,36 @@ impl<'a> Run<'a> {
         Outcome { summary, failure }
     }
 
+    /// Restarts a driver that died, as the policy allows: a restart that dies (or hangs) before
+    /// it is ready counts as one more failure and is tried again, up to `max_restarts` times in
+    /// this call (so a driver that cannot start at all holds up the rest only so long).
     fn restart(&mut self, name: &str) -> Result<(), String> {
         let max = self.cfg.supervisor.max_restarts;
         let window = Duration::from_secs_f64(self.cfg.supervisor.restart_window_s);
-        let child = self.children.get_mut(name).ok_or_else(|| format!("unknown child {name}"))?;
-        if !child.may_restart(max, window) {
-            return Err(format!("{name} failed more than {max} times in {window:?}: giving up"));
+        let stop_timeout = Duration::from_secs_f64(self.cfg.supervisor.stop_timeout_s);
+        for _ in 0..max {
+            let child = self.children.get_mut(name).ok_or_else(|| format!("unknown child {name}"))?;
+            if !child.may_restart(max, window) {
+                break;
+            }
+            child.spawn(&self.events.0, &self.log).map_err(|e| format!("cannot restart {name}: {e}"))?;
+            let generation = child.generation;
+            note(&self.log, &format!("restarting {name} (restart {} within {window:?})", child.restarts.len()));
+            match self.await_ready(name, generation) {
+                Ok(()) => {
+                    note(&self.log, &format!("{name} is back"));
+                    return Ok(());
+                }
+                Err(e) if e == INTERRUPTED => return Err(e),
+                Err(e) => {
+                    note(&self.log, &e);
+                    if let Some(child) = self.children.get_mut(name) {
+                        child.stop(stop_timeout);
+                    }
+                }
+            }
         }
-        child.spawn(&self.events.0, &self.log).map_err(|e| format!("cannot restart {name}: {e}"))?;
-        let generation = child.generation;
-        note(&self.log, &format!("restarting {name} (restart {} within {window:?})", child.restarts.len()));
-        self.await_ready(name, generation)?;
-        note(&self.log, &format!("{name} is back"));
-        Ok(())
+        Err(format!("{name} failed more than {max} times in {window:?}: giving up"))
     }
 
     /// Control first (it writes its summary), then the drivers, then the world.
