@@ -10,6 +10,7 @@ mod mocap;
 mod servo;
 mod sim;
 mod supervise;
+mod terminal;
 mod tune;
 mod up;
 

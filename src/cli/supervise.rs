@@ -12,6 +12,8 @@ use std::sync::mpsc::{Receiver, Sender};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use super::terminal::Terminal;
+
 /// Something that happened to a child.
 #[derive(Debug)]
 pub enum ChildEvent {
@@ -274,17 +276,27 @@ pub struct Log {
     pub echo: bool,
     pub dir: PathBuf,
     files: std::collections::HashMap<String, std::fs::File>,
+    terminal: Terminal,
 }
 
 impl Log {
     pub fn new(dir: &Path, echo: bool) -> Self {
-        Self { echo, dir: dir.to_path_buf(), files: Default::default() }
+        Self { echo, dir: dir.to_path_buf(), files: Default::default(), terminal: Terminal::stderr() }
+    }
+
+    /// Waits (at most `timeout`) until the terminal has every line queued for it.
+    pub fn flush_terminal(&self, timeout: Duration) -> bool {
+        self.terminal.flush(timeout)
+    }
+
+    /// Lines the terminal did not get (all are in the files).
+    pub fn terminal_dropped(&self) -> u64 {
+        self.terminal.dropped()
     }
 
     pub fn child_line(&mut self, name: &str, line: &str) {
-        // Not eprintln!: a closed terminal must not panic the supervisor.
         if self.echo {
-            let _ = writeln!(std::io::stderr(), "[{name}] {line}");
+            self.terminal.say(format!("[{name}] {line}"));
         }
         let path = self.dir.join(format!("{name}.log"));
         let file = self.files.entry(name.to_string()).or_insert_with(|| {
@@ -299,7 +311,7 @@ impl Log {
 
     /// A line of the supervisor's own: always to the terminal, and to up.log.
     pub fn note(&mut self, line: &str) {
-        let _ = writeln!(std::io::stderr(), "up: {line}");
+        self.terminal.say(format!("up: {line}"));
         let echo = std::mem::replace(&mut self.echo, false);
         self.child_line("up", line);
         self.echo = echo;

@@ -119,9 +119,15 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
         }
     }
     let outcome = Run::new(&cfg, args, mission, &instance, &run_dir, &log, Arc::clone(&stop)).fly(&stop, schedule);
+    // The children's last lines before the summary; a terminal that stopped reading gets 1 s.
+    let terminal_dropped = log.lock().map(|l| {
+        l.flush_terminal(Duration::from_secs(1));
+        l.terminal_dropped()
+    });
     let leftovers = finish_instance(&instance);
     let mut summary = outcome.summary;
     summary["leftover_resources"] = json!(leftovers);
+    summary["terminal_lines_dropped"] = json!(terminal_dropped.unwrap_or(0));
     let _ = std::fs::write(run_dir.join("up.json"), format!("{summary:#}\n"));
     if args.json {
         print_json(&summary);
