@@ -31,14 +31,15 @@ impl Terminal {
         let (queue, lines) = sync_channel::<String>(capacity);
         let pending = Arc::new(AtomicU64::new(0));
         let dropped = Arc::new(AtomicU64::new(0));
-        let (written, lost) = (Arc::clone(&pending), Arc::clone(&dropped));
+        let (queued, lost) = (Arc::clone(&pending), Arc::clone(&dropped));
         std::thread::spawn(move || {
             let mut told = 0;
             for line in lines {
                 let _ = writeln!(sink, "{line}");
-                written.fetch_sub(1, Ordering::AcqRel);
+                queued.fetch_sub(1, Ordering::AcqRel);
                 let now_lost = lost.load(Ordering::Acquire);
-                if now_lost > told && written.load(Ordering::Acquire) == 0 {
+                // Once caught up: how many were dropped since the last notice.
+                if now_lost > told && queued.load(Ordering::Acquire) == 0 {
                     let _ = writeln!(
                         sink,
                         "up: {} line(s) not shown: the terminal did not keep up (all are in the run's logs)",

@@ -84,7 +84,7 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
         Event::from_name(&args.mission).ok_or_else(|| CliError::Usage(format!("unknown mission {}", args.mission)))?;
     if let Some(d) = args.duration {
         let fits = Duration::try_from_secs_f64(d).ok().and_then(|span| Instant::now().checked_add(span)).is_some();
-        if !(d.is_finite() && d > 0.0 && fits) {
+        if !(d > 0.0 && fits) {
             return Err(CliError::Usage(format!("--duration {d}: must be a positive number of seconds")));
         }
     }

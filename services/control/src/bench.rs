@@ -543,6 +543,28 @@ fn from_bytes(b: &[u8]) -> Option<PoseSample> {
     Some(p)
 }
 
+/// [`hop`] over a socket: the pose's bytes as one datagram each way.
+fn datagram_hop(
+    messages: u64,
+    gap_ns: u64,
+    cpus: (usize, usize),
+    send: impl Fn(&[u8]) -> std::io::Result<usize>,
+    mut recv: impl FnMut(&mut [u8]) -> std::io::Result<usize> + Send,
+) -> Hop {
+    hop(
+        messages,
+        gap_ns,
+        cpus,
+        |p| {
+            let _ = send(as_bytes(p));
+        },
+        move || {
+            let mut buf = [0u8; 1024];
+            move || recv(&mut buf).ok().and_then(|n| from_bytes(&buf[..n]))
+        },
+    )
+}
+
 const POSE_WORDS: usize = std::mem::size_of::<PoseSample>() / 8;
 const _: () = assert!(POSE_WORDS * 8 == std::mem::size_of::<PoseSample>());
 
@@ -626,36 +648,14 @@ pub fn bench_ipc(messages: u64, gap_us: f64) -> Result<IpcBench, String> {
         } else {
             rx.set_read_timeout(Some(std::time::Duration::from_millis(2))).map_err(|e| e.to_string())?;
         }
-        Ok(hop(
-            messages,
-            gap_ns,
-            cpus,
-            |p| {
-                let _ = tx.send(as_bytes(p));
-            },
-            move || {
-                let mut buf = [0u8; 1024];
-                move || rx.recv(&mut buf).ok().and_then(|n| from_bytes(&buf[..n]))
-            },
-        ))
+        Ok(datagram_hop(messages, gap_ns, cpus, |d| tx.send(d), move |buf| rx.recv(buf)))
     };
     let udp = udp_hop(false)?;
     let udp_polled = udp_hop(true)?;
 
     let (a, b) = std::os::unix::net::UnixDatagram::pair().map_err(|e| e.to_string())?;
     b.set_read_timeout(Some(std::time::Duration::from_millis(2))).map_err(|e| e.to_string())?;
-    let uds = hop(
-        messages,
-        gap_ns,
-        cpus,
-        |p| {
-            let _ = a.send(as_bytes(p));
-        },
-        move || {
-            let mut buf = [0u8; 1024];
-            move || b.recv(&mut buf).ok().and_then(|n| from_bytes(&buf[..n]))
-        },
-    );
+    let uds = datagram_hop(messages, gap_ns, cpus, |d| a.send(d), move |buf| b.recv(buf));
     let slot = &SharedSlot::new();
     let floor = hop(
         messages,
