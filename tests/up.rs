@@ -277,6 +277,68 @@ fn a_driver_that_cannot_start_again_is_retried_as_the_policy_allows_then_up_give
     assert_clean(&inst, &s);
 }
 
+/// Starts `up` (hover, `duration` s) with `ready_timeout_s` set, waits until it flies, then makes
+/// its configuration a FIFO nobody writes, so that every driver started from then on blocks for
+/// ever reading it, and kills mocap. Returns once `up` has begun restarting it.
+fn up_whose_restarts_hang(test: &str, ready_timeout_s: f64, duration: f64) -> (String, Child) {
+    let config = common::temp_config_dir(test).join("default.toml");
+    let default = "ready_timeout_s = 10.0";
+    let text = std::fs::read_to_string(&config).unwrap();
+    assert!(text.contains(default), "the default config has {default}");
+    std::fs::write(&config, text.replace(default, &format!("ready_timeout_s = {ready_timeout_s:?}"))).unwrap();
+    let inst = instance(test);
+    let mut args = up_args(&inst, "hover", &duration.to_string());
+    args.extend(["--config".to_string(), config.display().to_string()]);
+    let child = spawn_up(&args);
+    wait_for_log(&inst, "all services ready", Duration::from_secs(20));
+    let mocap = wait_for_process(&inst, "mocap", Duration::from_secs(5));
+    std::fs::remove_file(&config).unwrap();
+    let fifo = std::ffi::CString::new(config.display().to_string()).unwrap();
+    // SAFETY: mkfifo(3) with a NUL-terminated path we own.
+    assert_eq!(unsafe { libc::mkfifo(fifo.as_ptr(), 0o600) }, 0, "mkfifo {}", config.display());
+    common::kill(mocap, libc::SIGKILL);
+    wait_for_log(&inst, "restarting mocap", Duration::from_secs(5));
+    (inst, child)
+}
+
+#[test]
+fn a_restart_that_hangs_before_ready_holds_up_neither_the_end_of_the_run_nor_the_rest() {
+    let _one = common::one_up_at_a_time();
+    // A ready timeout far beyond the run: waiting for the hung restart would outlast it.
+    let duration = 8.0;
+    let (inst, child) = up_whose_restarts_hang("hang", 60.0, duration);
+    // Meanwhile the rest is still supervised: a second crash is noticed and restarted too.
+    let rc = wait_for_process(&inst, "rc", Duration::from_secs(5));
+    common::kill(rc, libc::SIGKILL);
+    wait_for_log(&inst, "restarting rc", Duration::from_secs(5));
+    let (code, s, stderr) = finish(child);
+    assert_eq!(code, Some(0), "the run ended at --duration with the restarts under way: {stderr}");
+    let run_s = s["run_seconds"].as_f64().unwrap();
+    assert!(run_s < duration + 4.0, "ended {run_s:.1} s after start, not at --duration {duration} + stopping");
+    let processes = &s["processes"];
+    for name in ["mocap", "rc"] {
+        assert_eq!(processes[name]["starts"], 2, "{processes}");
+        assert_eq!(processes[name]["restarting"], true, "{processes}");
+    }
+    assert_eq!(processes["servo"]["restarting"], false, "{processes}");
+    assert!(stderr.contains("stopping while mocap was still restarting"), "{stderr}");
+    assert_clean(&inst, &s);
+}
+
+#[test]
+fn a_restart_not_ready_in_time_is_killed_and_retried_as_the_policy_allows() {
+    let _one = common::one_up_at_a_time();
+    let (inst, child) = up_whose_restarts_hang("hangkill", 1.0, 30.0);
+    let (code, s, stderr) = finish(child);
+    assert_ne!(code, Some(0), "{stderr}");
+    assert!(s["result"].as_str().is_some_and(|r| r.contains("mocap failed more than 3 times")), "{}", s["result"]);
+    let mocap = &s["processes"]["mocap"];
+    assert_eq!(mocap["starts"], 4, "the first start and 3 restarts: {mocap}");
+    assert_eq!(stderr.matches("mocap was not ready within 1 s: killing it").count(), 3, "{stderr}");
+    assert!(s["run_seconds"].as_f64().unwrap() < 20.0, "gave up well before --duration: {}", s["run_seconds"]);
+    assert_clean(&inst, &s);
+}
+
 #[test]
 fn bad_config_stops_up_before_anything_starts() {
     let _one = common::one_up_at_a_time();

@@ -197,7 +197,19 @@ struct Run<'a> {
     events: (mpsc::Sender<ChildEvent>, mpsc::Receiver<ChildEvent>),
     /// Events that arrived while waiting for a child to be ready: handled afterwards, in order.
     backlog: std::collections::VecDeque<ChildEvent>,
+    /// Drivers being restarted: supervision goes on (the grace period, `--duration`, Ctrl-C,
+    /// other children) while they start.
+    restarting: BTreeMap<String, Restarting>,
     stop: Arc<std::sync::atomic::AtomicBool>,
+}
+
+/// One driver's restart after a crash, until it says READY.
+struct Restarting {
+    generation: u32,
+    /// When it is given up as hung (then killed, which counts as dying before READY).
+    ready_by: Option<Instant>,
+    /// Attempts for this crash so far, this one included.
+    attempt: u32,
 }
 
 /// Most failsafe transitions `up` keeps for its summary.
@@ -251,6 +263,7 @@ impl<'a> Run<'a> {
             summaries: BTreeMap::new(),
             events: mpsc::channel(),
             backlog: Default::default(),
+            restarting: BTreeMap::new(),
             stop,
         }
     }
@@ -474,6 +487,7 @@ impl<'a> Run<'a> {
                     );
                 }
             }
+            self.kill_hung_restarts();
             let event = match self.backlog.pop_front() {
                 Some(e) => Ok(e),
                 None => self.events.1.recv_timeout(Duration::from_millis(20)),
@@ -497,17 +511,27 @@ impl<'a> Run<'a> {
                         );
                     } else if name == "sim" {
                         failure = Some(format!("the simulator died ({desc})"));
-                    } else if let Err(e) = self.restart(&name) {
-                        if e == INTERRUPTED {
-                            break;
+                    } else {
+                        let attempt = match self.restarting.remove(&name) {
+                            Some(r) => {
+                                note(&self.log, &format!("{name} exited before it was ready (see its log)"));
+                                r.attempt + 1
+                            }
+                            None => 1,
+                        };
+                        if let Err(e) = self.restart(&name, attempt) {
+                            note(&self.log, &e);
+                            failure = Some(e);
                         }
-                        note(&self.log, &e);
-                        failure = Some(e);
                     }
                 }
+                Ok(ChildEvent::Ready { name, generation }) => self.note_back(&name, generation),
                 Ok(e) => self.handle_bookkeeping(e),
                 Err(_) => {}
             }
+        }
+        for name in self.restarting.keys() {
+            note(&self.log, &format!("stopping while {name} was still restarting"));
         }
         // Stopped (Ctrl-C, --duration) during control's grace period: still a failed run.
         if let (None, Some((_, _, desc))) = (&failure, &control_death) {
@@ -543,36 +567,46 @@ impl<'a> Run<'a> {
         Outcome { summary, failure }
     }
 
-    /// Restarts a driver that died, as the policy allows: a restart that dies (or hangs) before
-    /// it is ready counts as one more failure and is tried again, up to `max_restarts` times in
-    /// this call (so a driver that cannot start at all holds up the rest only so long).
-    fn restart(&mut self, name: &str) -> Result<(), String> {
+    /// Starts attempt `attempt` at bringing back a driver that died, as the policy allows;
+    /// `fly` sees it through (`note_back`, `kill_hung_restarts`). An attempt that dies or hangs
+    /// before READY counts as one more failure and is retried, at most `max_restarts` attempts
+    /// per crash (so a driver that hangs each time is not retried for ever).
+    fn restart(&mut self, name: &str, attempt: u32) -> Result<(), String> {
         let max = self.cfg.supervisor.max_restarts;
         let window = Duration::from_secs_f64(self.cfg.supervisor.restart_window_s);
-        let stop_timeout = Duration::from_secs_f64(self.cfg.supervisor.stop_timeout_s);
-        for _ in 0..max {
-            let child = self.children.get_mut(name).ok_or_else(|| format!("unknown child {name}"))?;
-            if !child.may_restart(max, window) {
-                break;
-            }
-            child.spawn(&self.events.0, &self.log).map_err(|e| format!("cannot restart {name}: {e}"))?;
-            let generation = child.generation;
-            note(&self.log, &format!("restarting {name} (restart {} within {window:?})", child.restarts.len()));
-            match self.await_ready(name, generation) {
-                Ok(()) => {
-                    note(&self.log, &format!("{name} is back"));
-                    return Ok(());
-                }
-                Err(e) if e == INTERRUPTED => return Err(e),
-                Err(e) => {
-                    note(&self.log, &e);
-                    if let Some(child) = self.children.get_mut(name) {
-                        child.stop(stop_timeout);
-                    }
+        let gave_up = || format!("{name} failed more than {max} times in {window:?}: giving up");
+        let child = self.children.get_mut(name).ok_or_else(|| format!("unknown child {name}"))?;
+        if attempt > max || !child.may_restart(max, window) {
+            return Err(gave_up());
+        }
+        child.spawn(&self.events.0, &self.log).map_err(|e| format!("cannot restart {name}: {e}"))?;
+        let generation = child.generation;
+        note(&self.log, &format!("restarting {name} (restart {} within {window:?})", child.restarts.len()));
+        let ready_by = Instant::now() + Duration::from_secs_f64(self.cfg.supervisor.ready_timeout_s);
+        self.restarting.insert(name.to_string(), Restarting { generation, ready_by: Some(ready_by), attempt });
+        Ok(())
+    }
+
+    fn note_back(&mut self, name: &str, generation: u32) {
+        if self.restarting.get(name).is_some_and(|r| r.generation == generation) {
+            self.restarting.remove(name);
+            note(&self.log, &format!("{name} is back"));
+        }
+    }
+
+    /// A restart not ready in time is killed; its exit then counts as dying before READY.
+    fn kill_hung_restarts(&mut self) {
+        let timeout = self.cfg.supervisor.ready_timeout_s;
+        let now = Instant::now();
+        for (name, r) in &mut self.restarting {
+            if r.ready_by.is_some_and(|t| now >= t) {
+                r.ready_by = None;
+                note(&self.log, &format!("{name} was not ready within {timeout} s: killing it"));
+                if let Some(child) = self.children.get_mut(name).and_then(|c| c.child.as_mut()) {
+                    let _ = child.kill();
                 }
             }
         }
-        Err(format!("{name} failed more than {max} times in {window:?}: giving up"))
     }
 
     /// Control first (it writes its summary), then the drivers, then the world.
@@ -638,7 +672,10 @@ impl<'a> Run<'a> {
         let processes: serde_json::Map<String, Value> = self
             .children
             .iter()
-            .map(|(n, c)| (n.clone(), json!({ "starts": c.generation, "exits": c.exits })))
+            .map(|(n, c)| {
+                let restarting = self.restarting.contains_key(n);
+                (n.clone(), json!({ "starts": c.generation, "exits": c.exits, "restarting": restarting }))
+            })
             .collect();
         out.insert("processes".into(), Value::Object(processes));
         if let Some(t) = &watch.truth {

@@ -220,7 +220,8 @@ pub struct SupervisorConfig {
     pub restart_window_s: f64,
     /// After control dies, how long the rest keep running (flight-controller watchdog).
     pub control_grace_s: f64,
-    /// How long a child may take to report ready.
+    /// How long a child may take to report ready: at start-up `up` then gives up; a driver's
+    /// restart not ready in time is killed and counts as one more failure.
     pub ready_timeout_s: f64,
     /// How long a child may take to exit after SIGTERM before SIGKILL.
     pub stop_timeout_s: f64,
