@@ -103,7 +103,7 @@ fn ctrl_c_stops_bench_loop_early_with_the_figures_of_the_cycles_run() {
 #[test]
 fn bench_ipc_delivers_every_message_on_each_transport() {
     let v = json_of(&["bench", "ipc", "--messages", "300", "--gap-us", "200", "--json"]);
-    for transport in ["iceoryx2", "udp", "udp_polled", "uds"] {
+    for transport in ["iceoryx2", "iceoryx2_loan_at_send", "udp", "udp_polled", "uds"] {
         assert_histogram(&v, transport, 300);
         assert_histogram(&v["send"], transport, 300);
     }
@@ -115,11 +115,13 @@ fn bench_ipc_delivers_every_message_on_each_transport() {
     assert!(floor_taken <= 300 && floor_taken + floor_gave_up >= 300, "{v}");
     // The receiver runs on another CPU than the sender, as control does than the drivers.
     let two_cpus = std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2);
-    for transport in ["iceoryx2", "udp", "udp_polled", "uds", "floor"] {
+    for transport in ["iceoryx2", "iceoryx2_loan_at_send", "udp", "udp_polled", "uds", "floor"] {
         let cpus = &v["cpus"][transport];
         assert!(cpus["sender"].is_u64() && cpus["receiver"].is_u64(), "{transport}: {cpus}");
         assert!(!two_cpus || cpus["sender"] != cpus["receiver"], "{transport}: {cpus}");
     }
+    // With a gap longer than the mocap driver's loan_ahead_us (100), its sample is loaned ahead.
+    assert_eq!(v["loan_ahead_us"].as_f64(), Some(100.0), "{v}");
     assert_eq!(v["payload_bytes"].as_u64(), Some(std::mem::size_of::<quadpipe_shared::msg::PoseSample>() as u64));
     assert!(v["udp_over_iceoryx2_p50"].as_f64().is_some_and(|r| r.is_finite() && r > 0.0), "{v}");
     assert!(v["udp_over_floor_p50"].as_f64().is_some_and(|r| r.is_finite() && r > 0.0) || floor_taken < 300, "{v}");

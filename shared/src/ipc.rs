@@ -246,9 +246,24 @@ pub fn publish<T: ZeroCopySend + Debug + Copy + 'static>(
     publisher: &Publisher<Svc, T, ()>,
     value: &T,
 ) -> Result<usize, IpcError> {
-    let sample = publisher.loan_uninit().map_err(|e| iox_err("loan")(&e))?;
-    let sample = sample.write_payload(*value);
-    sample.send().map_err(|e| iox_err("send")(&e))
+    publish_loaned(publisher, None, value)
+}
+
+/// A sample loaned ahead of the moment it is written and sent.
+pub type Loan<T> = iceoryx2::sample_mut_uninit::SampleMutUninit<Svc, core::mem::MaybeUninit<T>, ()>;
+
+/// Writes `value` in place into `loan` (taken from `publisher` earlier), or into a sample
+/// loaned now when there is none, and sends it.
+pub fn publish_loaned<T: ZeroCopySend + Debug + Copy + 'static>(
+    publisher: &Publisher<Svc, T, ()>,
+    loan: Option<Loan<T>>,
+    value: &T,
+) -> Result<usize, IpcError> {
+    let sample = match loan {
+        Some(sample) => sample,
+        None => publisher.loan_uninit().map_err(|e| iox_err("loan")(&e))?,
+    };
+    sample.write_payload(*value).send().map_err(|e| iox_err("send")(&e))
 }
 
 /// Takes every waiting sample: the first `buf.len()` go into `buf` (oldest first), the rest

@@ -33,12 +33,28 @@ pub fn seconds_between(earlier_ns: u64, later_ns: u64) -> f64 {
     (later_ns as i128 - earlier_ns as i128) as f64 / NS_PER_S
 }
 
-/// Seconds to nanoseconds, saturating at 0 and `u64::MAX`.
+/// Seconds to nanoseconds, to the nearest (100 µs given as `100.0 * 1e-6` is 100 000 ns, not
+/// 99 999), saturating at 0 and `u64::MAX`.
 #[inline]
 pub fn s_to_ns(s: f64) -> u64 {
     if s.is_nan() || s <= 0.0 {
         0
     } else {
-        (s * NS_PER_S).min(u64::MAX as f64) as u64
+        (s * NS_PER_S).round().min(u64::MAX as f64) as u64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::s_to_ns;
+
+    #[test]
+    fn seconds_to_nanoseconds_rounds_to_the_nearest_and_saturates() {
+        assert_eq!(s_to_ns(100.0 * 1e-6), 100_000);
+        assert_eq!(s_to_ns(30.0 * 1e-6), 30_000);
+        assert_eq!(s_to_ns(1.0 / 1000.0), 1_000_000);
+        assert_eq!(s_to_ns(-1.0), 0);
+        assert_eq!(s_to_ns(f64::NAN), 0);
+        assert_eq!(s_to_ns(f64::INFINITY), u64::MAX);
     }
 }

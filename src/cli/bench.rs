@@ -77,6 +77,10 @@ enum BenchKind {
         gap_us: f64,
         #[arg(long)]
         json: bool,
+        /// Its `mocap.loan_ahead_us`: how long before each send the iceoryx2 sender loans its
+        /// sample, as the mocap driver does (a second iceoryx2 round loans at send time).
+        #[command(flatten)]
+        config: ConfigArg,
     },
 }
 
@@ -129,15 +133,16 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             let result = quadpipe_control::noise::bench_noise(&cfg, *seconds, *threshold_ns, *no_rt);
             report("bench noise", &result.rt.warnings, &result.to_json(), *json, print_noise);
         }
-        BenchKind::Ipc { messages, gap_us, json } => {
+        BenchKind::Ipc { messages, gap_us, json, config } => {
             if !(gap_us.is_finite() && *gap_us >= 1.0 && *gap_us <= 1e6) {
                 return Err(CliError::Usage(format!("--gap-us {gap_us}: must be from 1 to 1000000")));
             }
             if !(100..=10_000_000).contains(messages) {
                 return Err(CliError::Usage(format!("--messages {messages}: must be from 100 to 10000000")));
             }
+            let loan_ahead_ns = quadpipe_shared::s_to_ns(config.load(None)?.mocap.loan_ahead_us * 1e-6);
             eprintln!("bench ipc: {messages} messages per transport, one every {gap_us} us ...");
-            let result = bench::bench_ipc(*messages, *gap_us).map_err(CliError::Failed)?;
+            let result = bench::bench_ipc(*messages, *gap_us, loan_ahead_ns).map_err(CliError::Failed)?;
             report("bench ipc", &result.warnings(), &result.to_json(), *json, print_ipc);
         }
     }
@@ -195,7 +200,7 @@ fn report(what: &str, warnings: &[String], v: &Value, json: bool, table: fn(&Val
 fn row(name: &str, h: &Value) {
     let us = |k: &str| h[k].as_f64().unwrap_or(0.0) / 1000.0;
     println!(
-        "  {name:<10} {:>9} {:>9.2} {:>9.2} {:>9.2} {:>10.2}",
+        "  {name:<21} {:>9} {:>9.2} {:>9.2} {:>9.2} {:>10.2}",
         h["count"],
         us("p50_ns"),
         us("p99_ns"),
@@ -205,7 +210,7 @@ fn row(name: &str, h: &Value) {
 }
 
 fn header() {
-    println!("  {:<10} {:>9} {:>9} {:>9} {:>9} {:>10}", "", "count", "p50 us", "p99 us", "p99.9 us", "max us");
+    println!("  {:<21} {:>9} {:>9} {:>9} {:>9} {:>10}", "", "count", "p50 us", "p99 us", "p99.9 us", "max us");
 }
 
 fn print_loop(v: &Value) {
@@ -284,12 +289,19 @@ fn print_ipc(v: &Value) {
         v["payload_bytes"], v["messages"], v["gap_us"]
     );
     header();
-    for name in ["iceoryx2", "udp", "udp_polled", "uds", "floor"] {
+    const ROWS: [&str; 6] = ["iceoryx2", "iceoryx2_loan_at_send", "udp", "udp_polled", "uds", "floor"];
+    for name in ROWS {
         row(name, &v[name]);
+    }
+    match v["loan_ahead_us"].as_f64() {
+        Some(lead) if lead > 0.0 => {
+            println!("  iceoryx2: its sample loaned {lead} us before it is due, as the mocap driver does")
+        }
+        _ => println!("  iceoryx2: its sample loaned when it is sent (no loan ahead at this gap)"),
     }
     println!("  floor: the pose through one slot of shared memory, no transport (the least any shared-memory hop costs here)");
     println!("  the sender's send call (stamp → returned; a socket's returns after waking the receiver):");
-    for name in ["iceoryx2", "udp", "udp_polled", "uds", "floor"] {
+    for name in ROWS {
         row(name, &v["send"][name]);
     }
     println!(

@@ -376,6 +376,9 @@ pub struct IpcBench {
     pub results: Vec<(&'static str, Hop)>,
     pub messages: u64,
     pub gap_us: f64,
+    /// How long before each send the iceoryx2 sender loaned its sample (none when not less
+    /// than the gap).
+    pub loan_ahead_us: f64,
 }
 
 impl IpcBench {
@@ -428,6 +431,8 @@ impl IpcBench {
         }
         out.insert("messages".into(), json!(self.messages));
         out.insert("gap_us".into(), json!(self.gap_us));
+        let loaned_ahead = self.loan_ahead_us > 0.0 && self.loan_ahead_us < self.gap_us;
+        out.insert("loan_ahead_us".into(), json!(if loaned_ahead { self.loan_ahead_us } else { 0.0 }));
         out.insert("payload_bytes".into(), json!(std::mem::size_of::<PoseSample>()));
         out.insert("warnings".into(), json!(self.warnings()));
         Value::Object(out)
@@ -452,8 +457,27 @@ pub struct Hop {
 /// receiver (on another CPU) takes it and records now − stamp, and only then, `gap_ns` after
 /// the previous one (as between real samples), does the sender send the next: no sample
 /// queues behind another, and a blocked receiver has gone idle again.
-fn hop<S, M, R>(messages: u64, gap_ns: u64, cpus: (usize, usize), mut send: S, make_recv: M) -> Hop
+fn hop<S, M, R>(messages: u64, gap_ns: u64, cpus: (usize, usize), send: S, make_recv: M) -> Hop
 where
+    S: FnMut(&PoseSample),
+    M: FnOnce() -> R + Send,
+    R: FnMut() -> Option<PoseSample>,
+{
+    hop_prepared(messages, gap_ns, cpus, (0, || {}), send, make_recv)
+}
+
+/// [`hop`], with `prepare.1` run `prepare.0` ns before each send is due (0: never), as the
+/// mocap driver loans its sample ahead of the next frame.
+fn hop_prepared<P, S, M, R>(
+    messages: u64,
+    gap_ns: u64,
+    cpus: (usize, usize),
+    (lead_ns, mut prepare): (u64, P),
+    mut send: S,
+    make_recv: M,
+) -> Hop
+where
+    P: FnMut(),
     S: FnMut(&PoseSample),
     M: FnOnce() -> R + Send,
     R: FnMut() -> Option<PoseSample>,
@@ -492,13 +516,20 @@ where
         for i in 1..=messages {
             // Short gaps are spun (the sender stays warm, as a busy publisher is); long ones
             // slept (as a driver waiting for its device is).
-            if gap_ns < SPIN_GAP_BELOW_NS {
-                while monotonic_ns() < next {
-                    std::hint::spin_loop();
+            let wait_until = |t: u64| {
+                if gap_ns < SPIN_GAP_BELOW_NS {
+                    while monotonic_ns() < t {
+                        std::hint::spin_loop();
+                    }
+                } else {
+                    sleep_until_ns(t);
                 }
-            } else {
-                sleep_until_ns(next);
+            };
+            if lead_ns > 0 && lead_ns < gap_ns {
+                wait_until(next - lead_ns);
+                prepare();
             }
+            wait_until(next);
             next += gap_ns;
             let mut p = PoseSample { seq: i, ..PoseSample::default() };
             p.stamp_ns = monotonic_ns();
@@ -606,23 +637,21 @@ impl SharedSlot {
     }
 }
 
-/// iceoryx2 (the receiver polls, as the control loop does) against UDP on 127.0.0.1 and a Unix
-/// datagram socket (the receivers block, as LCM's do), UDP once more with its receiver polling
-/// too, and the floor under any shared-memory hop on this machine ([`SharedSlot`]). Sender on
-/// CPU 0, receiver on CPU 1, as the drivers and control run.
-pub fn bench_ipc(messages: u64, gap_us: f64) -> Result<IpcBench, String> {
-    let gap_ns = quadpipe_shared::s_to_ns(gap_us * 1e-6).max(1_000);
-    let cpus = if rt::online_cpus() > 1 { (0, 1) } else { (0, 0) };
+/// The iceoryx2 round: the pose published as the mocap driver does, its sample loaned
+/// `loan_ahead_ns` before it is due (0: when it is sent).
+fn iceoryx2_hop(messages: u64, gap_ns: u64, cpus: (usize, usize), loan_ahead_ns: u64) -> Result<Hop, String> {
     let instance = format!("benchipc{}", std::process::id());
     let bus = Bus::open(&instance, "quadpipe-bench-ipc-tx").map_err(|e| e.to_string())?;
     let publisher = bus.publisher(&ipc::POSE).map_err(|e| e.to_string())?;
     let rx_instance = instance.clone();
-    let iceoryx = hop(
+    let loan = std::cell::RefCell::new(None);
+    let hop = hop_prepared(
         messages,
         gap_ns,
         cpus,
+        (loan_ahead_ns, || *loan.borrow_mut() = publisher.loan_uninit().ok()),
         |p| {
-            let _ = ipc::publish(&publisher, p);
+            let _ = ipc::publish_loaned(&publisher, loan.borrow_mut().take(), p);
         },
         move || {
             let rx = Bus::open(&rx_instance, "quadpipe-bench-ipc-rx")
@@ -633,9 +662,24 @@ pub fn bench_ipc(messages: u64, gap_us: f64) -> Result<IpcBench, String> {
             }
         },
     );
-    drop((publisher, bus));
+    drop((loan, publisher, bus));
     let _ = ipc::cleanup_dead_nodes(&instance);
     ipc::remove_instance_residue(&instance);
+    Ok(hop)
+}
+
+/// iceoryx2 (the receiver polls, as the control loop does) against UDP on 127.0.0.1 and a Unix
+/// datagram socket (the receivers block, as LCM's do), UDP once more with its receiver polling
+/// too, and the floor under any shared-memory hop on this machine ([`SharedSlot`]). Sender on
+/// CPU 0, receiver on CPU 1, as the drivers and control run.
+///
+/// `loan_ahead_ns`: how long before it is due the iceoryx2 sender loans its sample (the mocap
+/// driver's `loan_ahead_us`); the round with the loan taken at send time is measured too.
+pub fn bench_ipc(messages: u64, gap_us: f64, loan_ahead_ns: u64) -> Result<IpcBench, String> {
+    let gap_ns = quadpipe_shared::s_to_ns(gap_us * 1e-6).max(1_000);
+    let cpus = if rt::online_cpus() > 1 { (0, 1) } else { (0, 0) };
+    let iceoryx = iceoryx2_hop(messages, gap_ns, cpus, loan_ahead_ns)?;
+    let iceoryx_loan_at_send = iceoryx2_hop(messages, gap_ns, cpus, 0)?;
 
     // Blocking, as LCM's receivers do; then polled without blocking, as iceoryx2 is read, so
     // that the wake-up of a blocked receiver shows on its own.
@@ -668,9 +712,17 @@ pub fn bench_ipc(messages: u64, gap_us: f64) -> Result<IpcBench, String> {
         },
     );
     Ok(IpcBench {
-        results: vec![("iceoryx2", iceoryx), ("udp", udp), ("udp_polled", udp_polled), ("uds", uds), ("floor", floor)],
+        results: vec![
+            ("iceoryx2", iceoryx),
+            ("iceoryx2_loan_at_send", iceoryx_loan_at_send),
+            ("udp", udp),
+            ("udp_polled", udp_polled),
+            ("uds", uds),
+            ("floor", floor),
+        ],
         messages,
         gap_us,
+        loan_ahead_us: loan_ahead_ns as f64 / 1e3,
     })
 }
 
@@ -678,6 +730,49 @@ pub fn bench_ipc(messages: u64, gap_us: f64) -> Result<IpcBench, String> {
 mod tests {
     use super::{Hop, IpcBench, LateCauses, MissVerdict, PairedCount};
     use crate::latency::new_histogram;
+
+    #[test]
+    fn a_prepared_hop_prepares_each_sample_between_the_last_send_and_its_own() {
+        use quadpipe_shared::process::monotonic_ns;
+        let (messages, gap_ns, lead_ns) = (50, 300_000, 100_000);
+        let prepared = std::cell::RefCell::new(Vec::new());
+        let sent = std::cell::RefCell::new(Vec::new());
+        let slot = &super::SharedSlot::new();
+        let hop = super::hop_prepared(
+            messages,
+            gap_ns,
+            (0, usize::from(super::rt::online_cpus() > 1)),
+            (lead_ns, || prepared.borrow_mut().push(monotonic_ns())),
+            |p| {
+                sent.borrow_mut().push(p.stamp_ns);
+                slot.write(p)
+            },
+            move || {
+                let mut last_seq = 0;
+                move || slot.read_new(&mut last_seq)
+            },
+        );
+        let (prepared, sent) = (prepared.into_inner(), sent.into_inner());
+        assert_eq!((prepared.len(), sent.len()), (messages as usize, messages as usize), "one preparation per sample");
+        for (i, at) in prepared.iter().enumerate() {
+            assert!(*at < sent[i], "sample {i} prepared before it was sent");
+            assert!(i == 0 || *at > sent[i - 1], "sample {i} prepared after the one before was sent");
+        }
+        assert!(hop.delivered.len() + hop.gave_up >= messages);
+        let unprepared = std::cell::Cell::new(0);
+        super::hop_prepared(
+            10,
+            gap_ns,
+            (0, 0),
+            (gap_ns, || unprepared.set(unprepared.get() + 1)),
+            |p| slot.write(p),
+            move || {
+                let mut last_seq = 0;
+                move || slot.read_new(&mut last_seq)
+            },
+        );
+        assert_eq!(unprepared.get(), 0, "a lead not shorter than the gap prepares nothing");
+    }
 
     #[test]
     fn a_transport_whose_samples_did_not_all_arrive_gets_no_ratio_and_a_warning() {
@@ -692,6 +787,7 @@ mod tests {
             results: vec![("iceoryx2", hop(100)), ("udp", hop(100)), ("uds", hop(100)), ("floor", hop(100))],
             messages: 100,
             gap_us: 1000.0,
+            loan_ahead_us: 100.0,
         };
         assert!(all.warnings().is_empty(), "{:?}", all.warnings());
         assert_eq!(all.to_json()["udp_over_iceoryx2_p50"], 1.0);

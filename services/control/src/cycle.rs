@@ -4,9 +4,8 @@
 use crate::latency::{Stage, StageHistograms};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::sample_mut_uninit::SampleMutUninit;
 use quadpipe_shared::config::Config;
-use quadpipe_shared::ipc::{self, Bus, IpcError, SeqTracker, Svc};
+use quadpipe_shared::ipc::{self, Bus, IpcError, Loan, SeqTracker, Svc};
 use quadpipe_shared::msg::{PoseSample, PwmCommand, RcSample, ServoGoal, ServoStatus, Telemetry, TuneCommand};
 use quadpipe_shared::pipeline::MAX_SAMPLES_PER_CYCLE;
 use quadpipe_shared::process::monotonic_ns;
@@ -321,8 +320,6 @@ impl InputBuffers {
         self.overflowed = 0;
     }
 }
-
-type Loan<T> = SampleMutUninit<Svc, core::mem::MaybeUninit<T>, ()>;
 
 /// One loaned sample per output, taken ahead of the deadline.
 #[derive(Default)]

@@ -1,9 +1,10 @@
 //! The driver loop: NatNet frames from the configured server → `mocap/pose` samples.
 
+use crate::ahead::FrameClock;
 use crate::receiver::{frame_number, NatNetReceiver, Outcome, RejectReason, WorldBodies};
 use quadpipe_shared::config::MocapConfig;
 use quadpipe_shared::devices::{pose_sample, role_ids};
-use quadpipe_shared::ipc::{self, Bus, IpcError, Svc};
+use quadpipe_shared::ipc::{self, Bus, IpcError, Loan, Svc};
 use quadpipe_shared::msg::PoseSample;
 use quadpipe_shared::process::RateLimit;
 use quadpipe_shared::process::{monotonic_ns, stopping};
@@ -26,6 +27,8 @@ pub struct Settings {
     pub up_axis_is_y: bool,
     /// Rigid-body ids of quad, pickup, dropoff.
     pub ids: [u32; 3],
+    /// How long before the next frame is due its pose sample is loaned (0: when it arrives).
+    pub loan_ahead_ns: u64,
 }
 
 impl Settings {
@@ -36,6 +39,7 @@ impl Settings {
             server: parse_addr("mocap.server", &cfg.server)?,
             up_axis_is_y: cfg.up_axis == "y",
             ids: role_ids(cfg),
+            loan_ahead_ns: quadpipe_shared::s_to_ns(cfg.loan_ahead_us * 1e-6),
         })
     }
 }
@@ -75,6 +79,8 @@ pub struct Stats {
     /// Frames whose rigid bodies decoded but whose later sections did not (still published).
     pub suffix_errors: u64,
     pub publish_errors: u64,
+    /// Of `published`, those sent in a sample loaned before their frame arrived.
+    pub published_loaned_ahead: u64,
 }
 
 impl Stats {
@@ -113,6 +119,11 @@ impl Logs {
 
 pub struct MocapDriver {
     rx: NatNetReceiver,
+    /// The next pose sample, loaned ahead (dropped before the publisher it came from).
+    loan: Option<Loan<PoseSample>>,
+    /// The `FrameClock::loan_at` that `loan` was taken for.
+    loaned_for: Option<u64>,
+    clock: FrameClock,
     publisher: iceoryx2::port::publisher::Publisher<Svc, PoseSample, ()>,
     settings: Settings,
     seq: u64,
@@ -128,6 +139,9 @@ impl MocapDriver {
             .map_err(|source| DriverError::Socket { addr: settings.listen.to_string(), source })?;
         Ok(MocapDriver {
             rx,
+            loan: None,
+            loaned_for: None,
+            clock: FrameClock::new(settings.loan_ahead_ns),
             publisher: bus.publisher(&ipc::POSE)?,
             settings: settings.clone(),
             seq: 0,
@@ -148,8 +162,12 @@ impl MocapDriver {
         self.stats
     }
 
-    /// One receive (waits up to [`RECEIVE_TIMEOUT`]) and whatever it calls for.
+    /// One wait (up to [`RECEIVE_TIMEOUT`]) and whatever it calls for: the loan ahead of the
+    /// next frame when that is due first, else a receive.
     pub fn poll_once(&mut self) {
+        if !self.loan_ahead() {
+            return;
+        }
         match self.rx.receive() {
             Ok(outcome) => self.handle(&outcome),
             Err(e) => {
@@ -165,12 +183,37 @@ impl MocapDriver {
         }
     }
 
+    /// Loans the next frame's sample once its loan time has come, waiting for that unless a
+    /// datagram arrives first. False when it woke with neither (come back).
+    fn loan_ahead(&mut self) -> bool {
+        let now = monotonic_ns();
+        let Some(at) = self.clock.loan_at(now) else { return true };
+        if self.loaned_for == Some(at) {
+            return true;
+        }
+        if now < at {
+            let wait_ns = (at - now).min(RECEIVE_TIMEOUT.as_nanos() as u64);
+            match self.rx.wait_readable(wait_ns) {
+                Ok(false) if monotonic_ns() >= at => {}
+                Ok(false) => return false,
+                // A datagram first (or a failing socket, which the receive reports).
+                Ok(true) | Err(_) => return true,
+            }
+        }
+        // A loan taken for a frame that never came has gone cold again: a fresh one.
+        self.loan = None;
+        self.loan = self.publisher.loan_uninit().ok();
+        self.loaned_for = Some(at);
+        true
+    }
+
     /// Publishes a frame, or counts and reports a rejection. Allocates nothing.
     pub fn handle(&mut self, outcome: &Outcome) {
         match outcome {
             Outcome::Idle => {}
             Outcome::Frame { stamp_ns, frame, .. } => {
                 self.stats.frames += 1;
+                self.clock.on_frame(*stamp_ns);
                 if let Err(e) = frame.suffix {
                     self.stats.suffix_errors += 1;
                     self.report_suffix(*stamp_ns, &e);
@@ -188,10 +231,13 @@ impl MocapDriver {
     }
 
     fn publish(&mut self, sample: &PoseSample) {
-        match ipc::publish(&self.publisher, sample) {
+        let loan = self.loan.take();
+        let loaned_ahead = loan.is_some();
+        match ipc::publish_loaned(&self.publisher, loan, sample) {
             Ok(_) => {
                 self.seq = sample.seq;
                 self.stats.published += 1;
+                self.stats.published_loaned_ahead += u64::from(loaned_ahead);
             }
             Err(e) => {
                 self.stats.publish_errors += 1;

@@ -10,6 +10,7 @@
 //!
 //! `run` parses the command line; [`MocapDriver`] is the loop, which tests run in a thread.
 
+pub mod ahead;
 pub mod driver;
 pub mod receiver;
 

@@ -9,6 +9,7 @@ use quadpipe_shared::process::monotonic_ns;
 use quadpipe_shared::proto::natnet::{motive_to_world, parse_frame, Frame, NatNetError, MAX_RIGID_BODIES};
 use std::io;
 use std::net::{SocketAddr, UdpSocket};
+use std::os::fd::AsRawFd;
 use std::time::Duration;
 
 /// Largest UDP payload; NatNet frames are far smaller, so a datagram is never cut short.
@@ -73,6 +74,24 @@ impl NatNetReceiver {
 
     pub fn local_addr(&self) -> io::Result<SocketAddr> {
         self.socket.local_addr()
+    }
+
+    /// Waits until a datagram is there to receive, at most `timeout_ns` (with the precision of
+    /// a high-resolution timer, which the socket's own timeout does not have). False when the
+    /// time ran out; an interrupted wait counts as that.
+    pub fn wait_readable(&self, timeout_ns: u64) -> io::Result<bool> {
+        let mut fd = libc::pollfd { fd: self.socket.as_raw_fd(), events: libc::POLLIN, revents: 0 };
+        let timeout = libc::timespec {
+            tv_sec: (timeout_ns / 1_000_000_000).min(i32::MAX as u64) as libc::time_t,
+            tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
+        };
+        // SAFETY: ppoll on one pollfd we own, a timespec on the stack and no signal mask.
+        let n = unsafe { libc::ppoll(&mut fd, 1, &timeout, std::ptr::null()) };
+        if n < 0 {
+            let e = io::Error::last_os_error();
+            return if e.kind() == io::ErrorKind::Interrupted { Ok(false) } else { Err(e) };
+        }
+        Ok(n > 0)
     }
 
     /// Waits for one datagram (up to the timeout) and classifies it. An error is a failing

@@ -45,7 +45,7 @@ fn start_driver(instance: &str, settings: Settings, socket: UdpSocket) -> Runnin
 
 fn settings(server: SocketAddr, listen: SocketAddr, up_axis_is_y: bool) -> Settings {
     let cfg = Config::load_default().unwrap();
-    Settings { listen, server, up_axis_is_y, ids: role_ids(&cfg.mocap) }
+    Settings { listen, server, up_axis_is_y, ids: role_ids(&cfg.mocap), loan_ahead_ns: 100_000 }
 }
 
 /// Polls the subscriber until `want` accepts a sample or the deadline passes; returns every
@@ -357,4 +357,41 @@ fn allocations_per_publish(bus: &Bus) -> u64 {
     let per_publish = (alloc_count::allocations() - before) / 10;
     assert!(per_publish <= 1, "iceoryx2 now allocates {per_publish} times per sample");
     per_publish
+}
+
+/// Streams `frames` frames, one every `period`, to a driver loaning `loan_ahead_ns` ahead;
+/// returns its counts once every sample arrived.
+fn stream_at_a_steady_rate(test: &str, loan_ahead_ns: u64, frames: u64, period: Duration) -> Stats {
+    let inst = instance(test);
+    let _residue = InstanceResidue(inst.clone());
+    let mut server = NatNetServer::bind(localhost()).unwrap();
+    let socket = bind(localhost()).unwrap();
+    let dest = socket.local_addr().unwrap();
+    let mut settings = settings(server.local_addr(), dest, true);
+    settings.loan_ahead_ns = loan_ahead_ns;
+    let driver = start_driver(&inst, settings, socket);
+    let bus = Bus::open(&inst, "test").unwrap();
+    let sub = bus.subscriber(&ipc::POSE).unwrap();
+    let period_ns = period.as_nanos() as u64;
+    let start = quadpipe_shared::process::monotonic_ns();
+    for i in 0..frames {
+        quadpipe_shared::process::sleep_until_ns(start + i * period_ns);
+        server.send_frame(&world_frame(100 + i), dest, true).unwrap();
+    }
+    let (last, seen) = wait_for(&sub, |s| s.frame_number == 100 + frames - 1);
+    assert!(last.is_some(), "the last frame arrived ({} samples seen)", seen.len());
+    let stats = driver.stop();
+    assert_eq!(stats.published, frames, "{stats:?}");
+    stats
+}
+
+#[test]
+fn at_a_steady_frame_rate_the_pose_sample_is_loaned_before_its_frame_arrives() {
+    // A lead of a fifth of the period: this VM's sleeps wake up to a few hundred µs late, more
+    // than the 100 µs of the default, so with that the share here would be whatever the host did.
+    let stats = stream_at_a_steady_rate("mcahead", 1_000_000, 60, Duration::from_millis(5));
+    // The first two frames teach the period; after that nearly every one finds its loan.
+    assert!(stats.published_loaned_ahead >= 30, "{stats:?}");
+    let off = stream_at_a_steady_rate("mcnoahead", 0, 20, Duration::from_millis(5));
+    assert_eq!(off.published_loaned_ahead, 0, "{off:?}");
 }

@@ -84,6 +84,10 @@ pub struct MocapConfig {
     /// Where the driver listens for NatNet frames, and the only server it accepts them from.
     pub listen: String,
     pub server: String,
+    /// How long before the next frame is due the driver loans its pose sample (0: at arrival).
+    /// A publish path left alone for a frame period is cold; loaned shortly before, the hop
+    /// after the frame is some µs shorter (docs/realtime.md).
+    pub loan_ahead_us: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]

@@ -76,6 +76,7 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
     }
     socket_addr(&c, "listen", &m.listen)?;
     socket_addr(&c, "server", &m.server)?;
+    c.range("loan_ahead_us", m.loan_ahead_us, 0.0, 10_000.0)?;
 
     let c = at(file, "rc");
     let r = &s.rc;
