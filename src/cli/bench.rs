@@ -68,6 +68,8 @@ enum BenchKind {
     },
     /// One hop of a pose-sized sample, CPU 0 to CPU 1: iceoryx2 against UDP on 127.0.0.1 and a
     /// Unix socket (receivers blocking, and UDP polled), and a bare shared-memory slot (the floor).
+    /// The iceoryx2 sender loans its sample `mocap.loan_ahead_us` (of --config) before each send,
+    /// as the mocap driver does; a second iceoryx2 round loans at send time.
     Ipc {
         /// Messages per transport.
         #[arg(long, default_value_t = 5_000)]
@@ -77,8 +79,6 @@ enum BenchKind {
         gap_us: f64,
         #[arg(long)]
         json: bool,
-        /// Its `mocap.loan_ahead_us`: how long before each send the iceoryx2 sender loans its
-        /// sample, as the mocap driver does (a second iceoryx2 round loans at send time).
         #[command(flatten)]
         config: ConfigArg,
     },

@@ -754,5 +754,12 @@ fn print_table(s: &Value) {
     if let Some(d) = s.get("control_died") {
         println!("  control died: {d}");
     }
+    for (name, p) in s["processes"].as_object().into_iter().flatten() {
+        let starts = p["starts"].as_u64().unwrap_or(0);
+        if starts > 1 || p["restarting"] == true {
+            let end = if p["restarting"] == true { ", still restarting at the end" } else { "" };
+            println!("  {name}: started {starts} times{end}; exits {}", p["exits"]);
+        }
+    }
     println!("  logs, histograms and summaries: {}", s["run_dir"].as_str().unwrap_or("?"));
 }
