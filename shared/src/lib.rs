@@ -15,6 +15,7 @@ pub mod ipc;
 pub mod kinematics;
 pub mod msg;
 pub mod pipeline;
+pub mod poll;
 pub mod process;
 pub mod proto;
 pub mod reconnect;

@@ -78,20 +78,9 @@ impl NatNetReceiver {
 
     /// Waits until a datagram is there to receive, at most `timeout_ns` (with the precision of
     /// a high-resolution timer, which the socket's own timeout does not have). False when the
-    /// time ran out; an interrupted wait counts as that.
+    /// time ran out.
     pub fn wait_readable(&self, timeout_ns: u64) -> io::Result<bool> {
-        let mut fd = libc::pollfd { fd: self.socket.as_raw_fd(), events: libc::POLLIN, revents: 0 };
-        let timeout = libc::timespec {
-            tv_sec: (timeout_ns / 1_000_000_000).min(i32::MAX as u64) as libc::time_t,
-            tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
-        };
-        // SAFETY: ppoll on one pollfd we own, a timespec on the stack and no signal mask.
-        let n = unsafe { libc::ppoll(&mut fd, 1, &timeout, std::ptr::null()) };
-        if n < 0 {
-            let e = io::Error::last_os_error();
-            return if e.kind() == io::ErrorKind::Interrupted { Ok(false) } else { Err(e) };
-        }
-        Ok(n > 0)
+        quadpipe_shared::poll::wait(self.socket.as_raw_fd(), libc::POLLIN, Duration::from_nanos(timeout_ns))
     }
 
     /// Waits for one datagram (up to the timeout) and classifies it. An error is a failing

@@ -29,7 +29,7 @@ impl Port for TTYPort {
     fn send(&mut self, mut bytes: &[u8], timeout: Duration) -> io::Result<()> {
         let fd = self.as_raw_fd();
         while !bytes.is_empty() {
-            if !wait(fd, libc::POLLOUT, timeout)? {
+            if !quadpipe_shared::poll::wait(fd, libc::POLLOUT, timeout)? {
                 return Err(io::ErrorKind::TimedOut.into());
             }
             // SAFETY: `bytes` is valid for `bytes.len()` bytes of reads.
@@ -48,7 +48,7 @@ impl Port for TTYPort {
 
     fn receive(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
         let fd = self.as_raw_fd();
-        if !wait(fd, libc::POLLIN, timeout)? {
+        if !quadpipe_shared::poll::wait(fd, libc::POLLIN, timeout)? {
             return Ok(0);
         }
         // SAFETY: `buf` is valid for `buf.len()` bytes of writes.
@@ -69,34 +69,6 @@ impl Port for TTYPort {
         unsafe { libc::flock(self.as_raw_fd(), libc::LOCK_UN) };
         *self = open(path, baud).map_err(io::Error::other)?;
         Ok(())
-    }
-}
-
-/// Waits for `events` on `fd`; false on timeout. A hung-up line is an error, not a wait.
-fn wait(fd: i32, events: libc::c_short, timeout: Duration) -> io::Result<bool> {
-    let mut pfd = libc::pollfd { fd, events, revents: 0 };
-    let ts = libc::timespec {
-        tv_sec: timeout.as_secs().min(i32::MAX as u64) as libc::time_t,
-        tv_nsec: timeout.subsec_nanos() as libc::c_long,
-    };
-    loop {
-        // SAFETY: one valid pollfd, a valid timespec, no signal mask.
-        let rc = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
-        if rc > 0 {
-            if pfd.revents & (libc::POLLERR | libc::POLLNVAL) != 0
-                || (pfd.revents & libc::POLLHUP != 0 && pfd.revents & events == 0)
-            {
-                return Err(io::ErrorKind::BrokenPipe.into());
-            }
-            return Ok(true);
-        }
-        if rc == 0 {
-            return Ok(false);
-        }
-        let e = io::Error::last_os_error();
-        if e.kind() != io::ErrorKind::Interrupted {
-            return Err(e);
-        }
     }
 }
 
