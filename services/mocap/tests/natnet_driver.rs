@@ -391,6 +391,7 @@ fn at_a_steady_frame_rate_the_pose_sample_is_loaned_before_its_frame_arrives() {
     // than the 100 µs of the default, so with that the share here would be whatever the host did.
     let stats = stream_at_a_steady_rate("mcahead", 1_000_000, 60, Duration::from_millis(5));
     // The first two frames teach the period; after that nearly every one finds its loan.
+    eprintln!("loaned ahead: {} of {} frames", stats.published_loaned_ahead, stats.published);
     assert!(stats.published_loaned_ahead >= 30, "{stats:?}");
     let off = stream_at_a_steady_rate("mcnoahead", 0, 20, Duration::from_millis(5));
     assert_eq!(off.published_loaned_ahead, 0, "{off:?}");
