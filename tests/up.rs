@@ -260,16 +260,10 @@ fn a_killed_mocap_driver_is_restarted_and_the_pose_stream_resumes() {
 #[test]
 fn a_driver_that_cannot_start_again_is_retried_as_the_policy_allows_then_up_gives_up() {
     let _one = common::one_up_at_a_time();
-    let config = common::temp_config_dir("uprestart").join("default.toml");
-    let inst = instance("restart");
-    let mut args = up_args(&inst, "hover", "20");
-    args.extend(["--config".to_string(), config.display().to_string()]);
-    let child = spawn_up(&args);
-    wait_for_log(&inst, "all services ready", Duration::from_secs(20));
-    let mocap = wait_for_process(&inst, "mocap", Duration::from_secs(5));
     // Every mocap driver started from now on finds its configuration broken and exits at once.
-    std::fs::write(&config, "not = [toml").unwrap();
-    common::kill(mocap, libc::SIGKILL);
+    let (inst, child) = up_whose_mocap_restarts_find("restart", None, 20.0, |config| {
+        std::fs::write(config, "not = [toml").unwrap();
+    });
     let (code, s, stderr) = finish(child);
     assert_ne!(code, Some(0), "{stderr}");
     assert_eq!(s["processes"]["mocap"]["starts"], 4, "the first start and 3 restarts: {}", s["processes"]);
@@ -277,28 +271,43 @@ fn a_driver_that_cannot_start_again_is_retried_as_the_policy_allows_then_up_give
     assert_clean(&inst, &s);
 }
 
-/// Starts `up` (hover, `duration` s) with `ready_timeout_s` set, waits until it flies, then makes
-/// its configuration a FIFO nobody writes, so that every driver started from then on blocks for
-/// ever reading it, and kills mocap. Returns once `up` has begun restarting it.
-fn up_whose_restarts_hang(test: &str, ready_timeout_s: f64, duration: f64) -> (String, Child) {
+/// Starts `up` (hover, `duration` s) on a copy of the configuration (with `ready_timeout_s`
+/// when given), waits until it flies, lets `change` alter the copy (which every driver started
+/// from then on reads), and kills mocap. Returns once `up` has begun restarting it.
+fn up_whose_mocap_restarts_find(
+    test: &str,
+    ready_timeout_s: Option<f64>,
+    duration: f64,
+    change: impl FnOnce(&std::path::Path),
+) -> (String, Child) {
     let config = common::temp_config_dir(test).join("default.toml");
-    let default = "ready_timeout_s = 10.0";
-    let text = std::fs::read_to_string(&config).unwrap();
-    assert!(text.contains(default), "the default config has {default}");
-    std::fs::write(&config, text.replace(default, &format!("ready_timeout_s = {ready_timeout_s:?}"))).unwrap();
+    if let Some(timeout) = ready_timeout_s {
+        let default = "ready_timeout_s = 10.0";
+        let text = std::fs::read_to_string(&config).unwrap();
+        assert!(text.contains(default), "the default config has {default}");
+        std::fs::write(&config, text.replace(default, &format!("ready_timeout_s = {timeout:?}"))).unwrap();
+    }
     let inst = instance(test);
     let mut args = up_args(&inst, "hover", &duration.to_string());
     args.extend(["--config".to_string(), config.display().to_string()]);
     let child = spawn_up(&args);
     wait_for_log(&inst, "all services ready", Duration::from_secs(20));
     let mocap = wait_for_process(&inst, "mocap", Duration::from_secs(5));
-    std::fs::remove_file(&config).unwrap();
-    let fifo = std::ffi::CString::new(config.display().to_string()).unwrap();
-    // SAFETY: mkfifo(3) with a NUL-terminated path we own.
-    assert_eq!(unsafe { libc::mkfifo(fifo.as_ptr(), 0o600) }, 0, "mkfifo {}", config.display());
+    change(&config);
     common::kill(mocap, libc::SIGKILL);
     wait_for_log(&inst, "restarting mocap", Duration::from_secs(5));
     (inst, child)
+}
+
+/// [`up_whose_mocap_restarts_find`] a FIFO nobody writes as their configuration: every driver
+/// started from then on blocks for ever reading it.
+fn up_whose_restarts_hang(test: &str, ready_timeout_s: f64, duration: f64) -> (String, Child) {
+    up_whose_mocap_restarts_find(test, Some(ready_timeout_s), duration, |config| {
+        std::fs::remove_file(config).unwrap();
+        let fifo = std::ffi::CString::new(config.display().to_string()).unwrap();
+        // SAFETY: mkfifo(3) with a NUL-terminated path we own.
+        assert_eq!(unsafe { libc::mkfifo(fifo.as_ptr(), 0o600) }, 0, "mkfifo {}", config.display());
+    })
 }
 
 #[test]
