@@ -130,9 +130,21 @@ fn bad_samples_are_all_dropped_and_counted_and_the_flight_never_notices() {
     // Until every input's first sample is in, the loop reports what it lacks (`rc_missing`,
     // `servo_missing` for a few cycles after start): start-up, not a fault, so the events
     // before the first all-clear one are left out.
-    let from_a_stall = ["pose_missing", "pose_resuming", "rc_missing", "input_overflow"];
+    // No injection touches the servo line: a servo reported not responding only follows a reply
+    // the servo driver waited for in vain (seen once in CI: one timeout in the first 0.1 s of
+    // flying, with every process just started on the drivers' CPU).
+    let mut from_a_stall = vec!["pose_missing", "pose_resuming", "rc_missing", "input_overflow"];
+    let reply_timeouts = s["drivers"]["servo"]["servo"]["reply_timeouts"].as_u64();
+    assert!(reply_timeouts.is_some(), "the servo driver's summary counts reply timeouts: {}", s["drivers"]);
+    if reply_timeouts > Some(0) {
+        from_a_stall.push("servo_not_responding");
+    }
     let faults = faults_seen_once_flying(&s);
-    assert!(faults.iter().all(|f| from_a_stall.contains(&f.as_str())), "{}", s["failsafe_events"]);
+    assert!(
+        faults.iter().all(|f| from_a_stall.contains(&f.as_str())),
+        "{} (servo reply timeouts {reply_timeouts:?})",
+        s["failsafe_events"]
+    );
     let episodes = states_seen(&s).windows(2).filter(|w| w[0] == "nominal" && w[1] != "nominal").count();
     assert!(episodes <= 1, "{}", s["failsafe_events"]);
     assert_eq!(s["final_state"]["quad"], "hover", "the mode never flickered out of AUTO");

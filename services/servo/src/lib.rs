@@ -79,6 +79,7 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
                     "published": summary.published,
                     "publish_errors": summary.publish_errors,
                     "overruns": summary.overruns,
+                    "reply_timeouts": bus.stats().timeouts,
                     "line": summary.line,
                 }
             });
