@@ -461,7 +461,7 @@ fn hop<S, M, R>(messages: u64, gap_ns: u64, cpus: (usize, usize), send: S, make_
 where
     S: FnMut(&PoseSample),
     M: FnOnce() -> R + Send,
-    R: FnMut() -> Option<PoseSample>,
+    R: FnMut() -> Option<Held>,
 {
     hop_prepared(messages, gap_ns, cpus, (0, || {}), send, make_recv)
 }
@@ -480,7 +480,7 @@ where
     P: FnMut(),
     S: FnMut(&PoseSample),
     M: FnOnce() -> R + Send,
-    R: FnMut() -> Option<PoseSample>,
+    R: FnMut() -> Option<Held>,
 {
     /// How long the sender waits for one sample to arrive before sending the next.
     const ACK_TIMEOUT_NS: u64 = 5_000_000;
@@ -501,9 +501,9 @@ where
             let mut h = new_histogram();
             ready.store(true, Ordering::Release);
             while !finished.load(Ordering::Acquire) {
-                if let Some(sample) = recv() {
-                    h.saturating_record(monotonic_ns().saturating_sub(sample.stamp_ns).max(1));
-                    received.store(sample.seq, Ordering::Release);
+                if let Some(held) = recv() {
+                    h.saturating_record(held.at_ns.saturating_sub(held.pose.stamp_ns).max(1));
+                    received.store(held.pose.seq, Ordering::Release);
                 }
             }
             (h, rt::current_cpu())
@@ -559,6 +559,19 @@ where
     Hop { delivered: hist, send: send_hist, gave_up, sender_cpu, receiver_cpu }
 }
 
+/// A pose as its receiver has it in hand, and when: before an iceoryx2 sample is released,
+/// after a datagram is read.
+struct Held {
+    pose: PoseSample,
+    at_ns: u64,
+}
+
+impl Held {
+    fn now(pose: PoseSample) -> Self {
+        Held { at_ns: monotonic_ns(), pose }
+    }
+}
+
 fn as_bytes(p: &PoseSample) -> &[u8] {
     // SAFETY: PoseSample is repr(C), Copy and fully initialised (padding fields included).
     unsafe { std::slice::from_raw_parts((p as *const PoseSample).cast::<u8>(), std::mem::size_of::<PoseSample>()) }
@@ -591,7 +604,7 @@ fn datagram_hop(
         },
         move || {
             let mut buf = [0u8; 1024];
-            move || recv(&mut buf).ok().and_then(|n| from_bytes(&buf[..n]))
+            move || recv(&mut buf).ok().and_then(|n| from_bytes(&buf[..n])).map(Held::now)
         },
     )
 }
@@ -657,7 +670,8 @@ fn iceoryx2_hop(messages: u64, gap_ns: u64, cpus: (usize, usize), loan_ahead_ns:
             let rx = Bus::open(&rx_instance, "quadpipe-bench-ipc-rx")
                 .and_then(|bus| bus.subscriber(&ipc::POSE).map(|sub| (bus, sub)));
             move || match &rx {
-                Ok((_, sub)) => sub.receive().ok().flatten().map(|s| *s.payload()),
+                // Timed while the sample is held, before it is released.
+                Ok((_, sub)) => sub.receive().ok().flatten().map(|s| Held::now(*s.payload())),
                 Err(_) => None,
             }
         },
@@ -708,7 +722,7 @@ pub fn bench_ipc(messages: u64, gap_us: f64, loan_ahead_ns: u64) -> Result<IpcBe
         |p| slot.write(p),
         move || {
             let mut last_seq = 0;
-            move || slot.read_new(&mut last_seq)
+            move || slot.read_new(&mut last_seq).map(Held::now)
         },
     );
     Ok(IpcBench {
@@ -749,7 +763,7 @@ mod tests {
             },
             move || {
                 let mut last_seq = 0;
-                move || slot.read_new(&mut last_seq)
+                move || slot.read_new(&mut last_seq).map(super::Held::now)
             },
         );
         let (prepared, sent) = (prepared.into_inner(), sent.into_inner());
@@ -768,7 +782,7 @@ mod tests {
             |p| slot.write(p),
             move || {
                 let mut last_seq = 0;
-                move || slot.read_new(&mut last_seq)
+                move || slot.read_new(&mut last_seq).map(super::Held::now)
             },
         );
         assert_eq!(unprepared.get(), 0, "a lead not shorter than the gap prepares nothing");

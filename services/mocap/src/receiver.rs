@@ -5,6 +5,7 @@
 //! into a fixed-size frame, so receiving allocates nothing.
 
 use quadpipe_shared::devices::BodyReading;
+use quadpipe_shared::poll;
 use quadpipe_shared::process::monotonic_ns;
 use quadpipe_shared::proto::natnet::{motive_to_world, parse_frame, Frame, NatNetError, MAX_RIGID_BODIES};
 use std::io;
@@ -78,9 +79,10 @@ impl NatNetReceiver {
 
     /// Waits until a datagram is there to receive, at most `timeout_ns` (with the precision of
     /// a high-resolution timer, which the socket's own timeout does not have). False when the
-    /// time ran out.
+    /// time ran out or a signal came first (a stop request is then seen at once).
     pub fn wait_readable(&self, timeout_ns: u64) -> io::Result<bool> {
-        quadpipe_shared::poll::wait(self.socket.as_raw_fd(), libc::POLLIN, Duration::from_nanos(timeout_ns))
+        let waited = poll::wait_interruptible(self.socket.as_raw_fd(), libc::POLLIN, Duration::from_nanos(timeout_ns))?;
+        Ok(waited == poll::Waited::Ready)
     }
 
     /// Waits for one datagram (up to the timeout) and classifies it. An error is a failing
