@@ -18,18 +18,13 @@ pub enum Waited {
 /// not a wait. An interrupted wait is resumed for the time that is left.
 pub fn wait(fd: i32, events: libc::c_short, timeout: Duration) -> io::Result<bool> {
     let deadline_ns = monotonic_ns().saturating_add(duration_ns(timeout));
-    let mut left = timeout;
     loop {
+        let left = Duration::from_nanos(deadline_ns.saturating_sub(monotonic_ns()));
         match wait_interruptible(fd, events, left)? {
             Waited::Ready => return Ok(true),
             Waited::TimedOut => return Ok(false),
-            Waited::Interrupted => {
-                let now = monotonic_ns();
-                if now >= deadline_ns {
-                    return Ok(false);
-                }
-                left = Duration::from_nanos(deadline_ns - now);
-            }
+            Waited::Interrupted if left.is_zero() => return Ok(false),
+            Waited::Interrupted => {}
         }
     }
 }
