@@ -240,6 +240,47 @@ impl Bus {
     }
 }
 
+/// What a topic can carry: a `#[repr(C)]` message iceoryx2 can move without copying.
+pub trait Payload: ZeroCopySend + Debug + Copy + 'static {}
+impl<T: ZeroCopySend + Debug + Copy + 'static> Payload for T {}
+
+/// A subscription to a topic that already exists, for a tool that only watches: opening one
+/// never creates the service, and the service's port counts can be read.
+pub struct Tap<T: Payload> {
+    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>,
+    pub subscriber: Subscriber<Svc, T, ()>,
+}
+
+impl<T: Payload> Tap<T> {
+    pub fn publishers(&self) -> usize {
+        self.service.dynamic_config().number_of_publishers()
+    }
+
+    /// Subscribers, this tap's own included.
+    pub fn subscribers(&self) -> usize {
+        self.service.dynamic_config().number_of_subscribers()
+    }
+}
+
+impl Bus {
+    /// A [`Tap`] on `topic`, or `None` while no process has created its service.
+    pub fn tap<T: Payload>(&self, topic: &Topic<T>) -> Result<Option<Tap<T>>, IpcError> {
+        use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
+        let name = ServiceName::new(topic.name).map_err(|e| iox_err(format!("service name {}", topic.name))(&e))?;
+        let service = match self.node.service_builder(&name).publish_subscribe::<T>().open() {
+            Ok(service) => service,
+            Err(PublishSubscribeOpenError::DoesNotExist) => return Ok(None),
+            Err(e) => return Err(iox_err(format!("opening service {}", topic.name))(&e)),
+        };
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(topic.buffer)
+            .create()
+            .map_err(|e| iox_err(format!("subscriber on {}", topic.name))(&e))?;
+        Ok(Some(Tap { service, subscriber }))
+    }
+}
+
 /// Publishes `value`: loans a sample in shared memory, writes it in place, sends it. Returns
 /// how many subscribers it reached.
 pub fn publish<T: ZeroCopySend + Debug + Copy + 'static>(

@@ -9,6 +9,7 @@ mod kin;
 mod mocap;
 mod servo;
 mod sim;
+mod spy;
 mod supervise;
 mod terminal;
 mod tune;
@@ -41,6 +42,8 @@ enum Command {
     Inject(inject::InjectArgs),
     /// Change one PID's gains in the running control loop, and show the answer.
     Tune(tune::TuneArgs),
+    /// Watch a running instance's topics: rates, samples, gaps, ports, age; or echo one topic.
+    Spy(spy::SpyArgs),
     /// Fly a mission against the simulated world in lockstep: deterministic, faster than real time.
     Sim(sim::SimArgs),
     /// Talk to the Dynamixel XL-320 servo bus: scan for ids, read one servo.
@@ -104,6 +107,7 @@ pub fn run() -> ExitCode {
         Some(Command::Faults(args)) => faults::run(&args),
         Some(Command::Inject(args)) => inject::run(&args),
         Some(Command::Tune(args)) => tune::run(&args),
+        Some(Command::Spy(args)) => spy::run(&args),
         Some(Command::Sim(args)) => sim::run(&args),
         Some(Command::Servo(args)) => servo::run(&args),
         Some(Command::Mocap(args)) => mocap::run(&args),

@@ -1,0 +1,133 @@
+//! `quadpipe spy` against a publisher of the test's own: what it counts, the gaps it finds, the
+//! topics it leaves alone, and that it stops cleanly when its reader goes away.
+
+mod common;
+
+use common::{instance, quadpipe, quadpipe_bin};
+use quadpipe_shared::ipc::{self, Bus};
+use quadpipe_shared::msg::PoseSample;
+use serde_json::Value;
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+/// Seq numbers skipped once the spy is subscribed.
+const SKIPPED: u64 = 5;
+
+/// Publishes poses at 200 Hz until `stop` (at most 20 s). Once a send reaches a subscriber,
+/// 50 more are sent and then `SKIPPED` sequence numbers are left out. Counts in `sent_seen`
+/// the sends that reached a subscriber.
+fn publish_poses(inst: &str, stop: &AtomicBool, sent_seen: &AtomicU64) {
+    let bus = Bus::open(inst, "spy-test-pub").unwrap();
+    let publisher = bus.publisher(&ipc::POSE).unwrap();
+    let give_up = Instant::now() + Duration::from_secs(20);
+    let mut seq = 0;
+    let mut seen = 0u64;
+    while !stop.load(Ordering::Acquire) && Instant::now() < give_up {
+        seq += 1;
+        if seen == 50 {
+            seq += SKIPPED;
+        }
+        let pose = PoseSample { seq, stamp_ns: quadpipe_shared::process::monotonic_ns(), ..PoseSample::default() };
+        if ipc::publish(&publisher, &pose).unwrap() > 0 {
+            seen += 1;
+            sent_seen.store(seen, Ordering::Release);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+#[test]
+fn spy_counts_a_topic_finds_its_gaps_and_leaves_absent_topics_alone() {
+    let inst = instance("spy");
+    let stop = AtomicBool::new(false);
+    let seen = AtomicU64::new(0);
+    std::thread::scope(|scope| {
+        let publisher = scope.spawn(|| publish_poses(&inst, &stop, &seen));
+        let out = quadpipe(&["spy", "--instance", &inst, "--seconds", "2", "--json"]);
+        // The spy is gone, so no later send reaches a subscriber.
+        stop.store(true, Ordering::Release);
+        publisher.join().unwrap();
+        let seen_by_then = seen.load(Ordering::Acquire);
+        assert!(out.status.success(), "{out:?}");
+        let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+        let pose = &v["topics"]["mocap/pose"];
+        assert_eq!(pose["open"], true, "{v}");
+        assert_eq!(pose["publishers"], 1, "{v}");
+        assert_eq!(pose["subscribers"], 0, "the spy's own subscriber is not counted: {v}");
+        assert_eq!(pose["gaps"], SKIPPED, "{v}");
+        let received = pose["received"].as_u64().unwrap();
+        assert!(seen_by_then > 150, "the publisher reached the spy only {seen_by_then} times in 2 s");
+        // Everything sent to the spy was taken (and the one sample of history it found on
+        // subscribing), bar the last few sent while it was shutting down.
+        let history = ipc::POSE.history as u64;
+        assert!(
+            received <= seen_by_then + history && received + 5 >= seen_by_then,
+            "received {received} of {seen_by_then} (+{history} of history): {v}"
+        );
+        let rate = pose["rate_hz"].as_f64().unwrap();
+        let watched_s = pose["watched_s"].as_f64().unwrap();
+        assert!(watched_s > 0.5 && watched_s <= 2.01, "{v}");
+        assert!((rate * watched_s - received as f64).abs() < 1.0, "rate {rate} Hz over {watched_s} s: {v}");
+        let age = pose["newest_age_ns"].as_u64().unwrap();
+        assert!(age < 100_000_000, "newest pose {age} ns old: {v}");
+        for absent in ["rc/input", "control/pwm", "sim/truth"] {
+            assert_eq!(v["topics"][absent]["open"], false, "{absent} was created or opened: {v}");
+        }
+    });
+    let services = ipc::services(&inst).unwrap();
+    assert!(services.is_empty(), "spy left services behind: {services:?}");
+    ipc::remove_instance_residue(&inst);
+    let residue = ipc::residual_files(&inst);
+    assert!(residue.is_empty(), "files left: {residue:?}");
+}
+
+#[test]
+fn spy_echoes_one_topic_and_stops_cleanly_when_its_reader_goes_away() {
+    let inst = instance("spyecho");
+    let stop = AtomicBool::new(false);
+    let seen = AtomicU64::new(0);
+    std::thread::scope(|scope| {
+        scope.spawn(|| publish_poses(&inst, &stop, &seen));
+        let mut spy = Command::new(quadpipe_bin())
+            .args(["spy", "--instance", &inst, "--echo", "mocap/pose", "--seconds", "20"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut lines = BufReader::new(spy.stdout.take().unwrap()).lines();
+        let mut echoed = Vec::new();
+        while echoed.len() < 3 {
+            match lines.next() {
+                Some(Ok(line)) if line.starts_with("mocap/pose ") => echoed.push(line),
+                Some(Ok(_)) => {}
+                other => panic!("spy's output ended after {echoed:?}: {other:?}"),
+            }
+        }
+        assert!(echoed.iter().all(|l| l.contains("PoseSample {") && l.contains("seq: ")), "{echoed:?}");
+        drop(lines);
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let status = loop {
+            if let Some(status) = spy.try_wait().unwrap() {
+                break status;
+            }
+            if Instant::now() > deadline {
+                let _ = spy.kill();
+                panic!("spy kept running after its reader went away");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        stop.store(true, Ordering::Release);
+        assert!(status.success(), "{status:?}");
+    });
+    ipc::remove_instance_residue(&inst);
+}
+
+#[test]
+fn spy_names_the_topics_when_asked_to_echo_an_unknown_one() {
+    let out = quadpipe(&["spy", "--echo", "pose", "--seconds", "1"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--echo pose") && err.contains("mocap/pose") && err.contains("sim/fault"), "{err}");
+}
