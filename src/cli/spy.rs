@@ -3,8 +3,8 @@
 //! gaps in its publishers' sequence numbers, its publishers and other subscribers, and how old
 //! its newest sample's stamp is. `--echo TOPIC` prints every sample of one topic as it comes.
 //!
-//! A spy is one more subscriber: each publisher delivers to it too, a few hundred nanoseconds a
-//! sample. Run it beside a flight, not inside a latency benchmark.
+//! A spy is one more subscriber: every send of every publisher writes one more queue. Run it
+//! beside a flight, not inside a latency benchmark.
 
 use super::CliError;
 use quadpipe_shared::ipc::{self, Bus, IpcError, Payload, SeqTracker, Tap, Topic};
