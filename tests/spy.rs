@@ -38,44 +38,51 @@ fn publish_poses(inst: &str, stop: &AtomicBool, sent_seen: &AtomicU64) {
     }
 }
 
-#[test]
-fn spy_counts_a_topic_finds_its_gaps_and_leaves_absent_topics_alone() {
-    let inst = instance("spy");
+/// Runs `body` while [`publish_poses`] publishes on `inst`; returns what `body` returned and how
+/// many sends reached a subscriber, counted once the publisher has stopped.
+fn with_pose_publisher<R>(inst: &str, body: impl FnOnce() -> R) -> (R, u64) {
     let stop = AtomicBool::new(false);
     let seen = AtomicU64::new(0);
     std::thread::scope(|scope| {
-        let publisher = scope.spawn(|| publish_poses(&inst, &stop, &seen));
-        let out = quadpipe(&["spy", "--instance", &inst, "--seconds", "2", "--json"]);
-        // The spy is gone, so no later send reaches a subscriber.
+        let publisher = scope.spawn(|| publish_poses(inst, &stop, &seen));
+        let result = body();
         stop.store(true, Ordering::Release);
         publisher.join().unwrap();
-        let seen_by_then = seen.load(Ordering::Acquire);
-        assert!(out.status.success(), "{out:?}");
-        let v: Value = serde_json::from_slice(&out.stdout).unwrap();
-        let pose = &v["topics"]["mocap/pose"];
-        assert_eq!(pose["open"], true, "{v}");
-        assert_eq!(pose["publishers"], 1, "{v}");
-        assert_eq!(pose["subscribers"], 0, "the spy's own subscriber is not counted: {v}");
-        assert_eq!(pose["gaps"], SKIPPED, "{v}");
-        let received = pose["received"].as_u64().unwrap();
-        assert!(seen_by_then > 150, "the publisher reached the spy only {seen_by_then} times in 2 s");
-        // Everything sent to the spy was taken (and the one sample of history it found on
-        // subscribing), bar the last few sent while it was shutting down.
-        let history = ipc::POSE.history as u64;
-        assert!(
-            received <= seen_by_then + history && received + 5 >= seen_by_then,
-            "received {received} of {seen_by_then} (+{history} of history): {v}"
-        );
-        let rate = pose["rate_hz"].as_f64().unwrap();
-        let watched_s = pose["watched_s"].as_f64().unwrap();
-        assert!(watched_s > 0.5 && watched_s <= 2.01, "{v}");
-        assert!((rate * watched_s - received as f64).abs() < 1.0, "rate {rate} Hz over {watched_s} s: {v}");
-        let age = pose["newest_age_ns"].as_u64().unwrap();
-        assert!(age < 100_000_000, "newest pose {age} ns old: {v}");
-        for absent in ["rc/input", "control/pwm", "sim/truth"] {
-            assert_eq!(v["topics"][absent]["open"], false, "{absent} was created or opened: {v}");
-        }
-    });
+        (result, seen.load(Ordering::Acquire))
+    })
+}
+
+#[test]
+fn spy_counts_a_topic_finds_its_gaps_and_leaves_absent_topics_alone() {
+    let inst = instance("spy");
+    // When the spy is gone no later send reaches a subscriber, so `seen` is what reached it.
+    let (out, seen) =
+        with_pose_publisher(&inst, || quadpipe(&["spy", "--instance", &inst, "--seconds", "2", "--json"]));
+    assert!(out.status.success(), "{out:?}");
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let pose = &v["topics"]["mocap/pose"];
+    assert_eq!(pose["open"], true, "{v}");
+    assert_eq!(pose["publishers"], 1, "{v}");
+    assert_eq!(pose["subscribers"], 0, "the spy's own subscriber is not counted: {v}");
+    assert_eq!(pose["gaps"], SKIPPED, "{v}");
+    let received = pose["received"].as_u64().unwrap();
+    assert!(seen > 150, "the publisher reached the spy only {seen} times in 2 s");
+    // Everything sent to the spy was taken (and the one sample of history it found on
+    // subscribing), bar the last few sent while it was shutting down.
+    let history = ipc::POSE.history as u64;
+    assert!(
+        received <= seen + history && received + 5 >= seen,
+        "received {received} of {seen} (+{history} of history): {v}"
+    );
+    let rate = pose["rate_hz"].as_f64().unwrap();
+    let watched_s = pose["watched_s"].as_f64().unwrap();
+    assert!(watched_s > 0.5 && watched_s <= 2.01, "{v}");
+    assert!((rate * watched_s - received as f64).abs() < 1.0, "rate {rate} Hz over {watched_s} s: {v}");
+    let age = pose["newest_age_ns"].as_u64().unwrap();
+    assert!(age < 100_000_000, "newest pose {age} ns old: {v}");
+    for absent in ["rc/input", "control/pwm", "sim/truth"] {
+        assert_eq!(v["topics"][absent]["open"], false, "{absent} was created or opened: {v}");
+    }
     let services = ipc::services(&inst).unwrap();
     assert!(services.is_empty(), "spy left services behind: {services:?}");
     ipc::remove_instance_residue(&inst);
@@ -86,10 +93,7 @@ fn spy_counts_a_topic_finds_its_gaps_and_leaves_absent_topics_alone() {
 #[test]
 fn spy_echoes_one_topic_and_stops_cleanly_when_its_reader_goes_away() {
     let inst = instance("spyecho");
-    let stop = AtomicBool::new(false);
-    let seen = AtomicU64::new(0);
-    std::thread::scope(|scope| {
-        scope.spawn(|| publish_poses(&inst, &stop, &seen));
+    let ((echoed, status), _) = with_pose_publisher(&inst, || {
         let mut spy = Command::new(quadpipe_bin())
             .args(["spy", "--instance", &inst, "--echo", "mocap/pose", "--seconds", "20"])
             .stdout(Stdio::piped())
@@ -105,22 +109,21 @@ fn spy_echoes_one_topic_and_stops_cleanly_when_its_reader_goes_away() {
                 other => panic!("spy's output ended after {echoed:?}: {other:?}"),
             }
         }
-        assert!(echoed.iter().all(|l| l.contains("PoseSample {") && l.contains("seq: ")), "{echoed:?}");
         drop(lines);
         let deadline = Instant::now() + Duration::from_secs(5);
-        let status = loop {
+        loop {
             if let Some(status) = spy.try_wait().unwrap() {
-                break status;
+                break (echoed, status);
             }
             if Instant::now() > deadline {
                 let _ = spy.kill();
                 panic!("spy kept running after its reader went away");
             }
             std::thread::sleep(Duration::from_millis(10));
-        };
-        stop.store(true, Ordering::Release);
-        assert!(status.success(), "{status:?}");
+        }
     });
+    assert!(echoed.iter().all(|l| l.contains("PoseSample {") && l.contains("seq: ")), "{echoed:?}");
+    assert!(status.success(), "{status:?}");
     ipc::remove_instance_residue(&inst);
 }
 
