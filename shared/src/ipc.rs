@@ -25,6 +25,10 @@ pub type Svc = ipc::Service;
 pub const INSTANCE_ENV: &str = "QUADPIPE_INSTANCE";
 pub const DEFAULT_INSTANCE: &str = "main";
 
+/// What a topic can carry: a `#[repr(C)]` message iceoryx2 can move without copying.
+pub trait Payload: ZeroCopySend + Debug + Copy + 'static {}
+impl<T: ZeroCopySend + Debug + Copy + 'static> Payload for T {}
+
 /// A publish-subscribe service: its name, payload and QoS.
 #[derive(Debug)]
 pub struct Topic<T> {
@@ -199,7 +203,7 @@ impl Bus {
         Ok(Self { instance: instance.to_string(), config, node })
     }
 
-    fn service<T: ZeroCopySend + Debug + Copy + 'static>(
+    fn service<T: Payload>(
         &self,
         topic: &Topic<T>,
     ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>, IpcError> {
@@ -217,10 +221,7 @@ impl Bus {
             .map_err(|e| iox_err(format!("opening service {}", topic.name))(&e))
     }
 
-    pub fn publisher<T: ZeroCopySend + Debug + Copy + 'static>(
-        &self,
-        topic: &Topic<T>,
-    ) -> Result<Publisher<Svc, T, ()>, IpcError> {
+    pub fn publisher<T: Payload>(&self, topic: &Topic<T>) -> Result<Publisher<Svc, T, ()>, IpcError> {
         self.service(topic)?
             .publisher_builder()
             .max_loaned_samples(2)
@@ -228,10 +229,7 @@ impl Bus {
             .map_err(|e| iox_err(format!("publisher on {}", topic.name))(&e))
     }
 
-    pub fn subscriber<T: ZeroCopySend + Debug + Copy + 'static>(
-        &self,
-        topic: &Topic<T>,
-    ) -> Result<Subscriber<Svc, T, ()>, IpcError> {
+    pub fn subscriber<T: Payload>(&self, topic: &Topic<T>) -> Result<Subscriber<Svc, T, ()>, IpcError> {
         self.service(topic)?
             .subscriber_builder()
             .buffer_size(topic.buffer)
@@ -239,10 +237,6 @@ impl Bus {
             .map_err(|e| iox_err(format!("subscriber on {}", topic.name))(&e))
     }
 }
-
-/// What a topic can carry: a `#[repr(C)]` message iceoryx2 can move without copying.
-pub trait Payload: ZeroCopySend + Debug + Copy + 'static {}
-impl<T: ZeroCopySend + Debug + Copy + 'static> Payload for T {}
 
 /// A subscription to a topic that already exists, for a tool that only watches: opening one
 /// never creates the service, and the service's port counts can be read.
@@ -283,10 +277,7 @@ impl Bus {
 
 /// Publishes `value`: loans a sample in shared memory, writes it in place, sends it. Returns
 /// how many subscribers it reached.
-pub fn publish<T: ZeroCopySend + Debug + Copy + 'static>(
-    publisher: &Publisher<Svc, T, ()>,
-    value: &T,
-) -> Result<usize, IpcError> {
+pub fn publish<T: Payload>(publisher: &Publisher<Svc, T, ()>, value: &T) -> Result<usize, IpcError> {
     publish_loaned(publisher, None, value)
 }
 
@@ -295,7 +286,7 @@ pub type Loan<T> = iceoryx2::sample_mut_uninit::SampleMutUninit<Svc, core::mem::
 
 /// Writes `value` in place into `loan` (taken from `publisher` earlier), or into a sample
 /// loaned now when there is none, and sends it.
-pub fn publish_loaned<T: ZeroCopySend + Debug + Copy + 'static>(
+pub fn publish_loaned<T: Payload>(
     publisher: &Publisher<Svc, T, ()>,
     loan: Option<Loan<T>>,
     value: &T,
@@ -310,11 +301,7 @@ pub fn publish_loaned<T: ZeroCopySend + Debug + Copy + 'static>(
 /// Takes every waiting sample: the first `buf.len()` go into `buf` (oldest first), the rest
 /// are received and released (they count as overflow). Returns (kept, overflowed). A receive
 /// error ends the drain.
-pub fn drain<T: ZeroCopySend + Debug + Copy + 'static>(
-    subscriber: &Subscriber<Svc, T, ()>,
-    buf: &mut [T],
-    max_total: usize,
-) -> (usize, u64) {
+pub fn drain<T: Payload>(subscriber: &Subscriber<Svc, T, ()>, buf: &mut [T], max_total: usize) -> (usize, u64) {
     let mut kept = 0;
     let mut overflowed = 0u64;
     for _ in 0..max_total {
@@ -387,7 +374,7 @@ impl SeqTracker {
 /// the *newest* `buf.len()` of them (an older one is overwritten when more arrive: in a flood
 /// the latest real sample must survive), in no particular order; the rest count as overflow.
 /// Returns (kept, overflowed).
-pub fn drain_tracked<T: ZeroCopySend + Debug + Copy + Stamped + 'static>(
+pub fn drain_tracked<T: Payload + Stamped>(
     subscriber: &Subscriber<Svc, T, ()>,
     buf: &mut [T],
     max_total: usize,
