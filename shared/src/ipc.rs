@@ -9,6 +9,7 @@ use crate::msg::{
     FaultCommand, FcOutput, PoseSample, PwmCommand, RcSample, ServoGoal, ServoStatus, SimTruth, Stamped, Telemetry,
     TuneCommand,
 };
+use crate::record::CycleRecord;
 use core::marker::PhantomData;
 use iceoryx2::config::Config as IoxConfig;
 use iceoryx2::identifiers::UniquePublisherId;
@@ -47,6 +48,10 @@ impl<T> Topic<T> {
     const fn new(name: &'static str, buffer: usize, history: usize) -> Self {
         Self { name, buffer, history, max_publishers: 16, max_subscribers: 16, _payload: PhantomData }
     }
+
+    const fn with_ports(self, max_publishers: usize, max_subscribers: usize) -> Self {
+        Self { max_publishers, max_subscribers, ..self }
+    }
 }
 
 /// 120 Hz from the mocap driver; the buffer holds 25 ms of a 10 kHz flood, so that a stalled
@@ -64,6 +69,12 @@ pub const FC_OUTPUT: Topic<FcOutput> = Topic::new("fc/output", 64, 1);
 pub const SIM_TRUTH: Topic<SimTruth> = Topic::new("sim/truth", 16, 1);
 /// Device faults for the simulated world to show.
 pub const SIM_FAULT: Topic<FaultCommand> = Topic::new("sim/fault", 16, 0);
+
+/// One record per control cycle, published only while recording (`quadpipe up --record`). The
+/// buffer holds a second of cycles, so that a recorder writing to a slow disk loses none; one
+/// publisher and one subscriber (the recorder) keep its shared memory to ~12.5 MiB (1 028
+/// records of 12.5 KiB). Not in [`TOPIC_NAMES`]: a spy could not join it.
+pub const RECORD: Topic<CycleRecord> = Topic::new("control/record", 1024, 0).with_ports(1, 1);
 
 /// Topic names, for listings and the spy tool.
 pub const TOPIC_NAMES: [&str; 10] = [

@@ -19,6 +19,7 @@ pub mod poll;
 pub mod process;
 pub mod proto;
 pub mod reconnect;
+pub mod record;
 pub mod service;
 pub mod test_support;
 

@@ -47,7 +47,7 @@ impl Body {
 
 /// One tracked rigid body, already in the world frame (z up).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct RigidBody {
     /// Motion-capture rigid-body id.
     pub id: u32,
@@ -74,7 +74,7 @@ impl RigidBody {
 
 /// `mocap/pose`: the rigid bodies of one motion-capture frame. 120 Hz.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct PoseSample {
     pub stamp_ns: u64,
     pub seq: u64,
@@ -154,7 +154,7 @@ impl Event {
 
 /// `rc/input`: one RC receiver frame. 50 Hz.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct RcSample {
     pub stamp_ns: u64,
     pub seq: u64,
@@ -181,7 +181,7 @@ impl RcSample {
 
 /// One servo's status as read back from the bus.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct ServoState {
     /// Present position, 0..1023 counts over 300°.
     pub position: u16,
@@ -200,7 +200,7 @@ pub struct ServoState {
 
 /// `servo/status`: every servo of the arm. 100 Hz.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct ServoStatus {
     pub stamp_ns: u64,
     pub seq: u64,
@@ -241,7 +241,7 @@ impl PwmMode {
 
 /// `control/pwm`: stick commands for the flight controller. Every control cycle.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct PwmCommand {
     pub stamp_ns: u64,
     pub seq: u64,
@@ -274,7 +274,7 @@ impl PwmCommand {
 
 /// `control/servo_goal`: goal positions for the arm and gripper. Every control cycle.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct ServoGoal {
     pub stamp_ns: u64,
     pub seq: u64,
@@ -282,6 +282,7 @@ pub struct ServoGoal {
     pub goal: [u16; SERVO_COUNT],
     /// Non-zero: torque on.
     pub torque_enable: [u8; SERVO_COUNT],
+    pub _pad: [u8; 4],
 }
 
 /// The PID loops that can be tuned.
@@ -319,7 +320,7 @@ impl PidAxis {
 /// those must be finite and inside the bounds of config `[tune]`, or the whole command is
 /// rejected.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct TuneCommand {
     pub stamp_ns: u64,
     pub seq: u64,
@@ -385,7 +386,7 @@ impl TuneResult {
 
 /// Gains in force for one PID, reported in telemetry.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct PidGains {
     pub kp: f64,
     pub ki: f64,
@@ -458,7 +459,7 @@ impl Rejection {
 /// State fields hold the `as u8` values of the `fsm` and `failsafe` enums; use their
 /// `from_u8` to decode.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct Telemetry {
     pub stamp_ns: u64,
     pub seq: u64,

@@ -22,6 +22,8 @@ use nalgebra::{UnitQuaternion, Vector3};
 /// The most samples of one input the control loop takes per cycle; the service drains the
 /// rest and reports them as overflow.
 pub const MAX_SAMPLES_PER_CYCLE: usize = 32;
+/// The most tuning commands the control loop takes per cycle.
+pub const MAX_TUNES_PER_CYCLE: usize = 8;
 
 /// Set points never go below this height (except when landing).
 const MIN_SETPOINT_HEIGHT_M: f64 = 0.3;
@@ -744,8 +746,13 @@ impl Pipeline {
                 self.last_servo_counts[i] = c;
             }
         }
-        self.out.servo_goal =
-            ServoGoal { stamp_ns: now, seq: self.cycle, goal: self.last_servo_counts, torque_enable: [1; SERVO_COUNT] };
+        self.out.servo_goal = ServoGoal {
+            stamp_ns: now,
+            seq: self.cycle,
+            goal: self.last_servo_counts,
+            torque_enable: [1; SERVO_COUNT],
+            _pad: [0; 4],
+        };
 
         let velocity = self.velocity.velocity();
         let quad_state = self.mission_state();

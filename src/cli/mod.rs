@@ -4,9 +4,12 @@
 mod bench;
 mod fault_schedule;
 mod faults;
+mod flight_file;
 mod inject;
 mod kin;
 mod mocap;
+mod record;
+mod replay;
 mod servo;
 mod sim;
 mod spy;
@@ -44,6 +47,9 @@ enum Command {
     Tune(tune::TuneArgs),
     /// Watch a running instance's topics: rates, samples, gaps, ports, age; or echo one topic.
     Spy(spy::SpyArgs),
+    /// Step the flight core through a recording (`up --record FILE`) and check that every
+    /// output is the recorded one, bit for bit.
+    Replay(replay::ReplayArgs),
     /// Fly a mission against the simulated world in lockstep: deterministic, faster than real time.
     Sim(sim::SimArgs),
     /// Talk to the Dynamixel XL-320 servo bus: scan for ids, read one servo.
@@ -109,6 +115,7 @@ pub fn run() -> ExitCode {
         Some(Command::Tune(args)) => tune::run(&args),
         Some(Command::Spy(args)) => spy::run(&args),
         Some(Command::Sim(args)) => sim::run(&args),
+        Some(Command::Replay(args)) => replay::run(&args),
         Some(Command::Servo(args)) => servo::run(&args),
         Some(Command::Mocap(args)) => mocap::run(&args),
         Some(Command::Up(args)) => up::run(&args),

@@ -1,12 +1,16 @@
 //! `quadpipe sim`: lockstep, deterministic Monte Carlo of one mission against the standard
 //! world, much faster than real time.
 
+use super::flight_file::{ConfigTexts, FlightWriter};
 use super::{print_json, CliError, ConfigArg};
 use indicatif::{ProgressBar, ProgressStyle};
 use quadpipe_shared::config::SHIPPED_PROFILES;
 use quadpipe_shared::msg::Event;
+use quadpipe_sim::lockstep::Lockstep;
 use quadpipe_sim::monte_carlo::{self, RunSpec};
 use quadpipe_sim::trial::default_duration_s;
+use quadpipe_sim::trial::{run_trial_with, Intervention, TrialSpec};
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
@@ -31,6 +35,10 @@ pub struct SimArgs {
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
+    /// Record the trial's every step to this MCAP file, as `up --record` records a live flight
+    /// (`quadpipe replay FILE` checks it); with --trials 1 only.
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
     #[command(flatten)]
     config: ConfigArg,
 }
@@ -56,6 +64,12 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
     let cfg = args.config.load(args.profile.as_deref())?;
     let world = cfg.load_world()?;
     let spec = RunSpec { mission, trials: args.trials as usize, seed: args.seed, duration_s };
+    if let Some(path) = &args.record {
+        if args.trials != 1 {
+            return Err(CliError::Usage(format!("--record records one trial: --trials {} must be 1", args.trials)));
+        }
+        return record_one_trial(&cfg, &world, &spec, path, args.json);
+    }
 
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.threads.unwrap_or(0))
@@ -78,6 +92,63 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
         print_human(&summary);
     }
     Ok(())
+}
+
+/// Writes each step of a trial to the recording.
+struct Recorder {
+    writer: FlightWriter,
+    records: u64,
+    error: Option<String>,
+}
+
+impl Intervention for Recorder {
+    fn before_step(&mut self, sim: &mut Lockstep) {
+        sim.record_steps();
+    }
+
+    fn after_step(&mut self, sim: &Lockstep, _: &quadpipe_shared::msg::Telemetry) {
+        if let (Some(record), None) = (sim.last_record(), &self.error) {
+            match self.writer.write(record) {
+                Ok(()) => self.records += 1,
+                Err(e) => self.error = Some(e),
+            }
+        }
+    }
+}
+
+/// The run's single trial (the same as without `--record`), recorded.
+fn record_one_trial(
+    cfg: &quadpipe_shared::Config,
+    world: &quadpipe_shared::config::WorldConfig,
+    spec: &RunSpec,
+    path: &Path,
+    json: bool,
+) -> Result<(), CliError> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty() && !d.is_dir()) {
+        return Err(CliError::Usage(format!("--record: directory {} does not exist", dir.display())));
+    }
+    let texts = ConfigTexts::of(cfg).map_err(CliError::Failed)?;
+    let writer = FlightWriter::create(path, &texts).map_err(CliError::Failed)?;
+    let mut recorder = Recorder { writer, records: 0, error: None };
+    let trial =
+        TrialSpec { mission: spec.mission, seed: monte_carlo::trial_seed(spec.seed, 0), duration_s: spec.duration_s };
+    let started = Instant::now();
+    let report = run_trial_with(cfg, world, &trial, &mut recorder);
+    let wall = started.elapsed().as_secs_f64();
+    let Recorder { writer, records, error } = recorder;
+    let error = error.or_else(|| writer.finish().err());
+    let mut summary = monte_carlo::summary(spec, &cfg.profile_name, &[report], wall);
+    summary["record"] = serde_json::json!({ "file": path.display().to_string(), "records": records, "error": error });
+    if json {
+        print_json(&summary);
+    } else {
+        print_human(&summary);
+        println!("  recorded {records} steps to {}", path.display());
+    }
+    match error {
+        Some(e) => Err(CliError::Failed(format!("recording: {e}"))),
+        None => Ok(()),
+    }
 }
 
 fn print_human(s: &serde_json::Value) {

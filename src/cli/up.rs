@@ -56,6 +56,10 @@ pub struct UpArgs {
     /// is ready.
     #[arg(long, value_name = "FILE.toml")]
     pub faults: Option<PathBuf>,
+    /// Record every control cycle's inputs and outputs, from the first, to this MCAP file
+    /// (`quadpipe replay FILE` checks it replays bit for bit).
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
 }
 
 impl Default for UpArgs {
@@ -72,6 +76,7 @@ impl Default for UpArgs {
             no_rt: false,
             quiet: false,
             faults: None,
+            record: None,
         }
     }
 }
@@ -86,6 +91,11 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
         let fits = Duration::try_from_secs_f64(d).ok().and_then(|span| Instant::now().checked_add(span)).is_some();
         if !(d > 0.0 && fits) {
             return Err(CliError::Usage(format!("--duration {d}: must be a positive number of seconds")));
+        }
+    }
+    if let Some(dir) = args.record.as_deref().and_then(Path::parent).filter(|d| !d.as_os_str().is_empty()) {
+        if !dir.is_dir() {
+            return Err(CliError::Usage(format!("--record: directory {} does not exist", dir.display())));
         }
     }
     let schedule = match &args.faults {
@@ -201,6 +211,9 @@ struct Run<'a> {
     /// other children) while they start.
     restarting: BTreeMap<String, Restarting>,
     stop: Arc<std::sync::atomic::AtomicBool>,
+    /// The flight recorder, with `--record`.
+    recorder: Option<super::record::Recorder>,
+    record_report: Option<super::record::RecordReport>,
 }
 
 /// One driver's restart after a crash, until it says READY.
@@ -265,6 +278,8 @@ impl<'a> Run<'a> {
             backlog: Default::default(),
             restarting: BTreeMap::new(),
             stop,
+            recorder: None,
+            record_report: None,
         }
     }
 
@@ -343,6 +358,11 @@ impl<'a> Run<'a> {
         }
         if self.args.no_rt {
             control_args.push("--no-rt".into());
+        }
+        if let Some(path) = &self.args.record {
+            self.recorder = Some(super::record::Recorder::start(&self.instance, path, self.cfg)?);
+            note(&self.log, &format!("recording every control cycle to {}", path.display()));
+            control_args.push("--record".into());
         }
         // Born on its own core (it pins itself there too), not on the supervisor's.
         let control_cpu = cpus.is_some().then(|| vec![self.cfg.control_loop.cpu]);
@@ -548,6 +568,8 @@ impl<'a> Run<'a> {
             }
         }
         self.stop_all();
+        // Control has exited: what it sent is all in the recorder's buffer.
+        self.record_report = self.recorder.take().map(|r| r.finish());
         if let (Some(sub), true) = (&fc_sub, control_death.is_some()) {
             let (n, _) = ipc::drain(sub, &mut fc_buf, 128);
             for f in &fc_buf[..n] {
@@ -703,6 +725,9 @@ impl<'a> Run<'a> {
             });
             out.insert("control_died".into(), json!({ "status": status, "passthrough": switch }));
         }
+        if let Some(r) = &self.record_report {
+            out.insert("record".into(), r.to_json());
+        }
         out.insert("fc_frames_seen".into(), json!(watch.fc_frames));
         let events: Vec<Value> = watch
             .events
@@ -753,6 +778,14 @@ fn print_table(s: &Value) {
     }
     if let Some(d) = s.get("control_died") {
         println!("  control died: {d}");
+    }
+    if let Some(r) = s.get("record") {
+        let file = r["file"].as_str().unwrap_or("?");
+        if r["replayable"] == true {
+            println!("  recorded {} cycles to {file}: `quadpipe replay {file}` checks them", r["records"]);
+        } else {
+            println!("  recorded {} cycles to {file}, not all replayable: {r}", r["records"]);
+        }
     }
     for (name, p) in s["processes"].as_object().into_iter().flatten() {
         let starts = p["starts"].as_u64().unwrap_or(0);

@@ -7,7 +7,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use quadpipe_shared::config::Config;
 use quadpipe_shared::ipc::{self, Bus, IpcError, Loan, SeqTracker, Svc};
 use quadpipe_shared::msg::{PoseSample, PwmCommand, RcSample, ServoGoal, ServoStatus, Telemetry, TuneCommand};
-use quadpipe_shared::pipeline::MAX_SAMPLES_PER_CYCLE;
+use quadpipe_shared::pipeline::{MAX_SAMPLES_PER_CYCLE, MAX_TUNES_PER_CYCLE};
 use quadpipe_shared::process::monotonic_ns;
 use quadpipe_shared::{Inputs, Outputs, Pipeline};
 
@@ -15,7 +15,6 @@ use quadpipe_shared::{Inputs, Outputs, Pipeline};
 /// always empties it (the core takes the newest `MAX_SAMPLES_PER_CYCLE`; the rest count as
 /// overflow).
 const DRAIN_LIMIT: usize = 256;
-const TUNE_PER_CYCLE: usize = 8;
 /// Time a warm-up stage must have left before the deadline to start: a stage took up to
 /// ~10 µs here (p99 of draining the inputs, of loaning the outputs, of the rehearsal step,
 /// each on cold caches, timed in an instrumented 20 s `bench loop` on 2026-12-16), so one
@@ -99,6 +98,8 @@ pub struct ControlLoop {
     /// Sub-stages of `cycle`, for diagnosis: draining the inputs, and publishing the outputs.
     pub drain_hist: hdrhistogram::Histogram<u64>,
     pub publish_hist: hdrhistogram::Histogram<u64>,
+    /// Each cycle's inputs and outputs published for a recorder, when asked to.
+    pub recording: Option<crate::recording::Recording>,
 }
 
 impl ControlLoop {
@@ -142,6 +143,7 @@ impl ControlLoop {
             last: LastSamples::default(),
             drain_hist: crate::latency::new_histogram(),
             publish_hist: crate::latency::new_histogram(),
+            recording: None,
         }
     }
 
@@ -232,13 +234,7 @@ impl ControlLoop {
         b.poses[..b.n[0]].sort_unstable_by_key(|p| p.stamp_ns);
         b.rc[..b.n[1]].sort_unstable_by_key(|r| r.stamp_ns);
         b.servo[..b.n[2]].sort_unstable_by_key(|s| s.stamp_ns);
-        let inputs = Inputs {
-            poses: &b.poses[..b.n[0]],
-            rc: &b.rc[..b.n[1]],
-            servo: &b.servo[..b.n[2]],
-            tune: &b.tune[..b.n[3]],
-            overflowed: b.overflowed,
-        };
+        let inputs = b.as_inputs();
 
         self.last.remember(&inputs);
         let compute_start = monotonic_ns();
@@ -246,7 +242,6 @@ impl ControlLoop {
         let mut out = *self.pipeline.step(wake_ns, &inputs);
         let compute_end = monotonic_ns();
 
-        self.inputs.clear();
         self.loans.take(&self.ports);
         out.pwm.stamp_ns = monotonic_ns();
         let pwm_ok = send(self.loans.pwm.take(), &out.pwm);
@@ -282,6 +277,10 @@ impl ControlLoop {
         if missed {
             self.cycles_missed += 1;
         }
+        if let Some(recording) = self.recording.as_mut() {
+            recording.publish(self.cycles - 1, wake_ns, &self.inputs.as_inputs(), self.pipeline.outputs());
+        }
+        self.inputs.clear();
     }
 }
 
@@ -290,7 +289,7 @@ struct InputBuffers {
     poses: [PoseSample; MAX_SAMPLES_PER_CYCLE],
     rc: [RcSample; MAX_SAMPLES_PER_CYCLE],
     servo: [ServoStatus; MAX_SAMPLES_PER_CYCLE],
-    tune: [TuneCommand; TUNE_PER_CYCLE],
+    tune: [TuneCommand; MAX_TUNES_PER_CYCLE],
     /// Samples kept per input: pose, rc, servo, tune.
     n: [usize; 4],
     overflowed: u64,
@@ -302,7 +301,7 @@ impl Default for InputBuffers {
             poses: [PoseSample::default(); MAX_SAMPLES_PER_CYCLE],
             rc: [RcSample::default(); MAX_SAMPLES_PER_CYCLE],
             servo: [ServoStatus::default(); MAX_SAMPLES_PER_CYCLE],
-            tune: [TuneCommand::default(); TUNE_PER_CYCLE],
+            tune: [TuneCommand::default(); MAX_TUNES_PER_CYCLE],
             n: [0; 4],
             overflowed: 0,
         }
@@ -313,6 +312,17 @@ impl InputBuffers {
     fn add_overflow(&mut self, input: usize, (kept, overflowed): (usize, u64)) {
         self.n[input] += kept;
         self.overflowed += overflowed;
+    }
+
+    /// What `step` is given: the samples kept, in the order they are in (sorted by the cycle).
+    fn as_inputs(&self) -> Inputs<'_> {
+        Inputs {
+            poses: &self.poses[..self.n[0]],
+            rc: &self.rc[..self.n[1]],
+            servo: &self.servo[..self.n[2]],
+            tune: &self.tune[..self.n[3]],
+            overflowed: self.overflowed,
+        }
     }
 
     fn clear(&mut self) {

@@ -10,6 +10,7 @@ pub mod cycle;
 pub mod latency;
 pub mod noise;
 pub mod phase;
+pub mod recording;
 pub mod rt;
 
 use clap::Parser;
@@ -48,6 +49,10 @@ pub struct Args {
     /// Print no live status line.
     #[arg(long)]
     pub quiet: bool,
+    /// Publish every cycle's inputs and outputs on control/record, for a recorder
+    /// (`quadpipe up --record FILE` starts one and passes this).
+    #[arg(long)]
+    pub record: bool,
 }
 
 pub fn run(args: Vec<OsString>) -> ExitCode {
@@ -87,6 +92,10 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
     let bus = Bus::open(&instance, "quadpipe-control").map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?;
     let ports = Ports::open(&bus).map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?;
     let mut control = ControlLoop::new(&cfg, ports);
+    if args.record {
+        let recording = recording::Recording::open(&bus).map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?;
+        control.recording = Some(recording);
+    }
 
     let snapshot = Arc::new(Mutex::new(Snapshot::default()));
     let reporter = (!args.quiet).then(|| spawn_reporter(Arc::clone(&snapshot)));
@@ -241,6 +250,13 @@ fn summary_json(control: &ControlLoop, status: &rt::RtStatus, skipped: u64, run_
     }
     for (name, published) in OUTPUT_NAMES.iter().zip(t.published.iter()) {
         services.insert(name.to_string(), json!({ "published": published }));
+    }
+    if let Some(r) = &control.recording {
+        out.insert("cycle_record".into(), latency::summary(&r.hist));
+        services.insert(
+            quadpipe_shared::ipc::RECORD.name.to_string(),
+            json!({ "published": r.published, "errors": r.errors, "incomplete": r.incomplete }),
+        );
     }
     out.insert("services".into(), Value::Object(services));
     out.insert("publish_errors".into(), json!(t.publish_errors));

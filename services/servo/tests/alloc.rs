@@ -22,8 +22,13 @@ fn a_cycle_allocates_nothing() {
     let mut events = 0u32;
     driver.start(&mut bus, &mut |_| events += 1).expect("the line works");
     let period_ns = (1e9 / cfg.rate_hz) as u64;
-    let mut goal =
-        ServoGoal { stamp_ns: monotonic_ns(), seq: 1, goal: [400; SERVO_COUNT], torque_enable: [1; SERVO_COUNT] };
+    let mut goal = ServoGoal {
+        stamp_ns: monotonic_ns(),
+        seq: 1,
+        goal: [400; SERVO_COUNT],
+        torque_enable: [1; SERVO_COUNT],
+        _pad: [0; 4],
+    };
     let run = |driver: &mut Driver, bus: &mut _, goal: &mut ServoGoal, cycles: u32| {
         for k in 0..cycles {
             goal.stamp_ns = monotonic_ns();

@@ -49,6 +49,7 @@ fn goal_moving_away(from: &[ServoState; SERVO_COUNT], by: i32) -> ServoGoal {
             g.clamp(0, 1023) as u16
         }),
         torque_enable: [1; SERVO_COUNT],
+        _pad: [0; 4],
     }
 }
 

@@ -8,6 +8,7 @@ use quadpipe_shared::devices::{self, BodyReading};
 use quadpipe_shared::msg::{
     Event, PoseSample, PwmCommand, RcMode, RcSample, ServoGoal, ServoState, ServoStatus, TuneCommand, SERVO_COUNT,
 };
+use quadpipe_shared::record::CycleRecord;
 use quadpipe_shared::{s_to_ns, Inputs, Outputs, Pipeline};
 
 /// A sample read at one time and delivered later.
@@ -61,6 +62,9 @@ pub struct Lockstep {
     last_real_pose: Option<PoseSample>,
     /// The samples delivered in the last step, if any (benchmarks replay them).
     pub last_inputs: Delivered,
+    /// The last step's inputs and outputs, while recording.
+    record: Option<Box<CycleRecord>>,
+    steps: u64,
 }
 
 /// The samples one step delivered to the flight core.
@@ -132,7 +136,21 @@ impl Lockstep {
             fault_started_ns: 0,
             last_real_pose: None,
             last_inputs: Delivered::default(),
+            record: None,
+            steps: 0,
         }
+    }
+
+    /// From the next step on, keeps each step's inputs and outputs as a [`CycleRecord`]
+    /// ([`Lockstep::last_record`]), numbered from the flight core's first step, as
+    /// `quadpipe-control --record` publishes them.
+    pub fn record_steps(&mut self) {
+        self.record.get_or_insert_with(Box::default);
+    }
+
+    /// The last step's record, while recording.
+    pub fn last_record(&self) -> Option<&CycleRecord> {
+        self.record.as_deref()
     }
 
     pub fn now_ns(&self) -> u64 {
@@ -247,6 +265,11 @@ impl Lockstep {
             overflowed: 0,
         };
         let out = *self.pipeline.step(now, &inputs);
+        if let Some(record) = self.record.as_deref_mut() {
+            record.capture(now, &inputs, &out);
+            (record.seq, record.stamp_ns) = (self.steps, now);
+        }
+        self.steps += 1;
         self.actuate(&out.pwm, &out.servo_goal);
         self.pipeline.outputs()
     }

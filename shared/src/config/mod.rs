@@ -64,9 +64,34 @@ impl Config {
             });
         }
         let profile_cfg: ProfileConfig = read_toml(&profile_file)?;
-        validate::profile(&profile_file, &profile_cfg, &system)?;
+        Self::assemble(path, system, profile_file, profile_cfg, chosen)
+    }
+
+    /// Builds a configuration from the texts of its two files, as a flight recording keeps
+    /// them; the paths name the files in error messages and locate the world file.
+    pub fn from_texts(
+        system_file: &Path,
+        system_text: &str,
+        profile_file: &Path,
+        profile_text: &str,
+    ) -> Result<Self, ConfigError> {
+        let system: SystemFile = parse_toml(system_file, system_text)?;
+        validate::system(system_file, &system)?;
+        let profile: ProfileConfig = parse_toml(profile_file, profile_text)?;
+        let chosen = system.profile.clone();
+        Self::assemble(system_file, system, profile_file.to_path_buf(), profile, chosen)
+    }
+
+    fn assemble(
+        system_file: &Path,
+        system: SystemFile,
+        profile_file: PathBuf,
+        profile: ProfileConfig,
+        chosen: String,
+    ) -> Result<Self, ConfigError> {
+        validate::profile(&profile_file, &profile, &system)?;
         let profile_name = profile_file.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or(chosen);
-        Ok(Self { system, profile: profile_cfg, profile_name, system_file: path.to_path_buf(), profile_file })
+        Ok(Self { system, profile, profile_name, system_file: system_file.to_path_buf(), profile_file })
     }
 
     /// Loads the standard config (see [`default_config_path`]).

@@ -1,0 +1,507 @@
+//! The flight-recording file: MCAP (https://mcap.dev), so that standard tools list and slice it.
+//! It holds the configuration in force (both files' text, in a `quadpipe.config` metadata
+//! record written before any message) and one message per control cycle on `control/record`,
+//! with log time = when control sent it and publish time = the time the cycle gave `step`.
+//! A message is a [`CycleRecord`] as laid out in memory (`#[repr(C)]`, this machine's byte
+//! order) without its unused sample slots: the fields up to `left_out`, the samples kept of each
+//! input, then the outputs. A typical cycle takes no new sample, so that is ~0.7 KiB instead
+//! of the record's 12.5 KiB.
+
+use mcap::records::{op, Record};
+use quadpipe_shared::record::CycleRecord;
+use quadpipe_shared::Config;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Read};
+use std::path::{Path, PathBuf};
+
+const CONFIG_METADATA: &str = "quadpipe.config";
+const SCHEMA_NAME: &str = "quadpipe.CycleRecord";
+/// Not a well-known MCAP encoding: the raw bytes of a `#[repr(C)]` struct.
+const ENCODING: &str = "x-quadpipe-repr-c";
+
+/// The texts a configuration was loaded from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigTexts {
+    pub system_file: PathBuf,
+    pub system_toml: String,
+    pub profile_file: PathBuf,
+    pub profile_toml: String,
+}
+
+impl ConfigTexts {
+    /// Reads the two files `cfg` was loaded from (a file edited since then is caught by
+    /// parsing the text back: it must give the same configuration).
+    pub fn of(cfg: &Config) -> Result<Self, String> {
+        let read = |p: &Path| std::fs::read_to_string(p).map_err(|e| format!("cannot read {}: {e}", p.display()));
+        let texts = Self {
+            system_file: cfg.system_file.clone(),
+            system_toml: read(&cfg.system_file)?,
+            profile_file: cfg.profile_file.clone(),
+            profile_toml: read(&cfg.profile_file)?,
+        };
+        match texts.config() {
+            Ok(again) if again.system == cfg.system && again.profile == cfg.profile => Ok(texts),
+            _ => Err(format!(
+                "{} or {} changed since the run loaded them; the recording would not replay",
+                cfg.system_file.display(),
+                cfg.profile_file.display()
+            )),
+        }
+    }
+
+    pub fn config(&self) -> Result<Config, quadpipe_shared::ConfigError> {
+        Config::from_texts(&self.system_file, &self.system_toml, &self.profile_file, &self.profile_toml)
+    }
+
+    fn to_metadata(&self) -> BTreeMap<String, String> {
+        BTreeMap::from([
+            ("system_file".into(), self.system_file.display().to_string()),
+            ("system_toml".into(), self.system_toml.clone()),
+            ("profile_file".into(), self.profile_file.display().to_string()),
+            ("profile_toml".into(), self.profile_toml.clone()),
+        ])
+    }
+
+    fn from_metadata(m: &BTreeMap<String, String>) -> Option<Self> {
+        Some(Self {
+            system_file: PathBuf::from(m.get("system_file")?),
+            system_toml: m.get("system_toml")?.clone(),
+            profile_file: PathBuf::from(m.get("profile_file")?),
+            profile_toml: m.get("profile_toml")?.clone(),
+        })
+    }
+}
+
+pub struct FlightWriter {
+    writer: mcap::Writer<BufWriter<std::fs::File>>,
+    channel: u16,
+    buffer: Vec<u8>,
+    pub path: PathBuf,
+}
+
+impl FlightWriter {
+    pub fn create(path: &Path, config: &ConfigTexts) -> Result<Self, String> {
+        let fail = |e: mcap::McapError| format!("{}: {e}", path.display());
+        let file = std::fs::File::create(path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+        let mut writer = mcap::WriteOptions::new()
+            .profile("quadpipe")
+            .library(concat!("quadpipe ", env!("CARGO_PKG_VERSION")))
+            .compression(None)
+            // Every message its own record, in order: a run that dies leaves a readable prefix.
+            .use_chunks(false)
+            .create(BufWriter::new(file))
+            .map_err(fail)?;
+        writer
+            .write_metadata(&mcap::records::Metadata { name: CONFIG_METADATA.into(), metadata: config.to_metadata() })
+            .map_err(fail)?;
+        let schema = schema_text();
+        let schema = writer.add_schema(SCHEMA_NAME, ENCODING, schema.as_bytes()).map_err(fail)?;
+        let channel =
+            writer.add_channel(schema, quadpipe_shared::ipc::RECORD.name, ENCODING, &BTreeMap::new()).map_err(fail)?;
+        Ok(Self {
+            writer,
+            channel,
+            buffer: Vec::with_capacity(std::mem::size_of::<CycleRecord>()),
+            path: path.to_path_buf(),
+        })
+    }
+
+    pub fn write(&mut self, record: &CycleRecord) -> Result<(), String> {
+        let header = mcap::records::MessageHeader {
+            channel_id: self.channel,
+            sequence: record.seq as u32,
+            log_time: record.stamp_ns,
+            publish_time: record.now_ns,
+        };
+        encode(record, &mut self.buffer);
+        self.writer.write_to_known_channel(&header, &self.buffer).map_err(|e| format!("{}: {e}", self.path.display()))
+    }
+
+    pub fn finish(mut self) -> Result<(), String> {
+        let path = self.path.display().to_string();
+        self.writer.finish().map_err(|e| format!("{path}: {e}"))?;
+        use std::io::Write;
+        self.writer.into_inner().flush().map_err(|e| format!("{path}: {e}"))
+    }
+}
+
+/// What the schema record says: enough for a reader to refuse a layout it does not know.
+fn schema_text() -> String {
+    format!(
+        "quadpipe CycleRecord (shared/src/record.rs), #[repr(C)], {} bytes, {}-endian, \
+         without the unused slots of poses, rc, servo and tune",
+        std::mem::size_of::<CycleRecord>(),
+        if cfg!(target_endian = "little") { "little" } else { "big" }
+    )
+}
+
+/// Bytes of the fields before the first sample array (`stamp_ns` .. `left_out`).
+const HEADER_BYTES: usize = std::mem::offset_of!(CycleRecord, poses);
+
+/// Samples of each input a record holds, from its counts (bounded by the arrays).
+fn kept(r: &CycleRecord) -> [usize; 4] {
+    let caps = [r.poses.len(), r.rc.len(), r.servo.len(), r.tune.len()];
+    std::array::from_fn(|i| (r.counts[i].saturating_sub(r.left_out[i]) as usize).min(caps[i]))
+}
+
+fn encode(r: &CycleRecord, out: &mut Vec<u8>) {
+    use bytemuck::{bytes_of, cast_slice};
+    let k = kept(r);
+    out.clear();
+    out.extend_from_slice(&bytes_of(r)[..HEADER_BYTES]);
+    out.extend_from_slice(cast_slice(&r.poses[..k[0]]));
+    out.extend_from_slice(cast_slice(&r.rc[..k[1]]));
+    out.extend_from_slice(cast_slice(&r.servo[..k[2]]));
+    out.extend_from_slice(cast_slice(&r.tune[..k[3]]));
+    out.extend_from_slice(bytes_of(&r.pwm));
+    out.extend_from_slice(bytes_of(&r.servo_goal));
+    out.extend_from_slice(bytes_of(&r.telemetry));
+}
+
+fn decode(bytes: &[u8]) -> Option<CycleRecord> {
+    fn take<T: bytemuck::Pod>(bytes: &[u8], at: &mut usize, into: &mut [T]) -> Option<()> {
+        let n = std::mem::size_of_val(into);
+        let from = bytes.get(*at..*at + n)?;
+        bytemuck::cast_slice_mut::<T, u8>(into).copy_from_slice(from);
+        *at += n;
+        Some(())
+    }
+    let mut r = CycleRecord::default();
+    bytemuck::bytes_of_mut(&mut r)[..HEADER_BYTES].copy_from_slice(bytes.get(..HEADER_BYTES)?);
+    let k = kept(&r);
+    let mut at = HEADER_BYTES;
+    take(bytes, &mut at, &mut r.poses[..k[0]])?;
+    take(bytes, &mut at, &mut r.rc[..k[1]])?;
+    take(bytes, &mut at, &mut r.servo[..k[2]])?;
+    take(bytes, &mut at, &mut r.tune[..k[3]])?;
+    take(bytes, &mut at, std::slice::from_mut(&mut r.pwm))?;
+    take(bytes, &mut at, std::slice::from_mut(&mut r.servo_goal))?;
+    take(bytes, &mut at, std::slice::from_mut(&mut r.telemetry))?;
+    (at == bytes.len()).then_some(r)
+}
+
+/// A recording, read record by record from disk (never whole: an hour of flight is ~2.6 GB).
+pub struct FlightFile {
+    pub path: PathBuf,
+}
+
+/// The records a reader parses; the others (indexes, statistics, attachments, …) are skipped
+/// unparsed, so that a damaged one cannot trip up the parser.
+const PARSED: [u8; 4] = [op::SCHEMA, op::CHANNEL, op::MESSAGE, op::METADATA];
+/// No record this reader parses is near this long (the configuration is a few KiB).
+const MAX_PARSED_BODY: u64 = 16 << 20;
+
+impl FlightFile {
+    pub fn open(path: &Path) -> Result<Self, String> {
+        let file = Self { path: path.to_path_buf() };
+        file.reader()?;
+        Ok(file)
+    }
+
+    fn reader(&self) -> Result<BufReader<File>, String> {
+        let f = File::open(&self.path).map_err(|e| format!("cannot read {}: {e}", self.path.display()))?;
+        let mut r = BufReader::with_capacity(1 << 16, f);
+        let mut magic = [0u8; 8];
+        if read_full(&mut r, &mut magic).map_err(|e| format!("cannot read {}: {e}", self.path.display()))? != 8
+            || magic != mcap::MAGIC
+        {
+            return Err(format!("{}: not an MCAP file (it does not start with the MCAP magic)", self.path.display()));
+        }
+        Ok(r)
+    }
+
+    /// Calls `each` with every record of a [`PARSED`] kind, in file order, until it answers
+    /// false or fails (its error is returned). The framing (an opcode byte, a little-endian u64
+    /// length, the body) is read here rather than by the mcap crate's readers, which, told to
+    /// accept a file without its end, spin on junk.
+    fn scan(&self, mut each: impl FnMut(Record<'_>) -> Result<bool, String>) -> Result<Cut, String> {
+        let io_err = |e: std::io::Error| format!("cannot read {}: {e}", self.path.display());
+        let mut r = self.reader()?;
+        let mut body = Vec::new();
+        loop {
+            let mut head = [0u8; 9];
+            match read_full(&mut r, &mut head).map_err(io_err)? {
+                9 => {}
+                0 => return Ok(Cut::Truncated("the file ends without its footer (its writer died?)".into())),
+                _ => return Ok(Cut::Truncated("the file ends inside a record".into())),
+            }
+            let (op, len) = (head[0], u64::from_le_bytes(head[1..].try_into().unwrap_or_default()));
+            if op == op::FOOTER {
+                return Ok(Cut::End);
+            }
+            if !PARSED.contains(&op) {
+                if std::io::copy(&mut (&mut r).take(len), &mut std::io::sink()).map_err(io_err)? < len {
+                    return Ok(Cut::Truncated("the file ends inside a record".into()));
+                }
+                continue;
+            }
+            if len > MAX_PARSED_BODY {
+                return Ok(Cut::Damaged(format!("a record (opcode {op:#04x}) claims {len} bytes")));
+            }
+            body.resize(len as usize, 0);
+            if read_full(&mut r, &mut body).map_err(io_err)? < body.len() {
+                return Ok(Cut::Truncated("the file ends inside a record".into()));
+            }
+            let record = match mcap::parse_record(op, &body) {
+                Ok(record) => record,
+                Err(e) => return Ok(Cut::Damaged(format!("a damaged record (opcode {op:#04x}): {e}"))),
+            };
+            if !each(record)? {
+                return Ok(Cut::Stopped);
+            }
+        }
+    }
+
+    pub fn config(&self) -> Result<ConfigTexts, String> {
+        let mut found = None;
+        self.scan(|record| match record {
+            Record::Metadata(m) if m.name == CONFIG_METADATA => {
+                found = Some(ConfigTexts::from_metadata(&m.metadata));
+                Ok(false)
+            }
+            // Written before any message: a message first means there is none.
+            Record::Message { .. } => Ok(false),
+            _ => Ok(true),
+        })?;
+        match found {
+            Some(Some(texts)) => Ok(texts),
+            Some(None) => Err(format!("{}: metadata {CONFIG_METADATA} is incomplete", self.path.display())),
+            None => {
+                Err(format!("{}: no {CONFIG_METADATA} metadata: not a quadpipe flight recording", self.path.display()))
+            }
+        }
+    }
+
+    /// Calls `each` with every cycle record in file order, until it answers false. A channel
+    /// of cycle records whose schema is not this build's layout is an error (nothing of it is
+    /// decoded); a record that does not decode ends the reading as damage.
+    pub fn for_each_cycle(&self, mut each: impl FnMut(&CycleRecord) -> bool) -> Result<Cut, String> {
+        let expected_schema = schema_text();
+        let mut schemas = BTreeMap::new();
+        let mut channels = std::collections::BTreeSet::new();
+        let mut damage = None;
+        let cut = self.scan(|record| match record {
+            Record::Schema { header, data } => {
+                let ours = header.name == SCHEMA_NAME && header.encoding == ENCODING;
+                schemas.insert(header.id, (ours && *data == *expected_schema.as_bytes(), String::from_utf8_lossy(&data).into_owned()));
+                Ok(true)
+            }
+            Record::Channel(c) if c.topic == quadpipe_shared::ipc::RECORD.name => match schemas.get(&c.schema_id) {
+                Some((true, _)) if c.message_encoding == ENCODING => {
+                    channels.insert(c.id);
+                    Ok(true)
+                }
+                other => Err(format!(
+                    "{}: its {} records are not laid out as this quadpipe's (recorded: {:?}; this build: {expected_schema:?})",
+                    self.path.display(),
+                    c.topic,
+                    other.map_or("no schema", |(_, text)| text.as_str()),
+                )),
+            },
+            Record::Message { header, data } if channels.contains(&header.channel_id) => match decode(&data) {
+                Some(record) => Ok(each(&record)),
+                None => {
+                    damage = Some(format!("cycle record {} ({} bytes) does not decode", header.sequence, data.len()));
+                    Ok(false)
+                }
+            },
+            _ => Ok(true),
+        })?;
+        Ok(damage.map_or(cut, Cut::Damaged))
+    }
+}
+
+/// Reads until `buf` is full or the file ends; returns the bytes read.
+fn read_full(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut n = 0;
+    while n < buf.len() {
+        match r.read(&mut buf[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(n)
+}
+
+/// How reading the cycles ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Cut {
+    /// At the file's footer: the file is whole.
+    End,
+    /// The caller stopped before the end.
+    Stopped,
+    /// The file ends early (its writer died): how.
+    Truncated(String),
+    /// A record is damaged: which.
+    Damaged(String),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn texts() -> ConfigTexts {
+        ConfigTexts::of(&Config::load_default().unwrap()).unwrap()
+    }
+
+    fn record(seq: u64) -> CycleRecord {
+        let mut r = CycleRecord { seq, stamp_ns: 10 + seq, now_ns: 5 + seq, ..Default::default() };
+        r.pwm.thrust_us = 1400 + seq as u16;
+        r.telemetry.position_m = [seq as f64, f64::NAN, -0.0];
+        // Some cycles take samples, one more than a record holds.
+        let n = (seq % 4) as usize;
+        r.counts = [n as u32, (n / 2) as u32, 1, 0];
+        for i in 0..n {
+            r.poses[i].seq = seq * 10 + i as u64;
+        }
+        r.servo[0].servos[1].load = -(seq as i16);
+        if seq == 7 {
+            r.counts[1] = r.rc.len() as u32 + 1;
+            r.left_out[1] = 1;
+        }
+        r
+    }
+
+    #[test]
+    fn a_written_file_gives_back_its_config_and_every_record_bit_for_bit() {
+        let dir = std::env::temp_dir().join(format!("quadpipe-flight-file-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("f.mcap");
+        let mut w = FlightWriter::create(&path, &texts()).unwrap();
+        let written: Vec<_> = (0..100).map(record).collect();
+        for r in &written {
+            w.write(r).unwrap();
+        }
+        w.finish().unwrap();
+
+        let bytes = std::fs::read(&path).unwrap();
+        let f = FlightFile::open(&path).unwrap();
+        assert_eq!(f.config().unwrap(), texts());
+        assert_eq!(f.config().unwrap().config().unwrap(), Config::load_default().unwrap());
+        let mut read = Vec::new();
+        assert_eq!(
+            f.for_each_cycle(|r| {
+                read.push(*r);
+                true
+            })
+            .unwrap(),
+            Cut::End
+        );
+        assert_eq!(read.len(), written.len());
+        assert!(read.iter().zip(&written).all(|(a, b)| bytemuck::bytes_of(a) == bytemuck::bytes_of(b)));
+
+        // Cut where a record ends, before the footer, as when the writer dies between two
+        // writes: every record is read, and the file is not taken for whole.
+        let mut at = mcap::MAGIC.len();
+        while bytes[at] != op::DATA_END {
+            at += 9 + u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        }
+        let no_footer = dir.join("no-footer.mcap");
+        std::fs::write(&no_footer, &bytes[..at]).unwrap();
+        let mut n = 0;
+        let how = FlightFile::open(&no_footer)
+            .unwrap()
+            .for_each_cycle(|_| {
+                n += 1;
+                true
+            })
+            .unwrap();
+        assert!(matches!(how, Cut::Truncated(ref why) if why.contains("footer")), "{how:?}");
+        assert_eq!(n, 100);
+
+        // Cut off mid-file, as when the writer dies: the records before the cut are still read.
+        let cut = dir.join("cut.mcap");
+        std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+        let f = FlightFile::open(&cut).unwrap();
+        let mut n = 0;
+        let how = f
+            .for_each_cycle(|_| {
+                n += 1;
+                true
+            })
+            .unwrap();
+        assert!(matches!(how, Cut::Truncated(_)), "{how:?}");
+        assert!(n > 10 && n < 100, "{n}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_record_is_stored_without_its_unused_slots_and_a_damaged_one_is_refused() {
+        let mut buf = Vec::new();
+        let empty = record(0);
+        encode(&empty, &mut buf);
+        assert!(buf.len() < std::mem::size_of::<CycleRecord>() / 3, "{}", buf.len());
+        for seq in 0..8 {
+            let r = record(seq);
+            encode(&r, &mut buf);
+            assert_eq!(decode(&buf).map(|d| bytemuck::bytes_of(&d).to_vec()), Some(bytemuck::bytes_of(&r).to_vec()));
+            assert_eq!(decode(&buf[..buf.len() - 1]), None);
+            buf.push(0);
+            assert_eq!(decode(&buf), None);
+        }
+    }
+
+    #[test]
+    fn a_damaged_file_ends_the_reading_with_the_reason() {
+        let dir = std::env::temp_dir().join(format!("quadpipe-flight-file-damaged-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let magic = mcap::MAGIC.to_vec();
+        // Junk (a record claiming more bytes than the file has), a message claiming 2^64 − 1
+        // bytes, a message too short for its header, an attachment too short for its CRC (which
+        // mcap 0.26's parser would slice out of bounds on).
+        let cases = [
+            [magic.clone(), vec![7u8; 100]].concat(),
+            [magic.clone(), vec![0x05], u64::MAX.to_le_bytes().to_vec(), vec![1, 2, 3]].concat(),
+            [magic.clone(), vec![0x05], 3u64.to_le_bytes().to_vec(), vec![1, 2, 3]].concat(),
+            [magic.clone(), vec![0x09], 32u64.to_le_bytes().to_vec(), vec![0; 32]].concat(),
+        ];
+        for (i, bytes) in cases.iter().enumerate() {
+            let path = dir.join(format!("{i}.mcap"));
+            std::fs::write(&path, bytes).unwrap();
+            let f = FlightFile::open(&path).unwrap();
+            assert!(f.config().unwrap_err().contains("not a quadpipe flight recording"), "case {i}");
+            let how = f.for_each_cycle(|_| panic!("case {i}: no record to read")).unwrap();
+            assert!(matches!(how, Cut::Truncated(_) | Cut::Damaged(_)), "case {i}: {how:?}");
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn cycle_records_of_another_layout_are_refused_naming_the_file() {
+        let dir = std::env::temp_dir().join(format!("quadpipe-flight-file-layout-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("other.mcap");
+        let mut w = FlightWriter::create(&path, &texts()).unwrap();
+        w.write(&record(0)).unwrap();
+        w.finish().unwrap();
+        // The same file as if written by a build whose record is 8 bytes longer.
+        let ours = schema_text();
+        let theirs = ours.replace(
+            &format!("{} bytes", std::mem::size_of::<CycleRecord>()),
+            &format!("{} bytes", std::mem::size_of::<CycleRecord>() + 8),
+        );
+        assert_eq!(ours.len(), theirs.len());
+        let bytes = std::fs::read(&path).unwrap();
+        let at = bytes.windows(ours.len()).position(|w| w == ours.as_bytes()).unwrap();
+        let mut changed = bytes.clone();
+        changed[at..at + ours.len()].copy_from_slice(theirs.as_bytes());
+        std::fs::write(&path, &changed).unwrap();
+        let err = FlightFile::open(&path).unwrap().for_each_cycle(|_| panic!("decoded a foreign layout")).unwrap_err();
+        assert!(err.contains("other.mcap") && err.contains("not laid out"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_file_that_is_no_recording_is_refused_by_name() {
+        let dir = std::env::temp_dir().join(format!("quadpipe-flight-file-bad-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("not.mcap");
+        std::fs::write(&path, b"hello").unwrap();
+        let err = FlightFile::open(&path).err().unwrap();
+        assert!(err.contains("not.mcap") && err.contains("not an MCAP file"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,159 @@
+//! `quadpipe up --record FILE` and `quadpipe replay FILE`: a live flight, with every real
+//! process, replays bit for bit; a changed recording does not.
+
+mod common;
+
+use common::{instance, quadpipe, quadpipe_bin, repo_root};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("record-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn replay(file: &Path) -> (Option<i32>, Value) {
+    let out = quadpipe(&["replay", &file.display().to_string(), "--json"]);
+    let json = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("no JSON ({e}); stderr:\n{}", String::from_utf8_lossy(&out.stderr)));
+    (out.status.code(), json)
+}
+
+/// Where cycle `seq`'s message record starts in a file `quadpipe up --record` wrote (opcode
+/// 0x05, u64 length, u16 channel id, u32 sequence; the file has one channel), and its length.
+fn message_of_cycle(bytes: &[u8], seq: u32) -> (usize, usize) {
+    (0..bytes.len() - 15)
+        .find_map(|i| {
+            let len = u64::from_le_bytes(bytes[i + 1..i + 9].try_into().unwrap());
+            let is_it = bytes[i] == 0x05
+                && (22..20_000).contains(&len)
+                && bytes[i + 9..i + 11] == 1u16.to_le_bytes()
+                && bytes[i + 11..i + 15] == seq.to_le_bytes();
+            is_it.then_some((i, len as usize))
+        })
+        .expect("the cycle's message is in the file")
+}
+
+#[test]
+fn a_live_pick_place_flight_with_injected_faults_replays_bit_for_bit_and_a_changed_one_does_not() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("record");
+    let dir = scratch("flight");
+    let file = dir.join("flight.mcap");
+    let faults = repo_root().join("config/faults/samples.toml");
+    let out = Command::new(quadpipe_bin())
+        .args(["up", "--mission", "pick-place", "--duration", "10", "--json", "--quiet", "--instance", &inst])
+        .args(["--run-dir", &dir.join("run").display().to_string()])
+        .args(["--faults", &faults.display().to_string(), "--record", &file.display().to_string()])
+        .current_dir(repo_root())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+    let up: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let rec = &up["record"];
+    assert_eq!(rec["replayable"], true, "{rec}");
+    assert_eq!(rec["first_seq"], 0);
+    assert_eq!(rec["lost"], 0);
+    // Every cycle control ran was published, and every record published reached the file.
+    assert_eq!(rec["records"], up["cycles"], "{rec}");
+    assert_eq!(up["services"]["control/record"]["published"], up["cycles"]);
+    assert_eq!(up["cycle_record"]["count"], up["cycles"]);
+    assert_eq!(up["leftover_resources"], serde_json::json!([]), "the recorder's service outlived the run");
+    // The injected faults reached the flight core (so the recording holds them too).
+    assert!(up["rejected"].as_object().unwrap().values().any(|n| n.as_u64() > Some(0)), "{}", up["rejected"]);
+
+    let (code, r) = replay(&file);
+    assert_eq!(code, Some(0), "{r}");
+    assert_eq!(r["identical"], true, "{r}");
+    assert_eq!(r["cycles"], up["cycles"]);
+    assert_eq!(r["file_complete"], true);
+    // The replayed core ends where the live one did.
+    for key in ["quad", "arm", "failsafe", "picks", "releases"] {
+        assert_eq!(r["final_state"][key], up["final_state"][key], "{key}: {r} against {}", up["final_state"]);
+    }
+
+    // One bit of one cycle's recorded PWM changed: the replay names that cycle and output.
+    let mut bytes = std::fs::read(&file).unwrap();
+    let (at, len) = message_of_cycle(&bytes, 4321);
+    let data = at + 9 + 2 + 4 + 8 + 8;
+    let telemetry = std::mem::size_of::<quadpipe_shared::msg::Telemetry>();
+    let goal = std::mem::size_of::<quadpipe_shared::msg::ServoGoal>();
+    let pwm_thrust = at + 9 + len - telemetry - goal - std::mem::size_of::<quadpipe_shared::msg::PwmCommand>() + 24;
+    assert!(pwm_thrust > data);
+    bytes[pwm_thrust] ^= 1;
+    let changed = dir.join("changed.mcap");
+    std::fs::write(&changed, &bytes).unwrap();
+    let (code, r) = replay(&changed);
+    assert_eq!(code, Some(1), "{r}");
+    assert_eq!(r["identical"], false);
+    assert_eq!(r["divergence"]["kind"], "outputs");
+    assert_eq!(r["divergence"]["cycle"], 4321);
+    assert_eq!(r["divergence"]["outputs"], serde_json::json!(["pwm"]));
+    assert_eq!(r["cycles"], 4321);
+
+    // Cut off two thirds in, as when `up` dies: what is there still replays.
+    let whole = std::fs::read(&file).unwrap();
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &whole[..whole.len() * 2 / 3]).unwrap();
+    let (code, r) = replay(&cut);
+    assert_eq!(code, Some(0), "{r}");
+    assert_eq!(r["file_complete"], false);
+    let (n, all) = (r["cycles"].as_u64().unwrap(), up["cycles"].as_u64().unwrap());
+    assert!(n > all / 2 && n < all, "{n} of {all}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn record_into_a_directory_that_does_not_exist_is_a_usage_error_and_starts_nothing() {
+    let inst = instance("recordbad");
+    let out = quadpipe(&["up", "--duration", "1", "--instance", &inst, "--record", "/nonexistent-dir/f.mcap"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent-dir"));
+    assert!(quadpipe_shared::ipc::residual_files(&inst).is_empty());
+}
+
+#[test]
+fn replay_of_a_file_that_is_not_a_recording_exits_2_naming_it() {
+    let dir = scratch("bad");
+    let file = dir.join("notes.txt");
+    std::fs::write(&file, "not a recording").unwrap();
+    let out = quadpipe(&["replay", &file.display().to_string()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("notes.txt"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_lockstep_trial_recorded_by_sim_replays_identically_and_flies_as_without_the_recording() {
+    let dir = scratch("sim");
+    let file = dir.join("sim.mcap");
+    let sim = |extra: &[&str]| -> Value {
+        let mut args = vec!["sim", "--mission", "pick-place", "--seed", "7", "--json"];
+        args.extend_from_slice(extra);
+        let out = quadpipe(&args);
+        assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let recorded = sim(&["--record", &file.display().to_string()]);
+    let plain = sim(&[]);
+    for key in ["blocks_delivered", "sim_seconds", "success_rate", "grasp_failures"] {
+        assert_eq!(recorded[key], plain[key], "{key}");
+    }
+    let steps = (recorded["sim_seconds"].as_f64().unwrap() * 1000.0).round() as u64;
+    assert_eq!(recorded["record"]["records"], steps, "{}", recorded["record"]);
+    assert!(recorded["blocks_delivered"].as_u64() > Some(0));
+
+    let (code, r) = replay(&file);
+    assert_eq!(code, Some(0), "{r}");
+    assert_eq!(r["identical"], true);
+    assert_eq!(r["cycles"], steps);
+    // Every block delivered was picked by the replayed core too.
+    assert!(r["final_state"]["picks"].as_u64() >= recorded["blocks_delivered"].as_u64(), "{r}");
+    let out = quadpipe(&["sim", "--trials", "2", "--record", &file.display().to_string()]);
+    assert_eq!(out.status.code(), Some(2));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
