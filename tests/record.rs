@@ -1,5 +1,5 @@
-//! `quadpipe up --record FILE` and `quadpipe replay FILE`: a live flight, with every real
-//! process, replays bit for bit; a changed recording does not.
+//! `quadpipe up --record FILE`, `quadpipe replay FILE` and `quadpipe report FILE`: a live
+//! flight, with every real process, replays bit for bit; a changed recording does not.
 
 mod common;
 
@@ -128,7 +128,7 @@ fn replay_of_a_file_that_is_not_a_recording_exits_2_naming_it() {
 }
 
 #[test]
-fn a_lockstep_trial_recorded_by_sim_replays_identically_and_flies_as_without_the_recording() {
+fn a_lockstep_trial_recorded_by_sim_replays_identically_flies_as_without_the_recording_and_is_reported() {
     let dir = scratch("sim");
     let file = dir.join("sim.mcap");
     let sim = |extra: &[&str]| -> Value {
@@ -153,6 +153,21 @@ fn a_lockstep_trial_recorded_by_sim_replays_identically_and_flies_as_without_the
     assert_eq!(r["cycles"], steps);
     // Every block delivered was picked by the replayed core too.
     assert!(r["final_state"]["picks"].as_u64() >= recorded["blocks_delivered"].as_u64(), "{r}");
+
+    // The report of the same file: the states cover the flight, the plot is drawn.
+    let svg = dir.join("sim.svg");
+    let out = quadpipe(&["report", &file.display().to_string(), "--out", &svg.display().to_string(), "--json"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let rep: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(rep["cycles"], steps);
+    assert_eq!(rep["picks"], r["final_state"]["picks"]);
+    let seconds = rep["seconds"].as_f64().unwrap();
+    let in_states: f64 = rep["quad_state_seconds"].as_object().unwrap().values().filter_map(Value::as_f64).sum();
+    assert!((in_states - seconds).abs() < 0.002, "{in_states} s in states over {seconds} s");
+    assert!(rep["quad_state_seconds"]["move_with_block"].as_f64() > Some(1.0), "{}", rep["quad_state_seconds"]);
+    let plot = std::fs::read_to_string(&svg).unwrap();
+    assert!(plot.starts_with("<svg") && plot.matches("<polyline").count() >= 7, "{}", &plot[..200.min(plot.len())]);
+
     let out = quadpipe(&["sim", "--trials", "2", "--record", &file.display().to_string()]);
     assert_eq!(out.status.code(), Some(2));
     std::fs::remove_dir_all(&dir).unwrap();

@@ -10,6 +10,7 @@ mod kin;
 mod mocap;
 mod record;
 mod replay;
+mod report;
 mod servo;
 mod sim;
 mod spy;
@@ -50,6 +51,9 @@ enum Command {
     /// Step the flight core through a recording (`up --record FILE`) and check that every
     /// output is the recorded one, bit for bit.
     Replay(replay::ReplayArgs),
+    /// What a recorded flight did: time per mission and failsafe state, position error, picks;
+    /// and a plot (SVG) of position, set point, PWM and error.
+    Report(report::ReportArgs),
     /// Fly a mission against the simulated world in lockstep: deterministic, faster than real time.
     Sim(sim::SimArgs),
     /// Talk to the Dynamixel XL-320 servo bus: scan for ids, read one servo.
@@ -116,6 +120,7 @@ pub fn run() -> ExitCode {
         Some(Command::Spy(args)) => spy::run(&args),
         Some(Command::Sim(args)) => sim::run(&args),
         Some(Command::Replay(args)) => replay::run(&args),
+        Some(Command::Report(args)) => report::run(&args),
         Some(Command::Servo(args)) => servo::run(&args),
         Some(Command::Mocap(args)) => mocap::run(&args),
         Some(Command::Up(args)) => up::run(&args),

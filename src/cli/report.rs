@@ -1,0 +1,240 @@
+//! `quadpipe report FILE.mcap`: what a recorded flight did, from the flight core's own outputs:
+//! time in each mission and failsafe state, the position error while the outer loop flew, the
+//! picks and releases; and a plot (SVG) of position against set point, the PWM sent and the
+//! position error over the flight.
+
+use super::flight_file::{Cut, FlightFile};
+use super::{print_json, CliError};
+use plotters::prelude::*;
+use quadpipe_shared::failsafe::FailsafeState;
+use quadpipe_shared::fsm::QuadState;
+use quadpipe_shared::record::CycleRecord;
+use serde_json::{json, Value};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args, Debug)]
+pub struct ReportArgs {
+    /// A recording made by `quadpipe up --record FILE` or `quadpipe sim --record FILE`.
+    #[arg(value_name = "FILE.mcap")]
+    file: PathBuf,
+    /// Where the plot goes [default: FILE with the extension .svg].
+    #[arg(long, value_name = "FILE.svg")]
+    out: Option<PathBuf>,
+    /// Print the figures as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Points a plotted series keeps at most (more only thickens the lines).
+const MAX_POINTS: usize = 4000;
+
+/// One plotted instant.
+#[derive(Debug, Clone, Copy)]
+struct Point {
+    t_s: f64,
+    position: [f64; 3],
+    setpoint: [f64; 3],
+    pwm: [f64; 4],
+    error_m: f64,
+}
+
+/// Figures over the whole flight, and the points to plot.
+#[derive(Debug, Default)]
+struct Flight {
+    cycles: u64,
+    first_ns: Option<u64>,
+    last_ns: u64,
+    quad_cycles: BTreeMap<&'static str, u64>,
+    failsafe_cycles: BTreeMap<&'static str, u64>,
+    /// Position error norms of the cycles where the outer loop flew, m.
+    errors: Vec<f64>,
+    last: Option<CycleRecord>,
+    points: Vec<Point>,
+}
+
+impl Flight {
+    fn add(&mut self, r: &CycleRecord) {
+        let t = &r.telemetry;
+        self.cycles += 1;
+        let first = *self.first_ns.get_or_insert(r.now_ns);
+        self.last_ns = r.now_ns;
+        let quad = QuadState::from_u8(t.quad_state).map_or("unknown", |q| q.name());
+        *self.quad_cycles.entry(quad).or_default() += 1;
+        let failsafe = FailsafeState::from_u8(t.failsafe).map_or("unknown", |f| f.name());
+        *self.failsafe_cycles.entry(failsafe).or_default() += 1;
+        let error_m = t.position_error_m.iter().map(|e| e * e).sum::<f64>().sqrt();
+        // The core reports an error of exactly zero (and the position as set point) when the
+        // outer loop does not fly.
+        let flew = t.position_error_m != [0.0; 3];
+        if flew && error_m.is_finite() {
+            self.errors.push(error_m);
+        }
+        self.points.push(Point {
+            t_s: r.now_ns.saturating_sub(first) as f64 / 1e9,
+            position: t.position_m,
+            setpoint: t.setpoint_m,
+            pwm: [r.pwm.thrust_us, r.pwm.pitch_us, r.pwm.roll_us, r.pwm.yaw_us].map(f64::from),
+            error_m: if flew { error_m } else { f64::NAN },
+        });
+        self.last = Some(*r);
+    }
+
+    fn seconds(&self) -> f64 {
+        self.first_ns.map_or(0.0, |f| self.last_ns.saturating_sub(f) as f64 / 1e9)
+    }
+
+    fn to_json(&self, file: &Path, plot: &Path, cut: &Cut) -> Value {
+        let period_s = if self.cycles > 1 { self.seconds() / (self.cycles - 1) as f64 } else { 0.0 };
+        let seconds = |m: &BTreeMap<&'static str, u64>| -> BTreeMap<String, f64> {
+            m.iter().map(|(k, n)| (k.to_string(), *n as f64 * period_s)).collect()
+        };
+        let mut errors = self.errors.clone();
+        errors.sort_by(f64::total_cmp);
+        let pct = |p: f64| errors.get(((errors.len() as f64 - 1.0) * p).round() as usize).copied();
+        let last = self.last.map(|r| r.telemetry);
+        json!({
+            "file": file.display().to_string(),
+            "plot": plot.display().to_string(),
+            "cycles": self.cycles,
+            "seconds": self.seconds(),
+            "file_complete": *cut == Cut::End,
+            "quad_state_seconds": seconds(&self.quad_cycles),
+            "failsafe_seconds": seconds(&self.failsafe_cycles),
+            "setpoint_distance_m": {
+                "cycles": errors.len(),
+                "p50": pct(0.5),
+                "p99": pct(0.99),
+                "max": errors.last(),
+            },
+            "picks": last.map(|t| t.picks),
+            "releases": last.map(|t| t.releases),
+        })
+    }
+}
+
+pub fn run(args: &ReportArgs) -> Result<(), CliError> {
+    let file = FlightFile::open(&args.file).map_err(CliError::Usage)?;
+    let mut flight = Flight::default();
+    let cut = file
+        .for_each_cycle(|r| {
+            flight.add(r);
+            true
+        })
+        .map_err(CliError::Usage)?;
+    if flight.cycles == 0 {
+        return Err(CliError::Failed(format!("{}: no cycle records to report on", args.file.display())));
+    }
+    let plot = args.out.clone().unwrap_or_else(|| args.file.with_extension("svg"));
+    draw(&flight, &plot).map_err(|e| CliError::Failed(format!("cannot draw {}: {e}", plot.display())))?;
+    let summary = flight.to_json(&args.file, &plot, &cut);
+    if args.json {
+        print_json(&summary);
+    } else {
+        print_text(&summary, &cut);
+    }
+    Ok(())
+}
+
+fn print_text(s: &Value, cut: &Cut) {
+    println!(
+        "quadpipe report: {}: {} cycles, {:.1} s",
+        s["file"].as_str().unwrap_or(""),
+        s["cycles"],
+        s["seconds"].as_f64().unwrap_or(0.0)
+    );
+    if let Cut::Truncated(why) | Cut::Damaged(why) = cut {
+        println!("  the file ends early ({why}): reported what it holds");
+    }
+    for (title, key) in [("mission state", "quad_state_seconds"), ("failsafe", "failsafe_seconds")] {
+        let parts: Vec<String> = s[key]
+            .as_object()
+            .into_iter()
+            .flatten()
+            .map(|(k, v)| format!("{k} {:.1} s", v.as_f64().unwrap_or(0.0)))
+            .collect();
+        println!("  {title}: {}", parts.join(", "));
+    }
+    let e = &s["setpoint_distance_m"];
+    let m = |k: &str| e[k].as_f64().map_or("-".to_string(), |v| format!("{v:.3}"));
+    println!(
+        "  distance to the set point while flying, m: p50 {} p99 {} max {} ({} cycles)",
+        m("p50"),
+        m("p99"),
+        m("max"),
+        e["cycles"]
+    );
+    println!("  picks {} releases {}", s["picks"], s["releases"]);
+    println!("  plot: {}", s["plot"].as_str().unwrap_or(""));
+}
+
+type DrawResult = Result<(), Box<dyn std::error::Error>>;
+
+fn draw(flight: &Flight, path: &Path) -> DrawResult {
+    let stride = flight.points.len().div_ceil(MAX_POINTS).max(1);
+    let points: Vec<Point> = flight.points.iter().step_by(stride).copied().collect();
+    let t_end = points.last().map_or(1.0, |p| p.t_s).max(1e-3);
+    let root = SVGBackend::new(path, (1200, 1000)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let panels = root.split_evenly((3, 1));
+    let axes = [("x", RED), ("y", GREEN), ("z", BLUE)];
+
+    let range = |values: &mut dyn Iterator<Item = f64>| {
+        let (lo, hi) =
+            values.filter(|v| v.is_finite()).fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)));
+        if lo > hi {
+            (0.0, 1.0)
+        } else {
+            let pad = ((hi - lo) * 0.05).max(0.05);
+            (lo - pad, hi + pad)
+        }
+    };
+
+    let (lo, hi) = range(&mut points.iter().flat_map(|p| p.position.into_iter().chain(p.setpoint)));
+    let mut chart = ChartBuilder::on(&panels[0])
+        .caption("position (solid) and set point (thin), m", ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..t_end, lo..hi)?;
+    chart.configure_mesh().x_desc("s").draw()?;
+    for (i, (name, color)) in axes.iter().enumerate() {
+        chart
+            .draw_series(LineSeries::new(points.iter().map(|p| (p.t_s, p.position[i])), color.stroke_width(2)))?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 15, y)], color.stroke_width(2)));
+        chart.draw_series(LineSeries::new(points.iter().map(|p| (p.t_s, p.setpoint[i])), color.mix(0.5)))?;
+    }
+    chart.configure_series_labels().border_style(BLACK).background_style(WHITE.mix(0.8)).draw()?;
+
+    let (lo, hi) = range(&mut points.iter().flat_map(|p| p.pwm));
+    let mut chart = ChartBuilder::on(&panels[1])
+        .caption("PWM sent, µs", ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..t_end, lo..hi)?;
+    chart.configure_mesh().x_desc("s").draw()?;
+    for (i, (name, color)) in [("thrust", BLACK), ("pitch", RED), ("roll", GREEN), ("yaw", BLUE)].iter().enumerate() {
+        chart
+            .draw_series(LineSeries::new(points.iter().map(|p| (p.t_s, p.pwm[i])), color))?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 15, y)], color));
+    }
+    chart.configure_series_labels().border_style(BLACK).background_style(WHITE.mix(0.8)).draw()?;
+
+    let (_, hi) = range(&mut points.iter().map(|p| p.error_m));
+    let mut chart = ChartBuilder::on(&panels[2])
+        .caption("distance to the set point while the outer loop flies, m", ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..t_end, 0.0..hi.max(0.01))?;
+    chart.configure_mesh().x_desc("s").draw()?;
+    // Gaps (not flying) break the line rather than joining across them.
+    for run in points.split(|p| !p.error_m.is_finite()).filter(|r| !r.is_empty()) {
+        chart.draw_series(LineSeries::new(run.iter().map(|p| (p.t_s, p.error_m)), MAGENTA))?;
+    }
+    root.present()?;
+    Ok(())
+}
