@@ -343,6 +343,12 @@ pub enum Cut {
 mod tests {
     use super::*;
 
+    fn scratch_dir(test: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("quadpipe-flight-file-{test}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
     fn texts() -> ConfigTexts {
         ConfigTexts::of(&Config::load_default().unwrap()).unwrap()
     }
@@ -367,8 +373,7 @@ mod tests {
 
     #[test]
     fn a_written_file_gives_back_its_config_and_every_record_bit_for_bit() {
-        let dir = std::env::temp_dir().join(format!("quadpipe-flight-file-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = scratch_dir("round-trip");
         let path = dir.join("f.mcap");
         let mut w = FlightWriter::create(&path, &texts()).unwrap();
         let written: Vec<_> = (0..100).map(record).collect();
@@ -446,8 +451,7 @@ mod tests {
 
     #[test]
     fn a_damaged_file_ends_the_reading_with_the_reason() {
-        let dir = std::env::temp_dir().join(format!("quadpipe-flight-file-damaged-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = scratch_dir("damaged");
         let magic = mcap::MAGIC.to_vec();
         // Junk (a record claiming more bytes than the file has), a message claiming 2^64 − 1
         // bytes, a message too short for its header, an attachment too short for its CRC (which
@@ -471,8 +475,7 @@ mod tests {
 
     #[test]
     fn cycle_records_of_another_layout_are_refused_naming_the_file() {
-        let dir = std::env::temp_dir().join(format!("quadpipe-flight-file-layout-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = scratch_dir("layout");
         let path = dir.join("other.mcap");
         let mut w = FlightWriter::create(&path, &texts()).unwrap();
         w.write(&record(0)).unwrap();
@@ -496,8 +499,7 @@ mod tests {
 
     #[test]
     fn a_file_that_is_no_recording_is_refused_by_name() {
-        let dir = std::env::temp_dir().join(format!("quadpipe-flight-file-bad-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = scratch_dir("bad");
         let path = dir.join("not.mcap");
         std::fs::write(&path, b"hello").unwrap();
         let err = FlightFile::open(&path).err().unwrap();

@@ -169,6 +169,29 @@ fn print_text(s: &Value, cut: &Cut) {
 }
 
 type DrawResult = Result<(), Box<dyn std::error::Error>>;
+type Panel<'a> = DrawingArea<SVGBackend<'a>, plotters::coord::Shift>;
+type Chart<'a, 'b> = ChartContext<
+    'a,
+    SVGBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// One panel over the flight's time, `y` on the vertical axis, its mesh drawn.
+fn time_chart<'a, 'b>(
+    panel: &'a Panel<'b>,
+    caption: &str,
+    t_end: f64,
+    y: std::ops::Range<f64>,
+) -> Result<Chart<'a, 'b>, Box<dyn std::error::Error>> {
+    let mut chart = ChartBuilder::on(panel)
+        .caption(caption, ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..t_end, y)?;
+    chart.configure_mesh().x_desc("s").draw()?;
+    Ok(chart)
+}
 
 fn draw(flight: &Flight, path: &Path) -> DrawResult {
     let stride = flight.points.len().div_ceil(MAX_POINTS).max(1);
@@ -191,13 +214,7 @@ fn draw(flight: &Flight, path: &Path) -> DrawResult {
     };
 
     let (lo, hi) = range(&mut points.iter().flat_map(|p| p.position.into_iter().chain(p.setpoint)));
-    let mut chart = ChartBuilder::on(&panels[0])
-        .caption("position (solid) and set point (thin), m", ("sans-serif", 18))
-        .margin(10)
-        .x_label_area_size(30)
-        .y_label_area_size(50)
-        .build_cartesian_2d(0.0..t_end, lo..hi)?;
-    chart.configure_mesh().x_desc("s").draw()?;
+    let mut chart = time_chart(&panels[0], "position (solid) and set point (thin), m", t_end, lo..hi)?;
     for (i, (name, color)) in axes.iter().enumerate() {
         chart
             .draw_series(LineSeries::new(points.iter().map(|p| (p.t_s, p.position[i])), color.stroke_width(2)))?
@@ -208,13 +225,7 @@ fn draw(flight: &Flight, path: &Path) -> DrawResult {
     chart.configure_series_labels().border_style(BLACK).background_style(WHITE.mix(0.8)).draw()?;
 
     let (lo, hi) = range(&mut points.iter().flat_map(|p| p.pwm));
-    let mut chart = ChartBuilder::on(&panels[1])
-        .caption("PWM sent, µs", ("sans-serif", 18))
-        .margin(10)
-        .x_label_area_size(30)
-        .y_label_area_size(50)
-        .build_cartesian_2d(0.0..t_end, lo..hi)?;
-    chart.configure_mesh().x_desc("s").draw()?;
+    let mut chart = time_chart(&panels[1], "PWM sent, µs", t_end, lo..hi)?;
     for (i, (name, color)) in [("thrust", BLACK), ("pitch", RED), ("roll", GREEN), ("yaw", BLUE)].iter().enumerate() {
         chart
             .draw_series(LineSeries::new(points.iter().map(|p| (p.t_s, p.pwm[i])), color))?
@@ -224,13 +235,8 @@ fn draw(flight: &Flight, path: &Path) -> DrawResult {
     chart.configure_series_labels().border_style(BLACK).background_style(WHITE.mix(0.8)).draw()?;
 
     let (_, hi) = range(&mut points.iter().map(|p| p.error_m));
-    let mut chart = ChartBuilder::on(&panels[2])
-        .caption("distance to the set point while the outer loop flies, m", ("sans-serif", 18))
-        .margin(10)
-        .x_label_area_size(30)
-        .y_label_area_size(50)
-        .build_cartesian_2d(0.0..t_end, 0.0..hi.max(0.01))?;
-    chart.configure_mesh().x_desc("s").draw()?;
+    let mut chart =
+        time_chart(&panels[2], "distance to the set point while the outer loop flies, m", t_end, 0.0..hi.max(0.01))?;
     // Gaps (not flying) break the line rather than joining across them.
     for run in points.split(|p| !p.error_m.is_finite()).filter(|r| !r.is_empty()) {
         chart.draw_series(LineSeries::new(run.iter().map(|p| (p.t_s, p.error_m)), MAGENTA))?;
