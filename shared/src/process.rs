@@ -83,26 +83,60 @@ pub fn sleep_until_ns(deadline_ns: u64) {
 /// itself (in `bench loop` that alone gave the control loop more missed deadlines than the
 /// bare loop it is judged against).
 pub fn wait_until_ns(deadline_ns: u64, spin_ns: u64, early_ns: u64, early: impl FnOnce()) -> u64 {
+    wait_until_on(&MonotonicClock, deadline_ns, spin_ns, early_ns, early)
+}
+
+/// The clock and timer `wait_until_ns` waits on: CLOCK_MONOTONIC in a process, a scripted one
+/// in tests (a real timer's lateness cannot be chosen, so only a scripted one can show what
+/// happens when it wakes on time and when it wakes too late).
+pub trait WaitClock {
+    fn now_ns(&self) -> u64;
+    fn sleep_until_ns(&self, deadline_ns: u64);
+}
+
+/// CLOCK_MONOTONIC with `clock_nanosleep(TIMER_ABSTIME)`.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MonotonicClock;
+
+impl WaitClock for MonotonicClock {
+    #[inline]
+    fn now_ns(&self) -> u64 {
+        monotonic_ns()
+    }
+    #[inline]
+    fn sleep_until_ns(&self, deadline_ns: u64) {
+        sleep_until_ns(deadline_ns)
+    }
+}
+
+/// `wait_until_ns` on any clock.
+pub fn wait_until_on<C: WaitClock>(
+    clock: &C,
+    deadline_ns: u64,
+    spin_ns: u64,
+    early_ns: u64,
+    early: impl FnOnce(),
+) -> u64 {
     if spin_ns == 0 {
-        sleep_until_ns(deadline_ns);
-        return monotonic_ns();
+        clock.sleep_until_ns(deadline_ns);
+        return clock.now_ns();
     }
     let wake_early = deadline_ns.saturating_sub(spin_ns);
-    if monotonic_ns() < wake_early {
-        sleep_until_ns(wake_early);
+    if clock.now_ns() < wake_early {
+        clock.sleep_until_ns(wake_early);
     }
     let early_ns = early_ns.min(spin_ns);
     let start_early_work = deadline_ns.saturating_sub(early_ns);
-    let mut now = monotonic_ns();
+    let mut now = clock.now_ns();
     while now < start_early_work {
         std::hint::spin_loop();
-        now = monotonic_ns();
+        now = clock.now_ns();
     }
     if early_ns > 0 && now < deadline_ns {
         early();
     }
     loop {
-        let now = monotonic_ns();
+        let now = clock.now_ns();
         if now >= deadline_ns {
             return now;
         }
@@ -178,21 +212,85 @@ mod tests {
         assert!(b >= deadline, "woke {} ns early", deadline - b);
     }
 
-    #[test]
-    fn wait_until_runs_the_early_work_before_the_deadline_and_never_wakes_early() {
-        let deadline = monotonic_ns() + 3_000_000;
-        let mut early_at = 0;
-        let woke = wait_until_ns(deadline, 1_000_000, 300_000, || early_at = monotonic_ns());
-        assert!(woke >= deadline);
-        assert!(early_at > 0 && early_at < deadline, "early work ran at {early_at}, deadline {deadline}");
-        assert!(early_at >= deadline - 300_000, "early work ran {} ns before the deadline", deadline - early_at);
+    /// A clock that advances `step_ns` on every reading and whose timer wakes `late_ns` after
+    /// the time asked for; it records when it was asked to sleep until.
+    struct ScriptedClock {
+        now: std::cell::Cell<u64>,
+        step_ns: u64,
+        late_ns: u64,
+        slept_until: std::cell::Cell<Option<u64>>,
+    }
+
+    impl ScriptedClock {
+        fn at(now: u64, step_ns: u64, late_ns: u64) -> Self {
+            ScriptedClock { now: now.into(), step_ns, late_ns, slept_until: None.into() }
+        }
+    }
+
+    impl WaitClock for ScriptedClock {
+        fn now_ns(&self) -> u64 {
+            let now = self.now.get() + self.step_ns;
+            self.now.set(now);
+            now
+        }
+        fn sleep_until_ns(&self, deadline_ns: u64) {
+            self.slept_until.set(Some(deadline_ns));
+            self.now.set(self.now.get().max(deadline_ns + self.late_ns));
+        }
     }
 
     #[test]
-    fn wait_until_skips_the_early_work_when_woken_too_late_for_it() {
+    fn an_on_time_timer_sleeps_to_the_spin_window_runs_the_early_work_in_it_and_returns_at_the_deadline() {
+        let deadline = 10_000_000;
+        for late_ns in [0, 50_000, 699_000] {
+            let clock = ScriptedClock::at(5_000_000, 1_000, late_ns);
+            let mut early_at = None;
+            let woke = wait_until_on(&clock, deadline, 1_000_000, 300_000, || early_at = Some(clock.now.get()));
+            assert_eq!(clock.slept_until.get(), Some(9_000_000), "timer late by {late_ns} ns");
+            let early_at = early_at.unwrap_or_else(|| panic!("early work skipped, timer late by {late_ns} ns"));
+            assert!((deadline - 300_000..deadline).contains(&early_at), "early work at {early_at}");
+            assert!((deadline..deadline + 1_000).contains(&woke), "returned at {woke}");
+        }
+    }
+
+    #[test]
+    fn a_timer_that_wakes_after_the_deadline_skips_the_early_work_and_returns_when_it_woke() {
+        let clock = ScriptedClock::at(5_000_000, 1_000, 2_000_000);
         let mut ran = false;
-        let past = monotonic_ns() - 1_000;
-        wait_until_ns(past, 1_000_000, 300_000, || ran = true);
+        let woke = wait_until_on(&clock, 10_000_000, 1_000_000, 300_000, || ran = true);
         assert!(!ran, "early work ran after the deadline");
+        assert_eq!(woke, 11_002_000, "the third reading after the late wake-up");
+    }
+
+    #[test]
+    fn a_deadline_already_past_neither_sleeps_nor_runs_the_early_work() {
+        let clock = ScriptedClock::at(10_000_000, 1_000, 0);
+        let mut ran = false;
+        let woke = wait_until_on(&clock, 9_000_000, 1_000_000, 300_000, || ran = true);
+        assert!(!ran, "early work ran after the deadline");
+        assert_eq!(clock.slept_until.get(), None);
+        assert_eq!(woke, 10_003_000, "the third reading");
+    }
+
+    #[test]
+    fn without_a_spin_window_it_only_sleeps() {
+        let clock = ScriptedClock::at(0, 1_000, 30_000);
+        let mut ran = false;
+        let woke = wait_until_on(&clock, 1_000_000, 0, 300_000, || ran = true);
+        assert!(!ran);
+        assert_eq!(clock.slept_until.get(), Some(1_000_000));
+        assert_eq!(woke, 1_031_000, "the first reading after the wake-up");
+    }
+
+    #[test]
+    fn on_the_real_clock_it_never_returns_before_the_deadline_nor_runs_the_early_work_outside_its_window() {
+        let deadline = monotonic_ns() + 3_000_000;
+        let mut early_at = None;
+        let woke = wait_until_ns(deadline, 1_000_000, 300_000, || early_at = Some(monotonic_ns()));
+        assert!(woke >= deadline, "returned {} ns early", deadline - woke);
+        // Whether it ran depends on how late this machine's timer woke; when it did, it ran in its window.
+        if let Some(at) = early_at {
+            assert!((deadline - 300_000..deadline).contains(&at), "early work ran at {at}, deadline {deadline}");
+        }
     }
 }
