@@ -133,7 +133,10 @@ fn bench_noise_reports_interruptions_and_window_chances_that_grow_with_the_windo
     let v = json_of(&["bench", "noise", "--seconds", "0.3", "--no-rt", "--json"]);
     let count = v["interruptions"]["count"].as_u64().unwrap();
     let per_second = v["per_second"].as_f64().unwrap();
-    assert!((per_second * 0.3 - count as f64).abs() <= 0.05 * count as f64 + 1.0, "{v}");
+    // Rates are over the time spent spinning: 0.3 s asked for, more when a gap ran over a spin's end.
+    let spun_s = v["spun_seconds"].as_f64().unwrap();
+    assert!(spun_s >= 0.3 * 0.999, "{v}");
+    assert!((per_second * spun_s - count as f64).abs() <= 1e-6 * count as f64 + 1e-6, "{v}");
     let lost = v["lost_fraction"].as_f64().unwrap();
     assert!((0.0..1.0).contains(&lost), "{v}");
     let chances: Vec<f64> = ["1000", "2000", "5000", "10000"]
@@ -143,7 +146,7 @@ fn bench_noise_reports_interruptions_and_window_chances_that_grow_with_the_windo
     assert!(chances.windows(2).all(|p| p[0] <= p[1]) && chances[3] <= 1.0, "{chances:?}");
     // A stage of W is interrupted when an interruption begins within W of its start: at most
     // (interruptions × W) of the running time, and some of it when there were any.
-    let running_s = 0.3 * (1.0 - lost);
+    let running_s = spun_s * (1.0 - lost);
     for (p, w_s) in chances.iter().zip([1e-6, 2e-6, 5e-6, 10e-6]) {
         assert!(*p <= 1.05 * count as f64 * w_s / running_s + 1e-9, "{p} for {w_s} s: {v}");
     }

@@ -45,6 +45,7 @@ impl NoiseBench {
             .collect();
         json!({
             "seconds": self.seconds,
+            "spun_seconds": self.elapsed_ns as f64 * 1e-9,
             "cpu": self.cpu,
             "threshold_ns": self.threshold_ns,
             "interruptions": summary(&self.gaps),
