@@ -57,6 +57,18 @@ pub struct Outputs {
     pub telemetry: Telemetry,
 }
 
+/// The mission's state as telemetry reports it, for a run's summary: the quad, arm and failsafe
+/// states by name (null for a value no state has) and the blocks picked and released.
+pub fn mission_state_json(tel: &Telemetry) -> serde_json::Value {
+    serde_json::json!({
+        "quad": QuadState::from_u8(tel.quad_state).map(|q| q.name()),
+        "arm": ArmState::from_u8(tel.arm_state).map(|a| a.name()),
+        "failsafe": FailsafeState::from_u8(tel.failsafe).map(|f| f.name()),
+        "picks": tel.picks,
+        "releases": tel.releases,
+    })
+}
+
 /// The newest accepted pose, turned into what the controller needs.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct PoseEstimate {

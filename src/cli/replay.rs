@@ -5,8 +5,7 @@
 
 use super::flight_file::{Cut, FlightFile};
 use super::{print_json, CliError};
-use quadpipe_shared::failsafe::FailsafeState;
-use quadpipe_shared::fsm::{ArmState, QuadState};
+use quadpipe_shared::pipeline::mission_state_json;
 use quadpipe_shared::record::{Divergence, Replay};
 use serde_json::{json, Value};
 use std::path::PathBuf;
@@ -98,13 +97,7 @@ fn summary(
         "flown_seconds": flown_s,
         "replay_seconds": replay_s,
         "faster_than_real_time": if replay_s > 0.0 { flown_s / replay_s } else { 0.0 },
-        "final_state": {
-            "quad": QuadState::from_u8(tel.quad_state).map(|q| q.name()),
-            "arm": ArmState::from_u8(tel.arm_state).map(|a| a.name()),
-            "failsafe": FailsafeState::from_u8(tel.failsafe).map(|f| f.name()),
-            "picks": tel.picks,
-            "releases": tel.releases,
-        },
+        "final_state": mission_state_json(&tel),
     })
 }
 

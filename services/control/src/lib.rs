@@ -19,6 +19,7 @@ use latency::Stage;
 use quadpipe_shared::failsafe::FailsafeState;
 use quadpipe_shared::fsm::{ArmState, QuadState};
 use quadpipe_shared::ipc::Bus;
+use quadpipe_shared::pipeline::mission_state_json;
 use quadpipe_shared::process::{self, monotonic_ns, stopping};
 use quadpipe_shared::service::{parse_args, ServiceArgs};
 use serde_json::{json, Value};
@@ -267,16 +268,7 @@ fn summary_json(control: &ControlLoop, status: &rt::RtStatus, skipped: u64, run_
         .collect();
     out.insert("rejected".into(), Value::Object(rejected));
     let tel = control.pipeline.outputs().telemetry;
-    out.insert(
-        "final_state".into(),
-        json!({
-            "quad": QuadState::from_u8(tel.quad_state).map(|q| q.name()),
-            "arm": ArmState::from_u8(tel.arm_state).map(|a| a.name()),
-            "failsafe": FailsafeState::from_u8(tel.failsafe).map(|f| f.name()),
-            "picks": tel.picks,
-            "releases": tel.releases,
-        }),
-    );
+    out.insert("final_state".into(), mission_state_json(&tel));
     Value::Object(out)
 }
 
