@@ -237,12 +237,11 @@ impl ArmFsm {
         }
         if fb.joints_rad.is_none() && self.state != ArmState::Reset {
             // Carrying with a faulty joint but a working gripper: keep the block and keep the
-            // arm where it is; letting go would drop the block wherever the vehicle is.
+            // arm where it is; letting go would drop the block wherever the vehicle is. That
+            // holds for a drop asked for meanwhile too: it was judged with an effector the
+            // joints can no longer place, so it waits until they answer again.
             let gripper_works = fb.gripper_deg.is_finite();
-            if self.state == ArmState::PickSuccess
-                && gripper_works
-                && !matches!(cmd, ArmCommand::Drop | ArmCommand::Reset)
-            {
+            if self.state == ArmState::PickSuccess && gripper_works && !matches!(cmd, ArmCommand::Reset) {
                 return (ArmEvent::None, self.goal, self.close_deg, status);
             }
             if self.state != ArmState::Dropping {
@@ -510,6 +509,25 @@ mod tests {
         let out = b.fsm.step(300 * MS, &ArmCommand::Carry { aim: None }, &fb);
         assert_eq!(out.state, ArmState::PickSuccess);
         assert_eq!(out.gripper_deg, 55.0, "the jaws stay closed");
+    }
+
+    #[test]
+    fn a_drop_asked_for_while_a_joint_is_faulty_waits_for_the_joints_to_answer() {
+        let mut b = Bench::new();
+        grasp(&mut b);
+        let pick = ArmCommand::Pick { target: Vector3::new(0.0, 0.0, -0.2) };
+        b.step(100, pick, 37.5, 600.0);
+        b.step(200, pick, 37.5, 600.0);
+        b.step(210, ArmCommand::Carry { aim: None }, 37.5, 600.0);
+        let fb = ArmFeedback { joints_rad: None, gripper_deg: 37.5, gripper_load: 600.0 };
+        for t in [300, 400, 500] {
+            let out = b.fsm.step(t * MS, &ArmCommand::Drop, &fb);
+            assert_eq!((out.state, out.event), (ArmState::PickSuccess, ArmEvent::None), "at {t} ms");
+            assert_eq!(out.gripper_deg, 55.0, "the jaws stay closed at {t} ms");
+        }
+        let out = b.step(600, ArmCommand::Drop, 37.5, 600.0);
+        assert_eq!(out.state, ArmState::Dropping);
+        assert_eq!(out.gripper_deg, 0.0, "opens once the joints answer");
     }
 
     #[test]
