@@ -168,6 +168,22 @@ fn a_lockstep_trial_recorded_by_sim_replays_identically_flies_as_without_the_rec
     let plot = std::fs::read_to_string(&svg).unwrap();
     assert!(plot.starts_with("<svg") && plot.matches("<polyline").count() >= 7, "{}", &plot[..200.min(plot.len())]);
 
+    // While flying, every stick stayed inside its PID's limits, and pitch and roll did not chatter
+    // on pose noise (with the derivative unfiltered this flight's pitch travelled ~11 000 µs/s,
+    // roll ~14 000; with the tuned profile's 2 Hz filter ~2 200 and ~2 600).
+    let sticks = &rep["stick_activity"];
+    assert_eq!(sticks["cycles"], rep["setpoint_distance_m"]["cycles"], "{sticks}");
+    for (name, lo, hi) in [("thrust", 1300, 1700), ("pitch", 1250, 1750), ("roll", 1250, 1750), ("yaw", 1350, 1650)] {
+        let stick = &sticks["sticks"][name];
+        let us = |k: &str| stick[k].as_u64().unwrap_or_else(|| panic!("{name} {k}: {stick}"));
+        assert!(lo <= us("p1_us") && us("p1_us") <= us("p50_us") && us("p50_us") <= us("p99_us"), "{name}: {stick}");
+        assert!(us("p99_us") <= hi, "{name}: {stick}");
+    }
+    for name in ["pitch", "roll"] {
+        let travel = sticks["sticks"][name]["travel_us_per_s"].as_f64().unwrap();
+        assert!(travel > 0.0 && travel < 5_000.0, "{name} travelled {travel} µs/s");
+    }
+
     let out = quadpipe(&["sim", "--trials", "2", "--record", &file.display().to_string()]);
     assert_eq!(out.status.code(), Some(2));
     std::fs::remove_dir_all(&dir).unwrap();

@@ -1,7 +1,7 @@
 //! `quadpipe report FILE.mcap`: what a recorded flight did, from the flight core's own outputs:
-//! time in each mission and failsafe state, the position error while the outer loop flew, the
-//! picks and releases; and a plot (SVG) of position against set point, the PWM sent and the
-//! position error over the flight.
+//! time in each mission and failsafe state, the position error and the PWM of each stick while
+//! the outer loop flew (how far each stick travelled), the picks and releases; and a plot (SVG)
+//! of position against set point, the PWM sent and the position error over the flight.
 
 use super::flight_file::{Cut, FlightFile};
 use super::{print_json, CliError};
@@ -51,6 +51,72 @@ struct Flight {
     errors: Vec<f64>,
     last: Option<CycleRecord>,
     points: Vec<Point>,
+    sticks: StickActivity,
+}
+
+/// The PWM sent per stick while the outer loop flew: how far it travelled (the sum of its
+/// changes between consecutive cycles) and how its values spread. A stick that travels far with
+/// little effect on the flight is chattering on noise.
+#[derive(Debug)]
+struct StickActivity {
+    cycles: u64,
+    travel_us: [f64; 4],
+    previous: Option<[u16; 4]>,
+    /// Per stick, the cycles at each µs from 1000 to 2000 (values outside it at the ends).
+    histogram: Box<[[u64; 1001]; 4]>,
+}
+
+impl Default for StickActivity {
+    fn default() -> Self {
+        StickActivity { cycles: 0, travel_us: [0.0; 4], previous: None, histogram: Box::new([[0; 1001]; 4]) }
+    }
+}
+
+/// The sticks in the order `StickActivity` keeps them.
+const STICKS: [&str; 4] = ["thrust", "pitch", "roll", "yaw"];
+
+impl StickActivity {
+    fn add(&mut self, pwm: Option<[u16; 4]>) {
+        let Some(pwm) = pwm else {
+            self.previous = None;
+            return;
+        };
+        self.cycles += 1;
+        for (i, us) in pwm.iter().enumerate() {
+            if let Some(previous) = self.previous {
+                self.travel_us[i] += f64::from(us.abs_diff(previous[i]));
+            }
+            self.histogram[i][usize::from(us.clamp(&1000, &2000) - 1000)] += 1;
+        }
+        self.previous = Some(pwm);
+    }
+
+    fn percentile_us(&self, stick: usize, p: f64) -> Option<u64> {
+        let rank = ((self.cycles.checked_sub(1)? as f64) * p).round() as u64;
+        let mut seen = 0;
+        self.histogram[stick]
+            .iter()
+            .position(|n| {
+                seen += n;
+                seen > rank
+            })
+            .map(|i| 1000 + i as u64)
+    }
+
+    fn to_json(&self, seconds_per_cycle: f64) -> Value {
+        let flown_s = self.cycles as f64 * seconds_per_cycle;
+        let per_stick: serde_json::Map<String, Value> = STICKS
+            .iter()
+            .enumerate()
+            .map(|(i, name)| {
+                let travel = if flown_s > 0.0 { Some(self.travel_us[i] / flown_s) } else { None };
+                let p = |q| self.percentile_us(i, q);
+                let stick = json!({ "travel_us_per_s": travel, "p1_us": p(0.01), "p50_us": p(0.5), "p99_us": p(0.99) });
+                (name.to_string(), stick)
+            })
+            .collect();
+        json!({ "cycles": self.cycles, "sticks": per_stick })
+    }
 }
 
 impl Flight {
@@ -70,6 +136,7 @@ impl Flight {
         if flew && error_m.is_finite() {
             self.errors.push(error_m);
         }
+        self.sticks.add(flew.then_some([r.pwm.thrust_us, r.pwm.pitch_us, r.pwm.roll_us, r.pwm.yaw_us]));
         self.points.push(Point {
             t_s: r.now_ns.saturating_sub(first) as f64 / 1e9,
             position: t.position_m,
@@ -107,6 +174,7 @@ impl Flight {
                 "p99": pct(0.99),
                 "max": errors.last(),
             },
+            "stick_activity": self.sticks.to_json(period_s),
             "picks": last.map(|t| t.picks),
             "releases": last.map(|t| t.releases),
         })
@@ -164,6 +232,15 @@ fn print_text(s: &Value, cut: &Cut) {
         m("max"),
         e["cycles"]
     );
+    let sticks = &s["stick_activity"]["sticks"];
+    let parts: Vec<String> = STICKS
+        .iter()
+        .map(|name| {
+            let k = &sticks[*name];
+            format!("{name} {:.0} µs/s ({}–{})", k["travel_us_per_s"].as_f64().unwrap_or(0.0), k["p1_us"], k["p99_us"])
+        })
+        .collect();
+    println!("  stick travel while flying (p1–p99 µs): {}", parts.join(", "));
     println!("  picks {} releases {}", s["picks"], s["releases"]);
     println!("  plot: {}", s["plot"].as_str().unwrap_or(""));
 }
@@ -243,4 +320,26 @@ fn draw(flight: &Flight, path: &Path) -> DrawResult {
     }
     root.present()?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::StickActivity;
+
+    #[test]
+    fn stick_activity_sums_the_travel_between_flown_cycles_and_reads_percentiles() {
+        let mut a = StickActivity::default();
+        a.add(Some([1500, 1500, 1500, 1500]));
+        a.add(Some([1510, 1490, 1500, 2100]));
+        a.add(None); // not flying: no travel counted across the gap
+        a.add(Some([1400, 1500, 1500, 900]));
+        assert_eq!(a.cycles, 3);
+        assert_eq!(a.travel_us, [10.0, 10.0, 0.0, 600.0]);
+        assert_eq!([0.0, 0.5, 1.0].map(|p| a.percentile_us(0, p)), [Some(1400), Some(1500), Some(1510)]);
+        // Values outside 1000–2000 count at the ends.
+        assert_eq!([0.0, 1.0].map(|p| a.percentile_us(3, p)), [Some(1000), Some(2000)]);
+        assert_eq!(StickActivity::default().percentile_us(0, 0.5), None);
+        let json = a.to_json(0.001);
+        assert_eq!(json["sticks"]["pitch"]["travel_us_per_s"].as_f64(), Some(10.0 / 0.003));
+    }
 }

@@ -284,6 +284,10 @@ pub struct PidConfig {
     pub kp: f64,
     pub ki: f64,
     pub kd: f64,
+    /// Cut-off of the first-order filter on the measurement's rate before `kd` acts on it, Hz;
+    /// 0 leaves it unfiltered. The rate of a velocity differentiated from mocap positions is
+    /// mostly pose noise.
+    pub derivative_filter_hz: f64,
     pub base_us: f64,
     pub min_us: f64,
     pub max_us: f64,

@@ -209,6 +209,7 @@ pub fn profile(file: &Path, p: &ProfileConfig, s: &SystemFile) -> R {
         c.range("kp", pid.kp, 0.0, s.tune.kp_max)?;
         c.range("ki", pid.ki, 0.0, s.tune.ki_max)?;
         c.range("kd", pid.kd, 0.0, s.tune.kd_max)?;
+        c.range("derivative_filter_hz", pid.derivative_filter_hz, 0.0, 500.0)?;
         c.range("base_us", pid.base_us, 1000.0, 2000.0)?;
         c.range("min_us", pid.min_us, s.tune.output_min_us, s.tune.output_max_us)?;
         c.range("max_us", pid.max_us, s.tune.output_min_us, s.tune.output_max_us)?;

@@ -30,7 +30,7 @@ pub struct Pid {
     /// Integral contribution, µs of effort.
     integral: f64,
     last_measurement: Option<f64>,
-    /// Rate of change of the measurement at the newest sample.
+    /// Rate of change of the measurement at the newest sample, through `derivative_filter_hz`.
     measurement_rate: f64,
     last_error: f64,
     last_output_us: f64,
@@ -102,7 +102,7 @@ impl Pid {
             let m = input.measurement;
             if m.is_finite() {
                 self.measurement_rate = match self.last_measurement {
-                    Some(prev) if mdt.is_finite() && mdt > 1e-6 => (m - prev) / mdt,
+                    Some(prev) if mdt.is_finite() && mdt > 1e-6 => self.filtered_rate((m - prev) / mdt, mdt),
                     _ => 0.0,
                 };
                 self.last_measurement = Some(m);
@@ -124,6 +124,17 @@ impl Pid {
         self.last_error = error;
         self.last_output_us = c.base_us + self.sign * clamped;
         self.last_output_us
+    }
+
+    /// The measurement's rate after a first-order low-pass at `derivative_filter_hz` (none at 0),
+    /// stepped by the time between samples.
+    fn filtered_rate(&self, raw: f64, dt: f64) -> f64 {
+        let hz = self.cfg.derivative_filter_hz;
+        if hz <= 0.0 {
+            return raw;
+        }
+        let time_constant = 1.0 / (std::f64::consts::TAU * hz);
+        self.measurement_rate + dt / (time_constant + dt) * (raw - self.measurement_rate)
     }
 
     /// Steps over the flight controller's stick deadband, blending in over the first 0.5 µs so
@@ -157,6 +168,7 @@ mod tests {
             kp: 100.0,
             ki: 50.0,
             kd: 0.0,
+            derivative_filter_hz: 0.0,
             base_us: 1500.0,
             min_us: 1400.0,
             max_us: 1600.0,
@@ -228,6 +240,41 @@ mod tests {
         assert!((step(0.1, true) - 1400.0).abs() < 1e-9);
         // held between samples, and no kick from a set-point change
         assert!((step(0.1, false) - 1400.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_derivative_filter_passes_a_steady_rate_and_damps_alternating_noise() {
+        let mut c = cfg();
+        c.kd = 10.0;
+        c.ki = 0.0;
+        c.min_us = 1000.0;
+        c.max_us = 2000.0;
+        let run = |filter_hz: f64, measurement: &dyn Fn(usize) -> f64| {
+            let mut pid = Pid::new(&PidConfig { derivative_filter_hz: filter_hz, ..c }, 1.0);
+            let mut out = Vec::new();
+            for k in 0..600 {
+                out.push(pid.update(&PidInput {
+                    error: 0.0,
+                    feedforward: 0.0,
+                    measurement: measurement(k),
+                    new_measurement_dt: Some(0.01),
+                    dt: 0.01,
+                }));
+            }
+            out
+        };
+        // A measurement rising 1 per second: D = -10 us once the filter has settled (6 s is 75
+        // time constants at 2 Hz).
+        let ramp = |k: usize| k as f64 * 0.01;
+        assert!((run(2.0, &ramp)[599] - 1490.0).abs() < 1e-6);
+        // One step of the filter moves a fraction dt / (tau + dt) of the way.
+        let tau = 1.0 / (std::f64::consts::TAU * 2.0);
+        assert!((run(2.0, &ramp)[1] - (1500.0 - 10.0 * 0.01 / (tau + 0.01))).abs() < 1e-9);
+        // Noise of +-1 mm alternating every sample: unfiltered it is a rate of +-0.2/s, D +-2 us.
+        let noise = |k: usize| if k % 2 == 0 { 0.001 } else { -0.001 };
+        let swing = |out: Vec<f64>| out[500..].iter().map(|u| (u - 1500.0).abs()).fold(0.0, f64::max);
+        assert!((swing(run(0.0, &noise)) - 2.0).abs() < 1e-9);
+        assert!(swing(run(2.0, &noise)) < 0.2, "filtered swing {}", swing(run(2.0, &noise)));
     }
 
     #[test]
