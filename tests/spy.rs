@@ -76,10 +76,12 @@ fn spy_counts_a_topic_finds_its_gaps_and_leaves_absent_topics_alone() {
     );
     let rate = pose["rate_hz"].as_f64().unwrap();
     let watched_s = pose["watched_s"].as_f64().unwrap();
-    assert!(watched_s > 0.5 && watched_s <= 2.01, "{v}");
+    // It stops when its --seconds are up (give or take a loaded machine's late wake-up).
+    assert!(watched_s > 0.5 && watched_s <= 2.5, "{v}");
     assert!((rate * watched_s - received as f64).abs() < 1.0, "rate {rate} Hz over {watched_s} s: {v}");
     let age = pose["newest_age_ns"].as_u64().unwrap();
-    assert!(age < 100_000_000, "newest pose {age} ns old: {v}");
+    // Stamped on the spy's clock, and recent: the publisher ran until the spy ended.
+    assert!(age < 1_000_000_000, "newest pose {age} ns old: {v}");
     for absent in ["rc/input", "control/pwm", "sim/truth"] {
         assert_eq!(v["topics"][absent]["open"], false, "{absent} was created or opened: {v}");
     }

@@ -484,6 +484,7 @@ where
 {
     /// How long the sender waits for one sample to arrive before sending the next.
     const ACK_TIMEOUT_NS: u64 = 5_000_000;
+    const LAST_ACK_TIMEOUT_NS: u64 = 1_000_000_000;
     const SPIN_GAP_BELOW_NS: u64 = 100_000;
     const ACK_SPIN_NS: u64 = 50_000;
     let received = AtomicU64::new(0);
@@ -551,6 +552,12 @@ where
                     std::thread::yield_now();
                 }
             }
+        }
+        // Nothing comes after the last sample to carry it, so it gets longer than the others: a
+        // receiver descheduled past ACK_TIMEOUT_NS would otherwise be stopped before reading it.
+        let last_deadline = monotonic_ns() + LAST_ACK_TIMEOUT_NS;
+        while received.load(Ordering::Acquire) < messages && monotonic_ns() < last_deadline {
+            std::thread::yield_now();
         }
         finished.store(true, Ordering::Release);
         sender_cpu = rt::current_cpu();
