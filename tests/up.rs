@@ -161,9 +161,16 @@ fn hover_runs_every_stage_counts_every_event_and_leaves_nothing_behind() {
     }
     let poses = s["services"]["mocap/pose"]["received"].as_f64().unwrap();
     assert!((poses - 120.0 * control_s).abs() <= 0.05 * 120.0 * control_s, "poses {poses}");
+    // Poses that came bunched in one cycle (the simulator or the driver stalled) are flown on
+    // as one, the newest, and counted once.
+    let superseded = s["poses_superseded"].as_f64().unwrap();
     for stage in ["pose_age", "end_to_end"] {
         let n = count(&s, stage);
-        assert!((n - poses).abs() <= 0.05 * poses, "{stage} counted {n} for {poses} poses");
+        assert!(n <= poses, "{stage} counted {n} for {poses} poses");
+        assert!(
+            (n + superseded - poses).abs() <= 0.05 * poses,
+            "{stage} counted {n} (+{superseded} superseded) for {poses} poses"
+        );
     }
     for input in ["mocap/pose", "rc/input", "servo/status"] {
         let svc = &s["services"][input];

@@ -76,6 +76,9 @@ pub struct ControlLoop {
     pub cycles: u64,
     /// Cycles where any stage missed its deadline.
     pub cycles_missed: u64,
+    /// Poses that arrived in the same cycle as a newer one (a stalled publisher's backlog): only
+    /// the newest is flown on, so only it is counted by `pose_age` and `end_to_end`.
+    pub poses_superseded: u64,
     /// Warm-ups run (a cycle whose timer woke too late for one skips it).
     pub warm_ups: u64,
     /// Warm-up stages not started because too little time was left (an interruption).
@@ -128,6 +131,7 @@ impl ControlLoop {
             traffic: Traffic::default(),
             cycles: 0,
             cycles_missed: 0,
+            poses_superseded: 0,
             warm_ups: 0,
             warm_up_stages_cut: 0,
             warm_up_stalls: [0; 4],
@@ -271,6 +275,7 @@ impl ControlLoop {
         if source != 0 && source != self.last_source_stamp {
             self.last_source_stamp = source;
             self.new_pose_stamp = Some(source);
+            self.poses_superseded += self.inputs.n[0].saturating_sub(1) as u64;
             missed |= s.record(Stage::PoseAge, wake_ns.saturating_sub(source));
             missed |= s.record(Stage::EndToEnd, pwm_sent.saturating_sub(source));
         }

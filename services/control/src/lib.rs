@@ -226,6 +226,7 @@ fn summary_json(control: &ControlLoop, status: &rt::RtStatus, skipped: u64, run_
     out.insert("cycle_publish_outputs".into(), latency::summary(&control.publish_hist));
     out.insert("cycles".into(), json!(control.cycles));
     out.insert("deadline_misses".into(), json!(control.cycles_missed));
+    out.insert("poses_superseded".into(), json!(control.poses_superseded));
     out.insert("skipped_cycles".into(), json!(skipped));
     out.insert("warm_ups_skipped".into(), json!(control.warm_ups_skipped()));
     out.insert("warm_up_stages_cut".into(), json!(control.warm_up_stages_cut));
