@@ -221,8 +221,14 @@ fn control_killed_hands_over_to_rc_passthrough_then_up_stops_and_the_next_up_is_
     assert!(died["status"].as_str().unwrap().contains("SIGKILL"), "{died}");
     let switch = &died["passthrough"];
     let age = switch["pwm_age_at_switch_ms"].as_f64().unwrap_or_else(|| panic!("no passthrough switch: {s}"));
-    // The watchdog fires when the newest PWM is older than 50 ms; it checks every millisecond.
-    assert!((50.0..=53.0).contains(&age), "switched with PWM {age} ms old");
+    // The watchdog fires when the newest PWM is older than 50 ms; it checks every millisecond,
+    // later when the host stalled the driver's loop (it reports its longest gap between ticks).
+    let fc_gap_ms = s["drivers"]["fc"]["fc"]["longest_tick_gap_ns"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no fc tick gap: {}", s["drivers"]))
+        / 1e6;
+    let latest_ms = 53.0_f64.max(50.0 + fc_gap_ms + 1.0);
+    assert!((50.0..=latest_ms).contains(&age), "switched with PWM {age} ms old (fc's longest tick gap {fc_gap_ms} ms)");
     assert_clean(&inst, &s);
 
     let (code, s, stderr) = finish(spawn_up(&up_args(&inst, "hover", "2")));
