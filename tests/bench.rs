@@ -135,9 +135,10 @@ fn bench_noise_reports_interruptions_and_window_chances_that_grow_with_the_windo
     let per_second = v["per_second"].as_f64().unwrap();
     // Rates are over the time spent spinning: 0.3 s asked for, more when a gap ran over a spin's end.
     let spun_s = v["spun_seconds"].as_f64().unwrap();
-    assert!(spun_s >= 0.3 * 0.999, "{v}");
-    assert!((per_second * spun_s - count as f64).abs() <= 1e-6 * count as f64 + 1e-6, "{v}");
     let lost = v["lost_fraction"].as_f64().unwrap();
+    // Each spin runs its 0.5 ms and over it only by the gap that ended it (and one clock read).
+    assert!(spun_s >= 0.3 * 0.999 && spun_s <= 0.3 + lost * spun_s + 0.001, "{v}");
+    assert!((per_second * spun_s - count as f64).abs() <= 1e-6 * count as f64 + 1e-6, "{v}");
     assert!((0.0..1.0).contains(&lost), "{v}");
     let chances: Vec<f64> = ["1000", "2000", "5000", "10000"]
         .iter()

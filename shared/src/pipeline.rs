@@ -368,14 +368,17 @@ impl Pipeline {
         }
     }
 
-    /// Feeds every accepted pose to the estimators; returns the time between the last two
-    /// accepted poses when one arrived this cycle.
+    /// Feeds every accepted pose to the estimators; when one arrived this cycle, returns the
+    /// time from the previous cycle's newest pose to this cycle's (the sum over a backlog of
+    /// several, as the controller's derivative spans them all).
     fn take_poses(&mut self, now: u64, samples: &[PoseSample]) -> Option<f64> {
-        let mut new_dt = None;
+        let mut new_dt: Option<f64> = None;
         for s in samples.iter().take(MAX_SAMPLES_PER_CYCLE) {
             let r = self.pose_gate.check(now, s);
             if self.count(r, 0) {
-                new_dt = self.absorb_pose(s).or(new_dt);
+                if let Some(dt) = self.absorb_pose(s) {
+                    new_dt = Some(new_dt.unwrap_or(0.0) + dt);
+                }
             }
         }
         new_dt

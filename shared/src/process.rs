@@ -259,7 +259,7 @@ mod tests {
         let mut ran = false;
         let woke = wait_until_on(&clock, 10_000_000, 1_000_000, 300_000, || ran = true);
         assert!(!ran, "early work ran after the deadline");
-        assert_eq!(woke, 11_002_000, "the third reading after the late wake-up");
+        assert_eq!(woke, 11_002_000, "the second reading after the late wake-up");
     }
 
     #[test]
@@ -269,7 +269,7 @@ mod tests {
         let woke = wait_until_on(&clock, 9_000_000, 1_000_000, 300_000, || ran = true);
         assert!(!ran, "early work ran after the deadline");
         assert_eq!(clock.slept_until.get(), None);
-        assert_eq!(woke, 10_003_000, "the third reading");
+        assert_eq!(woke, 10_003_000, "the third reading of the clock");
     }
 
     #[test]

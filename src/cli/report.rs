@@ -60,6 +60,8 @@ struct Flight {
 #[derive(Debug)]
 struct StickActivity {
     cycles: u64,
+    /// Consecutive flown cycles the travel was summed over.
+    intervals: u64,
     travel_us: [f64; 4],
     previous: Option<[u16; 4]>,
     /// Per stick, the cycles at each µs from 1000 to 2000 (values outside it at the ends).
@@ -68,7 +70,13 @@ struct StickActivity {
 
 impl Default for StickActivity {
     fn default() -> Self {
-        StickActivity { cycles: 0, travel_us: [0.0; 4], previous: None, histogram: Box::new([[0; 1001]; 4]) }
+        StickActivity {
+            cycles: 0,
+            intervals: 0,
+            travel_us: [0.0; 4],
+            previous: None,
+            histogram: Box::new([[0; 1001]; 4]),
+        }
     }
 }
 
@@ -82,6 +90,7 @@ impl StickActivity {
             return;
         };
         self.cycles += 1;
+        self.intervals += u64::from(self.previous.is_some());
         for (i, us) in pwm.iter().enumerate() {
             if let Some(previous) = self.previous {
                 self.travel_us[i] += f64::from(us.abs_diff(previous[i]));
@@ -104,7 +113,7 @@ impl StickActivity {
     }
 
     fn to_json(&self, seconds_per_cycle: f64) -> Value {
-        let flown_s = self.cycles as f64 * seconds_per_cycle;
+        let flown_s = self.intervals as f64 * seconds_per_cycle;
         let per_stick: serde_json::Map<String, Value> = STICKS
             .iter()
             .enumerate()
@@ -340,6 +349,7 @@ mod tests {
         assert_eq!([0.0, 1.0].map(|p| a.percentile_us(3, p)), [Some(1000), Some(2000)]);
         assert_eq!(StickActivity::default().percentile_us(0, 0.5), None);
         let json = a.to_json(0.001);
-        assert_eq!(json["sticks"]["pitch"]["travel_us_per_s"].as_f64(), Some(10.0 / 0.003));
+        // Over the one interval between flown cycles (the gap breaks the second).
+        assert_eq!(json["sticks"]["pitch"]["travel_us_per_s"].as_f64(), Some(10.0 / 0.001));
     }
 }

@@ -556,8 +556,12 @@ where
         // Nothing comes after the last sample to carry it, so it gets longer than the others: a
         // receiver descheduled past ACK_TIMEOUT_NS would otherwise be stopped before reading it.
         let last_deadline = monotonic_ns() + LAST_ACK_TIMEOUT_NS;
+        let last_was_late = received.load(Ordering::Acquire) < messages;
         while received.load(Ordering::Acquire) < messages && monotonic_ns() < last_deadline {
             std::thread::yield_now();
+        }
+        if last_was_late && received.load(Ordering::Acquire) >= messages {
+            gave_up -= 1;
         }
         finished.store(true, Ordering::Release);
         sender_cpu = rt::current_cpu();

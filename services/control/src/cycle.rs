@@ -76,9 +76,11 @@ pub struct ControlLoop {
     pub cycles: u64,
     /// Cycles where any stage missed its deadline.
     pub cycles_missed: u64,
-    /// Poses that arrived in the same cycle as a newer one (a stalled publisher's backlog): only
-    /// the newest is flown on, so only it is counted by `pose_age` and `end_to_end`.
+    /// Accepted poses that arrived in the same cycle as a newer one (a stalled publisher's
+    /// backlog): the estimators take them all, but the cycle's PWM comes from the newest, so
+    /// only it is counted by `pose_age` and `end_to_end`.
     pub poses_superseded: u64,
+    poses_accepted_before: u64,
     /// Warm-ups run (a cycle whose timer woke too late for one skips it).
     pub warm_ups: u64,
     /// Warm-up stages not started because too little time was left (an interruption).
@@ -132,6 +134,7 @@ impl ControlLoop {
             cycles: 0,
             cycles_missed: 0,
             poses_superseded: 0,
+            poses_accepted_before: 0,
             warm_ups: 0,
             warm_up_stages_cut: 0,
             warm_up_stalls: [0; 4],
@@ -275,10 +278,12 @@ impl ControlLoop {
         if source != 0 && source != self.last_source_stamp {
             self.last_source_stamp = source;
             self.new_pose_stamp = Some(source);
-            self.poses_superseded += self.inputs.n[0].saturating_sub(1) as u64;
             missed |= s.record(Stage::PoseAge, wake_ns.saturating_sub(source));
             missed |= s.record(Stage::EndToEnd, pwm_sent.saturating_sub(source));
         }
+        let poses_accepted = self.pipeline.accepted()[0];
+        self.poses_superseded += poses_accepted.saturating_sub(self.poses_accepted_before).saturating_sub(1);
+        self.poses_accepted_before = poses_accepted;
         if missed {
             self.cycles_missed += 1;
         }

@@ -36,8 +36,10 @@ fn pose_flood_publishes_nan_poses_at_10_khz_for_its_duration() {
     let last = flood.last().map_or(0, |r| r.sample.stamp_ns);
     let span_s = (last - first) as f64 * 1e-9;
     assert!((0.18..=0.22).contains(&span_s), "stamps span {span_s} s (expected 0.2 s ± 10 %)");
-    let rate = (slots - 1) as f64 / span_s;
-    assert!((9_000.0..=11_000.0).contains(&rate), "slots over the stamps' span: {rate} Hz");
+    // The samples received over their span: the published share of 10 kHz.
+    let rate = (n - 1) as f64 / span_s;
+    let expected = report.published as f64 / 0.2;
+    assert!((rate - expected).abs() <= 0.1 * expected, "rate by stamps {rate} Hz for {report:?}");
     // Paced, not burst: a 10 ms window holds its 100 slots plus at most the 5 ms (50 slots)
     // the injector catches up after being descheduled; unpaced it would be thousands.
     let stamps: Vec<u64> = flood.iter().map(|r| r.sample.stamp_ns).collect();

@@ -103,7 +103,9 @@ impl Pid {
             if m.is_finite() {
                 self.measurement_rate = match self.last_measurement {
                     Some(prev) if mdt.is_finite() && mdt > 1e-6 => self.filtered_rate((m - prev) / mdt, mdt),
-                    _ => 0.0,
+                    // Two samples at one instant: no new rate, keep the filter's.
+                    Some(_) => self.measurement_rate,
+                    None => 0.0,
                 };
                 self.last_measurement = Some(m);
             }
@@ -128,13 +130,21 @@ impl Pid {
 
     /// The measurement's rate after a first-order low-pass at `derivative_filter_hz` (none at 0),
     /// stepped by the time between samples.
+    /// A rate that is not finite (an overflowing difference) is dropped rather than kept in the
+    /// filter, where it would stay for good.
     fn filtered_rate(&self, raw: f64, dt: f64) -> f64 {
         let hz = self.cfg.derivative_filter_hz;
-        if hz <= 0.0 {
-            return raw;
+        let rate = if hz <= 0.0 {
+            raw
+        } else {
+            let time_constant = 1.0 / (std::f64::consts::TAU * hz);
+            self.measurement_rate + dt / (time_constant + dt) * (raw - self.measurement_rate)
+        };
+        if rate.is_finite() {
+            rate
+        } else {
+            0.0
         }
-        let time_constant = 1.0 / (std::f64::consts::TAU * hz);
-        self.measurement_rate + dt / (time_constant + dt) * (raw - self.measurement_rate)
     }
 
     /// Steps over the flight controller's stick deadband, blending in over the first 0.5 µs so
@@ -275,6 +285,18 @@ mod tests {
         let swing = |out: Vec<f64>| out[500..].iter().map(|u| (u - 1500.0).abs()).fold(0.0, f64::max);
         assert!((swing(run(0.0, &noise)) - 2.0).abs() < 1e-9);
         assert!(swing(run(2.0, &noise)) < 0.2, "filtered swing {}", swing(run(2.0, &noise)));
+        // A difference that overflows is dropped, not kept in the filter.
+        let huge = |k: usize| {
+            if k == 300 {
+                f64::MAX
+            } else if k == 301 {
+                -f64::MAX
+            } else {
+                0.0
+            }
+        };
+        let out = run(2.0, &huge);
+        assert!(out.iter().all(|u| u.is_finite()) && (out[599] - 1500.0).abs() < 1e-6, "{:?}", &out[299..305]);
     }
 
     #[test]

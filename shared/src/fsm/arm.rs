@@ -117,6 +117,10 @@ pub struct ArmOutput {
 const HOME_TOLERANCE_M: f64 = 0.01;
 /// RESET gives up waiting for the arm to get home after this.
 const RESET_TIMEOUT_S: f64 = 2.0;
+/// How long a carried block is held while a joint is faulty (its gripper working) before the arm
+/// resets as SPEC §8 asks: a glitch passes without dropping the block anywhere, a servo that
+/// stays faulty does not keep the vehicle waiting with it.
+const JOINT_FAULT_HOLD_S: f64 = 1.0;
 /// The approach point above the block counts as reached within this multiple of the reach
 /// tolerance: it only needs to clear the block, not to be precise.
 const APPROACH_TOLERANCE_FACTOR: f64 = 3.0;
@@ -131,6 +135,7 @@ pub struct ArmFsm {
     reach_timeout_ns: u64,
     grasp_timeout_ns: u64,
     reset_timeout_ns: u64,
+    joint_fault_hold_ns: u64,
     open_deg: f64,
     close_deg: f64,
     detector: GripperDetector,
@@ -139,6 +144,8 @@ pub struct ArmFsm {
     descending: bool,
     joints: [f64; 3],
     goal: Vector3<f64>,
+    /// When the joints stopped answering while a block was held (None: they answer).
+    joint_fault_since: Option<u64>,
 }
 
 impl ArmFsm {
@@ -155,6 +162,7 @@ impl ArmFsm {
             reach_timeout_ns: s_to_ns(pick.reach_timeout_s),
             grasp_timeout_ns: s_to_ns(pick.grasp_timeout_s),
             reset_timeout_ns: s_to_ns(RESET_TIMEOUT_S),
+            joint_fault_hold_ns: s_to_ns(JOINT_FAULT_HOLD_S),
             open_deg: servo.gripper_open_deg,
             close_deg: servo.gripper_close_deg,
             detector: GripperDetector::new(gripper),
@@ -163,6 +171,7 @@ impl ArmFsm {
             descending: false,
             joints: home_joints,
             goal: home,
+            joint_fault_since: None,
         }
     }
 
@@ -235,19 +244,30 @@ impl ArmFsm {
             self.enter(ArmState::Reset, now);
             return (ArmEvent::ServoFault, self.home, self.open_deg, status);
         }
-        if fb.joints_rad.is_none() && self.state != ArmState::Reset {
+        if fb.joints_rad.is_none() {
             // Carrying with a faulty joint but a working gripper: keep the block and keep the
-            // arm where it is; letting go would drop the block wherever the vehicle is. That
-            // holds for a drop asked for meanwhile too: it was judged with an effector the
-            // joints can no longer place, so it waits until they answer again.
+            // arm where it is, for up to JOINT_FAULT_HOLD_S; letting go would drop the block
+            // wherever the vehicle is. That holds for a drop asked for meanwhile too: it was
+            // judged with an effector the joints can no longer place, so it waits until they
+            // answer again. A block the gripper no longer feels is lost all the same.
             let gripper_works = fb.gripper_deg.is_finite();
-            if self.state == ArmState::PickSuccess && gripper_works && !matches!(cmd, ArmCommand::Reset) {
-                return (ArmEvent::None, self.goal, self.close_deg, status);
+            let holding = self.state == ArmState::PickSuccess
+                && gripper_works
+                && status != GripperStatus::NoBlock
+                && !matches!(cmd, ArmCommand::Reset);
+            if holding {
+                let since = *self.joint_fault_since.get_or_insert(now);
+                if now.saturating_sub(since) <= self.joint_fault_hold_ns {
+                    return (ArmEvent::None, self.goal, self.close_deg, status);
+                }
             }
-            if self.state != ArmState::Dropping {
-                self.enter(ArmState::Reset, now);
-                return (ArmEvent::ServoFault, self.home, self.open_deg, status);
-            }
+        }
+        if fb.joints_rad.is_some() {
+            self.joint_fault_since = None;
+        }
+        if fb.joints_rad.is_none() && !matches!(self.state, ArmState::Reset | ArmState::Dropping) {
+            self.enter(ArmState::Reset, now);
+            return (ArmEvent::ServoFault, self.home, self.open_deg, status);
         }
         if matches!(cmd, ArmCommand::Reset) && !matches!(self.state, ArmState::Reset | ArmState::Idle) {
             self.enter(ArmState::Reset, now);
@@ -528,6 +548,37 @@ mod tests {
         let out = b.step(600, ArmCommand::Drop, 37.5, 600.0);
         assert_eq!(out.state, ArmState::Dropping);
         assert_eq!(out.gripper_deg, 0.0, "opens once the joints answer");
+    }
+
+    #[test]
+    fn a_joint_that_stays_faulty_resets_the_arm_after_the_hold() {
+        let mut b = Bench::new();
+        grasp(&mut b);
+        let pick = ArmCommand::Pick { target: Vector3::new(0.0, 0.0, -0.2) };
+        b.step(100, pick, 37.5, 600.0);
+        b.step(200, pick, 37.5, 600.0);
+        b.step(210, ArmCommand::Carry { aim: None }, 37.5, 600.0);
+        let fb = ArmFeedback { joints_rad: None, gripper_deg: 37.5, gripper_load: 600.0 };
+        let at = |b: &mut Bench, ms: u64| b.fsm.step(ms * MS, &ArmCommand::Drop, &fb);
+        assert_eq!(at(&mut b, 300).state, ArmState::PickSuccess);
+        assert_eq!(at(&mut b, 1300).state, ArmState::PickSuccess, "held for the whole second");
+        let out = at(&mut b, 1301);
+        assert_eq!((out.state, out.event), (ArmState::Reset, ArmEvent::ServoFault));
+        assert_eq!(out.gripper_deg, 0.0);
+    }
+
+    #[test]
+    fn a_block_lost_while_a_joint_is_faulty_is_not_held() {
+        let mut b = Bench::new();
+        grasp(&mut b);
+        let pick = ArmCommand::Pick { target: Vector3::new(0.0, 0.0, -0.2) };
+        b.step(100, pick, 37.5, 600.0);
+        b.step(200, pick, 37.5, 600.0);
+        b.step(210, ArmCommand::Carry { aim: None }, 37.5, 600.0);
+        // The jaws closed all the way, no load: nothing between them.
+        let fb = ArmFeedback { joints_rad: None, gripper_deg: 55.0, gripper_load: 0.0 };
+        let out = b.fsm.step(300 * MS, &ArmCommand::Carry { aim: None }, &fb);
+        assert_eq!(out.state, ArmState::Reset, "{out:?}");
     }
 
     #[test]
