@@ -469,6 +469,19 @@ mod tests {
         assert_eq!(b.fsm.state(), ArmState::Grasp);
     }
 
+    /// A bench whose arm has grasped a block (load on jaws stalled in the block window) and
+    /// carries it.
+    fn carrying_a_block() -> Bench {
+        let mut b = Bench::new();
+        grasp(&mut b);
+        let pick = ArmCommand::Pick { target: Vector3::new(0.0, 0.0, -0.2) };
+        b.step(100, pick, 37.5, 600.0);
+        b.step(200, pick, 37.5, 600.0);
+        b.step(210, ArmCommand::Carry { aim: None }, 37.5, 600.0);
+        assert_eq!(b.fsm.state(), ArmState::PickSuccess);
+        b
+    }
+
     #[test]
     fn pole_base_opens_and_resets() {
         let mut b = Bench::new();
@@ -504,12 +517,7 @@ mod tests {
 
     #[test]
     fn a_faulty_gripper_servo_while_dropping_resets_instead_of_waiting_for_ever() {
-        let mut b = Bench::new();
-        grasp(&mut b);
-        let pick = ArmCommand::Pick { target: Vector3::new(0.0, 0.0, -0.2) };
-        b.step(100, pick, 37.5, 600.0);
-        b.step(200, pick, 37.5, 600.0);
-        b.step(210, ArmCommand::Carry { aim: None }, 37.5, 600.0);
+        let mut b = carrying_a_block();
         b.step(220, ArmCommand::Drop, 37.5, 600.0);
         assert_eq!(b.fsm.state(), ArmState::Dropping);
         let out = b.step(230, ArmCommand::Drop, f64::NAN, 0.0);
@@ -518,12 +526,7 @@ mod tests {
 
     #[test]
     fn a_joint_fault_while_carrying_keeps_the_block() {
-        let mut b = Bench::new();
-        grasp(&mut b);
-        let pick = ArmCommand::Pick { target: Vector3::new(0.0, 0.0, -0.2) };
-        b.step(100, pick, 37.5, 600.0);
-        b.step(200, pick, 37.5, 600.0);
-        b.step(210, ArmCommand::Carry { aim: None }, 37.5, 600.0);
+        let mut b = carrying_a_block();
         assert_eq!(b.fsm.state(), ArmState::PickSuccess);
         let fb = ArmFeedback { joints_rad: None, gripper_deg: 37.5, gripper_load: 600.0 };
         let out = b.fsm.step(300 * MS, &ArmCommand::Carry { aim: None }, &fb);
@@ -533,12 +536,7 @@ mod tests {
 
     #[test]
     fn a_drop_asked_for_while_a_joint_is_faulty_waits_for_the_joints_to_answer() {
-        let mut b = Bench::new();
-        grasp(&mut b);
-        let pick = ArmCommand::Pick { target: Vector3::new(0.0, 0.0, -0.2) };
-        b.step(100, pick, 37.5, 600.0);
-        b.step(200, pick, 37.5, 600.0);
-        b.step(210, ArmCommand::Carry { aim: None }, 37.5, 600.0);
+        let mut b = carrying_a_block();
         let fb = ArmFeedback { joints_rad: None, gripper_deg: 37.5, gripper_load: 600.0 };
         for t in [300, 400, 500] {
             let out = b.fsm.step(t * MS, &ArmCommand::Drop, &fb);
@@ -552,12 +550,7 @@ mod tests {
 
     #[test]
     fn a_joint_that_stays_faulty_resets_the_arm_after_the_hold() {
-        let mut b = Bench::new();
-        grasp(&mut b);
-        let pick = ArmCommand::Pick { target: Vector3::new(0.0, 0.0, -0.2) };
-        b.step(100, pick, 37.5, 600.0);
-        b.step(200, pick, 37.5, 600.0);
-        b.step(210, ArmCommand::Carry { aim: None }, 37.5, 600.0);
+        let mut b = carrying_a_block();
         let fb = ArmFeedback { joints_rad: None, gripper_deg: 37.5, gripper_load: 600.0 };
         let at = |b: &mut Bench, ms: u64| b.fsm.step(ms * MS, &ArmCommand::Drop, &fb);
         assert_eq!(at(&mut b, 300).state, ArmState::PickSuccess);
@@ -569,12 +562,7 @@ mod tests {
 
     #[test]
     fn a_block_lost_while_a_joint_is_faulty_is_not_held() {
-        let mut b = Bench::new();
-        grasp(&mut b);
-        let pick = ArmCommand::Pick { target: Vector3::new(0.0, 0.0, -0.2) };
-        b.step(100, pick, 37.5, 600.0);
-        b.step(200, pick, 37.5, 600.0);
-        b.step(210, ArmCommand::Carry { aim: None }, 37.5, 600.0);
+        let mut b = carrying_a_block();
         // The jaws closed all the way, no load: nothing between them.
         let fb = ArmFeedback { joints_rad: None, gripper_deg: 55.0, gripper_load: 0.0 };
         let out = b.fsm.step(300 * MS, &ArmCommand::Carry { aim: None }, &fb);
