@@ -469,6 +469,10 @@ mod tests {
         assert_eq!(b.fsm.state(), ArmState::Grasp);
     }
 
+    /// Read-back with a joint faulty while the gripper holds the block (stalled in its window).
+    const JOINT_FAULT_BLOCK_HELD: ArmFeedback =
+        ArmFeedback { joints_rad: None, gripper_deg: 37.5, gripper_load: 600.0 };
+
     /// A bench whose arm has grasped a block (load on jaws stalled in the block window) and
     /// carries it.
     fn carrying_a_block() -> Bench {
@@ -528,7 +532,7 @@ mod tests {
     fn a_joint_fault_while_carrying_keeps_the_block() {
         let mut b = carrying_a_block();
         assert_eq!(b.fsm.state(), ArmState::PickSuccess);
-        let fb = ArmFeedback { joints_rad: None, gripper_deg: 37.5, gripper_load: 600.0 };
+        let fb = JOINT_FAULT_BLOCK_HELD;
         let out = b.fsm.step(300 * MS, &ArmCommand::Carry { aim: None }, &fb);
         assert_eq!(out.state, ArmState::PickSuccess);
         assert_eq!(out.gripper_deg, 55.0, "the jaws stay closed");
@@ -537,7 +541,7 @@ mod tests {
     #[test]
     fn a_drop_asked_for_while_a_joint_is_faulty_waits_for_the_joints_to_answer() {
         let mut b = carrying_a_block();
-        let fb = ArmFeedback { joints_rad: None, gripper_deg: 37.5, gripper_load: 600.0 };
+        let fb = JOINT_FAULT_BLOCK_HELD;
         for t in [300, 400, 500] {
             let out = b.fsm.step(t * MS, &ArmCommand::Drop, &fb);
             assert_eq!((out.state, out.event), (ArmState::PickSuccess, ArmEvent::None), "at {t} ms");
@@ -551,7 +555,7 @@ mod tests {
     #[test]
     fn a_joint_that_stays_faulty_resets_the_arm_after_the_hold() {
         let mut b = carrying_a_block();
-        let fb = ArmFeedback { joints_rad: None, gripper_deg: 37.5, gripper_load: 600.0 };
+        let fb = JOINT_FAULT_BLOCK_HELD;
         let at = |b: &mut Bench, ms: u64| b.fsm.step(ms * MS, &ArmCommand::Drop, &fb);
         assert_eq!(at(&mut b, 300).state, ArmState::PickSuccess);
         assert_eq!(at(&mut b, 1300).state, ArmState::PickSuccess, "held for the whole second");
