@@ -100,6 +100,11 @@ pub struct PickPlaceFsm {
     arm_home: Vector3<f64>,
     state: QuadState,
     release_since: Option<u64>,
+    /// The arm's aim taken when the predicted landing point came inside the release radius, held
+    /// until the drop (or until the prediction leaves the radius): a block leaves with the
+    /// effector's velocity, and an arm still chasing a moving aim adds to it what the prediction,
+    /// made from the vehicle's velocity, does not see.
+    dwell_aim: Option<Vector3<f64>>,
 }
 
 impl PickPlaceFsm {
@@ -117,6 +122,7 @@ impl PickPlaceFsm {
             arm_home,
             state: QuadState::Idle,
             release_since: None,
+            dwell_aim: None,
         }
     }
 
@@ -127,6 +133,7 @@ impl PickPlaceFsm {
     pub fn start(&mut self) {
         self.state = QuadState::MoveWithoutBlock;
         self.release_since = None;
+        self.dwell_aim = None;
     }
 
     pub fn stop(&mut self) {
@@ -156,7 +163,7 @@ impl PickPlaceFsm {
         ctx.position + ctx.attitude * self.arm_base_offset
     }
 
-    fn to_arm_frame(&self, ctx: &MissionContext, world: Vector3<f64>) -> Vector3<f64> {
+    fn arm_frame_point(&self, ctx: &MissionContext, world: Vector3<f64>) -> Vector3<f64> {
         ctx.attitude.inverse() * (world - self.arm_base_world(ctx))
     }
 
@@ -202,6 +209,7 @@ impl PickPlaceFsm {
                     if horizontal(drop_sp - ctx.position).norm() < DROP_APPROACH_RADIUS_M {
                         self.state = QuadState::DropOffBlock;
                         self.release_since = None;
+                        self.dwell_aim = None;
                     }
                     (drop_sp, target_velocity, ArmCommand::Carry { aim: None })
                 }
@@ -231,7 +239,7 @@ impl PickPlaceFsm {
 
     fn pick_command(&self, ctx: &MissionContext) -> ArmCommand {
         let target = if self.pick.track_target {
-            self.to_arm_frame(ctx, self.grasp_point(ctx.pickup))
+            self.arm_frame_point(ctx, self.grasp_point(ctx.pickup))
         } else {
             Vector3::new(0.0, 0.0, self.pick.grasp_depth_m)
         };
@@ -239,7 +247,8 @@ impl PickPlaceFsm {
     }
 
     /// Carry with the arm aimed at the bucket, or drop once the predicted landing point has
-    /// stayed inside the release radius for the dwell time.
+    /// stayed inside the release radius for the dwell time. Through the dwell the aim is held
+    /// where it was when the landing point came inside, so that the arm is still at the drop.
     fn release_command(&mut self, ctx: &MissionContext) -> ArmCommand {
         let effector = self.effector_world(ctx);
         let rim_z = ctx.dropoff.z + self.release.rim_height_m;
@@ -250,15 +259,27 @@ impl PickPlaceFsm {
         let inside = (landing - bucket).norm() < self.release.radius_m;
         self.release_since = if inside { self.release_since.or(Some(ctx.now)) } else { None };
         if self.release_since.is_some_and(|since| ctx.now.saturating_sub(since) >= self.release_dwell_ns) {
+            self.dwell_aim = None;
             return ArmCommand::Drop;
         }
-        let aim = self.pick.track_target.then(|| {
-            let wanted =
-                bucket - horizontal(ctx.velocity) * fall_s + Vector3::new(0.0, 0.0, self.release_point(ctx.dropoff).z);
-            let offset = self.to_arm_frame(ctx, wanted) - self.arm_home;
-            self.arm_home + clamp_norm(offset, AIM_MAX_OFFSET_M)
-        });
-        ArmCommand::Carry { aim }
+        if !inside {
+            self.dwell_aim = None;
+        }
+        if !self.pick.track_target {
+            return ArmCommand::Carry { aim: None };
+        }
+        let fresh = self.aim_for_landing(ctx, bucket, fall_s);
+        let aim = if inside { *self.dwell_aim.get_or_insert(fresh) } else { fresh };
+        ArmCommand::Carry { aim: Some(aim) }
+    }
+
+    /// The effector position (arm frame) from which a block let go now lands on `bucket`,
+    /// within the arm's reach for aiming.
+    fn aim_for_landing(&self, ctx: &MissionContext, bucket: Vector3<f64>, fall_s: f64) -> Vector3<f64> {
+        let wanted =
+            bucket - horizontal(ctx.velocity) * fall_s + Vector3::new(0.0, 0.0, self.release_point(ctx.dropoff).z);
+        let offset = self.arm_frame_point(ctx, wanted) - self.arm_home;
+        self.arm_home + clamp_norm(offset, AIM_MAX_OFFSET_M)
     }
 }
 
@@ -279,7 +300,7 @@ fn clamp_norm(v: Vector3<f64>, max: f64) -> Vector3<f64> {
 
 /// Time for a body at `height` above a plane, climbing at `climb_mps`, to fall to it.
 fn fall_time(height: f64, climb_mps: f64) -> f64 {
-    if !(height > 0.0) {
+    if height.is_nan() || height <= 0.0 {
         return 0.0;
     }
     (climb_mps + (climb_mps * climb_mps + 2.0 * GRAVITY_MPS2 * height).sqrt()) / GRAVITY_MPS2
@@ -395,6 +416,38 @@ mod tests {
         c.dropoff_velocity = Vector3::new(1.0, 0.0, 0.0);
         assert_eq!(f.step(&c).arm, ArmCommand::Drop);
         assert_eq!(f.step(&c).feedforward_velocity, Vector3::new(1.0, 0.0, 0.0));
+    }
+
+    #[test]
+    fn the_aim_is_held_through_the_release_dwell_and_follows_again_outside_the_radius() {
+        let mut f = fsm(true, 0.1);
+        f.start();
+        f.state = QuadState::DropOffBlock;
+        let aim_at = |f: &mut PickPlaceFsm, ms: u64, position: Vector3<f64>, vx: f64, vy: f64| {
+            let mut c = ctx(ms, position, ArmState::PickSuccess);
+            c.velocity = Vector3::new(vx, vy, 0.0);
+            match f.step(&c).arm {
+                ArmCommand::Carry { aim: Some(aim) } => aim,
+                other => panic!("at {ms} ms expected a carry with an aim, got {other:?}"),
+            }
+        };
+        let over_bucket = Vector3::new(-0.5, 1.0, 0.55);
+        // Outside the radius (1 m/s: lands ~0.14 m downrange) the aim leans back against the motion.
+        let against_x = aim_at(&mut f, 0, over_bucket, 1.0, 0.0);
+        let against_y = aim_at(&mut f, 10, over_bucket, 0.0, 1.0);
+        assert!(against_x.x < -0.04 && against_y.y < -0.04, "{against_x:?} {against_y:?}");
+        // Inside: the aim taken at 20 ms is held while the velocity changes, until the drop.
+        let held = aim_at(&mut f, 20, over_bucket, 0.2, 0.0);
+        assert_eq!(aim_at(&mut f, 60, over_bucket, 0.0, 0.0), held);
+        assert_eq!(aim_at(&mut f, 110, over_bucket, -0.2, 0.1), held);
+        // Out again: the aim follows once more, and a new dwell holds a new one.
+        assert_eq!(aim_at(&mut f, 115, over_bucket, 0.0, 1.0), against_y);
+        let second = aim_at(&mut f, 120, over_bucket, 0.0, 0.0);
+        assert_ne!(second, held);
+        assert_eq!(aim_at(&mut f, 200, over_bucket, 0.2, 0.0), second);
+        let mut c = ctx(220, over_bucket, ArmState::PickSuccess);
+        c.velocity = Vector3::new(0.1, 0.0, 0.0);
+        assert_eq!(f.step(&c).arm, ArmCommand::Drop);
     }
 
     #[test]

@@ -122,7 +122,8 @@ mod tests {
         f.start(hold);
         use TransitState::*;
         // (time s, position, speed) -> (state after, set point)
-        let table: &[(u64, Vector3<f64>, f64, TransitState, Vector3<f64>)] = &[
+        type Row = (u64, Vector3<f64>, f64, TransitState, Vector3<f64>);
+        let table: &[Row] = &[
             (0, hold, 0.0, Stay, hold),
             (4, hold, 0.0, Stay, hold),
             (5, hold, 0.0, Transit, target),
