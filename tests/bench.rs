@@ -126,6 +126,21 @@ fn bench_ipc_delivers_every_message_on_each_transport() {
     assert!(v["udp_over_iceoryx2_p50"].as_f64().is_some_and(|r| r.is_finite() && r > 0.0), "{v}");
     assert!(v["udp_over_floor_p50"].as_f64().is_some_and(|r| r.is_finite() && r > 0.0) || floor_taken < 300, "{v}");
     assert!(v["warnings"].as_array().is_some_and(|w| w.len() == usize::from(floor_taken < 300)), "{v}");
+    assert_eq!(v["cpu_dma_latency_zero"].as_bool(), Some(false), "not asked for: {v}");
+}
+
+#[test]
+fn bench_ipc_holds_the_cpu_latency_request_when_asked_or_says_why_not() {
+    let v = json_of(&["bench", "ipc", "--messages", "100", "--gap-us", "200", "--cpu-latency-zero", "--json"]);
+    assert_histogram(&v, "iceoryx2", 100);
+    let warnings = v["warnings"].as_array().unwrap();
+    match v["cpu_dma_latency_zero"].as_bool() {
+        Some(true) => {}
+        Some(false) => {
+            assert!(warnings.iter().any(|w| w.as_str().is_some_and(|w| w.contains("/dev/cpu_dma_latency"))), "{v}")
+        }
+        None => panic!("cpu_dma_latency_zero missing: {v}"),
+    }
 }
 
 #[test]

@@ -77,6 +77,10 @@ enum BenchKind {
         /// Time between messages, microseconds (1000: the control rate).
         #[arg(long, default_value_t = 1000.0)]
         gap_us: f64,
+        /// Hold /dev/cpu_dma_latency at 0 through the run, as control does through `up`: idle
+        /// CPUs poll rather than halt, which speeds up a blocked socket receiver's wake-up.
+        #[arg(long)]
+        cpu_latency_zero: bool,
         #[arg(long)]
         json: bool,
         #[command(flatten)]
@@ -133,7 +137,7 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             let result = quadpipe_control::noise::bench_noise(&cfg, *seconds, *threshold_ns, *no_rt);
             report("bench noise", &result.rt.warnings, &result.to_json(), *json, print_noise);
         }
-        BenchKind::Ipc { messages, gap_us, json, config } => {
+        BenchKind::Ipc { messages, gap_us, cpu_latency_zero, json, config } => {
             if !(gap_us.is_finite() && *gap_us >= 1.0 && *gap_us <= 1e6) {
                 return Err(CliError::Usage(format!("--gap-us {gap_us}: must be from 1 to 1000000")));
             }
@@ -142,8 +146,21 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             }
             let loan_ahead_ns = quadpipe_shared::s_to_ns(config.load(None)?.mocap.loan_ahead_us * 1e-6);
             eprintln!("bench ipc: {messages} messages per transport, one every {gap_us} us ...");
-            let result = bench::bench_ipc(*messages, *gap_us, loan_ahead_ns).map_err(CliError::Failed)?;
-            report("bench ipc", &result.warnings(), &result.to_json(), *json, print_ipc);
+            let latency = quadpipe_control::rt::apply(&quadpipe_control::rt::RtRequest {
+                cpu: None,
+                priority: None,
+                lock_memory: false,
+                zero_cpu_dma_latency: *cpu_latency_zero,
+            });
+            let result = bench::bench_ipc(*messages, *gap_us, loan_ahead_ns);
+            quadpipe_control::rt::restore_normal_scheduling();
+            let result = result.map_err(CliError::Failed)?;
+            let mut warnings = latency.warnings;
+            warnings.extend(result.warnings());
+            let mut v = result.to_json();
+            v["cpu_dma_latency_zero"] = latency.cpu_dma_latency_zero.into();
+            v["warnings"] = warnings.clone().into();
+            report("bench ipc", &warnings, &v, *json, print_ipc);
         }
     }
     Ok(())
@@ -300,6 +317,9 @@ fn print_ipc(v: &Value) {
         _ => println!("  iceoryx2: its sample loaned when it is sent (no loan ahead at this gap)"),
     }
     println!("  floor: the pose through one slot of shared memory, no transport (the least any shared-memory hop costs here)");
+    if v["cpu_dma_latency_zero"].as_bool() == Some(true) {
+        println!("  /dev/cpu_dma_latency held at 0 through the run, as control holds it through `up`");
+    }
     println!("  the sender's send call (stamp → returned; a socket's returns after waking the receiver):");
     for name in ROWS {
         row(name, &v["send"][name]);
