@@ -8,7 +8,6 @@ use quadpipe_inject::{Fault, Injection};
 use quadpipe_shared::failsafe::PoseGate;
 use quadpipe_shared::ipc;
 use quadpipe_shared::msg::{Body, Rejection};
-use std::time::Duration;
 
 #[test]
 fn pose_flood_publishes_nan_poses_at_10_khz_for_its_duration() {
@@ -16,7 +15,7 @@ fn pose_flood_publishes_nan_poses_at_10_khz_for_its_duration() {
     let _residue = Residue(inst.clone());
     let real = FakePublisher::start(&inst, &ipc::POSE, 120.0, good_pose);
     let recorder = Recorder::start(&inst, &ipc::POSE);
-    std::thread::sleep(Duration::from_millis(30));
+    real.wait_for_more(3);
     let injection = Injection { for_s: 0.2, ..Injection::new(Fault::PoseFlood) };
     assert_eq!(injection.rate(), Some(10_000.0), "10 kHz by default");
     let report = run(&inst, &injection);
@@ -49,7 +48,7 @@ fn pose_flood_publishes_nan_poses_at_10_khz_for_its_duration() {
     }
     let samples: Vec<_> = flood.iter().map(|r| r.sample).collect();
     assert_injected_seqs(&samples);
-    assert_fresh(&flood, 20 * MS);
+    assert_fresh(&flood, FRESH_NS);
     assert!(samples.iter().all(|s| s.body(Body::Quad).position_m.iter().all(|v| v.is_nan())));
 
     let mut gate = PoseGate::new(&failsafe_config());

@@ -22,10 +22,10 @@ fn inject_beside_mocap(
     let _residue = Residue(inst.clone());
     let real = FakePublisher::start(&inst, &ipc::POSE, 120.0, good_pose);
     let recorder = Recorder::start(&inst, &ipc::POSE);
-    // Let the stand-in take a few real samples first, as control would have.
-    std::thread::sleep(Duration::from_millis(60));
+    // Let the stand-in take a few real samples first, as control would have, and a few after.
+    real.wait_for_more(6);
     let report = run(&inst, injection);
-    std::thread::sleep(Duration::from_millis(30));
+    real.wait_for_more(3);
     let got = recorder.finish();
     let id = real.id;
     real.stop();
@@ -60,7 +60,7 @@ fn pose_nan_sends_nan_positions_with_fresh_stamps_at_120_hz_and_the_gate_rejects
     assert_every_slot(&report, 30, injected.len());
     let samples: Vec<PoseSample> = injected.iter().map(|r| r.sample).collect();
     assert_injected_seqs(&samples);
-    assert_fresh(&injected, 20 * MS);
+    assert_fresh(&injected, FRESH_NS);
     for s in &samples {
         assert!(s.body(Body::Quad).position_m.iter().all(|v| v.is_nan()), "{s:?}");
         assert!(s.body(Body::Pickup).position_m.iter().all(|v| v.is_finite()), "only the quad is NaN");
@@ -80,7 +80,7 @@ fn pose_jump_sends_one_sample_moved_half_a_metre_and_the_gate_rejects_it_as_a_ju
     assert_eq!((report.published, injected.len()), (1, 1), "one sample by default: {report:?}");
     let jump = injected[0];
     assert_injected_seqs(&[jump.sample]);
-    assert_fresh(&injected, 20 * MS);
+    assert_fresh(&injected, FRESH_NS);
     // The real sample it was copied from: the newest real one received before it.
     let before = got
         .iter()
@@ -117,7 +117,7 @@ fn pose_stale_sends_the_real_pose_stamped_one_second_ago_and_the_gate_rejects_it
     assert_injected_seqs(&samples);
     for r in &injected {
         let age = r.received_ns - r.sample.stamp_ns;
-        assert!((STALE_AGE_NS..STALE_AGE_NS + 20 * MS).contains(&age), "stamp {age} ns old");
+        assert!((STALE_AGE_NS..STALE_AGE_NS + FRESH_NS).contains(&age), "stamp {age} ns old");
         assert!(r.sample.body(Body::Quad).is_finite(), "a stale sample is otherwise good");
     }
     let (verdicts, _) = gate_verdicts(&got, real);

@@ -8,7 +8,6 @@ use quadpipe_shared::failsafe::gate::servos_healthy;
 use quadpipe_shared::ipc;
 use quadpipe_shared::msg::{Event, RcMode, RcSample, ServoState, ServoStatus, SERVO_COUNT};
 use quadpipe_shared::s_to_ns;
-use std::time::Duration;
 
 fn real_rc(seq: u64, now: u64) -> RcSample {
     RcSample {
@@ -32,7 +31,7 @@ fn rc_glitch_flickers_the_mode_switch_on_every_sample_at_50_hz() {
     let _residue = Residue(inst.clone());
     let real = FakePublisher::start(&inst, &ipc::RC, 50.0, real_rc);
     let recorder = Recorder::start(&inst, &ipc::RC);
-    std::thread::sleep(Duration::from_millis(60));
+    real.wait_for_more(3);
     let report = run(&inst, &Injection { for_s: 0.3, ..Injection::new(Fault::RcGlitch) });
     let got = recorder.finish();
     let real_id = real.id;
@@ -42,7 +41,7 @@ fn rc_glitch_flickers_the_mode_switch_on_every_sample_at_50_hz() {
     assert_every_slot(&report, 15, injected.len()); // 50 Hz for 0.3 s
     let samples: Vec<RcSample> = injected.iter().map(|r| r.sample).collect();
     assert_injected_seqs(&samples);
-    assert_fresh(&injected, 20 * MS);
+    assert_fresh(&injected, FRESH_NS);
     let modes: Vec<u8> = samples.iter().map(|s| s.mode).collect();
     let expected: Vec<u8> =
         (0..15).map(|k| if k % 2 == 0 { RcMode::Manual as u8 } else { RcMode::Auto as u8 }).collect();
@@ -75,7 +74,7 @@ fn servo_error_sets_the_overload_bit_of_the_chosen_servo_at_100_hz() {
     let _residue = Residue(inst.clone());
     let real = FakePublisher::start(&inst, &ipc::SERVO_STATUS, 100.0, real_servo);
     let recorder = Recorder::start(&inst, &ipc::SERVO_STATUS);
-    std::thread::sleep(Duration::from_millis(40));
+    real.wait_for_more(4);
     let report = run(&inst, &Injection { for_s: 0.2, param: 2, ..Injection::new(Fault::ServoError) });
     let got = recorder.finish();
     let real_id = real.id;
@@ -85,7 +84,7 @@ fn servo_error_sets_the_overload_bit_of_the_chosen_servo_at_100_hz() {
     assert_every_slot(&report, 20, injected.len()); // 100 Hz for 0.2 s
     let samples: Vec<ServoStatus> = injected.iter().map(|r| r.sample).collect();
     assert_injected_seqs(&samples);
-    assert_fresh(&injected, 20 * MS);
+    assert_fresh(&injected, FRESH_NS);
     let healthy = real_servo(0, 0);
     for s in &samples {
         assert_eq!(s.servos[2].hardware_error & OVERLOAD_ERROR_BIT, OVERLOAD_ERROR_BIT, "{s:?}");

@@ -11,7 +11,7 @@ use quadpipe_shared::msg::{Body, PoseSample, RigidBody, Stamped};
 use quadpipe_shared::process::{monotonic_ns, sleep_until_ns};
 use quadpipe_shared::Config;
 use std::fmt::Debug;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{mpsc, Arc};
 use std::thread::JoinHandle;
 use std::time::Duration;
@@ -19,6 +19,9 @@ use std::time::Duration;
 /// Longest any thread of a test runs, or any test waits for something.
 pub const PATIENCE: Duration = Duration::from_secs(15);
 pub const MS: u64 = 1_000_000;
+/// How long after its stamp a fresh sample may reach the recorder: its thread, descheduled on a
+/// loaded machine, drains late. Still far below the stale fault's one second.
+pub const FRESH_NS: u64 = 100 * MS;
 
 /// A unique iceoryx2 instance for one test.
 pub fn instance(suffix: &str) -> String {
@@ -46,6 +49,7 @@ pub struct FakePublisher {
     /// `UniquePublisherId::value()` of its publisher.
     pub id: u128,
     stop: Arc<AtomicBool>,
+    published: Arc<AtomicU64>,
     thread: Option<JoinHandle<u64>>,
 }
 
@@ -56,9 +60,10 @@ impl FakePublisher {
         F: FnMut(u64, u64) -> T + Send + 'static,
     {
         let stop = Arc::new(AtomicBool::new(false));
+        let published = Arc::new(AtomicU64::new(0));
         let (tx, rx) = mpsc::channel();
         let thread = {
-            let (stop, instance) = (Arc::clone(&stop), instance.to_string());
+            let (stop, published, instance) = (Arc::clone(&stop), Arc::clone(&published), instance.to_string());
             std::thread::spawn(move || {
                 let bus = Bus::open(&instance, "fake-real").expect("bus");
                 let publisher = bus.publisher(topic).expect("publisher");
@@ -71,13 +76,25 @@ impl FakePublisher {
                     sleep_until_ns(next);
                     seq += 1;
                     ipc::publish(&publisher, &make(seq, monotonic_ns())).expect("publish");
+                    published.store(seq, Ordering::Release);
                     next += period;
                 }
                 seq
             })
         };
         let id = rx.recv_timeout(PATIENCE).expect("fake publisher ready");
-        Self { id, stop, thread: Some(thread) }
+        Self { id, stop, published, thread: Some(thread) }
+    }
+
+    /// Waits (bounded by [`PATIENCE`]) until it has published `more` samples beyond those it had
+    /// when called. A subscriber has a sample in its queue once it is published.
+    pub fn wait_for_more(&self, more: u64) {
+        let target = self.published.load(Ordering::Acquire) + more;
+        let end = deadline();
+        while self.published.load(Ordering::Acquire) < target {
+            assert!(monotonic_ns() < end, "the fake publisher did not publish {more} more samples within {PATIENCE:?}");
+            std::thread::sleep(Duration::from_millis(1));
+        }
     }
 
     /// Stops it; returns how many samples it published.
@@ -146,9 +163,9 @@ impl<T: ZeroCopySend + Debug + Copy + Send + 'static> Recorder<T> {
         Self { stop, thread: Some(thread) }
     }
 
-    /// Stops it after a short settling time; returns what it received.
+    /// Stops it; returns what it received. A sample published before the call is in its queue
+    /// already (iceoryx2 delivers in the send call), and it drains the queue before it stops.
     pub fn finish(mut self) -> Vec<Received<T>> {
-        std::thread::sleep(Duration::from_millis(20));
         self.stop.store(true, Ordering::Relaxed);
         self.thread.take().map_or_else(Vec::new, |t| t.join().expect("recorder thread"))
     }
