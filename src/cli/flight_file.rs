@@ -5,8 +5,10 @@
 //! A message is a [`CycleRecord`] as laid out in memory (`#[repr(C)]`, this machine's byte
 //! order) without its unused sample slots: the fields up to `left_out`, the samples kept of each
 //! input, then the outputs. A typical cycle takes no new sample, so that is ~0.7 KiB instead
-//! of the record's 12.5 KiB.
+//! of the record's 12.5 KiB. Beside them, every 10th cycle as JSON on `control/telemetry`
+//! ([`super::flight_view`]), for tools that know no quadpipe layout.
 
+use super::flight_view as view;
 use mcap::records::{op, Record};
 use quadpipe_shared::record::CycleRecord;
 use quadpipe_shared::Config;
@@ -76,6 +78,7 @@ impl ConfigTexts {
 pub struct FlightWriter {
     writer: mcap::Writer<BufWriter<std::fs::File>>,
     channel: u16,
+    view_channel: u16,
     buffer: Vec<u8>,
     pub path: PathBuf,
 }
@@ -99,9 +102,14 @@ impl FlightWriter {
         let schema = writer.add_schema(SCHEMA_NAME, ENCODING, schema.as_bytes()).map_err(fail)?;
         let channel =
             writer.add_channel(schema, quadpipe_shared::ipc::RECORD.name, ENCODING, &BTreeMap::new()).map_err(fail)?;
+        let view_schema = serde_json::to_vec(&view::schema()).map_err(|e| format!("{}: {e}", path.display()))?;
+        let view_schema = writer.add_schema(view::SCHEMA_NAME, "jsonschema", &view_schema).map_err(fail)?;
+        let every = BTreeMap::from([("every_nth_cycle".to_string(), view::VIEW_EVERY.to_string())]);
+        let view_channel = writer.add_channel(view_schema, view::TOPIC, "json", &every).map_err(fail)?;
         Ok(Self {
             writer,
             channel,
+            view_channel,
             buffer: Vec::with_capacity(std::mem::size_of::<CycleRecord>()),
             path: path.to_path_buf(),
         })
@@ -115,7 +123,20 @@ impl FlightWriter {
             publish_time: record.now_ns,
         };
         encode(record, &mut self.buffer);
-        self.writer.write_to_known_channel(&header, &self.buffer).map_err(|e| format!("{}: {e}", self.path.display()))
+        let fail = |e: mcap::McapError| format!("{}: {e}", self.path.display());
+        self.writer.write_to_known_channel(&header, &self.buffer).map_err(fail)?;
+        if view::is_viewed(record) {
+            self.buffer.clear();
+            serde_json::to_writer(&mut self.buffer, &view::view(record))
+                .map_err(|e| format!("{}: {e}", self.path.display()))?;
+            let header = mcap::records::MessageHeader {
+                channel_id: self.view_channel,
+                sequence: (record.seq / view::VIEW_EVERY) as u32,
+                ..header
+            };
+            self.writer.write_to_known_channel(&header, &self.buffer).map_err(fail)?;
+        }
+        Ok(())
     }
 
     pub fn finish(mut self) -> Result<(), String> {
@@ -430,6 +451,40 @@ mod tests {
             .unwrap();
         assert!(matches!(how, Cut::Truncated(_)), "{how:?}");
         assert!(n > 10 && n < 100, "{n}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn every_tenth_cycle_is_viewable_as_json_by_the_mcap_crates_own_reader() {
+        let dir = scratch_dir("view");
+        let path = dir.join("f.mcap");
+        let mut w = FlightWriter::create(&path, &texts()).unwrap();
+        for r in (0..35).map(record) {
+            w.write(&r).unwrap();
+        }
+        w.finish().unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let (mut cycles, mut viewed) = (0, Vec::new());
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            if m.channel.topic == quadpipe_shared::ipc::RECORD.name {
+                cycles += 1;
+                continue;
+            }
+            assert_eq!((m.channel.topic.as_str(), m.channel.message_encoding.as_str()), (view::TOPIC, "json"));
+            let schema = m.channel.schema.as_ref().expect("a schema");
+            assert_eq!((schema.name.as_str(), schema.encoding.as_str()), (view::SCHEMA_NAME, "jsonschema"));
+            let schema: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
+            assert_eq!(schema, view::schema());
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            assert_eq!(
+                (m.log_time, m.publish_time),
+                (10 + v["cycle"].as_u64().unwrap(), 5 + v["cycle"].as_u64().unwrap())
+            );
+            viewed.push((m.sequence, v["cycle"].as_u64().unwrap(), v["pwm_us"]["thrust"].as_u64().unwrap()));
+        }
+        assert_eq!(cycles, 35);
+        assert_eq!(viewed, [(0, 0, 1400), (1, 10, 1410), (2, 20, 1420), (3, 30, 1430)]);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -5,6 +5,7 @@ mod bench;
 mod fault_schedule;
 mod faults;
 mod flight_file;
+mod flight_view;
 mod inject;
 mod kin;
 mod mocap;
