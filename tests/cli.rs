@@ -80,6 +80,53 @@ fn bad_arguments_exit_2() {
     assert_eq!(quadpipe(&["sim", "--profile", "nonesuch"]).status.code(), Some(2));
 }
 
+#[test]
+fn a_negative_number_after_a_space_is_checked_as_the_options_value() {
+    for args in [&["sim", "--duration", "-5"][..], &["up", "--duration", "-5"], &["service", "sim", "--duration", "-1"]]
+    {
+        let out = quadpipe(args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {out:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("--duration -") && (err.contains("more than 0") || err.contains("positive")),
+            "{args:?}: {err}"
+        );
+    }
+    let out = quadpipe(&["service", "sim", "--duration", "0"]);
+    assert_eq!(out.status.code(), Some(2), "the simulator alone checks it too: {out:?}");
+}
+
+#[test]
+fn a_profile_path_on_the_command_line_is_the_working_directorys() {
+    // The configuration elsewhere: the profile path is still read from where the command runs.
+    let dir = temp_config_dir("profilepath");
+    let cfg = dir.join("default.toml");
+    let args = ["sim", "--mission", "hover", "--duration", "1", "--json", "--config", cfg.to_str().unwrap()];
+    let out = quadpipe(&[&args[..], &["--profile", "config/profiles/paper.toml"]].concat());
+    assert!(out.status.success(), "{out:?}");
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["profile"], "paper", "{v}");
+    let out = quadpipe(&[&args[..], &["--profile", "no/such/profile.toml"]].concat());
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.starts_with("quadpipe: --profile \"no/such/profile.toml\"") && err.contains("does not exist"), "{err}");
+}
+
+#[test]
+fn the_mocap_drivers_priority_must_stay_below_controls() {
+    let dir = temp_config_dir("mocapprio");
+    let file = dir.join("default.toml");
+    let text = std::fs::read_to_string(&file).unwrap();
+    assert!(text.contains("\npriority = 60\n"), "the shipped mocap.priority");
+    std::fs::write(&file, text.replace("\npriority = 60\n", "\npriority = 80\n")).unwrap();
+    let out = quadpipe(&["kin", "ik", "0", "0", "-0.1", "--config", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    for needle in ["default.toml", "mocap.priority", "80", "below control_loop.priority (80)"] {
+        assert!(err.contains(needle), "missing {needle:?} in {err}");
+    }
+}
+
 fn sim_json(args: &[&str]) -> Value {
     let mut all = vec!["sim", "--json"];
     all.extend_from_slice(args);

@@ -38,10 +38,32 @@ impl ServiceArgs {
     }
 }
 
+/// A `--duration` of seconds to run for, if given: positive and finite.
+pub fn check_duration(duration_s: Option<f64>) -> Result<(), String> {
+    match duration_s {
+        Some(d) if !(d.is_finite() && d > 0.0) => Err(format!("--duration {d}: must be a positive number of seconds")),
+        _ => Ok(()),
+    }
+}
+
+/// `cmd` with every option that takes a value accepting a negative number after a space
+/// (`--duration -5`), so that the value's own check names the option and what it allows,
+/// rather than clap taking `-5` for an unknown flag.
+pub fn negative_numbers_allowed(cmd: clap::Command) -> clap::Command {
+    cmd.mut_args(|a| if a.get_action().takes_values() { a.allow_negative_numbers(true) } else { a })
+        .mut_subcommands(negative_numbers_allowed)
+}
+
+/// Parses a command line with [`negative_numbers_allowed`].
+pub fn try_parse_from<T: clap::Parser>(args: Vec<OsString>) -> Result<T, clap::Error> {
+    let matches = negative_numbers_allowed(T::command()).try_get_matches_from(args)?;
+    T::from_arg_matches(&matches)
+}
+
 /// Parses a service's command line. On `--help` or `--version` it prints them and answers
 /// exit 0; on an error it prints it and answers exit 2.
 pub fn parse_args<T: clap::Parser>(args: Vec<OsString>) -> Result<T, ExitCode> {
-    T::try_parse_from(args).map_err(|e| {
+    try_parse_from::<T>(args).map_err(|e| {
         let _ = e.print();
         if e.use_stderr() {
             ExitCode::from(EXIT_CONFIG)

@@ -198,7 +198,7 @@ fn check_seconds(seconds: f64, max: f64) -> Result<(), CliError> {
     if seconds.is_finite() && seconds > 0.0 && seconds <= max {
         Ok(())
     } else {
-        Err(CliError::Usage(format!("--seconds {seconds}: must be from 0 to {max}")))
+        Err(CliError::Usage(format!("--seconds {seconds}: must be more than 0 and at most {max}")))
     }
 }
 

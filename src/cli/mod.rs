@@ -111,7 +111,7 @@ impl CliError {
 }
 
 pub fn run() -> ExitCode {
-    let cli = Cli::parse();
+    let cli: Cli = quadpipe_shared::service::try_parse_from(std::env::args_os().collect()).unwrap_or_else(|e| e.exit());
     let result = match cli.command {
         Some(Command::Kin(args)) => kin::run(&args),
         Some(Command::Bench(args)) => bench::run(&args),

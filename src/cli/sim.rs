@@ -48,7 +48,7 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
         Event::from_name(&args.mission).ok_or_else(|| CliError::Usage(format!("unknown mission {}", args.mission)))?;
     let duration_s = args.duration.unwrap_or_else(|| default_duration_s(mission));
     if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= 86_400.0) {
-        return Err(CliError::Usage(format!("--duration {duration_s}: must be a number of seconds from 0 to 86400")));
+        return Err(CliError::Usage(format!("--duration {duration_s}: must be more than 0 and at most 86400 seconds")));
     }
     if let Some(p) = &args.profile {
         if !p.ends_with(".toml")

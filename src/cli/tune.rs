@@ -55,7 +55,7 @@ pub fn run(args: &TuneArgs) -> Result<(), CliError> {
         return Err(CliError::Usage("give at least one of --kp --ki --kd --min --max".into()));
     }
     if !(args.timeout.is_finite() && args.timeout > 0.0 && args.timeout <= 60.0) {
-        return Err(CliError::Usage(format!("--timeout {}: must be from 0 to 60 s", args.timeout)));
+        return Err(CliError::Usage(format!("--timeout {}: must be more than 0 and at most 60 s", args.timeout)));
     }
     let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
     let bus = Bus::open(&instance, "quadpipe-tune").map_err(|e| CliError::Failed(e.to_string()))?;

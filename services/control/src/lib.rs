@@ -84,11 +84,7 @@ struct Snapshot {
 
 fn serve(args: &Args) -> Result<(), (u8, String)> {
     let (cfg, instance) = args.service.load(args.profile.as_deref()).map_err(|e| (process::EXIT_CONFIG, e))?;
-    if let Some(d) = args.duration {
-        if !(d.is_finite() && d > 0.0) {
-            return Err((process::EXIT_CONFIG, format!("--duration {d}: must be a positive number of seconds")));
-        }
-    }
+    quadpipe_shared::service::check_duration(args.duration).map_err(|e| (process::EXIT_CONFIG, e))?;
     let stop = process::shutdown_flag();
     let bus = Bus::open(&instance, "quadpipe-control").map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?;
     let ports = Ports::open(&bus).map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?;

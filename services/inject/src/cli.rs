@@ -91,12 +91,9 @@ struct Args {
 /// the injection failed or found a problem (see [`InjectReport::problems`]), 2 for bad
 /// arguments.
 pub fn run(args: Vec<OsString>) -> ExitCode {
-    let args = match Args::try_parse_from(args) {
+    let args: Args = match quadpipe_shared::service::parse_args(args) {
         Ok(a) => a,
-        Err(e) => {
-            let _ = e.print();
-            return ExitCode::from(if e.use_stderr() { process::EXIT_CONFIG } else { 0 });
-        }
+        Err(code) => return code,
     };
     let options = args.options;
     if options.list {

@@ -29,6 +29,8 @@ pub struct Settings {
     pub ids: [u32; 3],
     /// How long before the next frame is due its pose sample is loaned (0: when it arrives).
     pub loan_ahead_ns: u64,
+    /// SCHED_FIFO priority asked for when serving (None: normal scheduling).
+    pub fifo_priority: Option<i32>,
 }
 
 impl Settings {
@@ -40,6 +42,7 @@ impl Settings {
             up_axis_is_y: cfg.up_axis == "y",
             ids: role_ids(cfg),
             loan_ahead_ns: quadpipe_shared::s_to_ns(cfg.loan_ahead_us * 1e-6),
+            fifo_priority: (cfg.priority > 0).then_some(cfg.priority),
         })
     }
 }
@@ -154,8 +157,16 @@ impl MocapDriver {
         self.stats
     }
 
-    /// Serves until `stop` is set; returns the counts.
+    /// Serves until `stop` is set; returns the counts. Asks for SCHED_FIFO for the calling
+    /// thread first, when configured.
     pub fn run(&mut self, stop: &AtomicBool) -> Stats {
+        if let Some(priority) = self.settings.fifo_priority {
+            if let Err(e) = quadpipe_shared::process::sched_fifo(priority) {
+                eprintln!(
+                    "quadpipe-mocap: SCHED_FIFO priority {priority} not permitted ({e}); running with normal scheduling, so loans ahead and frames may be taken late — run as root, grant CAP_SYS_NICE, or set mocap.priority = 0"
+                );
+            }
+        }
         while !stopping(stop) {
             self.poll_once();
         }

@@ -45,7 +45,7 @@ fn start_driver(instance: &str, settings: Settings, socket: UdpSocket) -> Runnin
 
 fn settings(server: SocketAddr, listen: SocketAddr, up_axis_is_y: bool) -> Settings {
     let cfg = Config::load_default().unwrap();
-    Settings { listen, server, up_axis_is_y, ids: role_ids(&cfg.mocap), loan_ahead_ns: 100_000 }
+    Settings { listen, server, up_axis_is_y, ids: role_ids(&cfg.mocap), loan_ahead_ns: 100_000, fifo_priority: None }
 }
 
 /// Polls the subscriber until `want` accepts a sample or the deadline passes; returns every

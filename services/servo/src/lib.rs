@@ -48,13 +48,9 @@ struct Args {
 }
 
 pub fn run(args: Vec<OsString>) -> ExitCode {
-    let args = match Args::try_parse_from(args) {
+    let args: Args = match quadpipe_shared::service::parse_args(args) {
         Ok(args) => args,
-        Err(e) => {
-            let code = if e.use_stderr() { EXIT_CONFIG } else { 0 };
-            let _ = e.print();
-            return ExitCode::from(code);
-        }
+        Err(code) => return code,
     };
     let config_path = args.config.unwrap_or_else(default_config_path);
     let cfg = match Config::load(&config_path) {

@@ -162,6 +162,7 @@ fn apply_fault(cmd: &FaultCommand, world: &mut World, devices: &mut Devices, fau
 
 fn serve(args: &Args) -> Result<(), Failure> {
     let (cfg, instance) = args.service.load(None).map_err(|e| (process::EXIT_CONFIG, e))?;
+    quadpipe_shared::service::check_duration(args.duration).map_err(|e| (process::EXIT_CONFIG, e))?;
     let world_cfg = cfg.load_world().map_err(|e| (process::EXIT_CONFIG, e.to_string()))?;
     let mission = Event::from_name(&args.mission).unwrap_or(Event::PickPlace);
     let stop = process::shutdown_flag();

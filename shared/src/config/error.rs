@@ -11,17 +11,12 @@ pub enum ConfigError {
     Malformed { file: PathBuf, reason: String },
     #[error("{}: key `{key}` = {value}: {allowed}", file.display())]
     Invalid { file: PathBuf, key: String, value: String, allowed: String },
+    /// A command-line option that selects configuration (`--profile`).
+    #[error("{option} {value}: {allowed}")]
+    Option { option: String, value: String, allowed: String },
 }
 
 impl ConfigError {
-    pub fn file(&self) -> &Path {
-        match self {
-            ConfigError::Unreadable { file, .. }
-            | ConfigError::Malformed { file, .. }
-            | ConfigError::Invalid { file, .. } => file,
-        }
-    }
-
     /// Exit code for command-line tools: 2 for bad arguments or configuration.
     pub const EXIT_CODE: u8 = 2;
 }

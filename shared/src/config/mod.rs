@@ -48,19 +48,26 @@ impl Config {
         let system: SystemFile = read_toml(path)?;
         validate::system(path, &system)?;
         let chosen = profile.unwrap_or(&system.profile).to_string();
-        let profile_file = profile_path(path, &chosen);
+        let profile_file = match profile {
+            // A path on the command line is the working directory's, as any other there.
+            Some(name) if name.ends_with(".toml") => PathBuf::from(name),
+            _ => profile_path(path, &chosen),
+        };
         if !profile_file.exists() {
-            let key = if profile.is_some() { "--profile" } else { "profile" };
-            return Err(ConfigError::Invalid {
-                file: path.to_path_buf(),
-                key: key.into(),
-                value: format!("{chosen:?}"),
-                allowed: format!(
-                    "must name a file in {} (shipped: {}); {} does not exist",
-                    profiles_dir(path).display(),
-                    SHIPPED_PROFILES.join(", "),
-                    profile_file.display()
-                ),
+            let allowed = format!(
+                "must be a profile name in {} (shipped: {}) or the path of a .toml file; {} does not exist",
+                profiles_dir(path).display(),
+                SHIPPED_PROFILES.join(", "),
+                profile_file.display()
+            );
+            return Err(match profile {
+                Some(_) => ConfigError::Option { option: "--profile".into(), value: format!("{chosen:?}"), allowed },
+                None => ConfigError::Invalid {
+                    file: path.to_path_buf(),
+                    key: "profile".into(),
+                    value: format!("{chosen:?}"),
+                    allowed,
+                },
             });
         }
         let profile_cfg: ProfileConfig = read_toml(&profile_file)?;

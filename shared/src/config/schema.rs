@@ -88,6 +88,9 @@ pub struct MocapConfig {
     /// A publish path left alone for a frame period is cold; loaned shortly before, the hop
     /// after the frame is some µs shorter (docs/realtime.md).
     pub loan_ahead_us: f64,
+    /// SCHED_FIFO priority of the driver, 1..98 (below control's), or 0 for normal scheduling:
+    /// the driver wakes on time for its loan ahead and for each datagram (docs/realtime.md).
+    pub priority: i32,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]

@@ -77,6 +77,16 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
     socket_addr(&c, "listen", &m.listen)?;
     socket_addr(&c, "server", &m.server)?;
     c.range("loan_ahead_us", m.loan_ahead_us, 0.0, 10_000.0)?;
+    if !(m.priority == 0 || (1..s.control_loop.priority.min(99)).contains(&m.priority)) {
+        return Err(c.invalid(
+            "priority",
+            m.priority,
+            format!(
+                "must be 0 (normal scheduling) or from 1 to below control_loop.priority ({})",
+                s.control_loop.priority
+            ),
+        ));
+    }
 
     let c = at(file, "rc");
     let r = &s.rc;
