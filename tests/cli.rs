@@ -78,6 +78,9 @@ fn bad_arguments_exit_2() {
     assert_eq!(quadpipe(&["sim", "--trials", "0"]).status.code(), Some(2));
     assert_eq!(quadpipe(&["kin", "ik", "0", "zero", "-0.1"]).status.code(), Some(2));
     assert_eq!(quadpipe(&["sim", "--profile", "nonesuch"]).status.code(), Some(2));
+    assert_eq!(quadpipe(&["kin", "fk", "nan", "0", "0"]).status.code(), Some(2));
+    let bad_run_dir = ["up", "--instance", "tbadrundir", "--run-dir", "/proc/no-such-dir/run"];
+    assert_eq!(quadpipe(&bad_run_dir).status.code(), Some(2));
 }
 
 #[test]

@@ -43,9 +43,18 @@ enum KinQuery {
     },
 }
 
+/// NaN or infinity on the command line is a bad argument (exit 2), not a failed computation.
+fn finite_arguments(values: &[f64]) -> Result<(), CliError> {
+    match values.iter().find(|v| !v.is_finite()) {
+        Some(v) => Err(CliError::Usage(format!("{v}: each coordinate must be a finite number"))),
+        None => Ok(()),
+    }
+}
+
 pub fn run(args: &KinArgs) -> Result<(), CliError> {
     match &args.query {
         KinQuery::Ik { x, y, z, config, json } => {
+            finite_arguments(&[*x, *y, *z])?;
             let geometry = DeltaGeometry::from_config(&config.load(None)?.arm);
             let theta = geometry
                 .ik(Vector3::new(*x, *y, *z))
@@ -61,6 +70,7 @@ pub fn run(args: &KinArgs) -> Result<(), CliError> {
             }
         }
         KinQuery::Fk { t1, t2, t3, config, json } => {
+            finite_arguments(&[*t1, *t2, *t3])?;
             let geometry = DeltaGeometry::from_config(&config.load(None)?.arm);
             let p = geometry
                 .fk([*t1, *t2, *t3])

@@ -13,7 +13,7 @@ use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
 pub struct ReplayArgs {
-    /// A recording made by `quadpipe up --record FILE`.
+    /// A recording made by `quadpipe up --record FILE` or `quadpipe sim --record FILE`.
     #[arg(value_name = "FILE.mcap")]
     file: PathBuf,
     /// Print the result as one JSON object.

@@ -113,8 +113,15 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
         )));
     }
     let run_dir = args.run_dir.clone().unwrap_or_else(|| default_run_dir(&instance));
-    std::fs::create_dir_all(&run_dir)
-        .map_err(|e| CliError::Failed(format!("cannot create {}: {e}", run_dir.display())))?;
+    std::fs::create_dir_all(&run_dir).map_err(|e| {
+        let what = if args.run_dir.is_some() { "--run-dir " } else { "" };
+        let message = format!("{what}{}: cannot create it: {e}", run_dir.display());
+        if args.run_dir.is_some() {
+            CliError::Usage(message)
+        } else {
+            CliError::Failed(message)
+        }
+    })?;
     let log = Arc::new(Mutex::new(Log::new(&run_dir, !args.quiet)));
     if cleanup.removed > 0 {
         note(&log, &format!("removed the resources of {} dead node(s) of instance {instance}", cleanup.removed));

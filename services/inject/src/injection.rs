@@ -71,25 +71,26 @@ impl Injection {
         ((self.for_s * rate).round() as u64).max(1)
     }
 
+    /// Each problem names the command-line option and, in brackets, the schedule file's key.
     pub fn validate(&self) -> Result<(), InjectError> {
         let bad = |m: String| Err(InjectError::Invalid(format!("{}: {m}", self.fault)));
         if !(self.after_s.is_finite() && (0.0..=MAX_AFTER_S).contains(&self.after_s)) {
-            return bad(format!("--after {}: must be from 0 to {MAX_AFTER_S} s", self.after_s));
+            return bad(format!("--after (after_s) {}: must be from 0 to {MAX_AFTER_S} s", self.after_s));
         }
         if !(self.for_s.is_finite() && (0.0..=MAX_FOR_S).contains(&self.for_s)) {
-            return bad(format!("--for {}: must be from 0 to {MAX_FOR_S} s", self.for_s));
+            return bad(format!("--for (for_s) {}: must be from 0 to {MAX_FOR_S} s", self.for_s));
         }
         if let Some(r) = self.rate_hz {
             if self.fault.default_rate_hz().is_none() {
-                return bad(format!("--rate {r}: this fault is not published at a rate"));
+                return bad(format!("--rate (rate_hz) {r}: this fault is not published at a rate"));
             }
             if !(r.is_finite() && r > 0.0 && r <= MAX_RATE_HZ) {
-                return bad(format!("--rate {r}: must be above 0 and at most {MAX_RATE_HZ} Hz"));
+                return bad(format!("--rate (rate_hz) {r}: must be above 0 and at most {MAX_RATE_HZ} Hz"));
             }
         }
         let uses_servo = matches!(self.fault, Fault::ServoError | Fault::Device(DeviceFault::ServoUnplug));
         if uses_servo && self.param as usize >= SERVO_COUNT {
-            return bad(format!("--param {}: servo index must be from 0 to {}", self.param, SERVO_COUNT - 1));
+            return bad(format!("--param (param) {}: servo index must be from 0 to {}", self.param, SERVO_COUNT - 1));
         }
         if let Fault::Kill(target) = &self.fault {
             if !KILL_TARGETS.contains(&target.as_str()) {
