@@ -81,6 +81,7 @@ fn bad_arguments_exit_2() {
     assert_eq!(quadpipe(&["kin", "fk", "nan", "0", "0"]).status.code(), Some(2));
     let bad_run_dir = ["up", "--instance", "tbadrundir", "--run-dir", "/proc/no-such-dir/run"];
     assert_eq!(quadpipe(&bad_run_dir).status.code(), Some(2));
+    assert_eq!(quadpipe(&["report", "no-such.mcap", "--out", "plot.png"]).status.code(), Some(2), "the plot is SVG");
 }
 
 #[test]

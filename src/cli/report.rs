@@ -191,6 +191,10 @@ impl Flight {
 }
 
 pub fn run(args: &ReportArgs) -> Result<(), CliError> {
+    let plot = args.out.clone().unwrap_or_else(|| args.file.with_extension("svg"));
+    if plot.extension().is_none_or(|e| !e.eq_ignore_ascii_case("svg")) {
+        return Err(CliError::Usage(format!("--out {}: the plot is SVG; name a .svg file", plot.display())));
+    }
     let file = FlightFile::open(&args.file).map_err(CliError::Usage)?;
     let mut flight = Flight::default();
     let cut = file
@@ -201,10 +205,6 @@ pub fn run(args: &ReportArgs) -> Result<(), CliError> {
         .map_err(CliError::Usage)?;
     if flight.cycles == 0 {
         return Err(CliError::Failed(format!("{}: no cycle records to report on", args.file.display())));
-    }
-    let plot = args.out.clone().unwrap_or_else(|| args.file.with_extension("svg"));
-    if plot.extension().is_none_or(|e| !e.eq_ignore_ascii_case("svg")) {
-        return Err(CliError::Usage(format!("--out {}: the plot is SVG; name a .svg file", plot.display())));
     }
     draw(&flight, &plot).map_err(|e| CliError::Failed(format!("cannot draw {}: {e}", plot.display())))?;
     let summary = flight.to_json(&args.file, &plot, &cut);

@@ -113,14 +113,9 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
         )));
     }
     let run_dir = args.run_dir.clone().unwrap_or_else(|| default_run_dir(&instance));
-    std::fs::create_dir_all(&run_dir).map_err(|e| {
-        let what = if args.run_dir.is_some() { "--run-dir " } else { "" };
-        let message = format!("{what}{}: cannot create it: {e}", run_dir.display());
-        if args.run_dir.is_some() {
-            CliError::Usage(message)
-        } else {
-            CliError::Failed(message)
-        }
+    std::fs::create_dir_all(&run_dir).map_err(|e| match args.run_dir {
+        Some(_) => CliError::Usage(format!("--run-dir {}: cannot create it: {e}", run_dir.display())),
+        None => CliError::Failed(format!("cannot create {}: {e}", run_dir.display())),
     })?;
     let log = Arc::new(Mutex::new(Log::new(&run_dir, !args.quiet)));
     if cleanup.removed > 0 {
