@@ -129,6 +129,71 @@ fn bench_ipc_delivers_every_message_on_each_transport() {
     assert_eq!(v["cpu_dma_latency_zero"].as_bool(), Some(false), "not asked for: {v}");
 }
 
+/// Starts `bench ipc` with `args`; returns it once its first stderr line (written once SIGINT
+/// is handled) is out.
+fn start_bench_ipc(args: &[&str]) -> std::process::Child {
+    let mut child = Command::new(common::quadpipe_bin())
+        .args([&["bench", "ipc", "--json"][..], args].concat())
+        .current_dir(common::repo_root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("quadpipe runs");
+    let mut first = String::new();
+    BufReader::new(child.stderr.as_mut().unwrap()).read_line(&mut first).unwrap();
+    assert!(first.starts_with("bench ipc:"), "{first}");
+    child
+}
+
+fn wait_bounded(child: &mut std::process::Child, what: &str) -> std::process::ExitStatus {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            return status;
+        }
+        assert!(Instant::now() < deadline, "{what}: still running after 30 s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Polls (bounded) until the run's private iceoryx2 instance has files in shared memory.
+fn wait_for_residue(instance: &str) {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while quadpipe_shared::ipc::residual_files(instance).is_empty() {
+        assert!(Instant::now() < deadline, "{instance}: no iceoryx2 files within 10 s");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+#[test]
+fn ctrl_c_stops_bench_ipc_early_and_leaves_no_shared_memory_behind() {
+    let mut child = start_bench_ipc(&["--messages", "100000"]);
+    let instance = format!("benchipc{}", child.id());
+    wait_for_residue(&instance);
+    common::kill(child.id(), libc::SIGINT);
+    let status = wait_bounded(&mut child, "bench ipc after SIGINT");
+    let mut out = String::new();
+    child.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    assert!(status.success(), "{status:?}: {out}");
+    let v: Value = serde_json::from_str(&out).unwrap_or_else(|e| panic!("not JSON ({e}): {out}"));
+    assert_eq!(v["stopped_early"].as_bool(), Some(true), "{v}");
+    assert!(v["iceoryx2"]["count"].as_u64().is_some_and(|n| n < 100_000), "{v}");
+    assert!(v["warnings"].as_array().is_some_and(Vec::is_empty), "samples not sent are not lost: {v}");
+    assert_eq!(quadpipe_shared::ipc::residual_files(&instance), Vec::<String>::new());
+}
+
+#[test]
+fn the_next_bench_ipc_cleans_up_after_one_that_was_killed() {
+    let mut killed = start_bench_ipc(&["--messages", "100000"]);
+    let instance = format!("benchipc{}", killed.id());
+    wait_for_residue(&instance);
+    common::kill(killed.id(), libc::SIGKILL);
+    wait_bounded(&mut killed, "bench ipc after SIGKILL");
+    assert!(!quadpipe_shared::ipc::residual_files(&instance).is_empty(), "SIGKILL leaves its files");
+    let _next = json_of(&["bench", "ipc", "--messages", "100", "--gap-us", "200", "--json"]);
+    assert_eq!(quadpipe_shared::ipc::residual_files(&instance), Vec::<String>::new(), "cleaned by the next run");
+}
+
 #[test]
 fn bench_ipc_holds_the_cpu_latency_request_when_asked_or_says_why_not() {
     let v = json_of(&["bench", "ipc", "--messages", "100", "--gap-us", "200", "--cpu-latency-zero", "--json"]);

@@ -145,20 +145,28 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
                 return Err(CliError::Usage(format!("--messages {messages}: must be from 100 to 10000000")));
             }
             let loan_ahead_ns = quadpipe_shared::s_to_ns(config.load(None)?.mocap.loan_ahead_us * 1e-6);
-            eprintln!("bench ipc: {messages} messages per transport, one every {gap_us} us ...");
+            let stop = quadpipe_shared::process::shutdown_flag();
+            eprintln!(
+                "bench ipc: {messages} messages per transport, one every {gap_us} us (Ctrl-C stops it early) ..."
+            );
             let latency = quadpipe_control::rt::apply(&quadpipe_control::rt::RtRequest {
                 cpu: None,
                 priority: None,
                 lock_memory: false,
                 zero_cpu_dma_latency: *cpu_latency_zero,
             });
-            let result = bench::bench_ipc(*messages, *gap_us, loan_ahead_ns);
+            let result = bench::bench_ipc(*messages, *gap_us, loan_ahead_ns, &stop);
             quadpipe_control::rt::restore_normal_scheduling();
             let result = result.map_err(CliError::Failed)?;
+            let stopped_early = stop.load(Ordering::Relaxed);
+            if stopped_early {
+                eprintln!("bench ipc: stopped early; the figures are of the samples sent");
+            }
             let mut warnings = latency.warnings;
             warnings.extend(result.warnings());
             let mut v = result.to_json();
             v["cpu_dma_latency_zero"] = latency.cpu_dma_latency_zero.into();
+            v["stopped_early"] = stopped_early.into();
             v["warnings"] = warnings.clone().into();
             report("bench ipc", &warnings, &v, *json, print_ipc);
         }

@@ -193,6 +193,10 @@ pub fn loop_pairs(seconds: f64, rate_hz: f64) -> u64 {
     ((seconds * rate_hz).round() as u64).max(1)
 }
 
+/// The private iceoryx2 instances of `bench ipc` and `bench loop` are these and the pid.
+const IPC_INSTANCE_KIND: &str = "benchipc";
+const LOOP_INSTANCE_KIND: &str = "bench";
+
 /// Runs the bare timer loop and the control loop in turns of one cycle on one schedule at
 /// `rate_hz`, `seconds × rate_hz` cycles each (so each loop wakes every other period on
 /// average, 1 to 3 periods apart, and the run takes `2 × seconds`), pinned to the configured
@@ -219,7 +223,8 @@ pub fn bench_loop(
 ) -> Result<LoopBench, String> {
     let period = (1e9 / rate_hz).round() as u64;
     let pairs = loop_pairs(seconds, rate_hz);
-    let instance = format!("bench{}", std::process::id());
+    clean_after_dead_runs(LOOP_INSTANCE_KIND);
+    let instance = format!("{LOOP_INSTANCE_KIND}{}", std::process::id());
     let bus = Bus::open(&instance, "quadpipe-bench-loop").map_err(|e| e.to_string())?;
     let mut control = ControlLoop::new(cfg, Ports::open(&bus).map_err(|e| e.to_string())?);
 
@@ -389,8 +394,8 @@ impl IpcBench {
         let mut out = Vec::new();
         for (name, h) in &self.results {
             let taken = h.delivered.len();
-            if taken < self.messages {
-                out.push(format!("{name}: {taken} of {} samples arrived; its ratios are left out", self.messages));
+            if taken < h.sent {
+                out.push(format!("{name}: {taken} of {} samples arrived; its ratios are left out", h.sent));
             }
             if two_cpus && (h.sender_cpu.is_none() || h.sender_cpu == h.receiver_cpu) {
                 out.push(format!("{name}: sender and receiver ran on one CPU ({:?}): pinning failed", h.sender_cpu));
@@ -400,7 +405,7 @@ impl IpcBench {
     }
 
     fn complete(&self, name: &str) -> Option<&Hop> {
-        self.results.iter().find(|(n, h)| *n == name && h.delivered.len() >= self.messages).map(|(_, h)| h)
+        self.results.iter().find(|(n, h)| *n == name && h.sent > 0 && h.delivered.len() >= h.sent).map(|(_, h)| h)
     }
 }
 
@@ -443,6 +448,8 @@ impl IpcBench {
 /// send call returned (iceoryx2's returns before the receiver looks; a socket's may return
 /// after the kernel has woken the receiver and handed it the datagram).
 pub struct Hop {
+    /// Samples sent: `messages`, or fewer when the run was stopped.
+    pub sent: u64,
     pub delivered: Histogram<u64>,
     pub send: Histogram<u64>,
     /// Samples the sender stopped waiting for (the receiver had not taken them in 5 ms) before
@@ -457,18 +464,20 @@ pub struct Hop {
 /// receiver (on another CPU) takes it and records now − stamp, and only then, `gap_ns` after
 /// the previous one (as between real samples), does the sender send the next: no sample
 /// queues behind another, and a blocked receiver has gone idle again.
-fn hop<S, M, R>(messages: u64, gap_ns: u64, cpus: (usize, usize), send: S, make_recv: M) -> Hop
+fn hop<S, M, R>(stop: &AtomicBool, messages: u64, gap_ns: u64, cpus: (usize, usize), send: S, make_recv: M) -> Hop
 where
     S: FnMut(&PoseSample),
     M: FnOnce() -> R + Send,
     R: FnMut() -> Option<Held>,
 {
-    hop_prepared(messages, gap_ns, cpus, (0, || {}), send, make_recv)
+    hop_prepared(stop, messages, gap_ns, cpus, (0, || {}), send, make_recv)
 }
 
 /// [`hop`], with `prepare.1` run `prepare.0` ns before each send is due (0: never), as the
-/// mocap driver loans its sample ahead of the next frame.
+/// mocap driver loans its sample ahead of the next frame. Setting `stop` ends it after the
+/// sample in flight.
 fn hop_prepared<P, S, M, R>(
+    stop: &AtomicBool,
     messages: u64,
     gap_ns: u64,
     cpus: (usize, usize),
@@ -493,6 +502,7 @@ where
     let mut hist = new_histogram();
     let mut send_hist = new_histogram();
     let mut gave_up = 0;
+    let mut sent = 0;
     let (mut sender_cpu, mut receiver_cpu) = (None, None);
     std::thread::scope(|scope| {
         let (received, ready, finished) = (&received, &ready, &finished);
@@ -515,6 +525,10 @@ where
         }
         let mut next = monotonic_ns() + gap_ns;
         for i in 1..=messages {
+            if stop.load(Ordering::Relaxed) {
+                break;
+            }
+            sent = i;
             // Short gaps are spun (the sender stays warm, as a busy publisher is); long ones
             // slept (as a driver waiting for its device is).
             let wait_until = |t: u64| {
@@ -556,18 +570,18 @@ where
         // Nothing comes after the last sample to carry it, so it gets longer than the others: a
         // receiver descheduled past ACK_TIMEOUT_NS would otherwise be stopped before reading it.
         let last_deadline = monotonic_ns() + LAST_ACK_TIMEOUT_NS;
-        let last_was_late = received.load(Ordering::Acquire) < messages;
-        while received.load(Ordering::Acquire) < messages && monotonic_ns() < last_deadline {
+        let last_was_late = received.load(Ordering::Acquire) < sent;
+        while received.load(Ordering::Acquire) < sent && monotonic_ns() < last_deadline {
             std::thread::yield_now();
         }
-        if last_was_late && received.load(Ordering::Acquire) >= messages {
+        if last_was_late && received.load(Ordering::Acquire) >= sent {
             gave_up -= 1;
         }
         finished.store(true, Ordering::Release);
         sender_cpu = rt::current_cpu();
         (hist, receiver_cpu) = receiver.join().unwrap_or_else(|_| (new_histogram(), None));
     });
-    Hop { delivered: hist, send: send_hist, gave_up, sender_cpu, receiver_cpu }
+    Hop { sent, delivered: hist, send: send_hist, gave_up, sender_cpu, receiver_cpu }
 }
 
 /// A pose as its receiver has it in hand, and when: before an iceoryx2 sample is released,
@@ -600,6 +614,7 @@ fn from_bytes(b: &[u8]) -> Option<PoseSample> {
 
 /// [`hop`] over a socket: the pose's bytes as one datagram each way.
 fn datagram_hop(
+    stop: &AtomicBool,
     messages: u64,
     gap_ns: u64,
     cpus: (usize, usize),
@@ -607,6 +622,7 @@ fn datagram_hop(
     mut recv: impl FnMut(&mut [u8]) -> std::io::Result<usize> + Send,
 ) -> Hop {
     hop(
+        stop,
         messages,
         gap_ns,
         cpus,
@@ -663,13 +679,20 @@ impl SharedSlot {
 
 /// The iceoryx2 round: the pose published as the mocap driver does, its sample loaned
 /// `loan_ahead_ns` before it is due (0: when it is sent).
-fn iceoryx2_hop(messages: u64, gap_ns: u64, cpus: (usize, usize), loan_ahead_ns: u64) -> Result<Hop, String> {
-    let instance = format!("benchipc{}", std::process::id());
+fn iceoryx2_hop(
+    stop: &AtomicBool,
+    messages: u64,
+    gap_ns: u64,
+    cpus: (usize, usize),
+    loan_ahead_ns: u64,
+) -> Result<Hop, String> {
+    let instance = format!("{IPC_INSTANCE_KIND}{}", std::process::id());
     let bus = Bus::open(&instance, "quadpipe-bench-ipc-tx").map_err(|e| e.to_string())?;
     let publisher = bus.publisher(&ipc::POSE).map_err(|e| e.to_string())?;
     let rx_instance = instance.clone();
     let loan = std::cell::RefCell::new(None);
     let hop = hop_prepared(
+        stop,
         messages,
         gap_ns,
         cpus,
@@ -693,6 +716,32 @@ fn iceoryx2_hop(messages: u64, gap_ns: u64, cpus: (usize, usize), loan_ahead_ns:
     Ok(hop)
 }
 
+/// Cleans the iceoryx2 resources of earlier runs of a benchmark whose process died (SIGKILL, a
+/// crash): their private instances are named `{kind}{pid}`, so no later run would otherwise
+/// ever clean them. Returns the instances cleaned.
+pub fn clean_after_dead_runs(kind: &str) -> Vec<String> {
+    let prefix = ipc::file_prefix(kind);
+    let prefix = prefix.trim_end_matches('_');
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else { return Vec::new() };
+    let mut instances: Vec<String> = entries
+        .flatten()
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let pid = name.strip_prefix(prefix)?.split('_').next()?;
+            (!pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit())).then(|| pid.to_string())
+        })
+        .filter(|pid| *pid != std::process::id().to_string() && !std::path::Path::new("/proc").join(pid).exists())
+        .map(|pid| format!("{kind}{pid}"))
+        .collect();
+    instances.sort();
+    instances.dedup();
+    for instance in &instances {
+        let _ = ipc::cleanup_dead_nodes(instance);
+        ipc::remove_instance_residue(instance);
+    }
+    instances
+}
+
 /// iceoryx2 (the receiver polls, as the control loop does) against UDP on 127.0.0.1 and a Unix
 /// datagram socket (the receivers block, as LCM's do), UDP once more with its receiver polling
 /// too, and the floor under any shared-memory hop on this machine ([`SharedSlot`]). Sender on
@@ -700,11 +749,15 @@ fn iceoryx2_hop(messages: u64, gap_ns: u64, cpus: (usize, usize), loan_ahead_ns:
 ///
 /// `loan_ahead_ns`: how long before it is due the iceoryx2 sender loans its sample (the mocap
 /// driver's `loan_ahead_us`); the round with the loan taken at send time is measured too.
-pub fn bench_ipc(messages: u64, gap_us: f64, loan_ahead_ns: u64) -> Result<IpcBench, String> {
+///
+/// Setting `stop` (Ctrl-C) ends the run after the sample in flight, each transport's resources
+/// released; the figures are of the samples sent (`stopped_early`).
+pub fn bench_ipc(messages: u64, gap_us: f64, loan_ahead_ns: u64, stop: &AtomicBool) -> Result<IpcBench, String> {
+    clean_after_dead_runs(IPC_INSTANCE_KIND);
     let gap_ns = quadpipe_shared::s_to_ns(gap_us * 1e-6).max(1_000);
     let cpus = if rt::online_cpus() > 1 { (0, 1) } else { (0, 0) };
-    let iceoryx = iceoryx2_hop(messages, gap_ns, cpus, loan_ahead_ns)?;
-    let iceoryx_loan_at_send = iceoryx2_hop(messages, gap_ns, cpus, 0)?;
+    let iceoryx = iceoryx2_hop(stop, messages, gap_ns, cpus, loan_ahead_ns)?;
+    let iceoryx_loan_at_send = iceoryx2_hop(stop, messages, gap_ns, cpus, 0)?;
 
     // Blocking, as LCM's receivers do; then polled without blocking, as iceoryx2 is read, so
     // that the wake-up of a blocked receiver shows on its own.
@@ -717,16 +770,17 @@ pub fn bench_ipc(messages: u64, gap_us: f64, loan_ahead_ns: u64) -> Result<IpcBe
         } else {
             rx.set_read_timeout(Some(std::time::Duration::from_millis(2))).map_err(|e| e.to_string())?;
         }
-        Ok(datagram_hop(messages, gap_ns, cpus, |d| tx.send(d), move |buf| rx.recv(buf)))
+        Ok(datagram_hop(stop, messages, gap_ns, cpus, |d| tx.send(d), move |buf| rx.recv(buf)))
     };
     let udp = udp_hop(false)?;
     let udp_polled = udp_hop(true)?;
 
     let (a, b) = std::os::unix::net::UnixDatagram::pair().map_err(|e| e.to_string())?;
     b.set_read_timeout(Some(std::time::Duration::from_millis(2))).map_err(|e| e.to_string())?;
-    let uds = datagram_hop(messages, gap_ns, cpus, |d| a.send(d), move |buf| b.recv(buf));
+    let uds = datagram_hop(stop, messages, gap_ns, cpus, |d| a.send(d), move |buf| b.recv(buf));
     let slot = &SharedSlot::new();
     let floor = hop(
+        stop,
         messages,
         gap_ns,
         cpus,
@@ -763,7 +817,9 @@ mod tests {
         let prepared = std::cell::RefCell::new(Vec::new());
         let sent = std::cell::RefCell::new(Vec::new());
         let slot = &super::SharedSlot::new();
+        let never = &AtomicBool::new(false);
         let hop = super::hop_prepared(
+            never,
             messages,
             gap_ns,
             (0, usize::from(super::rt::online_cpus() > 1)),
@@ -786,6 +842,7 @@ mod tests {
         assert!(hop.delivered.len() + hop.gave_up >= messages);
         let unprepared = std::cell::Cell::new(0);
         super::hop_prepared(
+            never,
             10,
             gap_ns,
             (0, 0),
@@ -806,7 +863,7 @@ mod tests {
             for _ in 0..taken {
                 delivered.saturating_record(5_000);
             }
-            Hop { delivered, send: new_histogram(), gave_up: 0, sender_cpu: Some(0), receiver_cpu: Some(1) }
+            Hop { sent: 100, delivered, send: new_histogram(), gave_up: 0, sender_cpu: Some(0), receiver_cpu: Some(1) }
         };
         let all = IpcBench {
             results: vec![("iceoryx2", hop(100)), ("udp", hop(100)), ("uds", hop(100)), ("floor", hop(100))],
