@@ -817,7 +817,7 @@ mod tests {
         let prepared = std::cell::RefCell::new(Vec::new());
         let sent = std::cell::RefCell::new(Vec::new());
         let slot = &super::SharedSlot::new();
-        let never = &AtomicBool::new(false);
+        let never = &std::sync::atomic::AtomicBool::new(false);
         let hop = super::hop_prepared(
             never,
             messages,
