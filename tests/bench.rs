@@ -81,14 +81,7 @@ fn ctrl_c_stops_bench_loop_early_with_the_figures_of_the_cycles_run() {
     stderr.read_line(&mut first).unwrap();
     assert!(first.starts_with("bench loop:"), "{first}");
     common::kill(child.id(), libc::SIGINT);
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        assert!(Instant::now() < deadline, "bench loop still running 30 s after SIGINT");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = wait_bounded(&mut child, "bench loop after SIGINT");
     let mut out = String::new();
     child.stdout.take().unwrap().read_to_string(&mut out).unwrap();
     assert!(status.success(), "{status:?}: {out}");
@@ -165,13 +158,20 @@ fn wait_for_residue(instance: &str) {
     }
 }
 
-#[test]
-fn ctrl_c_stops_bench_ipc_early_and_leaves_no_shared_memory_behind() {
+/// A long `bench ipc`, sent `signal` once its private instance exists; returns it, how it
+/// ended and the instance's name.
+fn bench_ipc_signalled(signal: i32) -> (std::process::Child, std::process::ExitStatus, String) {
     let mut child = start_bench_ipc(&["--messages", "100000"]);
     let instance = format!("benchipc{}", child.id());
     wait_for_residue(&instance);
-    common::kill(child.id(), libc::SIGINT);
-    let status = wait_bounded(&mut child, "bench ipc after SIGINT");
+    common::kill(child.id(), signal);
+    let status = wait_bounded(&mut child, &format!("bench ipc after signal {signal}"));
+    (child, status, instance)
+}
+
+#[test]
+fn ctrl_c_stops_bench_ipc_early_and_leaves_no_shared_memory_behind() {
+    let (mut child, status, instance) = bench_ipc_signalled(libc::SIGINT);
     let mut out = String::new();
     child.stdout.take().unwrap().read_to_string(&mut out).unwrap();
     assert!(status.success(), "{status:?}: {out}");
@@ -184,11 +184,7 @@ fn ctrl_c_stops_bench_ipc_early_and_leaves_no_shared_memory_behind() {
 
 #[test]
 fn the_next_bench_ipc_cleans_up_after_one_that_was_killed() {
-    let mut killed = start_bench_ipc(&["--messages", "100000"]);
-    let instance = format!("benchipc{}", killed.id());
-    wait_for_residue(&instance);
-    common::kill(killed.id(), libc::SIGKILL);
-    wait_bounded(&mut killed, "bench ipc after SIGKILL");
+    let (_killed, _, instance) = bench_ipc_signalled(libc::SIGKILL);
     assert!(!quadpipe_shared::ipc::residual_files(&instance).is_empty(), "SIGKILL leaves its files");
     let _next = json_of(&["bench", "ipc", "--messages", "100", "--gap-us", "200", "--json"]);
     assert_eq!(quadpipe_shared::ipc::residual_files(&instance), Vec::<String>::new(), "cleaned by the next run");
