@@ -100,15 +100,21 @@ fn bench_ipc_delivers_every_message_on_each_transport() {
         assert_histogram(&v, transport, 300);
         assert_histogram(&v["send"], transport, 300);
     }
-    // The floor is one slot, not a queue: a sample the sender gave up waiting for (a receiver
-    // stalled for 5 ms) may be overwritten unread.
-    assert_histogram(&v["send"], "floor", 300);
+    // The floor and the blackboard are one slot, not a queue: a sample the sender gave up
+    // waiting for (a receiver stalled for 5 ms) may be overwritten unread.
+    let mut slots_short = 0;
+    for slot in ["floor", "iceoryx2_blackboard"] {
+        assert_histogram(&v["send"], slot, 300);
+        let taken = v[slot]["count"].as_u64().unwrap();
+        let gave_up = v["sender_gave_up"][slot].as_u64().unwrap();
+        assert!(taken <= 300 && taken + gave_up >= 300, "{slot}: {v}");
+        assert!(taken >= 150, "{slot}: most samples are taken before the next overwrites them: {v}");
+        slots_short += usize::from(taken < 300);
+    }
     let floor_taken = v["floor"]["count"].as_u64().unwrap();
-    let floor_gave_up = v["sender_gave_up"]["floor"].as_u64().unwrap();
-    assert!(floor_taken <= 300 && floor_taken + floor_gave_up >= 300, "{v}");
     // The receiver runs on another CPU than the sender, as control does than the drivers.
     let two_cpus = std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2);
-    for transport in ["iceoryx2", "iceoryx2_loan_at_send", "udp", "udp_polled", "uds", "floor"] {
+    for transport in ["iceoryx2", "iceoryx2_loan_at_send", "iceoryx2_blackboard", "udp", "udp_polled", "uds", "floor"] {
         let cpus = &v["cpus"][transport];
         assert!(cpus["sender"].is_u64() && cpus["receiver"].is_u64(), "{transport}: {cpus}");
         assert!(!two_cpus || cpus["sender"] != cpus["receiver"], "{transport}: {cpus}");
@@ -118,7 +124,7 @@ fn bench_ipc_delivers_every_message_on_each_transport() {
     assert_eq!(v["payload_bytes"].as_u64(), Some(std::mem::size_of::<quadpipe_shared::msg::PoseSample>() as u64));
     assert!(v["udp_over_iceoryx2_p50"].as_f64().is_some_and(|r| r.is_finite() && r > 0.0), "{v}");
     assert!(v["udp_over_floor_p50"].as_f64().is_some_and(|r| r.is_finite() && r > 0.0) || floor_taken < 300, "{v}");
-    assert!(v["warnings"].as_array().is_some_and(|w| w.len() == usize::from(floor_taken < 300)), "{v}");
+    assert!(v["warnings"].as_array().is_some_and(|w| w.len() == slots_short), "{v}");
     assert_eq!(v["cpu_dma_latency_zero"].as_bool(), Some(false), "not asked for: {v}");
 }
 
@@ -150,20 +156,24 @@ fn wait_bounded(child: &mut std::process::Child, what: &str) -> std::process::Ex
 }
 
 /// Polls (bounded) until the run's private iceoryx2 instance has files in shared memory.
-fn wait_for_residue(instance: &str) {
+/// Waits until the first round's subscriber has connected to its publisher, so that no port is
+/// being created when the test signals: a process killed while iceoryx2 0.10 creates a node or a
+/// port can leave files that its dead-node cleanup does not find or cannot remove (a node's
+/// details file is written before the monitoring token that says it died).
+fn wait_for_connected_ports(instance: &str) {
     let deadline = Instant::now() + Duration::from_secs(10);
-    while quadpipe_shared::ipc::residual_files(instance).is_empty() {
-        assert!(Instant::now() < deadline, "{instance}: no iceoryx2 files within 10 s");
+    while !quadpipe_shared::ipc::residual_files(instance).iter().any(|f| f.ends_with(".connection")) {
+        assert!(Instant::now() < deadline, "{instance}: no publisher-subscriber connection within 10 s");
         std::thread::sleep(Duration::from_millis(10));
     }
 }
 
-/// A long `bench ipc`, sent `signal` once its private instance exists; returns it, how it
+/// A long `bench ipc`, sent `signal` once its first round is under way; returns it, how it
 /// ended and the instance's name.
 fn bench_ipc_signalled(signal: i32) -> (std::process::Child, std::process::ExitStatus, String) {
     let mut child = start_bench_ipc(&["--messages", "100000"]);
     let instance = format!("benchipc{}", child.id());
-    wait_for_residue(&instance);
+    wait_for_connected_ports(&instance);
     common::kill(child.id(), signal);
     let status = wait_bounded(&mut child, &format!("bench ipc after signal {signal}"));
     (child, status, instance)

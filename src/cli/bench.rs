@@ -69,7 +69,8 @@ enum BenchKind {
     /// One hop of a pose-sized sample, CPU 0 to CPU 1: iceoryx2 against UDP on 127.0.0.1 and a
     /// Unix socket (receivers blocking, and UDP polled), and a bare shared-memory slot (the floor).
     /// The iceoryx2 sender loans its sample `mocap.loan_ahead_us` (of --config) before each send,
-    /// as the mocap driver does; a second iceoryx2 round loans at send time.
+    /// as the mocap driver does; a second iceoryx2 round loans at send time, and a third carries
+    /// the pose as the newest value of a blackboard entry.
     Ipc {
         /// Messages per transport.
         #[arg(long, default_value_t = 5_000)]
@@ -226,7 +227,7 @@ fn row(name: &str, h: &Value) {
     let us = |k: &str| h[k].as_f64().unwrap_or(0.0) / 1000.0;
     println!(
         "  {name:<21} {:>9} {:>9.2} {:>9.2} {:>9.2} {:>10.2}",
-        h["count"],
+        h["count"].as_u64().unwrap_or(0),
         us("p50_ns"),
         us("p99_ns"),
         us("p999_ns"),
@@ -314,7 +315,8 @@ fn print_ipc(v: &Value) {
         v["payload_bytes"], v["messages"], v["gap_us"]
     );
     header();
-    const ROWS: [&str; 6] = ["iceoryx2", "iceoryx2_loan_at_send", "udp", "udp_polled", "uds", "floor"];
+    const ROWS: [&str; 7] =
+        ["iceoryx2", "iceoryx2_loan_at_send", "iceoryx2_blackboard", "udp", "udp_polled", "uds", "floor"];
     for name in ROWS {
         row(name, &v[name]);
     }
@@ -324,6 +326,7 @@ fn print_ipc(v: &Value) {
         }
         _ => println!("  iceoryx2: its sample loaned when it is sent (no loan ahead at this gap)"),
     }
+    println!("  iceoryx2_blackboard: the pose as the newest value of a blackboard entry (nothing queues; what a reader of the newest sample needs)");
     println!("  floor: the pose through one slot of shared memory, no transport (the least any shared-memory hop costs here)");
     if v["cpu_dma_latency_zero"].as_bool() == Some(true) {
         println!("  /dev/cpu_dma_latency held at 0 through the run, as control holds it through `up`");

@@ -716,6 +716,55 @@ fn iceoryx2_hop(
     Ok(hop)
 }
 
+/// The blackboard round: the pose as the value of one entry of an iceoryx2 blackboard (its
+/// key-value pattern: the writer overwrites the entry in shared memory, a reader sees the newest
+/// value and nothing queues), the least machinery iceoryx2 puts between two processes, against
+/// the queue of publish-subscribe the pipeline runs on. The reader polls the entry's
+/// generation and takes the value when it changes.
+fn iceoryx2_blackboard_hop(stop: &AtomicBool, messages: u64, gap_ns: u64, cpus: (usize, usize)) -> Result<Hop, String> {
+    const SERVICE: &str = "bench/pose_blackboard";
+    const POSE_KEY: u8 = 0;
+    let instance = format!("{IPC_INSTANCE_KIND}{}", std::process::id());
+    let bus = Bus::open(&instance, "quadpipe-bench-ipc-blackboard").map_err(|e| e.to_string())?;
+    let failed = |what: &'static str| move |e: &dyn std::fmt::Debug| format!("blackboard {SERVICE}: {what}: {e:?}");
+    let name = iceoryx2::prelude::ServiceName::new(SERVICE).map_err(|e| failed("name")(&e))?;
+    let service = bus
+        .node
+        .service_builder(&name)
+        .blackboard_creator::<u8>()
+        .add_with_default::<PoseSample>(POSE_KEY)
+        .max_readers(1)
+        .create()
+        .map_err(|e| failed("creating")(&e))?;
+    let writer = service.writer_builder().create().map_err(|e| failed("writer")(&e))?;
+    let entry = writer.entry::<PoseSample>(&POSE_KEY).map_err(|e| failed("writer's entry")(&e))?;
+    let reader = service.reader_builder().create().map_err(|e| failed("reader")(&e))?;
+    let reader_entry = reader.entry::<PoseSample>(&POSE_KEY).map_err(|e| failed("reader's entry")(&e))?;
+    let read_entry = &reader_entry;
+    let hop = hop(
+        stop,
+        messages,
+        gap_ns,
+        cpus,
+        |p| entry.update_with_copy(*p),
+        move || {
+            let mut newest = read_entry.get();
+            move || {
+                if read_entry.is_up_to_date(&newest) {
+                    return None;
+                }
+                newest = read_entry.get();
+                Some(Held::now(*newest))
+            }
+        },
+    );
+    // Every handle holds the node; its files go only once the last is dropped.
+    drop((entry, writer, reader_entry, reader, service, bus));
+    let _ = ipc::cleanup_dead_nodes(&instance);
+    ipc::remove_instance_residue(&instance);
+    Ok(hop)
+}
+
 /// Cleans the iceoryx2 resources of earlier runs of a benchmark whose process died (SIGKILL, a
 /// crash): their private instances are named `{kind}{pid}`, so no later run would otherwise
 /// ever clean them. Returns the instances cleaned.
@@ -749,6 +798,7 @@ pub fn clean_after_dead_runs(kind: &str) -> Vec<String> {
 ///
 /// `loan_ahead_ns`: how long before it is due the iceoryx2 sender loans its sample (the mocap
 /// driver's `loan_ahead_us`); the round with the loan taken at send time is measured too.
+/// So is iceoryx2's blackboard, the newest-value pattern with the least machinery in the way.
 ///
 /// Setting `stop` (Ctrl-C) ends the run after the sample in flight, each transport's resources
 /// released; the figures are of the samples sent (`stopped_early`).
@@ -758,6 +808,7 @@ pub fn bench_ipc(messages: u64, gap_us: f64, loan_ahead_ns: u64, stop: &AtomicBo
     let cpus = if rt::online_cpus() > 1 { (0, 1) } else { (0, 0) };
     let iceoryx = iceoryx2_hop(stop, messages, gap_ns, cpus, loan_ahead_ns)?;
     let iceoryx_loan_at_send = iceoryx2_hop(stop, messages, gap_ns, cpus, 0)?;
+    let blackboard = iceoryx2_blackboard_hop(stop, messages, gap_ns, cpus)?;
 
     // Blocking, as LCM's receivers do; then polled without blocking, as iceoryx2 is read, so
     // that the wake-up of a blocked receiver shows on its own.
@@ -794,6 +845,7 @@ pub fn bench_ipc(messages: u64, gap_us: f64, loan_ahead_ns: u64, stop: &AtomicBo
         results: vec![
             ("iceoryx2", iceoryx),
             ("iceoryx2_loan_at_send", iceoryx_loan_at_send),
+            ("iceoryx2_blackboard", blackboard),
             ("udp", udp),
             ("udp_polled", udp_polled),
             ("uds", uds),
