@@ -95,7 +95,21 @@ fn ctrl_c_stops_bench_loop_early_with_the_figures_of_the_cycles_run() {
 
 #[test]
 fn bench_ipc_delivers_every_message_on_each_transport() {
-    let v = json_of(&["bench", "ipc", "--messages", "300", "--gap-us", "200", "--json"]);
+    let args = ["bench", "ipc", "--messages", "300", "--gap-us", "200", "--json"];
+    let out = quadpipe(&args);
+    assert!(out.status.success(), "{out:?}");
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("not JSON ({e}): {out:?}"));
+    // Each round says when it is done, on stderr, so that a long run shows its progress.
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let rounds = quadpipe_control::bench::IPC_ROUNDS;
+    for (i, transport) in
+        ["iceoryx2", "iceoryx2_loan_at_send", "iceoryx2_blackboard", "udp", "udp_polled", "uds", "floor"]
+            .iter()
+            .enumerate()
+    {
+        let line = format!("bench ipc: {transport} done ({} of {rounds}), p50 ", i + 1);
+        assert!(stderr.contains(&line), "no {line:?} in {stderr}");
+    }
     for transport in ["iceoryx2", "iceoryx2_loan_at_send", "udp", "udp_polled", "uds"] {
         assert_histogram(&v, transport, 300);
         assert_histogram(&v["send"], transport, 300);

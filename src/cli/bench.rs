@@ -156,7 +156,12 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
                 lock_memory: false,
                 zero_cpu_dma_latency: *cpu_latency_zero,
             });
-            let result = bench::bench_ipc(*messages, *gap_us, loan_ahead_ns, &stop);
+            let result = bench::bench_ipc(*messages, *gap_us, loan_ahead_ns, &stop, &mut |name, hop, round| {
+                if hop.sent > 0 {
+                    let p50_us = hop.delivered.value_at_quantile(0.5) as f64 / 1e3;
+                    eprintln!("bench ipc: {name} done ({round} of {}), p50 {p50_us:.2} us", bench::IPC_ROUNDS);
+                }
+            });
             quadpipe_control::rt::restore_normal_scheduling();
             let result = result.map_err(CliError::Failed)?;
             let stopped_early = stop.load(Ordering::Relaxed);

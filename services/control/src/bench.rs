@@ -375,6 +375,9 @@ fn spawn_feeder(
     }))
 }
 
+/// How many transports `bench ipc` measures, one round each.
+pub const IPC_ROUNDS: usize = 7;
+
 /// Result of `bench ipc`: one-way latency of one pose-sized sample, sender stamp to the
 /// receiver holding it, per transport.
 pub struct IpcBench {
@@ -801,14 +804,26 @@ pub fn clean_after_dead_runs(kind: &str) -> Vec<String> {
 /// So is iceoryx2's blackboard, the newest-value pattern with the least machinery in the way.
 ///
 /// Setting `stop` (Ctrl-C) ends the run after the sample in flight, each transport's resources
-/// released; the figures are of the samples sent (`stopped_early`).
-pub fn bench_ipc(messages: u64, gap_us: f64, loan_ahead_ns: u64, stop: &AtomicBool) -> Result<IpcBench, String> {
+/// released; the figures are of the samples sent (`stopped_early`). `round_done` hears of each
+/// of the [`IPC_ROUNDS`] rounds as it ends (its name, figures and number, from 1).
+pub fn bench_ipc(
+    messages: u64,
+    gap_us: f64,
+    loan_ahead_ns: u64,
+    stop: &AtomicBool,
+    round_done: &mut dyn FnMut(&str, &Hop, usize),
+) -> Result<IpcBench, String> {
     clean_after_dead_runs(IPC_INSTANCE_KIND);
     let gap_ns = quadpipe_shared::s_to_ns(gap_us * 1e-6).max(1_000);
     let cpus = if rt::online_cpus() > 1 { (0, 1) } else { (0, 0) };
-    let iceoryx = iceoryx2_hop(stop, messages, gap_ns, cpus, loan_ahead_ns)?;
-    let iceoryx_loan_at_send = iceoryx2_hop(stop, messages, gap_ns, cpus, 0)?;
-    let blackboard = iceoryx2_blackboard_hop(stop, messages, gap_ns, cpus)?;
+    let mut results: Vec<(&'static str, Hop)> = Vec::with_capacity(IPC_ROUNDS);
+    let mut finish = |name: &'static str, hop: Hop| {
+        round_done(name, &hop, results.len() + 1);
+        results.push((name, hop));
+    };
+    finish("iceoryx2", iceoryx2_hop(stop, messages, gap_ns, cpus, loan_ahead_ns)?);
+    finish("iceoryx2_loan_at_send", iceoryx2_hop(stop, messages, gap_ns, cpus, 0)?);
+    finish("iceoryx2_blackboard", iceoryx2_blackboard_hop(stop, messages, gap_ns, cpus)?);
 
     // Blocking, as LCM's receivers do; then polled without blocking, as iceoryx2 is read, so
     // that the wake-up of a blocked receiver shows on its own.
@@ -823,12 +838,12 @@ pub fn bench_ipc(messages: u64, gap_us: f64, loan_ahead_ns: u64, stop: &AtomicBo
         }
         Ok(datagram_hop(stop, messages, gap_ns, cpus, |d| tx.send(d), move |buf| rx.recv(buf)))
     };
-    let udp = udp_hop(false)?;
-    let udp_polled = udp_hop(true)?;
+    finish("udp", udp_hop(false)?);
+    finish("udp_polled", udp_hop(true)?);
 
     let (a, b) = std::os::unix::net::UnixDatagram::pair().map_err(|e| e.to_string())?;
     b.set_read_timeout(Some(std::time::Duration::from_millis(2))).map_err(|e| e.to_string())?;
-    let uds = datagram_hop(stop, messages, gap_ns, cpus, |d| a.send(d), move |buf| b.recv(buf));
+    finish("uds", datagram_hop(stop, messages, gap_ns, cpus, |d| a.send(d), move |buf| b.recv(buf)));
     let slot = &SharedSlot::new();
     let floor = hop(
         stop,
@@ -841,20 +856,8 @@ pub fn bench_ipc(messages: u64, gap_us: f64, loan_ahead_ns: u64, stop: &AtomicBo
             move || slot.read_new(&mut last_seq).map(Held::now)
         },
     );
-    Ok(IpcBench {
-        results: vec![
-            ("iceoryx2", iceoryx),
-            ("iceoryx2_loan_at_send", iceoryx_loan_at_send),
-            ("iceoryx2_blackboard", blackboard),
-            ("udp", udp),
-            ("udp_polled", udp_polled),
-            ("uds", uds),
-            ("floor", floor),
-        ],
-        messages,
-        gap_us,
-        loan_ahead_us: loan_ahead_ns as f64 / 1e3,
-    })
+    finish("floor", floor);
+    Ok(IpcBench { results, messages, gap_us, loan_ahead_us: loan_ahead_ns as f64 / 1e3 })
 }
 
 #[cfg(test)]
