@@ -173,7 +173,8 @@ fn wait_bounded(child: &mut std::process::Child, what: &str) -> std::process::Ex
 /// Waits until the first round's subscriber has connected to its publisher, so that no port is
 /// being created when the test signals: a process killed while iceoryx2 0.10 creates a node or a
 /// port can leave files that its dead-node cleanup does not find or cannot remove (a node's
-/// details file is written before the monitoring token that says it died).
+/// details file is written before the monitoring token that says it died; a dead node's service
+/// tag left behind, as in eclipse-iceoryx/iceoryx2#1967).
 fn wait_for_connected_ports(instance: &str) {
     let deadline = Instant::now() + Duration::from_secs(10);
     while !quadpipe_shared::ipc::residual_files(instance).iter().any(|f| f.ends_with(".connection")) {
