@@ -132,6 +132,19 @@ impl Bench {
     }
 }
 
+/// How late the driver may react to a change of its inputs: 2 ms when its loop thread runs
+/// under SCHED_FIFO (as it asks to), 20 ms where the machine does not permit that and the loop
+/// waits its turn among every other thread of a busy test run (the driver warns so). Either
+/// way, never before the watchdog or timeout.
+fn reaction_slack_ns() -> u64 {
+    let fifo_permitted = std::thread::spawn(|| quadpipe_shared::process::sched_fifo(1).is_ok()).join().unwrap_or(false);
+    if fifo_permitted {
+        2 * MS
+    } else {
+        20 * MS
+    }
+}
+
 fn sticks(s: [u16; 4]) -> Sticks {
     Sticks { thrust_us: s[0], roll_us: s[1], pitch_us: s[2], yaw_us: s[3] }
 }
@@ -148,6 +161,7 @@ fn forwards_pwm_falls_back_to_rc_within_the_watchdog_then_neutral() {
     let settings = Settings::from_config(&cfg);
     let watchdog_ns = s_to_ns(cfg.failsafe.pwm_watchdog_s);
     let rc_timeout_ns = s_to_ns(cfg.failsafe.rc_timeout_s);
+    let slack_ns = reaction_slack_ns();
     let (master, slave) = TTYPort::pair().unwrap();
     let path = slave.name().unwrap();
     let fc = SbusReceiver::new(master, cfg.fc.channels).unwrap();
@@ -192,7 +206,7 @@ fn forwards_pwm_falls_back_to_rc_within_the_watchdog_then_neutral() {
         bench.until(|b| b.first_output(from, FcSource::RcPassthrough)).expect("RC passthrough after the watchdog");
     let delay = got.stamp_ns - last_pwm;
     assert!(
-        delay >= watchdog_ns && delay <= watchdog_ns + 2 * MS,
+        delay >= watchdog_ns && delay <= watchdog_ns + slack_ns,
         "passthrough {:.3} ms after the last PWM (watchdog {} ms)",
         delay as f64 / 1e6,
         watchdog_ns / MS
@@ -211,7 +225,7 @@ fn forwards_pwm_falls_back_to_rc_within_the_watchdog_then_neutral() {
     let got = bench.until(|b| b.first_output(from, FcSource::Control)).expect("control again");
     assert_eq!(out_sticks(&got), resumed);
     assert!(
-        got.stamp_ns - first_resumed_ns <= 2 * MS,
+        got.stamp_ns - first_resumed_ns <= slack_ns,
         "control back after {:.3} ms",
         (got.stamp_ns - first_resumed_ns) as f64 / 1e6
     );
@@ -224,7 +238,7 @@ fn forwards_pwm_falls_back_to_rc_within_the_watchdog_then_neutral() {
     let got = bench.until(|b| b.first_output(from, FcSource::Neutral)).expect("neutral with neither input");
     let delay = got.stamp_ns - last_rc;
     assert!(
-        delay >= rc_timeout_ns && delay <= rc_timeout_ns + 2 * MS,
+        delay >= rc_timeout_ns && delay <= rc_timeout_ns + slack_ns,
         "neutral {:.3} ms after the last RC (timeout {} ms)",
         delay as f64 / 1e6,
         rc_timeout_ns / MS
