@@ -121,6 +121,17 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
     if cleanup.removed > 0 {
         note(&log, &format!("removed the resources of {} dead node(s) of instance {instance}", cleanup.removed));
     }
+    if cleanup.failed > 0 {
+        note(
+            &log,
+            &format!(
+                "warning: {} node(s) of instance {instance} could not be cleaned up (iceoryx2 could not tell whether \
+                 they live, or not remove what they left: another user's, or a process killed while it set up); \
+                 if a service then fails to open, pass --instance NAME",
+                cleanup.failed
+            ),
+        );
+    }
     let stop = process::shutdown_flag();
     if let Some(cpus) = non_control_cpus(&cfg, args.no_rt) {
         if !confine_this_process(&cpus) {
