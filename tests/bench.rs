@@ -93,6 +93,8 @@ fn ctrl_c_stops_bench_loop_early_with_the_figures_of_the_cycles_run() {
     assert_eq!(v["bare"]["count"].as_u64(), Some(cycles), "{v}");
 }
 
+const TRANSPORTS: [&str; 7] = quadpipe_control::bench::IPC_TRANSPORTS;
+
 #[test]
 fn bench_ipc_delivers_every_message_on_each_transport() {
     let args = ["bench", "ipc", "--messages", "300", "--gap-us", "200", "--json"];
@@ -101,13 +103,8 @@ fn bench_ipc_delivers_every_message_on_each_transport() {
     let v: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("not JSON ({e}): {out:?}"));
     // Each round says when it is done, on stderr, so that a long run shows its progress.
     let stderr = String::from_utf8_lossy(&out.stderr);
-    let rounds = quadpipe_control::bench::IPC_ROUNDS;
-    for (i, transport) in
-        ["iceoryx2", "iceoryx2_loan_at_send", "iceoryx2_blackboard", "udp", "udp_polled", "uds", "floor"]
-            .iter()
-            .enumerate()
-    {
-        let line = format!("bench ipc: {transport} done ({} of {rounds}), p50 ", i + 1);
+    for (i, transport) in TRANSPORTS.iter().enumerate() {
+        let line = format!("bench ipc: {transport} done ({} of {}), p50 ", i + 1, TRANSPORTS.len());
         assert!(stderr.contains(&line), "no {line:?} in {stderr}");
     }
     for transport in ["iceoryx2", "iceoryx2_loan_at_send", "udp", "udp_polled", "uds"] {
@@ -128,7 +125,7 @@ fn bench_ipc_delivers_every_message_on_each_transport() {
     let floor_taken = v["floor"]["count"].as_u64().unwrap();
     // The receiver runs on another CPU than the sender, as control does than the drivers.
     let two_cpus = std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2);
-    for transport in ["iceoryx2", "iceoryx2_loan_at_send", "iceoryx2_blackboard", "udp", "udp_polled", "uds", "floor"] {
+    for transport in TRANSPORTS {
         let cpus = &v["cpus"][transport];
         assert!(cpus["sender"].is_u64() && cpus["receiver"].is_u64(), "{transport}: {cpus}");
         assert!(!two_cpus || cpus["sender"] != cpus["receiver"], "{transport}: {cpus}");
@@ -169,8 +166,7 @@ fn wait_bounded(child: &mut std::process::Child, what: &str) -> std::process::Ex
     }
 }
 
-/// Polls (bounded) until the run's private iceoryx2 instance has files in shared memory.
-/// Waits until the first round's subscriber has connected to its publisher, so that no port is
+/// Waits (bounded) until the first round's subscriber has connected to its publisher, so that no port is
 /// being created when the test signals: a process killed while iceoryx2 0.10 creates a node or a
 /// port can leave files that its dead-node cleanup does not find or cannot remove (a node's
 /// details file is written before the monitoring token that says it died; a dead node's service

@@ -159,7 +159,10 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             let result = bench::bench_ipc(*messages, *gap_us, loan_ahead_ns, &stop, &mut |name, hop, round| {
                 if hop.sent > 0 {
                     let p50_us = hop.delivered.value_at_quantile(0.5) as f64 / 1e3;
-                    eprintln!("bench ipc: {name} done ({round} of {}), p50 {p50_us:.2} us", bench::IPC_ROUNDS);
+                    eprintln!(
+                        "bench ipc: {name} done ({round} of {}), p50 {p50_us:.2} us",
+                        bench::IPC_TRANSPORTS.len()
+                    );
                 }
             });
             quadpipe_control::rt::restore_normal_scheduling();
@@ -320,9 +323,7 @@ fn print_ipc(v: &Value) {
         v["payload_bytes"], v["messages"], v["gap_us"]
     );
     header();
-    const ROWS: [&str; 7] =
-        ["iceoryx2", "iceoryx2_loan_at_send", "iceoryx2_blackboard", "udp", "udp_polled", "uds", "floor"];
-    for name in ROWS {
+    for name in bench::IPC_TRANSPORTS {
         row(name, &v[name]);
     }
     match v["loan_ahead_us"].as_f64() {
@@ -337,7 +338,7 @@ fn print_ipc(v: &Value) {
         println!("  /dev/cpu_dma_latency held at 0 through the run, as control holds it through `up`");
     }
     println!("  the sender's send call (stamp → returned; a socket's returns after waking the receiver):");
-    for name in ROWS {
+    for name in bench::IPC_TRANSPORTS {
         row(name, &v["send"][name]);
     }
     println!(

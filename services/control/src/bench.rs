@@ -375,8 +375,9 @@ fn spawn_feeder(
     }))
 }
 
-/// How many transports `bench ipc` measures, one round each.
-pub const IPC_ROUNDS: usize = 7;
+/// The transports `bench ipc` measures, one round each, in the order it measures them.
+pub const IPC_TRANSPORTS: [&str; 7] =
+    ["iceoryx2", "iceoryx2_loan_at_send", "iceoryx2_blackboard", "udp", "udp_polled", "uds", "floor"];
 
 /// Result of `bench ipc`: one-way latency of one pose-sized sample, sender stamp to the
 /// receiver holding it, per transport.
@@ -805,7 +806,7 @@ pub fn clean_after_dead_runs(kind: &str) -> Vec<String> {
 ///
 /// Setting `stop` (Ctrl-C) ends the run after the sample in flight, each transport's resources
 /// released; the figures are of the samples sent (`stopped_early`). `round_done` hears of each
-/// of the [`IPC_ROUNDS`] rounds as it ends (its name, figures and number, from 1).
+/// round as it ends (its name in [`IPC_TRANSPORTS`], figures and number, from 1).
 pub fn bench_ipc(
     messages: u64,
     gap_us: f64,
@@ -816,7 +817,7 @@ pub fn bench_ipc(
     clean_after_dead_runs(IPC_INSTANCE_KIND);
     let gap_ns = quadpipe_shared::s_to_ns(gap_us * 1e-6).max(1_000);
     let cpus = if rt::online_cpus() > 1 { (0, 1) } else { (0, 0) };
-    let mut results: Vec<(&'static str, Hop)> = Vec::with_capacity(IPC_ROUNDS);
+    let mut results: Vec<(&'static str, Hop)> = Vec::with_capacity(IPC_TRANSPORTS.len());
     let mut finish = |name: &'static str, hop: Hop| {
         round_done(name, &hop, results.len() + 1);
         results.push((name, hop));
