@@ -125,15 +125,16 @@ fn bad_samples_are_all_dropped_and_counted_and_the_flight_never_notices() {
     assert_eq!(s["services"]["rc/input"]["lost"], 0);
     // No bad sample raised a failsafe: the rejections above equal what was injected, so no real
     // sample was rejected in their place. A stall of this shared VM can still hold the real
-    // stream back past its timeout (seen: 50 ms without a pose, once in six runs), which is the
-    // failsafe working; so input timeouts are allowed, any other fault is not.
+    // streams back past their timeouts (seen: 50 ms without a pose, once in six runs; in CI,
+    // pose, RC and servo status all missing in the same cycle), which is the failsafe working;
+    // so input timeouts are allowed, any other fault is not.
     // Until every input's first sample is in, the loop reports what it lacks (`rc_missing`,
     // `servo_missing` for a few cycles after start): start-up, not a fault, so the events
     // before the first all-clear one are left out.
     // No injection touches the servo line: a servo reported not responding only follows a reply
     // the servo driver waited for in vain (seen once in CI: one timeout in the first 0.1 s of
     // flying, with every process just started on the drivers' CPU).
-    let mut from_a_stall = vec!["pose_missing", "pose_resuming", "rc_missing", "input_overflow"];
+    let mut from_a_stall = vec!["pose_missing", "pose_resuming", "rc_missing", "servo_missing", "input_overflow"];
     let reply_timeouts = s["drivers"]["servo"]["servo"]["reply_timeouts"].as_u64();
     assert!(reply_timeouts.is_some(), "the servo driver's summary counts reply timeouts: {}", s["drivers"]);
     if reply_timeouts > Some(0) {
