@@ -98,6 +98,9 @@ fn a_negative_number_after_a_space_is_checked_as_the_options_value() {
     }
     let out = quadpipe(&["service", "sim", "--duration", "0"]);
     assert_eq!(out.status.code(), Some(2), "the simulator alone checks it too: {out:?}");
+    let out = quadpipe(&["up", "--duration", "1e30"]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("until Ctrl-C"), "says what to do instead: {out:?}");
 }
 
 #[test]

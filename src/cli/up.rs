@@ -90,7 +90,10 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
     if let Some(d) = args.duration {
         let fits = Duration::try_from_secs_f64(d).ok().and_then(|span| Instant::now().checked_add(span)).is_some();
         if !(d > 0.0 && fits) {
-            return Err(CliError::Usage(format!("--duration {d}: must be a positive number of seconds")));
+            return Err(CliError::Usage(format!(
+                "--duration {d}: must be a positive number of seconds the clock can count to \
+                 (leave it out to fly until Ctrl-C)"
+            )));
         }
     }
     if let Some(dir) = args.record.as_deref().and_then(Path::parent).filter(|d| !d.as_os_str().is_empty()) {
