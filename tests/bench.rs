@@ -137,6 +137,25 @@ fn bench_ipc_delivers_every_message_on_each_transport() {
     assert!(v["udp_over_floor_p50"].as_f64().is_some_and(|r| r.is_finite() && r > 0.0) || floor_taken < 300, "{v}");
     assert!(v["warnings"].as_array().is_some_and(|w| w.len() == slots_short), "{v}");
     assert_eq!(v["cpu_dma_latency_zero"].as_bool(), Some(false), "not asked for: {v}");
+    // The run read against SPEC §10, from its own figures.
+    let t = &v["targets"];
+    let p50 = |transport: &str| v[transport]["p50_ns"].as_u64().unwrap();
+    assert_eq!(t["iceoryx2_p50_met"].as_bool(), Some(p50("iceoryx2") <= 1_000), "{t}");
+    let ratio = v["udp_over_iceoryx2_p50"].as_f64().unwrap();
+    assert_eq!(t["udp_over_iceoryx2_met"].as_bool(), Some(ratio >= 20.0), "{t}");
+    if floor_taken == 300 {
+        assert_eq!(t["floor_over_p50_max"].as_bool(), Some(p50("floor") > 1_000), "{t}");
+    }
+}
+
+#[test]
+fn bench_ipc_says_whether_the_run_met_the_hop_targets() {
+    let out = quadpipe(&["bench", "ipc", "--messages", "100", "--gap-us", "100"]);
+    assert!(out.status.success(), "{out:?}");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let line = stdout.lines().find(|l| l.contains("targets (SPEC §10)")).unwrap_or_else(|| panic!("{stdout}"));
+    assert!(line.contains("iceoryx2 p50 ≤ 1 us: ") && line.contains("udp/iceoryx2 ≥ 20: "), "{line}");
+    assert!(line.matches("met").count() >= 2, "a verdict on each: {line}");
 }
 
 /// Starts `bench ipc` with `args`; returns it once its first stderr line (written once SIGINT

@@ -231,8 +231,13 @@ fn report(what: &str, warnings: &[String], v: &Value, json: bool, table: fn(&Val
     }
 }
 
+/// A figure in ns of the JSON, in µs.
+fn us(ns: &Value) -> f64 {
+    ns.as_f64().unwrap_or(0.0) / 1000.0
+}
+
 fn row(name: &str, h: &Value) {
-    let us = |k: &str| h[k].as_f64().unwrap_or(0.0) / 1000.0;
+    let us = |k: &str| us(&h[k]);
     println!(
         "  {name:<21} {:>9} {:>9.2} {:>9.2} {:>9.2} {:>10.2}",
         h["count"].as_u64().unwrap_or(0),
@@ -346,6 +351,29 @@ fn print_ipc(v: &Value) {
         v["udp_over_iceoryx2_p50"].as_f64().unwrap_or(0.0),
         v["uds_over_iceoryx2_p50"].as_f64().unwrap_or(0.0),
         v["udp_over_floor_p50"].as_f64().unwrap_or(0.0)
+    );
+    let t = &v["targets"];
+    let verdict = |met: &Value| match met.as_bool() {
+        Some(true) => "met",
+        Some(false) => "NOT met",
+        None => "not measured (samples missing)",
+    };
+    let floor_note = if t["floor_over_p50_max"] == true {
+        format!(
+            "; the floor itself was {:.2} us, so no shared-memory hop could meet it in this run",
+            us(&v["floor"]["p50_ns"])
+        )
+    } else {
+        String::new()
+    };
+    println!(
+        "  targets (SPEC §10): iceoryx2 p50 ≤ {:.0} us: {} ({:.2}); udp/iceoryx2 ≥ {:.0}: {} ({:.1}){floor_note}",
+        us(&t["iceoryx2_p50_max_ns"]),
+        verdict(&t["iceoryx2_p50_met"]),
+        us(&v["iceoryx2"]["p50_ns"]),
+        t["udp_over_iceoryx2_min"].as_f64().unwrap_or(0.0),
+        verdict(&t["udp_over_iceoryx2_met"]),
+        v["udp_over_iceoryx2_p50"].as_f64().unwrap_or(0.0),
     );
 }
 

@@ -379,6 +379,11 @@ fn spawn_feeder(
 pub const IPC_TRANSPORTS: [&str; 7] =
     ["iceoryx2", "iceoryx2_loan_at_send", "iceoryx2_blackboard", "udp", "udp_polled", "uds", "floor"];
 
+/// SPEC §10: one iceoryx2 hop at p50 ≤ 1 µs, and at least 20× below UDP on loopback in the
+/// same run.
+pub const HOP_P50_MAX_NS: u64 = 1_000;
+pub const UDP_OVER_ICEORYX2_MIN: f64 = 20.0;
+
 /// Result of `bench ipc`: one-way latency of one pose-sized sample, sender stamp to the
 /// receiver holding it, per transport.
 pub struct IpcBench {
@@ -406,6 +411,21 @@ impl IpcBench {
             }
         }
         out
+    }
+
+    /// The run read against SPEC §10's hop targets; `null` where a transport's samples did not
+    /// all arrive. `floor_over_p50_max`: the one-slot floor itself was over the p50 limit, so no
+    /// shared-memory transport could have met it in this run (a busy or cold machine).
+    fn targets(&self, p50: &dyn Fn(&str) -> Option<f64>) -> Value {
+        let iceoryx2 = p50("iceoryx2");
+        let ratio = p50("udp").zip(iceoryx2).map(|(udp, iox)| udp / iox);
+        json!({
+            "iceoryx2_p50_max_ns": HOP_P50_MAX_NS,
+            "iceoryx2_p50_met": iceoryx2.map(|p| p <= HOP_P50_MAX_NS as f64),
+            "udp_over_iceoryx2_min": UDP_OVER_ICEORYX2_MIN,
+            "udp_over_iceoryx2_met": ratio.map(|r| r >= UDP_OVER_ICEORYX2_MIN),
+            "floor_over_p50_max": p50("floor").map(|p| p > HOP_P50_MAX_NS as f64),
+        })
     }
 
     fn complete(&self, name: &str) -> Option<&Hop> {
@@ -438,6 +458,7 @@ impl IpcBench {
         if let (Some(udp), Some(floor)) = (p50("udp"), p50("floor")) {
             out.insert("udp_over_floor_p50".into(), json!(udp / floor));
         }
+        out.insert("targets".into(), self.targets(&p50));
         out.insert("messages".into(), json!(self.messages));
         out.insert("gap_us".into(), json!(self.gap_us));
         let loaned_ahead = self.loan_ahead_us > 0.0 && self.loan_ahead_us < self.gap_us;
@@ -929,10 +950,15 @@ mod tests {
         };
         assert!(all.warnings().is_empty(), "{:?}", all.warnings());
         assert_eq!(all.to_json()["udp_over_iceoryx2_p50"], 1.0);
+        let targets = &all.to_json()["targets"];
+        assert_eq!(targets["iceoryx2_p50_met"], false, "5 us: {targets}");
+        assert_eq!(targets["udp_over_iceoryx2_met"], false, "a ratio of 1: {targets}");
+        assert_eq!(targets["floor_over_p50_max"], true, "{targets}");
         // A receiver that never got going: an empty histogram, whose p50 reads 0.
         let broken = IpcBench { results: vec![("iceoryx2", hop(0)), ("udp", hop(100))], ..all };
         let v = broken.to_json();
         assert!(v.get("udp_over_iceoryx2_p50").is_none(), "{v}");
+        assert!(v["targets"]["iceoryx2_p50_met"].is_null() && v["targets"]["udp_over_iceoryx2_met"].is_null(), "{v}");
         assert_eq!(v["warnings"].as_array().map(Vec::len), Some(1), "{v}");
     }
 
