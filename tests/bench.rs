@@ -149,6 +149,38 @@ fn bench_ipc_delivers_every_message_on_each_transport() {
 }
 
 #[test]
+fn bench_ipc_with_a_list_of_gaps_runs_once_per_gap() {
+    let args = ["bench", "ipc", "--messages", "100", "--gap-us", "50,300", "--json"];
+    let out = quadpipe(&args);
+    assert!(out.status.success(), "{out:?}");
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("not JSON ({e}): {out:?}"));
+    let runs = v["gaps"].as_array().unwrap_or_else(|| panic!("{v}"));
+    assert_eq!(runs.iter().map(|r| r["gap_us"].as_f64()).collect::<Vec<_>>(), [Some(50.0), Some(300.0)], "{v}");
+    for run in runs {
+        for transport in ["iceoryx2", "udp", "uds"] {
+            assert_histogram(run, transport, 100);
+        }
+        assert!(run["targets"]["iceoryx2_p50_met"].is_boolean(), "{run}");
+    }
+    // A 100 µs loan ahead fits a 300 µs gap, not a 50 µs one.
+    assert_eq!((runs[0]["loan_ahead_us"].as_f64(), runs[1]["loan_ahead_us"].as_f64()), (Some(0.0), Some(100.0)));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("bench ipc: floor done (7 of 7) at 300 us (2 of 2), p50 "), "{stderr}");
+
+    let out = quadpipe(&["bench", "ipc", "--messages", "100", "--gap-us", "50,300"]);
+    assert!(out.status.success(), "{out:?}");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let rows: Vec<&str> =
+        stdout.lines().filter(|l| l.split_whitespace().next().is_some_and(|g| g == "50" || g == "300")).collect();
+    assert_eq!(rows.len(), 2, "one row per gap: {stdout}");
+    assert!(rows.iter().all(|r| r.contains("met")), "{stdout}");
+
+    let out = quadpipe(&["bench", "ipc", "--gap-us", "100,0"]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--gap-us 0: must be from 1 to 1000000"), "{out:?}");
+}
+
+#[test]
 fn bench_ipc_says_whether_the_run_met_the_hop_targets() {
     let out = quadpipe(&["bench", "ipc", "--messages", "100", "--gap-us", "100"]);
     assert!(out.status.success(), "{out:?}");

@@ -21,6 +21,7 @@ struct RealtimeRun {
     /// Without pinning, SCHED_FIFO, mlockall and the zero CPU-latency request.
     #[arg(long)]
     no_rt: bool,
+    /// Print the result as one JSON object instead of the table.
     #[arg(long)]
     json: bool,
     #[command(flatten)]
@@ -49,6 +50,7 @@ enum BenchKind {
         /// Simulated seconds to record and replay.
         #[arg(long, default_value_t = 60.0)]
         seconds: f64,
+        /// Print the result as one JSON object instead of the table.
         #[arg(long)]
         json: bool,
         #[command(flatten)]
@@ -75,13 +77,16 @@ enum BenchKind {
         /// Messages per transport.
         #[arg(long, default_value_t = 5_000)]
         messages: u64,
-        /// Time between messages, microseconds (1000: the control rate).
-        #[arg(long, default_value_t = 1000.0)]
-        gap_us: f64,
+        /// Time between messages, microseconds (1000: the control rate). A comma-separated list
+        /// (`20,500,1000,8333`) runs the whole benchmark once per gap and ends with the p50s by
+        /// gap; with --json, `{"gaps": [one run's JSON per gap]}`.
+        #[arg(long, value_delimiter = ',', default_value = "1000", num_args = 1)]
+        gap_us: Vec<f64>,
         /// Hold /dev/cpu_dma_latency at 0 through the run, as control does through `up`: idle
         /// CPUs poll rather than halt, which speeds up a blocked socket receiver's wake-up.
         #[arg(long)]
         cpu_latency_zero: bool,
+        /// Print the result as one JSON object instead of the table.
         #[arg(long)]
         json: bool,
         #[command(flatten)]
@@ -139,45 +144,67 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             report("bench noise", &result.rt.warnings, &result.to_json(), *json, print_noise);
         }
         BenchKind::Ipc { messages, gap_us, cpu_latency_zero, json, config } => {
-            if !(gap_us.is_finite() && *gap_us >= 1.0 && *gap_us <= 1e6) {
-                return Err(CliError::Usage(format!("--gap-us {gap_us}: must be from 1 to 1000000")));
+            if let Some(bad) = gap_us.iter().find(|g| !(g.is_finite() && **g >= 1.0 && **g <= 1e6)) {
+                return Err(CliError::Usage(format!("--gap-us {bad}: must be from 1 to 1000000")));
             }
             if !(100..=10_000_000).contains(messages) {
                 return Err(CliError::Usage(format!("--messages {messages}: must be from 100 to 10000000")));
             }
             let loan_ahead_ns = quadpipe_shared::s_to_ns(config.load(None)?.mocap.loan_ahead_us * 1e-6);
             let stop = quadpipe_shared::process::shutdown_flag();
-            eprintln!(
-                "bench ipc: {messages} messages per transport, one every {gap_us} us (Ctrl-C stops it early) ..."
-            );
+            let gaps = gap_us.iter().map(|g| g.to_string()).collect::<Vec<_>>().join(", ");
+            eprintln!("bench ipc: {messages} messages per transport, one every {gaps} us (Ctrl-C stops it early) ...");
             let latency = quadpipe_control::rt::apply(&quadpipe_control::rt::RtRequest {
                 cpu: None,
                 priority: None,
                 lock_memory: false,
                 zero_cpu_dma_latency: *cpu_latency_zero,
             });
-            let result = bench::bench_ipc(*messages, *gap_us, loan_ahead_ns, &stop, &mut |name, hop, round| {
-                if hop.sent > 0 {
-                    let p50_us = hop.delivered.value_at_quantile(0.5) as f64 / 1e3;
-                    eprintln!(
-                        "bench ipc: {name} done ({round} of {}), p50 {p50_us:.2} us",
-                        bench::IPC_TRANSPORTS.len()
-                    );
+            let mut runs = Vec::new();
+            let mut warnings = latency.warnings;
+            for (k, gap) in gap_us.iter().enumerate() {
+                if k > 0 && stop.load(Ordering::Relaxed) {
+                    break;
                 }
-            });
+                let of_sweep = if gap_us.len() > 1 {
+                    format!(" at {gap} us ({} of {})", k + 1, gap_us.len())
+                } else {
+                    String::new()
+                };
+                let result = bench::bench_ipc(*messages, *gap, loan_ahead_ns, &stop, &mut |name, hop, round| {
+                    if hop.sent > 0 {
+                        let p50_us = hop.delivered.value_at_quantile(0.5) as f64 / 1e3;
+                        eprintln!(
+                            "bench ipc: {name} done ({round} of {}){of_sweep}, p50 {p50_us:.2} us",
+                            bench::IPC_TRANSPORTS.len()
+                        );
+                    }
+                });
+                let result = match result {
+                    Ok(r) => r,
+                    Err(e) => {
+                        quadpipe_control::rt::restore_normal_scheduling();
+                        return Err(CliError::Failed(e));
+                    }
+                };
+                let at = if gap_us.len() > 1 { format!("at {gap} us: ") } else { String::new() };
+                warnings.extend(result.warnings().into_iter().map(|w| format!("{at}{w}")));
+                runs.push(result.to_json());
+            }
             quadpipe_control::rt::restore_normal_scheduling();
-            let result = result.map_err(CliError::Failed)?;
             let stopped_early = stop.load(Ordering::Relaxed);
             if stopped_early {
                 eprintln!("bench ipc: stopped early; the figures are of the samples sent");
             }
-            let mut warnings = latency.warnings;
-            warnings.extend(result.warnings());
-            let mut v = result.to_json();
+            let mut v = match &runs[..] {
+                [one] if gap_us.len() == 1 => one.clone(),
+                _ => serde_json::json!({ "gaps": runs }),
+            };
             v["cpu_dma_latency_zero"] = latency.cpu_dma_latency_zero.into();
             v["stopped_early"] = stopped_early.into();
             v["warnings"] = warnings.clone().into();
-            report("bench ipc", &warnings, &v, *json, print_ipc);
+            let table: fn(&Value) = if v.get("gaps").is_some() { print_ipc_sweep } else { print_ipc };
+            report("bench ipc", &warnings, &v, *json, table);
         }
     }
     Ok(())
@@ -375,6 +402,37 @@ fn print_ipc(v: &Value) {
         verdict(&t["udp_over_iceoryx2_met"]),
         v["udp_over_iceoryx2_p50"].as_f64().unwrap_or(0.0),
     );
+}
+
+/// The p50 of each transport by gap, and each run against SPEC §10 (`--json` has every figure).
+fn print_ipc_sweep(v: &Value) {
+    let runs = v["gaps"].as_array().map(Vec::as_slice).unwrap_or_default();
+    let first = runs.first().unwrap_or(&Value::Null);
+    println!(
+        "p50 of a one-way hop of a {}-byte pose sample, {} messages each, us, by gap between messages:",
+        first["payload_bytes"], first["messages"]
+    );
+    // The two other iceoryx2 rounds by what differs: `loan_at_send`, `blackboard`.
+    let label = |name: &'static str| name.strip_prefix("iceoryx2_").unwrap_or(name);
+    let width = |name: &'static str| label(name).len().max(9);
+    let mut head = format!("  {:>9}", "gap us");
+    for name in bench::IPC_TRANSPORTS {
+        head += &format!(" {:>w$}", label(name), w = width(name));
+    }
+    println!("{head} {:>12}  p50 ≤ 1 us", "udp/iceoryx2");
+    for run in runs {
+        let mut line = format!("  {:>9}", run["gap_us"].as_f64().unwrap_or(0.0));
+        for name in bench::IPC_TRANSPORTS {
+            line += &format!(" {:>w$.2}", us(&run[name]["p50_ns"]), w = width(name));
+        }
+        let met = match run["targets"]["iceoryx2_p50_met"].as_bool() {
+            Some(true) => "met",
+            Some(false) => "NOT met",
+            None => "not measured",
+        };
+        let floor_over = if run["targets"]["floor_over_p50_max"] == true { " (floor over it)" } else { "" };
+        println!("{line} {:>12.1}  {met}{floor_over}", run["udp_over_iceoryx2_p50"].as_f64().unwrap_or(0.0));
+    }
 }
 
 /// Records `seconds` of a lockstep mission's inputs, then replays them into a fresh copy of
