@@ -83,6 +83,17 @@ impl Default for UpArgs {
 
 const DRIVERS: [&str; 4] = ["servo", "rc", "fc", "mocap"];
 
+/// Adds to an injection's report when it acted first and last (`started_s`, `ended_s`) in
+/// seconds since the flight started, the clock of `failsafe_events`' `t_s`, so that a reader can
+/// tell which failsafe event followed which injection.
+fn with_times_of_the_flight(report: &mut Value, flight_started_ns: u64) {
+    for (from, to) in [("started_ns", "started_s"), ("ended_ns", "ended_s")] {
+        if let Some(ns) = report[from].as_u64().filter(|ns| *ns > 0) {
+            report[to] = json!(ns.saturating_sub(flight_started_ns) as f64 * 1e-9);
+        }
+    }
+}
+
 pub fn run(args: &UpArgs) -> Result<(), CliError> {
     let cfg = args.config.load(args.profile.as_deref())?;
     let mission =
@@ -415,6 +426,7 @@ impl<'a> Run<'a> {
 
     fn fly(mut self, stop: &std::sync::atomic::AtomicBool, schedule: Vec<quadpipe_inject::Injection>) -> Outcome {
         let started = Instant::now();
+        let started_ns = process::monotonic_ns();
         let mut failure = None;
         let mut control_death: Option<(Instant, u64, String)> = None;
         let mut watch = Watch::default();
@@ -600,6 +612,9 @@ impl<'a> Run<'a> {
         drop(bus);
         let mut summary = self.summary(started.elapsed(), &watch, control_death.as_ref(), failure.as_deref());
         if scheduled > 0 {
+            for report in &mut fault_reports {
+                with_times_of_the_flight(report, started_ns);
+            }
             summary["faults"] = Value::Array(fault_reports);
         }
         Outcome { summary, failure }
