@@ -59,7 +59,7 @@ fn faults_seen(s: &Value) -> Vec<String> {
 
 /// The fault names of the failsafe events from the first one that is nominal with no fault on.
 fn faults_seen_once_flying(s: &Value) -> Vec<String> {
-    fault_names(events(s).skip_while(|e| !all_clear(e)))
+    fault_names(events(s).skip_while(|e| !common::all_clear(e)))
 }
 
 /// An upper bound on the longest time between two of control's cycles (and so between two
@@ -72,52 +72,24 @@ fn longest_gap_between_cycles_ns(s: &Value) -> f64 {
     period_ns * (1.0 + skipped) + max("wake_lateness") + max("cycle")
 }
 
-/// The faults a stall of this shared VM raises on its own, with nothing injected: every input
-/// stream held back past its timeout at once (seen in CI: pose, RC and servo status missing in
-/// the same cycle).
-const FROM_A_STALL: [&str; 5] = ["pose_missing", "pose_resuming", "rc_missing", "servo_missing", "input_overflow"];
-
-fn all_clear(e: &Value) -> bool {
-    e["failsafe"] == "nominal" && e["faults"].as_array().is_some_and(|f| f.is_empty())
-}
-
 /// How long after an injection ends its effects may still show: a returning pose is trusted
 /// after 0.5 s (`pose_resuming`), a servo answering again is seen within ~0.1 s.
 const INJECTION_SETTLE_S: f64 = 1.0;
 
-/// No flyaway, still hovering, nothing left behind, and the failsafe back to nominal with no
-/// fault once the last injection has ended and settled. After that only a stall's input
-/// timeouts may follow (a stall in the last half second would otherwise leave the run in a hold
-/// that says nothing about the injections); the injections' `ended_s` and the events' `t_s`
-/// share one clock.
+/// No flyaway, still hovering, nothing left behind, and the failsafe back to nominal once the
+/// last injection has ended and settled (the injections' `ended_s` are on the failsafe events'
+/// clock), with only a stall's input timeouts after that.
 fn assert_safe_and_recovered(s: &Value) {
     assert_eq!(s["mission_result"]["flyaway"], false, "flyaway: {}", s["mission_result"]);
     assert_eq!(s["final_state"]["quad"], "hover");
     assert_eq!(s["leftover_resources"], serde_json::json!([]));
-    let settled_s = s["faults"]
+    let last_injection_ended_s = s["faults"]
         .as_array()
         .into_iter()
         .flatten()
         .map(|r| r["ended_s"].as_f64().unwrap_or_else(|| panic!("no ended_s: {r}")))
-        .fold(0.0, f64::max)
-        + INJECTION_SETTLE_S;
-    let all: Vec<&Value> = events(s).collect();
-    let t = |e: &Value| e["t_s"].as_f64().unwrap_or_else(|| panic!("no t_s: {e}"));
-    // The state in force once the last injection had settled, then each event after it.
-    let in_force_then = all.iter().rposition(|e| t(e) <= settled_s);
-    let clear_at = (in_force_then.unwrap_or(0)..all.len()).find(|&i| all_clear(all[i])).unwrap_or_else(|| {
-        panic!("never all clear once the last injection settled ({settled_s} s): {}", s["failsafe_events"])
-    });
-    let after = fault_names(all[clear_at..].iter().copied());
-    assert!(
-        after.iter().all(|f| FROM_A_STALL.contains(&f.as_str())),
-        "after recovering at {} s, only a stall's timeouts may follow: {}",
-        t(all[clear_at]),
-        s["failsafe_events"]
-    );
-    if !all_clear(all[all.len() - 1]) {
-        eprintln!("note: the run ended in a stall's hold: {}", s["final_state"]);
-    }
+        .fold(0.0, f64::max);
+    common::assert_recovered_by(s, last_injection_ended_s + INJECTION_SETTLE_S);
 }
 
 #[test]
@@ -174,7 +146,7 @@ fn bad_samples_are_all_dropped_and_counted_and_the_flight_never_notices() {
     // No injection touches the servo line: a servo reported not responding only follows a reply
     // the servo driver waited for in vain (seen once in CI: one timeout in the first 0.1 s of
     // flying, with every process just started on the drivers' CPU).
-    let mut from_a_stall = FROM_A_STALL.to_vec();
+    let mut from_a_stall = common::FROM_A_STALL.to_vec();
     let reply_timeouts = s["drivers"]["servo"]["servo"]["reply_timeouts"].as_u64();
     assert!(reply_timeouts.is_some(), "the servo driver's summary counts reply timeouts: {}", s["drivers"]);
     if reply_timeouts > Some(0) {

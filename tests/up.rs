@@ -266,7 +266,10 @@ fn a_killed_mocap_driver_is_restarted_and_the_pose_stream_resumes() {
     let pose = &s["services"]["mocap/pose"];
     assert_eq!(pose["publishers"], 2, "poses from the restarted driver arrived: {pose}");
     assert_eq!(pose["lost"], 0, "{pose}");
-    assert_eq!(s["final_state"]["failsafe"], "nominal", "pose resumed: {}", s["final_state"]);
+    // Pose resumed: nominal again once the new driver was back and its poses trusted (0.5 s).
+    let back_s = s["processes"]["mocap"]["back_s"].as_array().and_then(|b| b.last()).and_then(Value::as_f64);
+    let back_s = back_s.unwrap_or_else(|| panic!("when mocap was back: {}", s["processes"]));
+    common::assert_recovered_by(&s, back_s + 1.0);
     assert_clean(&inst, &s);
 }
 

@@ -237,6 +237,10 @@ struct Run<'a> {
     /// Drivers being restarted: supervision goes on (the grace period, `--duration`, Ctrl-C,
     /// other children) while they start.
     restarting: BTreeMap<String, Restarting>,
+    /// When each restarted driver was ready again, in seconds since the flight started.
+    back_s: BTreeMap<String, Vec<f64>>,
+    /// When the flight started (the clock of the failsafe events' `t_s`).
+    flying_since: Option<Instant>,
     stop: Arc<std::sync::atomic::AtomicBool>,
     /// The flight recorder, with `--record`.
     recorder: Option<super::record::Recorder>,
@@ -304,6 +308,8 @@ impl<'a> Run<'a> {
             events: mpsc::channel(),
             backlog: Default::default(),
             restarting: BTreeMap::new(),
+            back_s: BTreeMap::new(),
+            flying_since: None,
             stop,
             recorder: None,
             record_report: None,
@@ -427,6 +433,7 @@ impl<'a> Run<'a> {
     fn fly(mut self, stop: &std::sync::atomic::AtomicBool, schedule: Vec<quadpipe_inject::Injection>) -> Outcome {
         let started = Instant::now();
         let started_ns = process::monotonic_ns();
+        self.flying_since = Some(started);
         let mut failure = None;
         let mut control_death: Option<(Instant, u64, String)> = None;
         let mut watch = Watch::default();
@@ -643,6 +650,9 @@ impl<'a> Run<'a> {
     fn note_back(&mut self, name: &str, generation: u32) {
         if self.restarting.get(name).is_some_and(|r| r.generation == generation) {
             self.restarting.remove(name);
+            if let Some(since) = self.flying_since {
+                self.back_s.entry(name.to_string()).or_default().push(since.elapsed().as_secs_f64());
+            }
             note(&self.log, &format!("{name} is back"));
         }
     }
@@ -727,7 +737,11 @@ impl<'a> Run<'a> {
             .iter()
             .map(|(n, c)| {
                 let restarting = self.restarting.contains_key(n);
-                (n.clone(), json!({ "starts": c.generation, "exits": c.exits, "restarting": restarting }))
+                let back_s = self.back_s.get(n).cloned().unwrap_or_default();
+                (
+                    n.clone(),
+                    json!({ "starts": c.generation, "exits": c.exits, "restarting": restarting, "back_s": back_s }),
+                )
             })
             .collect();
         out.insert("processes".into(), Value::Object(processes));

@@ -53,3 +53,40 @@ pub fn one_up_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
     LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
+
+/// The faults a stall of this shared VM raises on its own, with nothing injected or killed:
+/// every input stream held back past its timeout at once (seen in CI: pose, RC and servo status
+/// missing in the same cycle).
+pub const FROM_A_STALL: [&str; 5] = ["pose_missing", "pose_resuming", "rc_missing", "servo_missing", "input_overflow"];
+
+/// A failsafe event of `up`'s summary that is nominal with no fault on.
+pub fn all_clear(e: &serde_json::Value) -> bool {
+    e["failsafe"] == "nominal" && e["faults"].as_array().is_some_and(|f| f.is_empty())
+}
+
+/// Asserts that `up`'s failsafe was back to nominal with no fault at `settled_s` (seconds on the
+/// clock of `failsafe_events`' `t_s`) or at an event after it, and that after that only a
+/// stall's input timeouts followed: a stall of the host in the last half second leaves the run
+/// in a hold that says nothing about what the test did before.
+pub fn assert_recovered_by(s: &serde_json::Value, settled_s: f64) {
+    let all: Vec<&serde_json::Value> = s["failsafe_events"].as_array().into_iter().flatten().collect();
+    let t = |e: &serde_json::Value| e["t_s"].as_f64().unwrap_or_else(|| panic!("no t_s: {e}"));
+    let in_force_then = all.iter().rposition(|e| t(e) <= settled_s);
+    let clear_at = (in_force_then.unwrap_or(0)..all.len())
+        .find(|&i| all_clear(all[i]))
+        .unwrap_or_else(|| panic!("never all clear from {settled_s} s on: {}", s["failsafe_events"]));
+    let after: Vec<&str> = all[clear_at..]
+        .iter()
+        .flat_map(|e| e["faults"].as_array().into_iter().flatten())
+        .filter_map(|f| f.as_str())
+        .collect();
+    assert!(
+        after.iter().all(|f| FROM_A_STALL.contains(f)),
+        "after recovering at {} s, only a stall's timeouts may follow: {}",
+        t(all[clear_at]),
+        s["failsafe_events"]
+    );
+    if !all_clear(all[all.len() - 1]) {
+        eprintln!("note: the run ended in a stall's hold: {}", s["final_state"]);
+    }
+}

@@ -188,15 +188,28 @@ fn forwards_pwm_falls_back_to_rc_within_the_watchdog_then_neutral() {
     assert_eq!(out_sticks(&got), control);
     assert!(got.pwm_seq > 0 && got.pwm_age_ns < 5 * MS, "{got:?}");
 
-    // Frame rate while nothing changes: fc.rate_hz.
-    let from = bench.outputs.len();
-    let t0 = monotonic_ns();
-    bench.until(|_| (monotonic_ns() >= t0 + 300 * MS).then_some(()));
-    let window: Vec<_> =
-        bench.outputs[from..].iter().filter(|o| o.stamp_ns >= t0 + 50 * MS && o.stamp_ns < t0 + 250 * MS).collect();
+    // Frame rate while nothing changes: fc.rate_hz, over 200 ms in which the host did not stall
+    // the driver (a gap of three periods or more between two frames: the driver runs SCHED_FIFO
+    // and has nothing else to do, so only a stall of the machine makes one); at most three tries.
     let expected = (0.2 * cfg.fc.rate_hz).round() as usize;
-    assert!(window.len().abs_diff(expected) <= 2, "{} frames in 200 ms, expected {expected}", window.len());
-    assert!(window.iter().all(|o| o.source == FcSource::Control as u8));
+    let stall_ns = (3.0e9 / cfg.fc.rate_hz) as u64;
+    let mut counted = Vec::new();
+    for _ in 0..3 {
+        let from = bench.outputs.len();
+        let t0 = monotonic_ns();
+        bench.until(|_| (monotonic_ns() >= t0 + 300 * MS).then_some(()));
+        let window: Vec<_> =
+            bench.outputs[from..].iter().filter(|o| o.stamp_ns >= t0 + 50 * MS && o.stamp_ns < t0 + 250 * MS).collect();
+        assert!(window.iter().all(|o| o.source == FcSource::Control as u8));
+        let stalled = window.windows(2).any(|w| w[1].stamp_ns - w[0].stamp_ns >= stall_ns);
+        counted.push((window.len(), stalled));
+        if !stalled {
+            break;
+        }
+    }
+    let (frames, stalled) = counted[counted.len() - 1];
+    assert!(!stalled, "every window had a stall of the host: {counted:?}");
+    assert!(frames.abs_diff(expected) <= 2, "{frames} frames in 200 ms, expected {expected} ({counted:?})");
 
     // Control goes silent: RC passthrough within the watchdog + 2 ms of its last stamp.
     bench.pwm = None;

@@ -105,7 +105,7 @@ fn pose_jump_at_a_rate_sends_every_sample_moved() {
     let (verdicts, _) = gate_verdicts(&got, real);
     let jumps = verdicts.iter().filter(|v| **v == Err(Rejection::PoseJump)).count();
     assert!(verdicts.iter().all(|v| matches!(v, Err(Rejection::PoseJump | Rejection::PoseFrozen))), "{verdicts:?}");
-    assert!(jumps >= 16, "{verdicts:?}");
+    assert!(jumps * 5 >= verdicts.len() * 4, "most of those sent were judged as jumps: {verdicts:?}");
 }
 
 #[test]

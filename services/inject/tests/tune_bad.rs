@@ -80,12 +80,16 @@ fn tune_bad_sends_nan_huge_and_inverted_limits_on_every_axis_and_all_are_rejecte
     let inst = instance("tune");
     let _residue = Residue(inst.clone());
     let control = StandInControl::start(&inst, false);
-    let injection = Injection { rate_hz: Some(40.0), for_s: 0.3, ..Injection::new(Fault::TuneBad) };
+    // 24 slots: each bad kind on each axis twice, so that slots skipped while the host stalls
+    // the injector (its schedule skips a slot it is late for, and counts it) leave every
+    // combination sent at least once.
+    let injection = Injection { rate_hz: Some(40.0), for_s: 0.6, ..Injection::new(Fault::TuneBad) };
     let report = run(&inst, &injection);
     let received = control.stop();
 
-    assert_eq!(report.published, 12, "{report:?}");
-    assert_eq!(received.len(), 12, "control got every command");
+    assert_eq!(report.published + report.skipped, 24, "{report:?}");
+    assert!(report.published >= 12, "most slots sent: {report:?}");
+    assert_eq!(received.len() as u64, report.published, "control got every command");
     let mut axes_by_kind = [[false; 4]; 3];
     for c in &received {
         assert_eq!(c.request_id, c.seq);
@@ -103,7 +107,7 @@ fn tune_bad_sends_nan_huge_and_inverted_limits_on_every_axis_and_all_are_rejecte
     assert_eq!(axes_by_kind, [[true; 4]; 3], "each bad kind on each axis");
 
     assert_eq!(report.tune_unacknowledged, 0, "{report:?}");
-    assert_eq!(report.tune_acks.len(), 12);
+    assert_eq!(report.tune_acks.len() as u64, report.published);
     let ids: Vec<u64> = received.iter().map(|c| c.request_id).collect();
     for ack in &report.tune_acks {
         assert!(ids.contains(&ack.request_id), "ack for a request that was sent");
