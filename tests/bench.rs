@@ -11,9 +11,15 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 fn json_of(args: &[&str]) -> Value {
+    json_and_stderr(args).0
+}
+
+/// Runs `quadpipe ARGS`, which must succeed and print JSON; returns it and what went to stderr.
+fn json_and_stderr(args: &[&str]) -> (Value, String) {
     let out = quadpipe(args);
     assert!(out.status.success(), "{args:?}: {out:?}");
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{args:?}: not JSON ({e}): {out:?}"))
+    let v = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{args:?}: not JSON ({e}): {out:?}"));
+    (v, String::from_utf8_lossy(&out.stderr).into_owned())
 }
 
 fn assert_histogram(v: &Value, name: &str, count: u64) {
@@ -97,12 +103,8 @@ const TRANSPORTS: [&str; 7] = quadpipe_control::bench::IPC_TRANSPORTS;
 
 #[test]
 fn bench_ipc_delivers_every_message_on_each_transport() {
-    let args = ["bench", "ipc", "--messages", "300", "--gap-us", "200", "--json"];
-    let out = quadpipe(&args);
-    assert!(out.status.success(), "{out:?}");
-    let v: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("not JSON ({e}): {out:?}"));
+    let (v, stderr) = json_and_stderr(&["bench", "ipc", "--messages", "300", "--gap-us", "200", "--json"]);
     // Each round says when it is done, on stderr, so that a long run shows its progress.
-    let stderr = String::from_utf8_lossy(&out.stderr);
     for (i, transport) in TRANSPORTS.iter().enumerate() {
         let line = format!("bench ipc: {transport} done ({} of {}), p50 ", i + 1, TRANSPORTS.len());
         assert!(stderr.contains(&line), "no {line:?} in {stderr}");
@@ -150,10 +152,7 @@ fn bench_ipc_delivers_every_message_on_each_transport() {
 
 #[test]
 fn bench_ipc_with_a_list_of_gaps_runs_once_per_gap() {
-    let args = ["bench", "ipc", "--messages", "100", "--gap-us", "50,300", "--json"];
-    let out = quadpipe(&args);
-    assert!(out.status.success(), "{out:?}");
-    let v: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("not JSON ({e}): {out:?}"));
+    let (v, stderr) = json_and_stderr(&["bench", "ipc", "--messages", "100", "--gap-us", "50,300", "--json"]);
     let runs = v["gaps"].as_array().unwrap_or_else(|| panic!("{v}"));
     assert_eq!(runs.iter().map(|r| r["gap_us"].as_f64()).collect::<Vec<_>>(), [Some(50.0), Some(300.0)], "{v}");
     for run in runs {
@@ -164,7 +163,6 @@ fn bench_ipc_with_a_list_of_gaps_runs_once_per_gap() {
     }
     // A 100 µs loan ahead fits a 300 µs gap, not a 50 µs one.
     assert_eq!((runs[0]["loan_ahead_us"].as_f64(), runs[1]["loan_ahead_us"].as_f64()), (Some(0.0), Some(100.0)));
-    let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("bench ipc: floor done (7 of 7) at 300 us (2 of 2), p50 "), "{stderr}");
 
     let out = quadpipe(&["bench", "ipc", "--messages", "100", "--gap-us", "50,300"]);
