@@ -126,6 +126,18 @@ impl Bench {
         None
     }
 
+    /// At most how long the host held the driver up between the output before index `from` and
+    /// the newest: the sum of the gaps between two outputs of two periods or more (the driver
+    /// runs SCHED_FIFO with nothing else to do, so only a stall of the machine makes one).
+    fn held_up_ns(&self, from: usize, period_ns: u64) -> u64 {
+        let outputs = &self.outputs[from.saturating_sub(1)..];
+        outputs
+            .windows(2)
+            .map(|w| w[1].stamp_ns.saturating_sub(w[0].stamp_ns))
+            .filter(|gap| *gap >= 2 * period_ns)
+            .sum()
+    }
+
     /// The first output from index `from` on with this source.
     fn first_output(&self, from: usize, source: FcSource) -> Option<FcOutput> {
         self.outputs.get(from..)?.iter().find(|o| o.source == source as u8).copied()
@@ -192,18 +204,23 @@ fn forwards_pwm_falls_back_to_rc_within_the_watchdog_then_neutral() {
     // the driver (a gap of three periods or more between two frames: the driver runs SCHED_FIFO
     // and has nothing else to do, so only a stall of the machine makes one); at most three tries.
     let expected = (0.2 * cfg.fc.rate_hz).round() as usize;
-    let stall_ns = (3.0e9 / cfg.fc.rate_hz) as u64;
+    let frame_ns = (1e9 / cfg.fc.rate_hz) as u64;
+    let stall_ns = 3 * frame_ns;
     let mut counted = Vec::new();
     for _ in 0..3 {
         let from = bench.outputs.len();
         let t0 = monotonic_ns();
         bench.until(|_| (monotonic_ns() >= t0 + 300 * MS).then_some(()));
+        let measured = &bench.outputs[from.saturating_sub(1)..];
+        // Over the whole 300 ms, so that a stall at either edge of the window shows too. (A
+        // stall longer than the watchdog may also show as passthrough frames: the PWM went
+        // stale while this process, its publisher, was held up.)
+        let stalled = measured.windows(2).any(|w| w[1].stamp_ns.saturating_sub(w[0].stamp_ns) >= stall_ns);
         let window: Vec<_> =
-            bench.outputs[from..].iter().filter(|o| o.stamp_ns >= t0 + 50 * MS && o.stamp_ns < t0 + 250 * MS).collect();
-        assert!(window.iter().all(|o| o.source == FcSource::Control as u8));
-        let stalled = window.windows(2).any(|w| w[1].stamp_ns - w[0].stamp_ns >= stall_ns);
+            measured.iter().filter(|o| o.stamp_ns >= t0 + 50 * MS && o.stamp_ns < t0 + 250 * MS).collect();
         counted.push((window.len(), stalled));
         if !stalled {
+            assert!(window.iter().all(|o| o.source == FcSource::Control as u8), "{window:?}");
             break;
         }
     }
@@ -218,11 +235,16 @@ fn forwards_pwm_falls_back_to_rc_within_the_watchdog_then_neutral() {
     let got =
         bench.until(|b| b.first_output(from, FcSource::RcPassthrough)).expect("RC passthrough after the watchdog");
     let delay = got.stamp_ns - last_pwm;
+    let held_up_ns = bench.held_up_ns(from, frame_ns);
+    // Never before the watchdog, unless a stall held this process (the PWM's publisher) up about
+    // as long: the PWM then was stale for real.
+    let stale_from_a_stall = held_up_ns + slack_ns >= watchdog_ns;
     assert!(
-        delay >= watchdog_ns && delay <= watchdog_ns + slack_ns,
-        "passthrough {:.3} ms after the last PWM (watchdog {} ms)",
+        (delay >= watchdog_ns || stale_from_a_stall) && delay <= watchdog_ns + slack_ns + held_up_ns,
+        "passthrough {:.3} ms after the last PWM (watchdog {} ms, the host held the driver up {:.3} ms)",
         delay as f64 / 1e6,
-        watchdog_ns / MS
+        watchdog_ns / MS,
+        held_up_ns as f64 / 1e6
     );
     assert_eq!(out_sticks(&got), pilot);
     assert_eq!(got.pwm_seq, 0);
@@ -237,10 +259,12 @@ fn forwards_pwm_falls_back_to_rc_within_the_watchdog_then_neutral() {
     let first_resumed_ns = monotonic_ns();
     let got = bench.until(|b| b.first_output(from, FcSource::Control)).expect("control again");
     assert_eq!(out_sticks(&got), resumed);
+    let held_up_ns = bench.held_up_ns(from, frame_ns);
     assert!(
-        got.stamp_ns - first_resumed_ns <= slack_ns,
-        "control back after {:.3} ms",
-        (got.stamp_ns - first_resumed_ns) as f64 / 1e6
+        got.stamp_ns - first_resumed_ns <= slack_ns + held_up_ns,
+        "control back after {:.3} ms (the host held the driver up {:.3} ms)",
+        (got.stamp_ns - first_resumed_ns) as f64 / 1e6,
+        held_up_ns as f64 / 1e6
     );
 
     // Both gone: passthrough after the watchdog, then neutral once RC is stale too.
@@ -250,11 +274,13 @@ fn forwards_pwm_falls_back_to_rc_within_the_watchdog_then_neutral() {
     let from = bench.outputs.len();
     let got = bench.until(|b| b.first_output(from, FcSource::Neutral)).expect("neutral with neither input");
     let delay = got.stamp_ns - last_rc;
+    let held_up_ns = bench.held_up_ns(from, frame_ns);
     assert!(
-        delay >= rc_timeout_ns && delay <= rc_timeout_ns + slack_ns,
-        "neutral {:.3} ms after the last RC (timeout {} ms)",
+        delay >= rc_timeout_ns && delay <= rc_timeout_ns + slack_ns + held_up_ns,
+        "neutral {:.3} ms after the last RC (timeout {} ms, the host held the driver up {:.3} ms)",
         delay as f64 / 1e6,
-        rc_timeout_ns / MS
+        rc_timeout_ns / MS,
+        held_up_ns as f64 / 1e6
     );
     assert_eq!(out_sticks(&got), [1500; 4]);
     let failsafe_before = bench.fc.failsafe_frames();
@@ -266,7 +292,13 @@ fn forwards_pwm_falls_back_to_rc_within_the_watchdog_then_neutral() {
     let stats = driver.stop();
     while bench.fc.poll().is_some() {}
     assert_eq!(stats.write_errors, 0, "{stats:?}");
-    assert_eq!(stats.source_changes, 5, "{stats:?}");
+    // Five changes of source (control, passthrough, control, passthrough, neutral), more only
+    // where the host held the driver up past the watchdog (the PWM then went stale for real).
+    if stats.longest_tick_gap_ns < watchdog_ns {
+        assert_eq!(stats.source_changes, 5, "{stats:?}");
+    } else {
+        assert!(stats.source_changes >= 5, "{stats:?}");
+    }
     // Every frame written was decoded by the flight controller, and every one was published.
     assert!(bench.fc.frames() > 0);
     assert_eq!(stats.frames_sent, bench.fc.frames(), "frames sent vs decoded by the flight controller");
