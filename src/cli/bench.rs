@@ -160,38 +160,11 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
                 lock_memory: false,
                 zero_cpu_dma_latency: *cpu_latency_zero,
             });
-            let mut runs = Vec::new();
-            let mut warnings = latency.warnings;
-            for (k, gap) in gap_us.iter().enumerate() {
-                if k > 0 && stop.load(Ordering::Relaxed) {
-                    break;
-                }
-                let of_sweep = if gap_us.len() > 1 {
-                    format!(" at {gap} us ({} of {})", k + 1, gap_us.len())
-                } else {
-                    String::new()
-                };
-                let result = bench::bench_ipc(*messages, *gap, loan_ahead_ns, &stop, &mut |name, hop, round| {
-                    if hop.sent > 0 {
-                        let p50_us = hop.delivered.value_at_quantile(0.5) as f64 / 1e3;
-                        eprintln!(
-                            "bench ipc: {name} done ({round} of {}){of_sweep}, p50 {p50_us:.2} us",
-                            bench::IPC_TRANSPORTS.len()
-                        );
-                    }
-                });
-                let result = match result {
-                    Ok(r) => r,
-                    Err(e) => {
-                        quadpipe_control::rt::restore_normal_scheduling();
-                        return Err(CliError::Failed(e));
-                    }
-                };
-                let at = if gap_us.len() > 1 { format!("at {gap} us: ") } else { String::new() };
-                warnings.extend(result.warnings().into_iter().map(|w| format!("{at}{w}")));
-                runs.push(result.to_json());
-            }
+            let runs = ipc_runs(*messages, gap_us, loan_ahead_ns, &stop);
             quadpipe_control::rt::restore_normal_scheduling();
+            let (runs, run_warnings) = runs.map_err(CliError::Failed)?;
+            let mut warnings = latency.warnings;
+            warnings.extend(run_warnings);
             let stopped_early = stop.load(Ordering::Relaxed);
             if stopped_early {
                 eprintln!("bench ipc: stopped early; the figures are of the samples sent");
@@ -208,6 +181,37 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
         }
     }
     Ok(())
+}
+
+/// `bench ipc` once per gap (all of them but those after a Ctrl-C), each round's end on stderr;
+/// the JSON of each run and their warnings.
+fn ipc_runs(
+    messages: u64,
+    gaps_us: &[f64],
+    loan_ahead_ns: u64,
+    stop: &AtomicBool,
+) -> Result<(Vec<Value>, Vec<String>), String> {
+    let (mut runs, mut warnings) = (Vec::new(), Vec::new());
+    let sweep = gaps_us.len() > 1;
+    for (k, gap) in gaps_us.iter().enumerate() {
+        if k > 0 && stop.load(Ordering::Relaxed) {
+            break;
+        }
+        let of_sweep = if sweep { format!(" at {gap} us ({} of {})", k + 1, gaps_us.len()) } else { String::new() };
+        let result = bench::bench_ipc(messages, *gap, loan_ahead_ns, stop, &mut |name, hop, round| {
+            if hop.sent > 0 {
+                let p50_us = hop.delivered.value_at_quantile(0.5) as f64 / 1e3;
+                eprintln!(
+                    "bench ipc: {name} done ({round} of {}){of_sweep}, p50 {p50_us:.2} us",
+                    bench::IPC_TRANSPORTS.len()
+                );
+            }
+        })?;
+        let at = if sweep { format!("at {gap} us: ") } else { String::new() };
+        warnings.extend(result.warnings().into_iter().map(|w| format!("{at}{w}")));
+        runs.push(result.to_json());
+    }
+    Ok((runs, warnings))
 }
 
 /// Runs `work` with a progress bar on stderr (drawn only on a terminal) fed from its counter of
@@ -380,11 +384,6 @@ fn print_ipc(v: &Value) {
         v["udp_over_floor_p50"].as_f64().unwrap_or(0.0)
     );
     let t = &v["targets"];
-    let verdict = |met: &Value| match met.as_bool() {
-        Some(true) => "met",
-        Some(false) => "NOT met",
-        None => "not measured (samples missing)",
-    };
     let floor_note = if t["floor_over_p50_max"] == true {
         format!(
             "; the floor itself was {:.2} us, so no shared-memory hop could meet it in this run",
@@ -402,6 +401,15 @@ fn print_ipc(v: &Value) {
         verdict(&t["udp_over_iceoryx2_met"]),
         v["udp_over_iceoryx2_p50"].as_f64().unwrap_or(0.0),
     );
+}
+
+/// A `targets` entry of `bench ipc`'s JSON as a word: `null` when the samples did not all arrive.
+fn verdict(met: &Value) -> &'static str {
+    match met.as_bool() {
+        Some(true) => "met",
+        Some(false) => "NOT met",
+        None => "not measured (samples missing)",
+    }
 }
 
 /// The p50 of each transport by gap, and each run against SPEC §10 (`--json` has every figure).
@@ -425,11 +433,7 @@ fn print_ipc_sweep(v: &Value) {
         for name in bench::IPC_TRANSPORTS {
             line += &format!(" {:>w$.2}", us(&run[name]["p50_ns"]), w = width(name));
         }
-        let met = match run["targets"]["iceoryx2_p50_met"].as_bool() {
-            Some(true) => "met",
-            Some(false) => "NOT met",
-            None => "not measured",
-        };
+        let met = verdict(&run["targets"]["iceoryx2_p50_met"]);
         let floor_over = if run["targets"]["floor_over_p50_max"] == true { " (floor over it)" } else { "" };
         println!("{line} {:>12.1}  {met}{floor_over}", run["udp_over_iceoryx2_p50"].as_f64().unwrap_or(0.0));
     }
