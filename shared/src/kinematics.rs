@@ -267,10 +267,9 @@ fn all_finite(values: &[f64]) -> bool {
     values.iter().all(|v| v.is_finite())
 }
 
-/// Number of servos on the arm: joints 1..3, then the gripper.
-pub const SERVO_COUNT: usize = 4;
-/// Highest XL-320 position count (0..=1023 spans 300°).
-pub const MAX_COUNT: u16 = 1023;
+pub use crate::msg::SERVO_COUNT;
+/// Highest XL-320 position count, under the name the kinematics' callers know it by.
+pub use crate::proto::xl320::POSITION_MAX as MAX_COUNT;
 /// One XL-320 position count: 300°/1024, in radians.
 pub const RAD_PER_COUNT: f64 = 300.0 / 1024.0 * (std::f64::consts::PI / 180.0);
 
@@ -296,7 +295,7 @@ impl ServoMap {
     ///
     /// Returns 0.0 when `servo` ≥ 4 or its calibration is unusable (not finite, or direction 0),
     /// as this signature has no way to say "no answer"; `checked_angle_rad` can. `counts` above
-    /// 1023 are taken at face value.
+    /// 1023 are taken at face value: read-back from the bus goes through `checked_angle_rad`.
     pub fn angle_rad(&self, servo: usize, counts: u16) -> f64 {
         self.angle_at_any_count(servo, counts).unwrap_or(0.0)
     }

@@ -8,6 +8,7 @@
 //!
 //! Every sample carries `stamp_ns` (CLOCK_MONOTONIC when published) and a per-publisher `seq`.
 
+use crate::proto::xl320::POSITION_MAX;
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Number of tracked rigid bodies in a pose sample.
@@ -196,6 +197,18 @@ pub struct ServoState {
     /// Non-zero when the servo answered in this cycle; otherwise the other fields are stale.
     pub responding: u8,
     pub _pad: [u8; 7],
+}
+
+impl ServoState {
+    /// The position is one an XL-320 can report (a corrupt reply can carry any 16 bits).
+    pub fn position_in_range(&self) -> bool {
+        self.position <= POSITION_MAX
+    }
+
+    /// Answered, no hardware error, and a position that can be used.
+    pub fn is_healthy(&self) -> bool {
+        self.responding != 0 && self.hardware_error == 0 && self.position_in_range()
+    }
 }
 
 /// `servo/status`: every servo of the arm. 100 Hz.

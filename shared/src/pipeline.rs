@@ -14,8 +14,9 @@ use crate::fsm::{
 use crate::kinematics::ServoMap;
 use crate::msg::{
     Body, Event, PidAxis, PoseSample, PwmCommand, PwmMode, RcSample, Rejection, ServoGoal, ServoStatus, Telemetry,
-    TuneCommand, TuneResult, GRIPPER, REJECTION_COUNT, SERVO_COUNT,
+    TuneCommand, TuneResult, GRIPPER, PWM_MAX_US, PWM_MIN_US, PWM_NEUTRAL_US, REJECTION_COUNT, SERVO_COUNT,
 };
+use crate::proto::xl320::POSITION_CENTER;
 use crate::{s_to_ns, seconds_between};
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -34,7 +35,7 @@ const TARGET_VELOCITY_FILTER_HZ: f64 = 2.0;
 /// Climb limit while landing under a failsafe with a position fix, m/s.
 const LANDING_MAX_CLIMB_MPS: f64 = 0.3;
 /// Thrust stick once landed: motors at idle.
-const LANDED_THRUST_US: f64 = 1000.0;
+const LANDED_THRUST_US: f64 = PWM_MIN_US as f64;
 
 /// The samples that arrived since the previous cycle, oldest first.
 #[derive(Debug, Clone, Copy, Default)]
@@ -265,7 +266,8 @@ impl Pipeline {
         self.cycle += 1;
         let mut faults = 0u16;
         if inputs.overflowed > 0 {
-            self.rejected[Rejection::InputOverflow as usize] += inputs.overflowed;
+            let overflow = &mut self.rejected[Rejection::InputOverflow as usize];
+            *overflow = overflow.saturating_add(inputs.overflowed);
             faults |= FaultBit::InputOverflow.mask();
         }
 
@@ -425,24 +427,36 @@ impl Pipeline {
             if s.servos.iter().any(|v| v.responding == 0) {
                 f |= FaultBit::ServoNotResponding.mask();
             }
+            if s.servos.iter().any(|v| !v.position_in_range()) {
+                f |= FaultBit::ServoPositionInvalid.mask();
+            }
         }
         f
     }
 
-    /// Servo read-back as angles. The joints count only when all three answer without error;
-    /// the gripper is judged on its own (a faulty joint must not make the arm let go).
+    /// Servo read-back as angles. The joints count only when all three are healthy; the
+    /// gripper is judged on its own (a faulty joint must not make the arm let go).
     fn arm_feedback(&self, servo_fresh: bool) -> ArmFeedback {
         let Some(s) = self.servo.filter(|_| servo_fresh) else {
             return ArmFeedback { joints_rad: None, gripper_deg: f64::NAN, gripper_load: 0.0 };
         };
-        let healthy = |i: usize| s.servos[i].responding != 0 && s.servos[i].hardware_error == 0;
-        let angle = |i: usize| self.servo_map.angle_rad(i, s.servos[i].position);
-        let gripper_ok = healthy(GRIPPER);
+        let gripper = self.servo_angle(&s, GRIPPER);
         ArmFeedback {
-            joints_rad: (healthy(0) && healthy(1) && healthy(2)).then(|| [angle(0), angle(1), angle(2)]),
-            gripper_deg: if gripper_ok { angle(GRIPPER).to_degrees() } else { f64::NAN },
-            gripper_load: if gripper_ok { s.servos[GRIPPER].load as f64 } else { 0.0 },
+            joints_rad: self.joint_angles(&s),
+            gripper_deg: gripper.map_or(f64::NAN, f64::to_degrees),
+            gripper_load: if gripper.is_some() { f64::from(s.servos[GRIPPER].load) } else { 0.0 },
         }
+    }
+
+    /// Angle of servo `i`, or `None` when its read-back cannot be used: not answering, a
+    /// hardware error, or a position no XL-320 reports (the fault bits say which).
+    fn servo_angle(&self, s: &ServoStatus, i: usize) -> Option<f64> {
+        let servo = s.servos.get(i).filter(|v| v.is_healthy())?;
+        self.servo_map.checked_angle_rad(i, servo.position)
+    }
+
+    fn joint_angles(&self, s: &ServoStatus) -> Option<[f64; 3]> {
+        Some([self.servo_angle(s, 0)?, self.servo_angle(s, 1)?, self.servo_angle(s, 2)?])
     }
 
     fn start_mission(&mut self) {
@@ -638,9 +652,8 @@ impl Pipeline {
     }
 
     fn arm_feedback_effector(&self) -> Option<Vector3<f64>> {
-        let s = self.servo?;
-        let angle = |i: usize| self.servo_map.angle_rad(i, s.servos[i].position);
-        self.arm.geometry().fk([angle(0), angle(1), angle(2)]).ok()
+        let joints = self.joint_angles(self.servo.as_ref()?)?;
+        self.arm.geometry().fk(joints).ok()
     }
 
     fn safe_setpoint(&self, mission: &ActiveMission, sp: Vector3<f64>) -> Vector3<f64> {
@@ -683,7 +696,7 @@ impl Pipeline {
         let Some(rc) = &self.rc else {
             return Sticks::NEUTRAL;
         };
-        let ch = |i: usize| rc.channels_us.get(i).copied().unwrap_or(1500) as f64;
+        let ch = |i: usize| f64::from(rc.channels_us.get(i).copied().unwrap_or(PWM_NEUTRAL_US));
         Sticks {
             thrust_us: ch(self.rc_cfg.thrust_channel),
             roll_us: ch(self.rc_cfg.roll_channel),
@@ -737,9 +750,9 @@ impl Pipeline {
         let sticks = d.sticks;
         let us = |v: f64| {
             if v.is_finite() {
-                v.round().clamp(1000.0, 2000.0) as u16
+                v.round().clamp(f64::from(PWM_MIN_US), f64::from(PWM_MAX_US)) as u16
             } else {
-                1500
+                PWM_NEUTRAL_US
             }
         };
         self.out.pwm = PwmCommand {
@@ -818,11 +831,95 @@ impl Pipeline {
 fn home_servo_counts(map: &ServoMap, arm: &ArmFsm, gripper_open_deg: f64) -> [u16; SERVO_COUNT] {
     let j = arm.home_joints();
     let angles = [j[0], j[1], j[2], gripper_open_deg.to_radians()];
-    let mut counts = [512; SERVO_COUNT];
+    let mut counts = [POSITION_CENTER; SERVO_COUNT];
     for (i, a) in angles.iter().enumerate() {
         if let Some(c) = map.counts(i, *a) {
             counts[i] = c;
         }
     }
     counts
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::msg::ServoState;
+    use crate::proto::xl320::POSITION_MAX;
+
+    const MS: u64 = 1_000_000;
+    const GRIPPER_LOAD: i16 = 300;
+
+    fn pipeline() -> Pipeline {
+        Pipeline::new(&Config::load_default().expect("default config"))
+    }
+
+    /// Every servo answering, without error, where the pipeline last sent it (home).
+    fn status_at_home(p: &Pipeline, stamp_ns: u64) -> ServoStatus {
+        let mut servos = [ServoState { responding: 1, ..ServoState::default() }; SERVO_COUNT];
+        for (servo, &goal) in servos.iter_mut().zip(p.outputs().servo_goal.goal.iter()) {
+            servo.position = goal;
+        }
+        servos[GRIPPER].load = GRIPPER_LOAD;
+        ServoStatus { stamp_ns, seq: 1, servos }
+    }
+
+    fn faults_after(p: &mut Pipeline, status: ServoStatus) -> u16 {
+        p.step(status.stamp_ns, &Inputs { servo: &[status], ..Inputs::default() }).telemetry.faults
+    }
+
+    fn reports_invalid_position(faults: u16) -> bool {
+        faults & FaultBit::ServoPositionInvalid.mask() != 0
+    }
+
+    #[test]
+    fn servo_positions_in_range_feed_the_arm() {
+        let mut p = pipeline();
+        let status = status_at_home(&p, 100 * MS);
+        assert!(!reports_invalid_position(faults_after(&mut p, status)));
+        let fb = p.arm_feedback(true);
+        assert!(fb.joints_rad.is_some());
+        assert!(fb.gripper_deg.is_finite());
+        assert_eq!(fb.gripper_load, f64::from(GRIPPER_LOAD));
+        assert!(p.arm_feedback_effector().is_some());
+    }
+
+    #[test]
+    fn a_joint_position_above_the_servo_range_is_reported_and_not_used() {
+        for bad in [POSITION_MAX + 1, u16::MAX] {
+            let mut p = pipeline();
+            let mut status = status_at_home(&p, 100 * MS);
+            status.servos[1].position = bad;
+            assert!(reports_invalid_position(faults_after(&mut p, status)), "position {bad}");
+            let fb = p.arm_feedback(true);
+            assert_eq!(fb.joints_rad, None, "position {bad} reached the joints");
+            assert_eq!(p.arm_feedback_effector(), None, "position {bad} reached forward kinematics");
+            assert!(fb.gripper_deg.is_finite(), "a faulty joint leaves the gripper's read-back alone");
+            assert_eq!(p.arm_state(), ArmState::Reset, "SPEC §8: a servo fault resets the arm");
+        }
+    }
+
+    #[test]
+    fn a_gripper_position_above_the_servo_range_is_reported_and_not_used() {
+        for bad in [POSITION_MAX + 1, u16::MAX] {
+            let mut p = pipeline();
+            let mut status = status_at_home(&p, 100 * MS);
+            status.servos[GRIPPER].position = bad;
+            assert!(reports_invalid_position(faults_after(&mut p, status)), "position {bad}");
+            let fb = p.arm_feedback(true);
+            assert!(fb.gripper_deg.is_nan(), "position {bad} reached gripper detection");
+            assert_eq!(fb.gripper_load, 0.0);
+            assert!(fb.joints_rad.is_some(), "a faulty gripper leaves the joints' read-back alone");
+        }
+    }
+
+    #[test]
+    fn the_fault_clears_once_the_positions_are_back_in_range() {
+        let mut p = pipeline();
+        let mut status = status_at_home(&p, 100 * MS);
+        status.servos[0].position = u16::MAX;
+        assert!(reports_invalid_position(faults_after(&mut p, status)));
+        let status = ServoStatus { seq: 2, ..status_at_home(&p, 110 * MS) };
+        assert!(!reports_invalid_position(faults_after(&mut p, status)));
+        assert!(p.arm_feedback(true).joints_rad.is_some());
+    }
 }

@@ -2,9 +2,9 @@
 //! process dead"). Subscribes `control/pwm` and `rc/input`, sends S.BUS frames to the flight
 //! controller (100000 8E2; line inversion in hardware) and publishes `fc/output` for each.
 //!
-//! Source of the sticks (see [`watchdog`]): control while its PWM is fresh
-//! (`failsafe.pwm_watchdog_s`), else the pilot's RC passed through while RC is fresh
-//! (`failsafe.rc_timeout_s`), else neutral with the S.BUS failsafe flag. Evaluated every
+//! Source of the sticks (decided by the flight core's [`watchdog::Watchdog`]): control while
+//! its PWM is fresh (`failsafe.pwm_watchdog_s`), else the pilot's RC passed through while RC
+//! is fresh (`failsafe.rc_timeout_s`), else neutral with the S.BUS failsafe flag. Evaluated every
 //! millisecond; frames go out at `fc.rate_hz` and at once on a change of source. Thrust, roll,
 //! pitch and yaw go to the S.BUS channels `fc.channels`; the other twelve carry 1500 µs.
 //!
@@ -29,7 +29,11 @@ use std::process::ExitCode;
 const NAME: &str = "quadpipe-fc";
 
 #[derive(Parser, Debug)]
-#[command(name = "quadpipe-fc", about = "Flight-controller output stage: S.BUS out, PWM watchdog with RC passthrough")]
+#[command(
+    name = "quadpipe-fc",
+    version,
+    about = "Flight-controller output stage: S.BUS out, PWM watchdog with RC passthrough"
+)]
 struct Args {
     /// Serial port of the flight controller's S.BUS input (a /dev/pts path in simulation).
     #[arg(long, value_name = "PATH")]

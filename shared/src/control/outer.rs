@@ -5,7 +5,7 @@ use super::frame::{rotate_world_to_yaw_frame, wrap_angle};
 use super::pid::{Pid, PidInput};
 use super::ramp::Ramp;
 use crate::config::ProfileConfig;
-use crate::msg::PidAxis;
+use crate::msg::{PidAxis, PWM_NEUTRAL_US};
 use nalgebra::Vector3;
 
 /// Stick values for the flight controller, µs.
@@ -18,7 +18,10 @@ pub struct Sticks {
 }
 
 impl Sticks {
-    pub const NEUTRAL: Sticks = Sticks { thrust_us: 1500.0, roll_us: 1500.0, pitch_us: 1500.0, yaw_us: 1500.0 };
+    pub const NEUTRAL: Sticks = {
+        let us = PWM_NEUTRAL_US as f64;
+        Sticks { thrust_us: us, roll_us: us, pitch_us: us, yaw_us: us }
+    };
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -99,7 +99,7 @@ pub struct RcGate {
 }
 
 /// Channel values outside this band are not from a working receiver.
-const RC_VALID_US: std::ops::RangeInclusive<u16> = 800..=2200;
+pub const RC_VALID_US: std::ops::RangeInclusive<u16> = 800..=2200;
 
 impl RcGate {
     pub fn new(cfg: &FailsafeConfig) -> Self {
@@ -123,8 +123,11 @@ impl RcGate {
     }
 }
 
-/// Servo status samples: fresh and advancing. Servo health (hardware error, not responding) is
-/// the monitor's business: such a sample is still the truth about the bus.
+/// Servo status samples: fresh and advancing. Servo health (hardware error, not responding,
+/// position out of range) is judged per servo downstream ([`ServoState::is_healthy`]): such a
+/// sample is still the truth about the other servos on the bus.
+///
+/// [`ServoState::is_healthy`]: crate::msg::ServoState::is_healthy
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ServoGate {
     timeout_ns: u64,
@@ -148,7 +151,7 @@ impl ServoGate {
     }
 }
 
-/// True when every servo answered and reports no hardware error.
+/// True when every servo answered, reports no hardware error and a position in range.
 pub fn servos_healthy(s: &ServoStatus) -> bool {
-    s.servos.iter().all(|v| v.responding != 0 && v.hardware_error == 0)
+    s.servos.iter().all(|v| v.is_healthy())
 }

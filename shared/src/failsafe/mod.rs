@@ -3,6 +3,7 @@
 pub mod gate;
 pub mod geofence;
 pub mod monitor;
+pub mod passthrough;
 
 pub use gate::{PoseGate, RcGate, ServoGate};
 pub use geofence::Geofence;

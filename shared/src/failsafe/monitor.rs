@@ -74,10 +74,13 @@ pub enum FaultBit {
     ArmUnreachable = 7,
     /// More input samples arrived in one cycle than the control loop takes.
     InputOverflow = 8,
+    /// A servo reported a position no XL-320 can have (above 1023): that servo's read-back is
+    /// not used.
+    ServoPositionInvalid = 9,
 }
 
 impl FaultBit {
-    pub const ALL: [FaultBit; 9] = [
+    pub const ALL: [FaultBit; 10] = [
         FaultBit::PoseMissing,
         FaultBit::PoseResuming,
         FaultBit::RcMissing,
@@ -87,6 +90,7 @@ impl FaultBit {
         FaultBit::OutsideGeofence,
         FaultBit::ArmUnreachable,
         FaultBit::InputOverflow,
+        FaultBit::ServoPositionInvalid,
     ];
 
     pub fn mask(self) -> u16 {
@@ -104,6 +108,7 @@ impl FaultBit {
             FaultBit::OutsideGeofence => "outside_geofence",
             FaultBit::ArmUnreachable => "arm_unreachable",
             FaultBit::InputOverflow => "input_overflow",
+            FaultBit::ServoPositionInvalid => "servo_position_invalid",
         }
     }
 }
