@@ -10,6 +10,7 @@ pub mod config;
 pub mod control;
 pub mod devices;
 pub mod failsafe;
+pub mod fault_samples;
 pub mod fsm;
 pub mod ipc;
 pub mod kinematics;

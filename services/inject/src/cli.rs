@@ -8,7 +8,9 @@ use crate::Injector;
 use clap::Parser;
 use quadpipe_shared::ipc;
 use quadpipe_shared::process::{self, EXIT_RUNTIME};
+use quadpipe_shared::Config;
 use std::ffi::OsString;
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// Publish bad samples, switch device faults or kill a process on purpose, to prove the
@@ -36,6 +38,10 @@ pub struct InjectOptions {
     /// iceoryx2 instance [default: $QUADPIPE_INSTANCE or main].
     #[arg(long, value_name = "NAME")]
     pub instance: Option<String>,
+    /// System configuration file of the flight core under test, whose failsafe limits
+    /// pose-jump must break [default: $QUADPIPE_CONFIG, else ./config/default.toml, else the source tree's].
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
     /// Print the report as one line of JSON.
     #[arg(long)]
     pub json: bool,
@@ -55,7 +61,12 @@ impl InjectOptions {
     }
 
     pub fn injection(&self) -> Result<Injection, InjectError> {
-        Injection::from_parts(&self.fault_name(), self.after, self.for_s, self.rate, self.param)
+        let mut injection = Injection::from_parts(&self.fault_name(), self.after, self.for_s, self.rate, self.param)?;
+        if let Some(path) = &self.config {
+            let cfg = Config::load(path).map_err(|e| InjectError::Invalid(e.to_string()))?;
+            injection.failsafe = Some(cfg.failsafe);
+        }
+        Ok(injection)
     }
 
     pub fn instance(&self) -> String {

@@ -11,7 +11,7 @@ pub const KILL_TARGETS: [&str; 6] = ["servo", "rc", "fc", "mocap", "sim", "contr
 pub enum Fault {
     /// Copies of the newest real pose with the quad position NaN.
     PoseNan,
-    /// The newest real pose moved 0.5 m along x.
+    /// The newest real pose moved twice `failsafe.pose_max_jump_m` along x.
     PoseJump,
     /// The newest real pose stamped 1 s ago.
     PoseStale,
@@ -102,7 +102,7 @@ impl Fault {
         match self {
             Fault::PoseNan => "copies of the newest real pose with the quad position NaN (mocap/pose, 120 Hz)",
             Fault::PoseJump => {
-                "the newest real pose moved 0.5 m on x, fresh stamp (one sample, or at --rate for --for)"
+                "the newest real pose moved 2 x failsafe.pose_max_jump_m on x, fresh stamp (one sample, or at --rate for --for)"
             }
             Fault::PoseStale => "the newest real pose with a stamp 1 s old (mocap/pose, 120 Hz)",
             Fault::PoseFrozen => "the newest real pose repeated with the same seq and stamp (mocap/pose, 120 Hz)",

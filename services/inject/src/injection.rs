@@ -2,7 +2,9 @@
 
 use crate::error::InjectError;
 use crate::fault::{Fault, KILL_TARGETS};
+use quadpipe_shared::config::FailsafeConfig;
 use quadpipe_shared::msg::{DeviceFault, SERVO_COUNT};
+use quadpipe_shared::Config;
 
 /// Longest delay before an injection starts, seconds.
 pub const MAX_AFTER_S: f64 = 3600.0;
@@ -24,13 +26,24 @@ pub struct Injection {
     pub rate_hz: Option<f64>,
     /// Servo index for `servo-unplug` / `servo-error`; passed on in other device commands.
     pub param: u32,
+    /// The limits of the flight core under test, which `pose-jump` must break; `None`: the
+    /// standard config's ([`Config::load_default`]), read when a `pose-jump` runs.
+    pub failsafe: Option<FailsafeConfig>,
 }
 
 impl Injection {
     /// The fault with its defaults: now, for its default duration, at its default rate.
     pub fn new(fault: Fault) -> Self {
         let for_s = fault.default_for_s();
-        Self { fault, after_s: 0.0, for_s, rate_hz: None, param: DEFAULT_SERVO_PARAM }
+        Self { fault, after_s: 0.0, for_s, rate_hz: None, param: DEFAULT_SERVO_PARAM, failsafe: None }
+    }
+
+    /// [`Injection::failsafe`], or the standard config's.
+    pub fn failsafe_limits(&self) -> Result<FailsafeConfig, InjectError> {
+        match self.failsafe {
+            Some(f) => Ok(f),
+            None => Config::load_default().map(|c| c.failsafe).map_err(|e| InjectError::Invalid(e.to_string())),
+        }
     }
 
     /// Builds and validates an injection from its command-line (or schedule-file) parts;

@@ -32,7 +32,7 @@ pub use fault::{Fault, KILL_TARGETS};
 pub use injection::Injection;
 pub use latest::FIRST_SAMPLE_TIMEOUT_NS;
 pub use report::{InjectReport, TuneAck};
-pub use samples::{FROZEN_HOLD_NS, JUMP_M, JUMP_PHASE_NS, OVERLOAD_ERROR_BIT, STALE_AGE_NS};
+pub use samples::{FROZEN_HOLD_NS, JUMP_PHASE_NS, OVERLOAD_ERROR_BIT, STALE_AGE_NS};
 pub use seq::{is_injected_seq, INJECTED_SEQ_FLOOR};
 
 use context::RunContext;
@@ -64,9 +64,11 @@ enum Ports {
 pub struct Injector {
     instance: String,
     injection: Injection,
-    // Declared before the bus: ports drop first.
+    // Declared in the order they drop: the ports, the bus, then what the instance left behind
+    // (which a lone `quadpipe inject` would otherwise leave in /dev/shm).
     ports: Ports,
     _bus: Option<Bus>,
+    _residue: Option<ipc::InstanceResidue>,
 }
 
 impl Injector {
@@ -74,9 +76,10 @@ impl Injector {
     pub fn open(instance: &str, injection: &Injection) -> Result<Self, InjectError> {
         injection.validate()?;
         ipc::validate_instance(instance)?;
-        let (ports, bus) = match &injection.fault {
-            Fault::Kill(_) => (Ports::Process, None),
+        let (ports, bus, residue) = match &injection.fault {
+            Fault::Kill(_) => (Ports::Process, None, None),
             fault => {
+                let residue = ipc::InstanceResidue(instance.to_string());
                 let b = Bus::open(instance, NODE_NAME)?;
                 let ports = match fault {
                     Fault::RcGlitch => Ports::Rc(Box::new(CopyPorts::open(&b, &ipc::RC)?)),
@@ -88,10 +91,10 @@ impl Injector {
                         Ports::Pose(Box::new(CopyPorts::open(&b, &ipc::POSE)?))
                     }
                 };
-                (ports, Some(b))
+                (ports, Some(b), Some(residue))
             }
         };
-        Ok(Self { instance: instance.to_string(), injection: injection.clone(), ports, _bus: bus })
+        Ok(Self { instance: instance.to_string(), injection: injection.clone(), ports, _bus: bus, _residue: residue })
     }
 
     pub fn injection(&self) -> &Injection {

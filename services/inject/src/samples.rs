@@ -10,17 +10,15 @@ use crate::schedule::{wait_until, Schedule};
 use crate::seq;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::ZeroCopySend;
+use quadpipe_shared::fault_samples::{
+    frozen_pose, glitch_mode, glitched_rc, jumped_pose, nan_pose, servo_error_status, stale_pose,
+};
+pub use quadpipe_shared::fault_samples::{OVERLOAD_ERROR_BIT, STALE_AGE_NS};
 use quadpipe_shared::ipc::{self, Bus, Svc, Topic};
-use quadpipe_shared::msg::{Body, PoseSample, RcMode, RcSample, ServoStatus, Stamped};
+use quadpipe_shared::msg::{PoseSample, RcSample, ServoStatus, Stamped};
 use quadpipe_shared::process::{monotonic_ns, stopping};
 use std::fmt::Debug;
 
-/// How far `pose-jump` moves the quad, metres along world x.
-pub const JUMP_M: f64 = 0.5;
-/// How old `pose-stale` stamps are.
-pub const STALE_AGE_NS: u64 = 1_000_000_000;
-/// XL-320 hardware error bit `servo-error` sets: overload.
-pub const OVERLOAD_ERROR_BIT: u8 = 0x01;
 /// `pose-frozen` repeats a real sample only once it has been out this long, so a reader
 /// draining every control cycle has taken the original first and sees the copy as a repeat.
 pub const FROZEN_HOLD_NS: u64 = 2_000_000;
@@ -109,78 +107,29 @@ fn run_copies<T: ZeroCopySend + Debug + Copy + Stamped + 'static>(
     Ok(report)
 }
 
-fn fresh_pose(mut s: PoseSample, seq: u64, now: u64) -> PoseSample {
-    s.stamp_ns = now;
-    s.seq = seq;
-    s
-}
-
-fn nan_pose(base: PoseSample, seq: u64, now: u64) -> PoseSample {
-    let mut s = fresh_pose(base, seq, now);
-    s.body_mut(Body::Quad).position_m = [f64::NAN; 3];
-    s
-}
-
 pub(crate) fn run_pose(ports: &mut CopyPorts<PoseSample>, ctx: &RunContext) -> Result<InjectReport, InjectError> {
     match ctx.injection.fault {
         Fault::PoseNan | Fault::PoseFlood => {
-            run_copies(ports, ctx, Base::Newest, &mut |_, b, seq, now| nan_pose(b, seq, now))
+            run_copies(ports, ctx, Base::Newest, &mut |_, b, seq, now| nan_pose(&b, seq, now))
         }
-        Fault::PoseJump => run_copies(ports, ctx, Base::Phased(JUMP_PHASE_NS), &mut |_, b, seq, now| {
-            let mut s = fresh_pose(b, seq, now);
-            s.body_mut(Body::Quad).position_m[0] += JUMP_M;
-            s
-        }),
-        Fault::PoseStale => run_copies(ports, ctx, Base::Newest, &mut |_, b, seq, now| {
-            fresh_pose(b, seq, now.saturating_sub(STALE_AGE_NS))
-        }),
-        _ => run_copies(ports, ctx, Base::Settled(FROZEN_HOLD_NS), &mut |_, b, _, _| b),
-    }
-}
-
-/// The mode `rc-glitch` sends in sample k: the opposite of the real switch, then the real
-/// one, alternating, so the switch never holds a position for two samples.
-pub fn glitch_mode(k: u64, real_mode: u8) -> u8 {
-    let opposite = if real_mode == RcMode::Auto as u8 { RcMode::Manual } else { RcMode::Auto };
-    if k % 2 == 0 {
-        opposite as u8
-    } else {
-        (opposite as u8) ^ 1
+        Fault::PoseJump => {
+            let failsafe = ctx.injection.failsafe_limits()?;
+            run_copies(ports, ctx, Base::Phased(JUMP_PHASE_NS), &mut |_, b, seq, now| {
+                jumped_pose(&b, &failsafe, seq, now)
+            })
+        }
+        Fault::PoseStale => run_copies(ports, ctx, Base::Newest, &mut |_, b, seq, now| stale_pose(&b, seq, now)),
+        _ => run_copies(ports, ctx, Base::Settled(FROZEN_HOLD_NS), &mut |_, b, _, _| frozen_pose(&b)),
     }
 }
 
 pub(crate) fn run_rc(ports: &mut CopyPorts<RcSample>, ctx: &RunContext) -> Result<InjectReport, InjectError> {
-    run_copies(ports, ctx, Base::Newest, &mut |k, mut s: RcSample, seq, now| {
-        s.stamp_ns = now;
-        s.seq = seq;
-        s.mode = glitch_mode(k, s.mode);
-        s
+    run_copies(ports, ctx, Base::Newest, &mut |k, s: RcSample, seq, now| {
+        glitched_rc(&s, glitch_mode(k, s.mode), seq, now)
     })
 }
 
 pub(crate) fn run_servo(ports: &mut CopyPorts<ServoStatus>, ctx: &RunContext) -> Result<InjectReport, InjectError> {
     let servo = ctx.injection.param as usize;
-    run_copies(ports, ctx, Base::Newest, &mut |_, mut s: ServoStatus, seq, now| {
-        s.stamp_ns = now;
-        s.seq = seq;
-        if let Some(state) = s.servos.get_mut(servo) {
-            state.hardware_error |= OVERLOAD_ERROR_BIT;
-        }
-        s
-    })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn glitch_mode_alternates_starting_opposite_the_real_switch() {
-        let auto = RcMode::Auto as u8;
-        let manual = RcMode::Manual as u8;
-        let from_auto: Vec<u8> = (0..4).map(|k| glitch_mode(k, auto)).collect();
-        assert_eq!(from_auto, [manual, auto, manual, auto]);
-        let from_manual: Vec<u8> = (0..4).map(|k| glitch_mode(k, manual)).collect();
-        assert_eq!(from_manual, [auto, manual, auto, manual]);
-    }
+    run_copies(ports, ctx, Base::Newest, &mut |_, s: ServoStatus, seq, now| servo_error_status(&s, servo, seq, now))
 }

@@ -8,6 +8,8 @@ use crate::schedule::{wait_until, Schedule};
 use crate::seq;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use quadpipe_shared::fault_samples::bad_tune_command;
+pub use quadpipe_shared::fault_samples::BadTune;
 use quadpipe_shared::ipc::{self, Bus, Svc};
 use quadpipe_shared::msg::{PidAxis, Telemetry, TuneCommand, TuneResult};
 use quadpipe_shared::process::{monotonic_ns, stopping};
@@ -17,42 +19,11 @@ pub const ACK_TIMEOUT_NS: u64 = 500_000_000;
 /// Telemetry samples taken per poll at most.
 const MAX_RECEIVE: usize = 1024;
 
-/// What is wrong with an injected tune command.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum BadTune {
-    KpNan,
-    KpHuge,
-    MinAboveMax,
-}
-
-impl BadTune {
-    pub const ALL: [BadTune; 3] = [BadTune::KpNan, BadTune::KpHuge, BadTune::MinAboveMax];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            BadTune::KpNan => "kp_nan",
-            BadTune::KpHuge => "kp_huge",
-            BadTune::MinAboveMax => "min_above_max",
-        }
-    }
-}
-
 /// Command k: the three bad kinds in turn, each on every axis (thrust first), cycling.
 pub fn bad_tune(k: u64) -> (PidAxis, BadTune) {
     let kind = BadTune::ALL[(k % 3) as usize];
     let axis = PidAxis::ALL[((k / 3) % 4) as usize];
     (axis, kind)
-}
-
-pub fn tune_command(axis: PidAxis, kind: BadTune, seq: u64, now: u64) -> TuneCommand {
-    let base = TuneCommand { stamp_ns: now, seq, request_id: seq, axis: axis as u8, ..TuneCommand::default() };
-    match kind {
-        BadTune::KpNan => TuneCommand { fields: TuneCommand::KP, kp: f64::NAN, ..base },
-        BadTune::KpHuge => TuneCommand { fields: TuneCommand::KP, kp: 1e9, ..base },
-        BadTune::MinAboveMax => {
-            TuneCommand { fields: TuneCommand::MIN | TuneCommand::MAX, min_us: 1900.0, max_us: 1100.0, ..base }
-        }
-    }
 }
 
 pub fn tune_result_name(code: u8) -> &'static str {
@@ -122,7 +93,7 @@ pub(crate) fn run(ports: &mut TunePorts, ctx: &RunContext) -> Result<InjectRepor
     while let Some(k) = schedule.next_slot(ctx.stop, &mut || take_acks(telemetry, &mut sent)) {
         let (axis, kind) = bad_tune(k);
         let now = monotonic_ns();
-        let command = tune_command(axis, kind, seq_base + report.published, now);
+        let command = bad_tune_command(axis, kind, seq_base + report.published, now);
         ipc::publish(&ports.publisher, &command)?;
         report.note_published(now, command.seq);
         sent.push(Sent { request_id: command.request_id, axis, kind, result: None });
@@ -179,16 +150,5 @@ mod tests {
                 assert!(seen.contains(&(axis, kind)), "{axis:?} {kind:?}");
             }
         }
-    }
-
-    #[test]
-    fn commands_carry_the_bad_values_in_the_named_fields() {
-        let nan = tune_command(PidAxis::Roll, BadTune::KpNan, 7, 1);
-        assert!(nan.kp.is_nan() && nan.fields == TuneCommand::KP && nan.axis == PidAxis::Roll as u8);
-        let huge = tune_command(PidAxis::Yaw, BadTune::KpHuge, 8, 1);
-        assert!(huge.kp >= 1e9 && huge.fields == TuneCommand::KP);
-        let minmax = tune_command(PidAxis::Thrust, BadTune::MinAboveMax, 9, 1);
-        assert!(minmax.min_us > minmax.max_us && minmax.fields == TuneCommand::MIN | TuneCommand::MAX);
-        assert_eq!(minmax.request_id, 9);
     }
 }

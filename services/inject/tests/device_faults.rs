@@ -7,9 +7,8 @@ use quadpipe_inject::{inject, Fault, Injection};
 use quadpipe_shared::ipc;
 use quadpipe_shared::msg::{DeviceFault, FaultCommand};
 use quadpipe_shared::process::monotonic_ns;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
-use std::time::Duration;
 
 fn commands(suffix: &str, injection: &Injection) -> (quadpipe_inject::InjectReport, Vec<Received<FaultCommand>>) {
     let inst = instance(suffix);
@@ -56,17 +55,12 @@ fn a_stopped_device_fault_is_still_switched_off() {
     let _residue = Residue(inst.clone());
     let sim = Recorder::start(&inst, &ipc::SIM_FAULT);
     let stop = Arc::new(AtomicBool::new(false));
-    let setter = {
-        let stop = Arc::clone(&stop);
-        std::thread::spawn(move || {
-            std::thread::sleep(Duration::from_millis(100));
-            stop.store(true, Ordering::Relaxed);
-        })
-    };
+    // Stopped once the on command has arrived.
+    let setter = StopOnFirst::start(&inst, &ipc::SIM_FAULT, &stop, |r: &Received<FaultCommand>| r.sample.active == 1);
     let t0 = monotonic_ns();
     let injection = Injection { for_s: 30.0, ..Injection::new(Fault::Device(DeviceFault::MocapDropout)) };
     let report = inject(&inst, &injection, &stop).expect("runs");
-    setter.join().expect("setter");
+    assert!(setter.saw_it(), "the on command never reached the stop setter within {PATIENCE:?}");
     let got = sim.finish();
     assert!(monotonic_ns() - t0 < 1_000_000_000, "stop honoured");
     assert!(report.stopped);

@@ -5,8 +5,9 @@
 mod common;
 
 use common::*;
-use quadpipe_inject::{Fault, InjectError, Injection, JUMP_M, STALE_AGE_NS};
+use quadpipe_inject::{Fault, InjectError, Injection, STALE_AGE_NS};
 use quadpipe_shared::failsafe::PoseGate;
+use quadpipe_shared::fault_samples::pose_jump_m;
 use quadpipe_shared::ipc;
 use quadpipe_shared::msg::{Body, PoseSample, Rejection};
 use quadpipe_shared::process::monotonic_ns;
@@ -74,7 +75,7 @@ fn pose_nan_sends_nan_positions_with_fresh_stamps_at_120_hz_and_the_gate_rejects
 }
 
 #[test]
-fn pose_jump_sends_one_sample_moved_half_a_metre_and_the_gate_rejects_it_as_a_jump() {
+fn pose_jump_sends_one_sample_moved_twice_the_jump_limit_and_the_gate_rejects_it_as_a_jump() {
     let (report, real, got) = inject_beside_mocap("jump", &Injection::new(Fault::PoseJump));
     let injected = not_from(&got, real);
     assert_eq!((report.published, injected.len()), (1, 1), "one sample by default: {report:?}");
@@ -88,7 +89,8 @@ fn pose_jump_sends_one_sample_moved_half_a_metre_and_the_gate_rejects_it_as_a_ju
         .max_by_key(|r| r.sample.stamp_ns)
         .expect("a real sample before the jump");
     let (q, b) = (jump.sample.body(Body::Quad).position_m, before.sample.body(Body::Quad).position_m);
-    assert!((q[0] - b[0] - JUMP_M).abs() < 0.01, "moved {} m on x", q[0] - b[0]);
+    let jump_m = pose_jump_m(&failsafe_config());
+    assert!((q[0] - b[0] - jump_m).abs() < 0.01, "moved {} m on x, not {jump_m}", q[0] - b[0]);
     assert_eq!((q[1], q[2]), (b[1], b[2]), "only x moves");
     let (verdicts, _) = gate_verdicts(&got, real);
     assert_eq!(verdicts, [Err(Rejection::PoseJump)]);
@@ -163,17 +165,13 @@ fn the_stop_flag_ends_a_long_injection_early() {
     let _residue = Residue(inst.clone());
     let real = FakePublisher::start(&inst, &ipc::POSE, 120.0, good_pose);
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let setter = {
-        let stop = std::sync::Arc::clone(&stop);
-        std::thread::spawn(move || {
-            std::thread::sleep(Duration::from_millis(150));
-            stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        })
-    };
+    // Stopped once the first injected sample has arrived.
+    let real_id = real.id;
+    let setter = StopOnFirst::start(&inst, &ipc::POSE, &stop, move |r: &Received<PoseSample>| r.origin != real_id);
     let t0 = monotonic_ns();
     let report = quadpipe_inject::inject(&inst, &with(Fault::PoseNan, 60.0), &stop).expect("runs");
     let took = monotonic_ns() - t0;
-    setter.join().expect("setter");
+    assert!(setter.saw_it(), "no injected sample reached the stop setter within {PATIENCE:?}");
     real.stop();
     assert!(report.stopped, "{report:?}");
     assert!(took < 1_000_000_000, "stopped after {} ms", took / MS);

@@ -12,6 +12,7 @@ use crate::trial::{run_trial_with, Intervention, TrialSpec};
 use nalgebra::Vector3;
 use quadpipe_shared::config::{Config, WorldConfig};
 use quadpipe_shared::failsafe::{FailsafeState, FaultBit};
+use quadpipe_shared::fault_samples::is_injected_seq;
 use quadpipe_shared::fsm::{ArmState, QuadState};
 use quadpipe_shared::kinematics::ServoMap;
 use quadpipe_shared::msg::{Event, Rejection, Telemetry, GRIPPER};
@@ -119,6 +120,8 @@ struct Injector {
     case: Case,
     phase: Phase,
     rc_period_ns: u64,
+    pose_timeout_ns: u64,
+    rc_timeout_ns: u64,
     servo_map: ServoMap,
     gripper_close_deg: f64,
     reached_tolerance_deg: f64,
@@ -140,15 +143,14 @@ struct Injector {
     end_ns: u64,
 }
 
-const POSE_TIMEOUT_NS: u64 = 50_000_000;
-const RC_TIMEOUT_NS: u64 = 100_000_000;
-
 impl Injector {
     fn new(cfg: &Config, case: Case, phase: Phase, rc_period_ns: u64, end_ns: u64) -> Self {
         Self {
             case,
             phase,
             rc_period_ns,
+            pose_timeout_ns: quadpipe_shared::s_to_ns(cfg.failsafe.pose_timeout_s),
+            rc_timeout_ns: quadpipe_shared::s_to_ns(cfg.failsafe.rc_timeout_s),
             servo_map: ServoMap::from_config(&cfg.servo),
             gripper_close_deg: cfg.servo.gripper_close_deg,
             reached_tolerance_deg: cfg.profile.gripper.reached_tolerance_deg,
@@ -228,12 +230,8 @@ impl Injector {
         }
         let delivered = sim.last_inputs;
         let t = match self.case.fault {
-            Fault::Sample(SampleFault::RcLoss) => {
-                (now >= self.last_rc_ns + RC_TIMEOUT_NS).then_some(self.last_rc_ns + RC_TIMEOUT_NS)
-            }
-            Fault::MocapDropout => {
-                (now >= self.last_real_pose_ns + POSE_TIMEOUT_NS).then_some(self.last_real_pose_ns + POSE_TIMEOUT_NS)
-            }
+            Fault::Sample(SampleFault::RcLoss) => Some(self.last_rc_ns + self.rc_timeout_ns).filter(|t| now >= *t),
+            Fault::MocapDropout => Some(self.last_real_pose_ns + self.pose_timeout_ns).filter(|t| now >= *t),
             Fault::MocapUntracked => delivered.pose.filter(|p| !p.bodies[0].is_tracked()).map(|_| now),
             Fault::ServoUnplug => delivered.servo.filter(|s| s.servos.iter().any(|v| v.responding == 0)).map(|_| now),
             // A flicker is one once the switch is back: the real sample one RC period later.
@@ -288,7 +286,7 @@ impl Intervention for Injector {
             self.phase_entered = Some(now);
         }
         if let Some(p) = sim.last_inputs.pose {
-            if p.seq < 1 << 60 && self.injected_at.is_none_or(|_| p.bodies[0].is_tracked()) {
+            if !is_injected_seq(p.seq) && self.injected_at.is_none_or(|_| p.bodies[0].is_tracked()) {
                 self.last_real_pose_ns = now;
             }
         }

@@ -3,10 +3,11 @@
 //! RC at theirs; every sample is built by the same functions the drivers use.
 
 use crate::world::{MocapFrame, Sticks, Truth, World, WorldSetup};
-use quadpipe_shared::config::{Config, WorldConfig};
+use quadpipe_shared::config::{Config, FailsafeConfig, WorldConfig};
 use quadpipe_shared::devices::{self, BodyReading};
+use quadpipe_shared::fault_samples::{self, BadTune};
 use quadpipe_shared::msg::{
-    Event, PoseSample, PwmCommand, RcMode, RcSample, ServoGoal, ServoState, ServoStatus, TuneCommand, SERVO_COUNT,
+    Event, PidAxis, PoseSample, PwmCommand, RcSample, ServoGoal, ServoState, ServoStatus, TuneCommand, SERVO_COUNT,
 };
 use quadpipe_shared::record::CycleRecord;
 use quadpipe_shared::{s_to_ns, Inputs, Outputs, Pipeline};
@@ -47,6 +48,8 @@ pub struct Lockstep {
     pub pipeline: Pipeline,
     mocap_ids: [u32; 3],
     rc_cfg: quadpipe_shared::config::RcConfig,
+    /// The limits the flight core applies, which the injected samples must break.
+    failsafe: FailsafeConfig,
     rc: Schedule,
     servo: Schedule,
     pending_rc: Option<Pending<RcSample>>,
@@ -82,7 +85,7 @@ pub struct Delivered {
 pub enum SampleFault {
     /// A copy of each real pose with the quad position NaN.
     PoseNan,
-    /// One real pose moved 0.5 m.
+    /// One real pose moved [`fault_samples::pose_jump_m`].
     PoseJump,
     /// A copy of each real pose stamped 1 s old.
     PoseStale,
@@ -100,10 +103,7 @@ pub enum SampleFault {
     TuneBad,
 }
 
-/// Seq numbers of injected samples start here, far from any real publisher's.
-const INJECTED_SEQ_BASE: u64 = 1 << 60;
 const FLOOD_PER_CYCLE: usize = 10;
-const JUMP_M: f64 = 0.5;
 
 impl Lockstep {
     pub fn new(cfg: &Config, world_cfg: &WorldConfig, mission: Event, seed: u64) -> Self {
@@ -123,6 +123,7 @@ impl Lockstep {
             pipeline: Pipeline::new(cfg),
             mocap_ids,
             rc_cfg: cfg.rc.clone(),
+            failsafe: cfg.failsafe,
             rc: Schedule::new(world_cfg.rc_script.rate_hz, world_cfg.rc_script.latency_s, start),
             servo: Schedule::new(world_cfg.servo.status_rate_hz, world_cfg.servo.status_latency_s, start),
             pending_rc: None,
@@ -132,7 +133,7 @@ impl Lockstep {
             servo_seq: 0,
             sample_fault: None,
             injected_last_step: 0,
-            fault_seq: INJECTED_SEQ_BASE,
+            fault_seq: fault_samples::INJECTED_SEQ_FLOOR,
             fault_started_ns: 0,
             last_real_pose: None,
             last_inputs: Delivered::default(),
@@ -202,8 +203,8 @@ impl Lockstep {
                 rc[0] = RcSample { stamp_ns: now, ..p.sample };
                 n_rc = 1;
                 if fault == Some(SampleFault::RcGlitch) {
-                    let mode = if rc[0].mode == RcMode::Auto as u8 { RcMode::Manual } else { RcMode::Auto };
-                    rc[1] = RcSample { mode: mode as u8, seq: self.next_fault_seq(), stamp_ns: now + 1, ..rc[0] };
+                    let mode = fault_samples::opposite_mode(rc[0].mode);
+                    rc[1] = fault_samples::glitched_rc(&rc[0], mode, self.next_fault_seq(), now + 1);
                     n_rc = 2;
                 }
             }
@@ -221,13 +222,7 @@ impl Lockstep {
             servo[0] = ServoStatus { stamp_ns: now, seq: self.servo_seq, ..p.sample };
             n_servo = 1;
             if let Some(SampleFault::ServoError(i)) = fault {
-                let mut bad = servo[0];
-                bad.seq = self.next_fault_seq();
-                bad.stamp_ns = now + 1;
-                if let Some(s) = bad.servos.get_mut(i) {
-                    s.hardware_error = 0x01;
-                }
-                servo[1] = bad;
+                servo[1] = fault_samples::servo_error_status(&servo[0], i, self.next_fault_seq(), now + 1);
                 n_servo = 2;
             }
         }
@@ -235,18 +230,8 @@ impl Lockstep {
         let mut tune = [TuneCommand::default(); 2];
         let mut n_tune = 0;
         if fault == Some(SampleFault::TuneBad) && (now - self.fault_started_ns) % 100_000_000 < self.world.tick_ns() {
-            let id = self.next_fault_seq();
-            tune[0] = TuneCommand {
-                stamp_ns: now,
-                seq: id,
-                request_id: id,
-                axis: 1,
-                fields: TuneCommand::KP,
-                kp: f64::NAN,
-                ..TuneCommand::default()
-            };
-            tune[1] = TuneCommand { seq: id + 1, request_id: id + 1, kp: 1e9, ..tune[0] };
-            self.fault_seq += 1;
+            tune[0] = fault_samples::bad_tune_command(PidAxis::Pitch, BadTune::KpNan, self.next_fault_seq(), now);
+            tune[1] = fault_samples::bad_tune_command(PidAxis::Pitch, BadTune::KpHuge, self.next_fault_seq(), now);
             n_tune = 2;
         }
 
@@ -277,41 +262,29 @@ impl Lockstep {
     /// Writes the injected pose samples of this cycle into `out`; returns how many.
     fn bad_poses(&mut self, fault: Option<SampleFault>, now: u64, real_arrived: bool, out: &mut [PoseSample]) -> usize {
         let Some(real) = self.last_real_pose else { return 0 };
-        let nan = |mut p: PoseSample, seq: u64| {
-            p.stamp_ns = now;
-            p.seq = seq;
-            p.bodies[0].position_m = [f64::NAN; 3];
-            p
-        };
         match fault {
             Some(SampleFault::PoseNan) if real_arrived => {
-                out[0] = nan(real, self.next_fault_seq());
+                out[0] = fault_samples::nan_pose(&real, self.next_fault_seq(), now);
                 1
             }
             Some(SampleFault::PoseJump) if real_arrived && now - self.fault_started_ns < 20_000_000 => {
                 // A single jumped sample: the first real arrival after the fault starts.
-                let mut p = real;
-                p.stamp_ns = now + 1;
-                p.seq = self.next_fault_seq();
-                p.bodies[0].position_m[0] += JUMP_M;
-                out[0] = p;
+                let seq = self.next_fault_seq();
+                out[0] = fault_samples::jumped_pose(&real, &self.failsafe, seq, now + 1);
                 self.sample_fault = None;
                 1
             }
             Some(SampleFault::PoseStale) if real_arrived => {
-                let mut p = real;
-                p.stamp_ns = now.saturating_sub(1_000_000_000);
-                p.seq = self.next_fault_seq();
-                out[0] = p;
+                out[0] = fault_samples::stale_pose(&real, self.next_fault_seq(), now);
                 1
             }
             Some(SampleFault::PoseFrozen) => {
-                out[0] = real;
+                out[0] = fault_samples::frozen_pose(&real);
                 1
             }
             Some(SampleFault::PoseFlood) => {
                 for slot in out.iter_mut().take(FLOOD_PER_CYCLE) {
-                    *slot = nan(real, self.next_fault_seq());
+                    *slot = fault_samples::nan_pose(&real, self.next_fault_seq(), now);
                 }
                 FLOOD_PER_CYCLE.min(out.len())
             }

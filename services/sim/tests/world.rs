@@ -55,6 +55,20 @@ fn run(world: &mut World, ticks: usize) {
     }
 }
 
+/// Ticks until `done` holds (checked before each tick), at most `max_ticks` ticks; returns how
+/// many it took. Panics naming `what` did not happen.
+fn tick_until(world: &mut World, max_ticks: u64, what: &str, done: impl Fn(&World) -> bool) -> u64 {
+    for ticks in 0..=max_ticks {
+        if done(world) {
+            return ticks;
+        }
+        if ticks < max_ticks {
+            world.tick();
+        }
+    }
+    panic!("{what}: not within {max_ticks} ticks ({} s simulated)", max_ticks as f64 * TICK_S);
+}
+
 fn sticks(thrust: u16, roll: u16, pitch: u16, yaw: u16) -> Sticks {
     Sticks { thrust_us: thrust, roll_us: roll, pitch_us: pitch, yaw_us: yaw }
 }
@@ -360,12 +374,13 @@ fn mocap_faults_drop_frames_or_flag_the_quad_untracked() {
     }
     world.faults_mut().mocap_untracked = false;
     run(&mut world, 20);
-    let f = loop {
-        world.tick();
-        if let Some(f) = world.poll_mocap() {
-            break f;
-        }
-    };
+    // Frames come at the mocap rate (120 Hz): one within a second is far from tight.
+    let f = (0..1000)
+        .find_map(|_| {
+            world.tick();
+            world.poll_mocap()
+        })
+        .expect("no mocap frame within 1000 ticks (1 s simulated) after the untracked fault was cleared");
     assert!(f.bodies[0].tracked && f.bodies[0].position_m != held);
 }
 
@@ -549,15 +564,14 @@ fn a_new_block_appears_respawn_s_after_one_is_taken() {
     b.hover_over(grasp, 0.2);
     b.reach(grasp);
     b.jaws(b.close_deg);
-    while !b.world.truth().holding_block {
-        b.world.tick();
-    }
+    tick_until(&mut b.world, 5_000, "the closing jaws took the block", |w| w.truth().holding_block);
     let taken_at = b.world.now_ns();
     let respawn = (b.w.block.respawn_s * 1e9) as u64;
     assert!(!b.world.truth().block_on_holder);
-    while !b.world.truth().block_on_holder {
-        b.world.tick();
-    }
+    let respawn_ticks = respawn / b.world.tick_ns();
+    tick_until(&mut b.world, 2 * respawn_ticks + 1_000, "a new block appeared on the holder", |w| {
+        w.truth().block_on_holder
+    });
     assert_eq!(b.world.now_ns() - taken_at, respawn);
 }
 
@@ -680,13 +694,19 @@ fn a_released_block_falls_freely() {
     let released_ns = b.world.now_ns();
     let g = b.w.gravity_mps2;
     let mut last = z0;
-    while let Some(p) = b.world.truth().falling_block_m {
+    // From 2 m it lands in about 0.64 s; 10 s simulated is far beyond any fall here.
+    for _ in 0..10_000 {
+        let Some(p) = b.world.truth().falling_block_m else { break };
         let t = (b.world.now_ns() - released_ns) as f64 * 1e-9;
         assert!((p.z - (z0 - 0.5 * g * t * t)).abs() < 1e-9);
         assert!((p.x - p0.x).abs() < 1e-12 && (p.y - p0.y).abs() < 1e-12);
         last = p.z;
         b.world.tick();
     }
+    assert!(
+        b.world.truth().falling_block_m.is_none(),
+        "the block was still falling after 10 000 ticks (10 s simulated)"
+    );
     let fell_s = (b.world.now_ns() - released_ns) as f64 * 1e-9;
     let h = z0 - 0.5 * b.w.block.size_m;
     let expected = (2.0 * h / g).sqrt();

@@ -234,3 +234,65 @@ pub fn assert_fresh<T: Stamped>(got: &[Received<T>], max_age_ns: u64) {
         assert!(r.received_ns - stamp <= max_age_ns, "stamp {} ns old at receipt", r.received_ns - stamp);
     }
 }
+
+/// Sets a stop flag once a sample of interest has arrived: for a test that stops an injection
+/// once it is under way, rather than after a time it hopes is long enough. Subscribed when
+/// [`StopOnFirst::start`] returns; its thread ends when it has set the flag, when someone else
+/// has, or after [`PATIENCE`] (setting the flag then too, so that what it stops still ends).
+pub struct StopOnFirst {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<bool>>,
+}
+
+impl StopOnFirst {
+    /// Watches `topic` and sets `stop` on the first sample for which `wanted` holds.
+    pub fn start<T, F>(instance: &str, topic: &'static Topic<T>, stop: &Arc<AtomicBool>, mut wanted: F) -> Self
+    where
+        T: ZeroCopySend + Debug + Copy + Send + 'static,
+        F: FnMut(&Received<T>) -> bool + Send + 'static,
+    {
+        let (tx, rx) = mpsc::channel();
+        let thread = {
+            let (stop, instance) = (Arc::clone(stop), instance.to_string());
+            std::thread::spawn(move || {
+                let bus = Bus::open(&instance, "stop-on-first").expect("bus");
+                let subscriber = bus.subscriber(topic).expect("subscriber");
+                tx.send(()).expect("ready");
+                let end = deadline();
+                let mut seen = false;
+                while !seen && !stop.load(Ordering::Relaxed) && monotonic_ns() < end {
+                    while let Ok(Some(s)) = subscriber.receive() {
+                        let r =
+                            Received { sample: *s.payload(), origin: s.origin().value(), received_ns: monotonic_ns() };
+                        if wanted(&r) {
+                            seen = true;
+                            break;
+                        }
+                    }
+                    if !seen {
+                        std::thread::sleep(Duration::from_micros(200));
+                    }
+                }
+                stop.store(true, Ordering::Relaxed);
+                seen
+            })
+        };
+        rx.recv_timeout(PATIENCE).expect("stop-on-first watcher ready");
+        Self { stop: Arc::clone(stop), thread: Some(thread) }
+    }
+
+    /// Whether it saw the sample it waited for (false: the flag was set otherwise, or its
+    /// patience ran out).
+    pub fn saw_it(mut self) -> bool {
+        self.thread.take().is_some_and(|t| t.join().expect("stop-on-first thread"))
+    }
+}
+
+impl Drop for StopOnFirst {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}

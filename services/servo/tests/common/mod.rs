@@ -20,6 +20,9 @@ use std::time::{Duration, Instant};
 pub const PATIENCE: Duration = Duration::from_secs(10);
 /// Most world ticks the thread catches up in one go after it was descheduled.
 const MAX_CATCH_UP_TICKS: u64 = 50;
+/// Longest the simulated bus serves, far beyond any test's use of one: a [`SimBus`] never
+/// dropped (leaked, or kept by a test that forgot it) stops by itself.
+pub const SERVE_AT_MOST: Duration = Duration::from_secs(120);
 
 #[derive(Default)]
 struct Shared {
@@ -33,6 +36,8 @@ struct Shared {
     /// Bumped by every change from the test; `applied` is the last one the thread acted on.
     generation: u64,
     applied: u64,
+    /// The thread stopped serving after [`SERVE_AT_MOST`].
+    expired: bool,
 }
 
 pub struct SimBus {
@@ -119,7 +124,14 @@ impl SimBus {
 
     fn wait_for(&self, done: impl Fn(&Shared) -> bool) {
         let until = Instant::now() + PATIENCE;
-        while !done(&self.lock()) {
+        loop {
+            let s = self.lock();
+            if done(&s) {
+                return;
+            }
+            let expired = s.expired;
+            drop(s);
+            assert!(!expired, "the simulated bus stopped serving after {SERVE_AT_MOST:?}");
             assert!(Instant::now() < until, "the simulated bus does not respond");
             std::thread::sleep(Duration::from_millis(1));
         }
@@ -156,6 +168,11 @@ fn serve_world(master: TTYPort, shared: &Mutex<Shared>, stop: &AtomicBool) {
     let start = Instant::now();
     let mut ticks = 0u64;
     while !stop.load(Ordering::Relaxed) {
+        if start.elapsed() >= SERVE_AT_MOST {
+            shared.lock().unwrap_or_else(|e| e.into_inner()).expired = true;
+            eprintln!("the simulated servo bus stops serving after {SERVE_AT_MOST:?}: was its SimBus never dropped?");
+            return;
+        }
         {
             let mut s = shared.lock().unwrap_or_else(|e| e.into_inner());
             world.faults_mut().servo_unplugged = s.unplugged;
