@@ -35,6 +35,15 @@ fn kin_fk_inverts_ik() {
 }
 
 #[test]
+fn kin_fk_of_an_angle_outside_the_joint_limits_exits_1_naming_it() {
+    let out = quadpipe(&["kin", "fk", "0", "1.57", "0"]);
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("T2 = 1.57") && err.contains("outside the joint limits"), "{err}");
+    assert!(out.stdout.is_empty(), "no position for it: {out:?}");
+}
+
+#[test]
 fn a_bad_config_value_names_file_key_value_and_range_and_exits_2() {
     let dir = temp_config_dir("badvalue");
     let file = dir.join("default.toml");
@@ -73,6 +82,52 @@ fn an_unknown_key_is_an_error_not_ignored() {
 }
 
 #[test]
+fn a_misspelt_key_or_a_wrong_type_names_the_dotted_key_and_exits_2() {
+    let dir = temp_config_dir("unfit");
+    let file = dir.join("default.toml");
+    let shipped = std::fs::read_to_string(&file).unwrap();
+    for (from, to, needles) in [
+        ("\npose_timeout_s =", "\npose_timeot_s =", ["failsafe.pose_timeot_s", "unknown field", "line"]),
+        ("\ncpu = 1\n", "\ncpu = \"one\"\n", ["control_loop.cpu", "expected a whole number", "line"]),
+    ] {
+        assert!(shipped.contains(from), "the shipped config has {from:?}");
+        std::fs::write(&file, shipped.replace(from, to)).unwrap();
+        let out = quadpipe(&["kin", "ik", "0", "0", "-0.1", "--config", file.to_str().unwrap()]);
+        assert_eq!(out.status.code(), Some(2), "{out:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!err.contains("malformed"), "the file is TOML: {err}");
+        for needle in needles {
+            assert!(err.contains(needle), "missing {needle:?} in {err}");
+        }
+    }
+}
+
+#[test]
+fn up_with_a_missing_world_file_exits_2_before_anything_starts() {
+    let dir = temp_config_dir("noworld");
+    let file = dir.join("default.toml");
+    let text = std::fs::read_to_string(&file).unwrap();
+    let (line, _) = text.lines().map(|l| (l, l.starts_with("world ="))).find(|(_, w)| *w).expect("a world key");
+    std::fs::write(&file, text.replace(line, "world = \"world/no-such.toml\"")).unwrap();
+    let run_dir = dir.join("run");
+    let out = quadpipe(&[
+        "up",
+        "--config",
+        file.to_str().unwrap(),
+        "--instance",
+        "tnoworld",
+        "--run-dir",
+        run_dir.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    for needle in ["no-such.toml", "cannot read", "`world`", "default.toml"] {
+        assert!(err.contains(needle), "missing {needle:?} in {err}");
+    }
+    assert!(!run_dir.exists(), "nothing started, no run directory");
+}
+
+#[test]
 fn bad_arguments_exit_2() {
     assert_eq!(quadpipe(&["sim", "--mission", "loop-the-loop"]).status.code(), Some(2));
     assert_eq!(quadpipe(&["sim", "--trials", "0"]).status.code(), Some(2));
@@ -82,6 +137,9 @@ fn bad_arguments_exit_2() {
     let bad_run_dir = ["up", "--instance", "tbadrundir", "--run-dir", "/proc/no-such-dir/run"];
     assert_eq!(quadpipe(&bad_run_dir).status.code(), Some(2));
     assert_eq!(quadpipe(&["report", "no-such.mcap", "--out", "plot.png"]).status.code(), Some(2), "the plot is SVG");
+    let out = quadpipe(&["report", "no-such.mcap", "--out", "/proc/no-such-dir/plot.svg"]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("directory /proc/no-such-dir does not exist"), "{out:?}");
 }
 
 #[test]
@@ -154,4 +212,37 @@ fn sim_is_deterministic_whatever_the_thread_count_and_seeds_differ() {
     assert_eq!(one, two);
     let other = sim_json(&["--mission", "pick-place", "--trials", "4", "--seed", "12", "--duration", "20"]);
     assert_ne!(one["trials_detail"], other["trials_detail"]);
+}
+
+#[test]
+fn tune_inject_and_spy_with_nothing_running_leave_nothing_in_shared_memory() {
+    let instance = common::instance("idle");
+    for args in [
+        &["tune", "--pid", "thrust", "--kp", "1", "--timeout", "0.2"][..],
+        &["inject", "pose-nan", "--for", "0.1"],
+        &["spy", "--seconds", "0.1"],
+    ] {
+        let out = quadpipe(&[args, &["--instance", &instance]].concat());
+        assert!(!out.stderr.is_empty(), "{args:?} says what it found: {out:?}");
+        assert_eq!(quadpipe_shared::ipc::residual_files(&instance), Vec::<String>::new(), "after {args:?}");
+    }
+}
+
+#[test]
+fn a_sim_run_that_ends_before_its_measuring_window_measures_nothing_and_fails() {
+    let v = sim_json(&["--mission", "hover", "--duration", "5"]);
+    assert_eq!(v["success_rate"], 0.0, "{v}");
+    assert!(v["hover_std_m"].is_null() && v["max_error_m"].is_null(), "not measured is not 0: {v}");
+    assert_eq!(v["trials_detail"][0]["hover"]["measured_s"], 0.0, "{v}");
+    let v = sim_json(&["--mission", "transit", "--duration", "3"]);
+    assert!(v["settle_time_s"].is_null() && v["overshoot_m"].is_null(), "{v}");
+}
+
+#[test]
+fn one_trial_of_a_batch_flies_again_alone_the_same() {
+    let batch = sim_json(&["--mission", "hover", "--trials", "3", "--seed", "7"]);
+    let alone = sim_json(&["--mission", "hover", "--trial", "2", "--seed", "7"]);
+    assert_eq!(alone["trials_detail"].as_array().map(Vec::len), Some(1), "{alone}");
+    assert_eq!(alone["trials_detail"][0], batch["trials_detail"][2], "trial 2 alone and in the batch");
+    assert_eq!(alone["trials_detail"][0]["trial"], 2);
 }

@@ -3,6 +3,10 @@
 mod common;
 
 use common::{instance, quadpipe, quadpipe_bin, repo_root};
+use quadpipe_shared::failsafe::FailsafeState;
+use quadpipe_shared::fsm::QuadState;
+use quadpipe_shared::ipc::{self, Bus};
+use quadpipe_shared::msg::{FcOutput, FcSource, Telemetry};
 use serde_json::Value;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -75,6 +79,51 @@ fn wait_for_log(inst: &str, line: &str, timeout: Duration) {
         }
         assert!(Instant::now() < deadline, "{line:?} not in {} within {timeout:?}", log.display());
         std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Waits (bounded) until the instance flies: control's telemetry shows the hover mission in
+/// force with the failsafe nominal and no fault (so its poses are trusted), and the
+/// flight-controller driver sends frames made from control's PWM. What a test that kills a
+/// process mid-flight needs first. Watches on a bus node of its own, gone when it returns (so
+/// `up` finds nothing of it left at the end).
+fn wait_until_flying(inst: &str, timeout: Duration) {
+    let deadline = Instant::now() + timeout;
+    let bus = Bus::open(inst, "up-test-watch").expect("a bus node on the instance");
+    let (mut telemetry, mut fc) = (None, None);
+    let mut telemetry_buf = [Telemetry::default(); 64];
+    let mut fc_buf = [FcOutput::default(); 64];
+    let (mut hovering, mut fc_on_control) = (false, false);
+    let mut last: Option<Telemetry> = None;
+    loop {
+        if telemetry.is_none() {
+            telemetry = bus.tap(&ipc::TELEMETRY).expect("tap on telemetry");
+        }
+        if fc.is_none() {
+            fc = bus.tap(&ipc::FC_OUTPUT).expect("tap on fc output");
+        }
+        if let Some(tap) = &telemetry {
+            let (n, _) = ipc::drain(&tap.subscriber, &mut telemetry_buf, 1024);
+            let got = &telemetry_buf[..n];
+            hovering |= got.iter().any(|t| {
+                t.quad_state == QuadState::Hover as u8 && t.failsafe == FailsafeState::Nominal as u8 && t.faults == 0
+            });
+            last = got.last().copied().or(last);
+        }
+        if let Some(tap) = &fc {
+            let (n, _) = ipc::drain(&tap.subscriber, &mut fc_buf, 1024);
+            fc_on_control |= fc_buf[..n].iter().any(|f| f.source == FcSource::Control as u8 && f.pwm_seq != 0);
+        }
+        if hovering && fc_on_control {
+            return;
+        }
+        let last = last.map(|t| (t.cycle, t.quad_state, t.failsafe, t.faults));
+        assert!(
+            Instant::now() < deadline,
+            "instance {inst} not flying within {timeout:?}: hovering with all clear {hovering}, fc on \
+             control's PWM {fc_on_control}; last telemetry (cycle, quad_state, failsafe, faults) {last:?}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
     }
 }
 
@@ -201,12 +250,13 @@ fn hover_runs_every_stage_counts_every_event_and_leaves_nothing_behind() {
     assert_clean(&inst, &s);
 }
 
-/// Starts a 20 s hover, lets it fly a little, then SIGKILLs its control process.
+/// Starts a 20 s hover, waits until it flies on control's PWM, then SIGKILLs its control
+/// process.
 fn up_with_control_killed(inst: &str) -> Child {
     let child = spawn_up(&up_args(inst, "hover", "20"));
     wait_for_log(inst, "all services ready", Duration::from_secs(20));
     let control = wait_for_process(inst, "control", Duration::from_secs(5));
-    std::thread::sleep(Duration::from_millis(500));
+    wait_until_flying(inst, Duration::from_secs(10));
     common::kill(control, libc::SIGKILL);
     child
 }
@@ -257,7 +307,8 @@ fn a_killed_mocap_driver_is_restarted_and_the_pose_stream_resumes() {
     let child = spawn_up(&up_args(&inst, "hover", "8"));
     wait_for_log(&inst, "all services ready", Duration::from_secs(20));
     let mocap = wait_for_process(&inst, "mocap", Duration::from_secs(5));
-    std::thread::sleep(Duration::from_millis(1500));
+    // Control flies on the first driver's poses before it goes.
+    wait_until_flying(&inst, Duration::from_secs(10));
     common::kill(mocap, libc::SIGKILL);
     wait_for_log(&inst, "mocap is back", Duration::from_secs(5));
     let (code, s, stderr) = finish(child);

@@ -424,6 +424,18 @@ pub fn remove_instance_residue(instance: &str) {
     let _ = unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Svc>(&config) };
 }
 
+/// Removes what an instance left in shared memory when it drops: the resources of its dead
+/// nodes, and its global segment once no node is alive. Declare it before the instance's `Bus`
+/// and ports, so that it drops after them, on every path out.
+pub struct InstanceResidue(pub String);
+
+impl Drop for InstanceResidue {
+    fn drop(&mut self) {
+        let _ = cleanup_dead_nodes(&self.0);
+        remove_instance_residue(&self.0);
+    }
+}
+
 /// Files of the instance left in shared memory or in iceoryx2's directory.
 pub fn residual_files(instance: &str) -> Vec<String> {
     let prefix = file_prefix(instance);

@@ -10,7 +10,7 @@ use std::process::ExitCode;
 
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct ServiceArgs {
-    /// System configuration file [default: config/default.toml, or $QUADPIPE_CONFIG].
+    /// System configuration file [default: $QUADPIPE_CONFIG, else ./config/default.toml, else the source tree's].
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// iceoryx2 instance [default: $QUADPIPE_INSTANCE, or main].

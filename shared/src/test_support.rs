@@ -1,6 +1,6 @@
 //! Helpers for the tests that run a service's loop in a thread of the test process.
 
-use crate::ipc::{self, Bus};
+use crate::ipc::Bus;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
 use std::thread::JoinHandle;
@@ -51,17 +51,7 @@ impl<T: Send + 'static> Drop for ServingThread<T> {
     }
 }
 
-/// Removes what an instance left in shared memory: the resources of its dead nodes, and its
-/// global segment once no node is alive (declare it first in a test, so it drops last, after
-/// every thread and node of the instance).
-pub struct InstanceResidue(pub String);
-
-impl Drop for InstanceResidue {
-    fn drop(&mut self) {
-        let _ = ipc::cleanup_dead_nodes(&self.0);
-        ipc::remove_instance_residue(&self.0);
-    }
-}
+pub use crate::ipc::InstanceResidue;
 
 /// A device path that can be moved to another device, as udev's `/dev/serial/by-id/…` link
 /// follows an adapter unplugged and plugged back in: a symlink in a directory of its own,

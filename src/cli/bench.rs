@@ -37,9 +37,9 @@ enum BenchKind {
         /// run takes twice as long.
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
-        /// The schedule's rate, Hz.
-        #[arg(long, default_value_t = 1000.0)]
-        rate: f64,
+        /// The schedule's rate, Hz [default: the config's control_loop.rate_hz, 1000 as shipped].
+        #[arg(long)]
+        rate: Option<f64>,
         #[command(flatten)]
         run: RealtimeRun,
     },
@@ -98,10 +98,11 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
     match &args.what {
         BenchKind::Loop { seconds, rate, run: RealtimeRun { no_rt, json, config } } => {
             check_seconds(*seconds, 3600.0)?;
+            let cfg = config.load(None)?;
+            let rate = &rate.unwrap_or(cfg.control_loop.rate_hz);
             if !(rate.is_finite() && *rate >= 10.0 && *rate <= 10_000.0) {
                 return Err(CliError::Usage(format!("--rate {rate}: must be from 10 to 10000 Hz")));
             }
-            let cfg = config.load(None)?;
             let stop = quadpipe_shared::process::shutdown_flag();
             eprintln!(
                 "bench loop: {} cycles of each loop, taking turns on one {rate} Hz schedule: {:.1} s in all (Ctrl-C stops it early) ...",

@@ -13,7 +13,8 @@ pub struct KinArgs {
 
 #[derive(clap::Subcommand, Debug)]
 enum KinQuery {
-    /// Joint angles (rad) that put the end effector at X Y Z (metres, arm base frame, z < 0).
+    /// Joint angles (rad) that put the end effector at X Y Z (metres, arm base frame, z < 0); a
+    /// point the arm cannot reach within its joint limits exits 1 saying `unreachable`.
     Ik {
         #[arg(allow_negative_numbers = true)]
         x: f64,
@@ -27,7 +28,8 @@ enum KinQuery {
         #[arg(long)]
         json: bool,
     },
-    /// End-effector position (metres, arm base frame) for joint angles T1 T2 T3 (rad).
+    /// End-effector position (metres, arm base frame) for joint angles T1 T2 T3 (rad); angles
+    /// outside the arm's joint limits exit 1.
     Fk {
         #[arg(allow_negative_numbers = true)]
         t1: f64,
@@ -44,9 +46,25 @@ enum KinQuery {
 }
 
 /// NaN or infinity on the command line is a bad argument (exit 2), not a failed computation.
-fn finite_arguments(values: &[f64]) -> Result<(), CliError> {
-    match values.iter().find(|v| !v.is_finite()) {
-        Some(v) => Err(CliError::Usage(format!("{v}: each coordinate must be a finite number"))),
+fn finite_arguments(named: [(&str, f64); 3], what: &str) -> Result<(), CliError> {
+    match named.iter().find(|(_, v)| !v.is_finite()) {
+        Some((name, v)) => Err(CliError::Usage(format!("{name} = {v}: each {what} must be a finite number"))),
+        None => Ok(()),
+    }
+}
+
+/// The arm cannot hold a joint outside its limits, so no position is reported for one (as `ik`
+/// reports no angles for a point that needs one).
+fn within_joint_limits(geometry: &DeltaGeometry, theta: [f64; 3]) -> Result<(), CliError> {
+    let (min, max) = (geometry.joint_min_rad, geometry.joint_max_rad);
+    match theta.iter().position(|t| !(min..=max).contains(t)) {
+        Some(i) => Err(CliError::Failed(format!(
+            "T{} = {} rad is outside the joint limits [{min:.4}, {max:.4}] rad ([{:.1}, {:.1}] deg, arm.joint_min_deg / joint_max_deg)",
+            i + 1,
+            theta[i],
+            min.to_degrees(),
+            max.to_degrees()
+        ))),
         None => Ok(()),
     }
 }
@@ -54,7 +72,7 @@ fn finite_arguments(values: &[f64]) -> Result<(), CliError> {
 pub fn run(args: &KinArgs) -> Result<(), CliError> {
     match &args.query {
         KinQuery::Ik { x, y, z, config, json } => {
-            finite_arguments(&[*x, *y, *z])?;
+            finite_arguments([("X", *x), ("Y", *y), ("Z", *z)], "coordinate")?;
             let geometry = DeltaGeometry::from_config(&config.load(None)?.arm);
             let theta = geometry
                 .ik(Vector3::new(*x, *y, *z))
@@ -70,8 +88,9 @@ pub fn run(args: &KinArgs) -> Result<(), CliError> {
             }
         }
         KinQuery::Fk { t1, t2, t3, config, json } => {
-            finite_arguments(&[*t1, *t2, *t3])?;
+            finite_arguments([("T1", *t1), ("T2", *t2), ("T3", *t3)], "joint angle")?;
             let geometry = DeltaGeometry::from_config(&config.load(None)?.arm);
+            within_joint_limits(&geometry, [*t1, *t2, *t3])?;
             let p = geometry
                 .fk([*t1, *t2, *t3])
                 .map_err(|e| CliError::Failed(format!("no end-effector position for ({t1}, {t2}, {t3}) rad: {e}")))?;

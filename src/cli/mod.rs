@@ -75,7 +75,7 @@ enum Command {
 /// `--config FILE`, shared by every command that reads the configuration.
 #[derive(clap::Args, Debug, Clone)]
 pub struct ConfigArg {
-    /// System configuration file [default: config/default.toml, or $QUADPIPE_CONFIG].
+    /// System configuration file [default: $QUADPIPE_CONFIG, else ./config/default.toml, else the source tree's].
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
 }

@@ -195,6 +195,9 @@ pub fn run(args: &ReportArgs) -> Result<(), CliError> {
     if plot.extension().is_none_or(|e| !e.eq_ignore_ascii_case("svg")) {
         return Err(CliError::Usage(format!("--out {}: the plot is SVG; name a .svg file", plot.display())));
     }
+    if let Some(dir) = plot.parent().filter(|d| !d.as_os_str().is_empty() && !d.is_dir()) {
+        return Err(CliError::Usage(format!("--out {}: directory {} does not exist", plot.display(), dir.display())));
+    }
     let file = FlightFile::open(&args.file).map_err(CliError::Usage)?;
     let mut flight = Flight::default();
     let cut = file

@@ -9,7 +9,7 @@ use quadpipe_shared::msg::Event;
 use quadpipe_sim::lockstep::Lockstep;
 use quadpipe_sim::monte_carlo::{self, RunSpec};
 use quadpipe_sim::trial::default_duration_s;
-use quadpipe_sim::trial::{run_trial_with, Intervention, TrialSpec};
+use quadpipe_sim::trial::{run_trial_with, Intervention};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -21,6 +21,12 @@ pub struct SimArgs {
     /// Number of trials, each with its own seed derived from --seed.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     trials: u32,
+    /// Fly only trial K of the run (0-based, `trial` in `trials_detail`), the same as in the
+    /// whole run: to look again at, or --record, one trial of a batch.
+    #[arg(long, value_name = "K", conflicts_with = "trials")]
+    trial: Option<u32>,
+    /// Seed of the run: trial K flies with a seed derived from it and K, so the same --seed
+    /// and --trials give the same trials.
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Controller profile (a name in config/profiles/, or a .toml path) [default: the config's].
@@ -29,14 +35,14 @@ pub struct SimArgs {
     /// Simulated seconds per trial [default: hover 36.5, transit 30, pick-place 120, chase 180].
     #[arg(long)]
     duration: Option<f64>,
-    /// Worker threads [default: one per core]. The result does not depend on it.
+    /// Worker threads [default, or 0: one per core]. The result does not depend on it.
     #[arg(long)]
     threads: Option<usize>,
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
     /// Record the trial's every step to this MCAP file, as `up --record` records a live flight
-    /// (`quadpipe replay FILE` checks it); with --trials 1 only.
+    /// (`quadpipe replay FILE` checks it); one trial only (--trials 1, or --trial K).
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<PathBuf>,
     #[command(flatten)]
@@ -51,21 +57,27 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
         return Err(CliError::Usage(format!("--duration {duration_s}: must be more than 0 and at most 86400 seconds")));
     }
     if let Some(p) = &args.profile {
+        let profiles = args.config.path().with_file_name("profiles");
         if !p.ends_with(".toml")
             && !SHIPPED_PROFILES.contains(&p.as_str())
-            && !args.config.path().with_file_name("profiles").join(format!("{p}.toml")).exists()
+            && !profiles.join(format!("{p}.toml")).exists()
         {
             return Err(CliError::Usage(format!(
-                "--profile {p}: must be one of {} or a .toml file",
-                SHIPPED_PROFILES.join(", ")
+                "--profile {p}: must be one of {}, a name in {}, or a .toml file",
+                SHIPPED_PROFILES.join(", "),
+                profiles.display()
             )));
         }
     }
     let cfg = args.config.load(args.profile.as_deref())?;
     let world = cfg.load_world()?;
-    let spec = RunSpec { mission, trials: args.trials as usize, seed: args.seed, duration_s };
+    let (first_trial, trials) = match args.trial {
+        Some(k) => (k as usize, 1),
+        None => (0, args.trials as usize),
+    };
+    let spec = RunSpec { mission, first_trial, trials, seed: args.seed, duration_s };
     if let Some(path) = &args.record {
-        if args.trials != 1 {
+        if spec.trials != 1 {
             return Err(CliError::Usage(format!("--record records one trial: --trials {} must be 1", args.trials)));
         }
         return record_one_trial(&cfg, &world, &spec, path, args.json);
@@ -130,8 +142,7 @@ fn record_one_trial(
     let texts = ConfigTexts::of(cfg).map_err(CliError::Failed)?;
     let writer = FlightWriter::create(path, &texts).map_err(CliError::Failed)?;
     let mut recorder = Recorder { writer, records: 0, error: None };
-    let trial =
-        TrialSpec { mission: spec.mission, seed: monte_carlo::trial_seed(spec.seed, 0), duration_s: spec.duration_s };
+    let trial = spec.trial(spec.first_trial);
     let started = Instant::now();
     let report = run_trial_with(cfg, world, &trial, &mut recorder);
     let wall = started.elapsed().as_secs_f64();
@@ -174,8 +185,10 @@ fn print_human(s: &serde_json::Value) {
         "grasp_failures",
         "drops_missed",
     ] {
-        if let Some(v) = s.get(key) {
-            println!("  {key:<18} {v}");
+        match s.get(key) {
+            Some(serde_json::Value::Null) => println!("  {key:<18} not measured (the run ended before its window)"),
+            Some(v) => println!("  {key:<18} {v}"),
+            None => {}
         }
     }
     println!(

@@ -168,6 +168,7 @@ pub fn run(args: &SpyArgs) -> Result<(), CliError> {
     let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
     ipc::validate_instance(&instance).map_err(|e| CliError::Usage(e.to_string()))?;
     let stop = shutdown_flag();
+    let _residue = ipc::InstanceResidue(instance.clone());
     let bus = Bus::open(&instance, "quadpipe-spy").map_err(|e| CliError::Failed(e.to_string()))?;
     let mut topics = every_topic();
     let started = monotonic_ns();
@@ -219,9 +220,6 @@ pub fn run(args: &SpyArgs) -> Result<(), CliError> {
         eprintln!("spy: no topic of instance {instance:?} exists: is `quadpipe up --instance {instance}` running?");
     }
     let seconds = (now - started) as f64 / 1e9;
-    drop(topics);
-    drop(bus);
-    ipc::remove_instance_residue(&instance);
     let failures: Vec<String> = failures.iter().map(|(topic, e)| format!("{topic}: {e}")).collect();
     for f in &failures {
         eprintln!("spy: could not watch {f}");

@@ -14,16 +14,22 @@ pub struct TuneArgs {
     /// The PID to change.
     #[arg(long, value_parser = ["thrust", "pitch", "roll", "yaw"])]
     pid: String,
+    /// Proportional gain: µs of stick per unit of the PID's error (m/s in the tuned profile, m
+    /// in the paper's, rad for yaw); control accepts 0 to config [tune] kp_max.
     #[arg(long)]
     kp: Option<f64>,
+    /// Integral gain, µs per unit of error per second; 0 to [tune] ki_max.
     #[arg(long)]
     ki: Option<f64>,
+    /// Derivative gain, µs per unit of error per second of change; 0 to [tune] kd_max.
     #[arg(long)]
     kd: Option<f64>,
-    /// Lower output limit, µs.
+    /// Lower output limit, µs; within [tune] output_min_us to output_max_us, and at most the
+    /// PID's base.
     #[arg(long)]
     min: Option<f64>,
-    /// Upper output limit, µs.
+    /// Upper output limit, µs; within [tune] output_min_us to output_max_us, and at least the
+    /// PID's base.
     #[arg(long)]
     max: Option<f64>,
     /// iceoryx2 instance of the running control loop [default: $QUADPIPE_INSTANCE or main].
@@ -32,6 +38,7 @@ pub struct TuneArgs {
     /// How long to wait for control's answer, seconds.
     #[arg(long, default_value_t = 2.0)]
     timeout: f64,
+    /// Print control's answer as one JSON object.
     #[arg(long)]
     json: bool,
 }
@@ -58,6 +65,7 @@ pub fn run(args: &TuneArgs) -> Result<(), CliError> {
         return Err(CliError::Usage(format!("--timeout {}: must be more than 0 and at most 60 s", args.timeout)));
     }
     let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
+    let _residue = ipc::InstanceResidue(instance.clone());
     let bus = Bus::open(&instance, "quadpipe-tune").map_err(|e| CliError::Failed(e.to_string()))?;
     let publisher = bus.publisher(&ipc::TUNE).map_err(|e| CliError::Failed(e.to_string()))?;
     let telemetry = bus.subscriber(&ipc::TELEMETRY).map_err(|e| CliError::Failed(e.to_string()))?;

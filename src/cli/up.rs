@@ -96,6 +96,8 @@ fn with_times_of_the_flight(report: &mut Value, flight_started_ns: u64) {
 
 pub fn run(args: &UpArgs) -> Result<(), CliError> {
     let cfg = args.config.load(args.profile.as_deref())?;
+    // The simulator is the first to read the world; a bad one must stop `up` before anything starts.
+    cfg.load_world()?;
     let mission =
         Event::from_name(&args.mission).ok_or_else(|| CliError::Usage(format!("unknown mission {}", args.mission)))?;
     if let Some(d) = args.duration {
@@ -112,10 +114,14 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
             return Err(CliError::Usage(format!("--record: directory {} does not exist", dir.display())));
         }
     }
-    let schedule = match &args.faults {
+    let mut schedule = match &args.faults {
         Some(path) => super::fault_schedule::load(path)?,
         None => Vec::new(),
     };
+    for injection in &mut schedule {
+        // A pose jump must break this flight's limits, not the shipped config's.
+        injection.failsafe = Some(cfg.failsafe);
+    }
     let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
     ipc::validate_instance(&instance).map_err(|e| CliError::Usage(e.to_string()))?;
     let cleanup = ipc::cleanup_dead_nodes(&instance).map_err(|e| CliError::Failed(e.to_string()))?;

@@ -164,9 +164,12 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
     Ok(())
 }
 
+/// The loop never waits for the reporter's lock; the last snapshot, after the loop, waits for it,
+/// since the reporter runs until it sees `done`.
 fn leave_snapshot(snapshot: &Mutex<Snapshot>, control: &ControlLoop, done: bool) {
     let tel = control.pipeline.outputs().telemetry;
-    if let Ok(mut s) = snapshot.try_lock() {
+    let guard = if done { snapshot.lock().ok() } else { snapshot.try_lock().ok() };
+    if let Some(mut s) = guard {
         *s = Snapshot {
             cycles: control.cycles,
             cycles_missed: control.cycles_missed,

@@ -26,7 +26,7 @@ use std::process::ExitCode;
 const NAME: &str = "quadpipe-mocap";
 
 #[derive(Parser, Debug)]
-#[command(name = "quadpipe-mocap", about = "OptiTrack NatNet motion-capture driver: publishes mocap/pose")]
+#[command(name = "quadpipe-mocap", version, about = "OptiTrack NatNet motion-capture driver: publishes mocap/pose")]
 struct Args {
     /// Address to receive NatNet frames on [default: config mocap.listen].
     #[arg(long, value_name = "ADDR")]

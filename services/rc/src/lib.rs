@@ -25,7 +25,7 @@ use std::process::ExitCode;
 const NAME: &str = "quadpipe-rc";
 
 #[derive(Parser, Debug)]
-#[command(name = "quadpipe-rc", about = "Spektrum satellite RC receiver driver: publishes rc/input")]
+#[command(name = "quadpipe-rc", version, about = "Spektrum satellite RC receiver driver: publishes rc/input")]
 struct Args {
     /// Serial port of the receiver (a /dev/pts path when the simulator serves it).
     #[arg(long, value_name = "PATH")]

@@ -39,7 +39,7 @@ struct Args {
     /// Serial device of the servo bus (a pty path when the simulator serves it).
     #[arg(long, value_name = "PATH")]
     port: String,
-    /// System configuration file [default: config/default.toml, or $QUADPIPE_CONFIG].
+    /// System configuration file [default: $QUADPIPE_CONFIG, else ./config/default.toml, else the source tree's].
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
     /// IPC instance [default: $QUADPIPE_INSTANCE, or main].

@@ -11,6 +11,9 @@ use serde_json::{json, Value};
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunSpec {
     pub mission: Event,
+    /// The run flies trials `first_trial .. first_trial + trials` of the ones `seed` gives, so
+    /// that one trial of a batch can be flown (or recorded) again alone.
+    pub first_trial: usize,
     pub trials: usize,
     pub seed: u64,
     pub duration_s: f64,
@@ -25,29 +28,34 @@ pub fn trial_seed(seed: u64, index: usize) -> u64 {
     z ^ (z >> 31)
 }
 
+impl RunSpec {
+    /// The indices of the trials this run flies.
+    pub fn indices(&self) -> std::ops::Range<usize> {
+        self.first_trial..self.first_trial.saturating_add(self.trials)
+    }
+
+    /// The spec of trial `index`.
+    pub fn trial(&self, index: usize) -> TrialSpec {
+        TrialSpec { mission: self.mission, seed: trial_seed(self.seed, index), duration_s: self.duration_s }
+    }
+}
+
 /// Runs every trial on the current rayon pool; `on_trial_done` is called after each.
 pub fn run(cfg: &Config, world: &WorldConfig, spec: &RunSpec, on_trial_done: &(dyn Fn() + Sync)) -> Vec<TrialReport> {
-    (0..spec.trials)
+    spec.indices()
         .into_par_iter()
         .map(|i| {
-            let report = run_trial(
-                cfg,
-                world,
-                &TrialSpec { mission: spec.mission, seed: trial_seed(spec.seed, i), duration_s: spec.duration_s },
-            );
+            let report = run_trial(cfg, world, &spec.trial(i));
             on_trial_done();
             report
         })
         .collect()
 }
 
-fn mean(values: impl Iterator<Item = f64>) -> f64 {
+/// None (null in the JSON) when there is nothing to average: a figure never measured is not 0.
+fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
     let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
-    if n == 0 {
-        0.0
-    } else {
-        sum / n as f64
-    }
+    (n > 0).then(|| sum / n as f64)
 }
 
 /// The JSON summary. `wall_seconds` and `realtime_factor` are the only fields that depend on
@@ -70,10 +78,12 @@ pub fn summary(spec: &RunSpec, profile: &str, reports: &[TrialReport], wall_seco
     let fields = out.as_object_mut().expect("summary is an object");
     match spec.mission {
         Event::Hover => {
-            let hovers: Vec<_> = reports.iter().filter_map(|r| r.hover.as_ref()).collect();
+            let hovers: Vec<_> =
+                reports.iter().filter_map(|r| r.hover.as_ref()).filter(|h| h.measured_s > 0.0).collect();
             let std = [0, 1, 2].map(|k| mean(hovers.iter().map(|h| h.std_m[k])));
-            fields.insert("hover_std_m".into(), json!(std));
-            fields.insert("max_error_m".into(), json!(hovers.iter().map(|h| h.max_error_m).fold(0.0, f64::max)));
+            let max_error = hovers.iter().map(|h| h.max_error_m).reduce(f64::max);
+            fields.insert("hover_std_m".into(), if hovers.is_empty() { Value::Null } else { json!(std) });
+            fields.insert("max_error_m".into(), json!(max_error));
         }
         Event::Transit => {
             let transits: Vec<_> = reports.iter().filter_map(|r| r.transit.as_ref()).collect();
@@ -101,7 +111,12 @@ pub fn summary(spec: &RunSpec, profile: &str, reports: &[TrialReport], wall_seco
             fields.insert("drops_missed".into(), json!(total(|b| b.drops_missed)));
         }
     }
-    fields.insert("trials_detail".into(), serde_json::to_value(reports).unwrap_or(Value::Null));
+    let detail = spec.indices().zip(reports).map(|(index, report)| {
+        let mut v = serde_json::to_value(report).unwrap_or(Value::Null);
+        v["trial"] = json!(index);
+        v
+    });
+    fields.insert("trials_detail".into(), Value::Array(detail.collect()));
     out
 }
 

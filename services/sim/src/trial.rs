@@ -44,6 +44,9 @@ pub struct HoverReport {
     pub std_m: [f64; 3],
     /// Furthest from the hold point over the measured window.
     pub max_error_m: f64,
+    /// Seconds of the measuring window the trial lasted (it opens `HOVER_SETTLE_S` after the
+    /// hover starts); 0 if it never opened, when nothing was measured.
+    pub measured_s: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -293,8 +296,12 @@ pub fn run_trial_with(cfg: &Config, world: &WorldConfig, spec: &TrialSpec, hook:
     };
     let mission_ok = match spec.mission {
         Event::Hover => {
-            let r = HoverReport { std_m: hover.moments.std(), max_error_m: hover.max_error };
-            let ok = hover.start_ns.is_some() && r.max_error_m < HOVER_MAX_ERROR_M;
+            let r = HoverReport {
+                std_m: hover.moments.std(),
+                max_error_m: hover.max_error,
+                measured_s: hover.moments.n * quadpipe_shared::seconds_between(0, cfg.period_ns()),
+            };
+            let ok = hover.moments.n >= 2.0 && r.max_error_m < HOVER_MAX_ERROR_M;
             report.hover = Some(r);
             ok
         }

@@ -9,6 +9,8 @@ pub enum ConfigError {
     Unreadable { file: PathBuf, reason: String },
     #[error("{}: malformed TOML: {reason}", file.display())]
     Malformed { file: PathBuf, reason: String },
+    #[error("{}: key `{key}`: {reason}", file.display())]
+    Unfit { file: PathBuf, key: String, reason: String },
     #[error("{}: key `{key}` = {value}: {allowed}", file.display())]
     Invalid { file: PathBuf, key: String, value: String, allowed: String },
     /// A command-line option that selects configuration (`--profile`).

@@ -112,7 +112,13 @@ impl Config {
     }
 
     pub fn load_world(&self) -> Result<WorldConfig, ConfigError> {
-        load_world(&self.world_file())
+        load_world(&self.world_file()).map_err(|e| match e {
+            ConfigError::Unreadable { file, reason } => ConfigError::Unreadable {
+                reason: format!("{reason} (the file named by `world` in {})", self.system_file.display()),
+                file,
+            },
+            other => other,
+        })
     }
 
     /// Control period in nanoseconds.
@@ -170,9 +176,34 @@ pub fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, Confi
 }
 
 /// Deserialises TOML text that came from `path` (used for error messages only).
+///
+/// Text that is not TOML at all is `Malformed`; TOML that does not fit the schema (a misspelt,
+/// missing or extra key, a wrong type or length) is `Unfit`, naming the dotted key.
 pub fn parse_toml<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Result<T, ConfigError> {
-    toml::from_str(text).map_err(|e| ConfigError::Malformed {
+    let indented = |e: &dyn std::fmt::Display| e.to_string().trim_end().replace('\n', "\n    ");
+    if let Err(e) = text.parse::<toml::Table>() {
+        return Err(ConfigError::Malformed { file: path.to_path_buf(), reason: indented(&e) });
+    }
+    serde_path_to_error::deserialize(toml::Deserializer::new(text)).map_err(|e| ConfigError::Unfit {
         file: path.to_path_buf(),
-        reason: e.to_string().trim_end().replace('\n', "\n    "),
+        key: e.path().to_string(),
+        reason: in_plain_words(indented(e.inner()).trim_start_matches("TOML parse error ")),
     })
+}
+
+/// serde names Rust's types in a wrong-type message; a person editing a file wants the kind.
+fn in_plain_words(reason: &str) -> String {
+    [
+        ("expected usize", "expected a whole number, 0 or more"),
+        ("expected u64", "expected a whole number, 0 or more"),
+        ("expected u32", "expected a whole number, 0 or more"),
+        ("expected u16", "expected a whole number, 0 or more"),
+        ("expected u8", "expected a whole number, 0 or more"),
+        ("expected i64", "expected a whole number"),
+        ("expected i32", "expected a whole number"),
+        ("expected f64", "expected a number"),
+        ("expected f32", "expected a number"),
+    ]
+    .iter()
+    .fold(reason.to_string(), |r, (rust, plain)| r.replace(rust, plain))
 }

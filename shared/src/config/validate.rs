@@ -154,8 +154,10 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
     c.range_u64("cpu", l.cpu as u64, 0, 1023)?;
     c.range_u64("priority", l.priority.max(0) as u64, 1, 99)?;
     c.range("spin_us", l.spin_us, 0.0, 0.5e6 / l.rate_hz)?;
-    c.range("warm_up_us", l.warm_up_us, 0.0, l.spin_us.max(0.0))?;
-    c.range("rehearse_us", l.rehearse_us, 0.0, l.warm_up_us.max(0.0))?;
+    c.range("warm_up_us", l.warm_up_us, 0.0, 0.5e6 / l.rate_hz)?;
+    c.ordered("warm_up_us", l.warm_up_us, "spin_us", l.spin_us)?;
+    c.range("rehearse_us", l.rehearse_us, 0.0, 0.5e6 / l.rate_hz)?;
+    c.ordered("rehearse_us", l.rehearse_us, "warm_up_us", l.warm_up_us)?;
     c.range("pose_lead_us", l.pose_lead_us, 0.0, 0.5e6 / l.rate_hz)?;
     c.range("phase_max_shift_us", l.phase_max_shift_us, 0.1, 0.1e6 / l.rate_hz)?;
     let c = at(file, "control_loop.deadlines");
