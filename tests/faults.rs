@@ -119,10 +119,21 @@ fn bad_samples_are_all_dropped_and_counted_and_the_flight_never_notices() {
     let not_finite = rejected(&s, "pose_not_finite");
     assert!(not_finite <= nan && not_finite + count("overflowed") >= nan, "{nan} NaN: {pose} {}", s["rejected"]);
     assert!(count("overflowed") * 10 < published(&s, "pose-flood"), "a flood is mostly checked, not dropped: {pose}");
-    assert_eq!(rejected(&s, "pose_jump"), published(&s, "pose-jump"));
-    assert_eq!(rejected(&s, "pose_stale"), published(&s, "pose-stale"));
-    assert_eq!(rejected(&s, "pose_frozen"), published(&s, "pose-frozen"));
-    assert_eq!(rejected(&s, "tune_invalid"), published(&s, "tune-bad"));
+    for (reason, fault) in [
+        ("pose_jump", "pose-jump"),
+        ("pose_stale", "pose-stale"),
+        ("pose_frozen", "pose-frozen"),
+        ("tune_invalid", "tune-bad"),
+    ] {
+        assert_eq!(
+            rejected(&s, reason),
+            published(&s, fault),
+            "{reason} against {fault}: rejected {}, faults {}, failsafe events {}",
+            s["rejected"],
+            s["faults"],
+            s["failsafe_events"]
+        );
+    }
     // Half of the glitch samples flip the switch away and are undone by the next real one.
     let glitches = published(&s, "rc-glitch");
     assert!(rejected(&s, "rc_mode_flicker") + 2 >= glitches / 2, "{}", s["rejected"]);
