@@ -21,6 +21,8 @@ use std::fmt::Debug;
 
 /// The iceoryx2 service flavour every process uses: inter-process, single-threaded ports.
 pub type Svc = ipc::Service;
+/// A subscriber of one topic, as [`Bus::subscriber`] opens it.
+pub type TopicSubscriber<T> = Subscriber<Svc, T, ()>;
 
 /// Environment variable naming the instance.
 pub const INSTANCE_ENV: &str = "QUADPIPE_INSTANCE";

@@ -9,8 +9,8 @@ use super::supervise::{
 };
 use super::{print_json, CliError, ConfigArg};
 use quadpipe_shared::config::Config;
-use quadpipe_shared::ipc::{self, Bus};
-use quadpipe_shared::msg::{Event, FcOutput, FcSource, SimTruth};
+use quadpipe_shared::ipc::{self, Bus, TopicSubscriber};
+use quadpipe_shared::msg::{Event, FcOutput, FcSource, SimTruth, Telemetry};
 use quadpipe_shared::process;
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
@@ -292,6 +292,95 @@ impl Watch {
     }
 }
 
+/// `up`'s own subscriptions to the flight: the simulator's truth, control's telemetry and the
+/// flight controller's frames. Each is optional: a flight runs without them.
+struct Taps {
+    truth: Option<TopicSubscriber<SimTruth>>,
+    telemetry: Option<TopicSubscriber<Telemetry>>,
+    fc: Option<TopicSubscriber<FcOutput>>,
+    truth_buf: [SimTruth; 16],
+    telemetry_buf: [Telemetry; 64],
+    fc_buf: [FcOutput; 64],
+    // Declared after the subscribers: it drops after them.
+    _bus: Option<Bus>,
+}
+
+impl Taps {
+    fn open(instance: &str) -> Self {
+        let bus = Bus::open(instance, "quadpipe-up").ok();
+        Taps {
+            truth: bus.as_ref().and_then(|b| b.subscriber(&ipc::SIM_TRUTH).ok()),
+            telemetry: bus.as_ref().and_then(|b| b.subscriber(&ipc::TELEMETRY).ok()),
+            fc: bus.as_ref().and_then(|b| b.subscriber(&ipc::FC_OUTPUT).ok()),
+            truth_buf: [SimTruth::default(); 16],
+            telemetry_buf: [Telemetry::default(); 64],
+            fc_buf: [FcOutput::default(); 64],
+            _bus: bus,
+        }
+    }
+
+    /// Takes what arrived into `watch`; once control is dead, the first passthrough frame is
+    /// logged as it comes.
+    fn take_into(&mut self, watch: &mut Watch, started: Instant, control_dead: bool, log: &Arc<Mutex<Log>>) {
+        if let Some(sub) = &self.truth {
+            let (n, _) = ipc::drain(sub, &mut self.truth_buf, 64);
+            if n > 0 {
+                watch.truth = Some(self.truth_buf[n - 1]);
+            }
+        }
+        if let Some(sub) = &self.telemetry {
+            let (n, _) = ipc::drain(sub, &mut self.telemetry_buf, 256);
+            for t in &self.telemetry_buf[..n] {
+                watch.note_telemetry(t, started.elapsed().as_secs_f64());
+            }
+        }
+        if let Some(sub) = &self.fc {
+            let (n, _) = ipc::drain(sub, &mut self.fc_buf, 128);
+            for f in &self.fc_buf[..n] {
+                watch.fc_frames += 1;
+                match FcSource::from_u8(f.source) {
+                    Some(FcSource::Control) => watch.last_control_fc = Some(*f),
+                    Some(FcSource::RcPassthrough) if control_dead && watch.first_passthrough.is_none() => {
+                        watch.first_passthrough = Some(*f);
+                        note(
+                            log,
+                            &format!(
+                                "flight controller switched to RC passthrough (PWM {:.1} ms old)",
+                                f.pwm_age_ns as f64 / 1e6
+                            ),
+                        );
+                    }
+                    _ => {}
+                }
+            }
+        }
+    }
+
+    /// After everything stopped: a passthrough frame that came after the loop's last look.
+    fn take_passthrough(&mut self, watch: &mut Watch) {
+        let Some(sub) = &self.fc else { return };
+        let (n, _) = ipc::drain(sub, &mut self.fc_buf, 128);
+        if watch.first_passthrough.is_none() {
+            watch.first_passthrough =
+                self.fc_buf[..n].iter().find(|f| f.source == FcSource::RcPassthrough as u8).copied();
+        }
+    }
+}
+
+/// The once-a-second line of where the quad is and what it delivered.
+fn status_line(elapsed: Duration, t: &SimTruth) -> String {
+    format!(
+        "t={:.0}s pos=({:.2},{:.2},{:.2}) blocks delivered {} attempts {}{}",
+        elapsed.as_secs_f64(),
+        t.position_m[0],
+        t.position_m[1],
+        t.position_m[2],
+        t.blocks_delivered,
+        t.grasp_attempts,
+        if t.flyaway != 0 { " FLYAWAY" } else { "" }
+    )
+}
+
 impl<'a> Run<'a> {
     fn new(
         cfg: &'a Config,
@@ -436,40 +525,79 @@ impl<'a> Run<'a> {
         rx
     }
 
+    /// A child exited: control starts its grace period, the simulator fails the run, a driver
+    /// restarts (or fails the run when it may not). Returns the run's failure, if any.
+    fn on_exit(
+        &mut self,
+        name: &str,
+        generation: u32,
+        (at, at_ns): (Instant, u64),
+        grace: Duration,
+        control_death: &mut Option<(Instant, u64, String)>,
+    ) -> Option<String> {
+        if self.children.get(name).map(|c| c.generation) != Some(generation) {
+            return None;
+        }
+        let status = self.children.get_mut(name).and_then(|c| c.reap());
+        let desc = status.as_ref().map(describe_status).unwrap_or_else(|| "unknown".into());
+        note(&self.log, &format!("{name} exited: {desc}"));
+        match name {
+            "control" => {
+                *control_death = Some((at, at_ns, desc));
+                note(
+                    &self.log,
+                    &format!("control is dead: the rest keep running {grace:?} for the flight controller's watchdog"),
+                );
+                None
+            }
+            "sim" => Some(format!("the simulator died ({desc})")),
+            _ => {
+                let attempt = match self.restarting.remove(name) {
+                    Some(r) => {
+                        note(&self.log, &format!("{name} exited before it was ready (see its log)"));
+                        r.attempt + 1
+                    }
+                    None => 1,
+                };
+                let restarted = self.restart(name, attempt);
+                if let Err(e) = &restarted {
+                    note(&self.log, e);
+                }
+                restarted.err()
+            }
+        }
+    }
+
     fn fly(mut self, stop: &std::sync::atomic::AtomicBool, schedule: Vec<quadpipe_inject::Injection>) -> Outcome {
         let started = Instant::now();
         let started_ns = process::monotonic_ns();
         self.flying_since = Some(started);
-        let mut failure = None;
         let mut control_death: Option<(Instant, u64, String)> = None;
         let mut watch = Watch::default();
-        let bus = Bus::open(&self.instance, "quadpipe-up").ok();
-        let truth_sub = bus.as_ref().and_then(|b| b.subscriber(&ipc::SIM_TRUTH).ok());
-        let fc_sub = bus.as_ref().and_then(|b| b.subscriber(&ipc::FC_OUTPUT).ok());
-        let telemetry_sub = bus.as_ref().and_then(|b| b.subscriber(&ipc::TELEMETRY).ok());
-        let mut telemetry_buf = [quadpipe_shared::msg::Telemetry::default(); 64];
-
-        let mut interrupted = false;
-        if let Err(e) = self.start_all() {
-            if e == INTERRUPTED {
+        let mut taps = Taps::open(&self.instance);
+        let (mut failure, interrupted) = match self.start_all() {
+            Err(e) if e == INTERRUPTED => {
                 note(&self.log, "interrupted while starting: stopping");
-                interrupted = true;
-            } else {
-                note(&self.log, &e);
-                failure = Some(e);
+                (None, true)
             }
-        } else {
-            note(
-                &self.log,
-                &format!(
-                    "all services ready in {:.2} s; flying {} (instance {}, logs in {})",
-                    started.elapsed().as_secs_f64(),
-                    self.mission.name(),
-                    self.instance,
-                    self.run_dir.display()
-                ),
-            );
-        }
+            Err(e) => {
+                note(&self.log, &e);
+                (Some(e), false)
+            }
+            Ok(()) => {
+                note(
+                    &self.log,
+                    &format!(
+                        "all services ready in {:.2} s; flying {} (instance {}, logs in {})",
+                        started.elapsed().as_secs_f64(),
+                        self.mission.name(),
+                        self.instance,
+                        self.run_dir.display()
+                    ),
+                );
+                (None, false)
+            }
+        };
         let injections_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
         let scheduled = schedule.len();
         let reports = if failure.is_none() && !interrupted {
@@ -480,8 +608,6 @@ impl<'a> Run<'a> {
         let end = self.args.duration.map(|d| started + Duration::from_secs_f64(d));
         let grace = Duration::from_secs_f64(self.cfg.supervisor.control_grace_s);
         let mut last_status = Instant::now();
-        let mut truth_buf = [SimTruth::default(); 16];
-        let mut fc_buf = [FcOutput::default(); 64];
         while failure.is_none() && !interrupted {
             if process::stopping(stop) {
                 note(&self.log, "interrupted: stopping");
@@ -496,56 +622,11 @@ impl<'a> Run<'a> {
                     break;
                 }
             }
-            if let Some(sub) = &truth_sub {
-                let (n, _) = ipc::drain(sub, &mut truth_buf, 64);
-                if n > 0 {
-                    watch.truth = Some(truth_buf[n - 1]);
-                }
-            }
-            if let Some(sub) = &telemetry_sub {
-                let (n, _) = ipc::drain(sub, &mut telemetry_buf, 256);
-                for t in &telemetry_buf[..n] {
-                    watch.note_telemetry(t, started.elapsed().as_secs_f64());
-                }
-            }
-            if let Some(sub) = &fc_sub {
-                let (n, _) = ipc::drain(sub, &mut fc_buf, 128);
-                for f in &fc_buf[..n] {
-                    watch.fc_frames += 1;
-                    match FcSource::from_u8(f.source) {
-                        Some(FcSource::Control) => watch.last_control_fc = Some(*f),
-                        Some(FcSource::RcPassthrough)
-                            if control_death.is_some() && watch.first_passthrough.is_none() =>
-                        {
-                            watch.first_passthrough = Some(*f);
-                            note(
-                                &self.log,
-                                &format!(
-                                    "flight controller switched to RC passthrough (PWM {:.1} ms old)",
-                                    f.pwm_age_ns as f64 / 1e6
-                                ),
-                            );
-                        }
-                        _ => {}
-                    }
-                }
-            }
+            taps.take_into(&mut watch, started, control_death.is_some(), &self.log);
             if last_status.elapsed() >= Duration::from_secs(1) {
                 last_status = Instant::now();
                 if let Some(t) = &watch.truth {
-                    note(
-                        &self.log,
-                        &format!(
-                            "t={:.0}s pos=({:.2},{:.2},{:.2}) blocks delivered {} attempts {}{}",
-                            started.elapsed().as_secs_f64(),
-                            t.position_m[0],
-                            t.position_m[1],
-                            t.position_m[2],
-                            t.blocks_delivered,
-                            t.grasp_attempts,
-                            if t.flyaway != 0 { " FLYAWAY" } else { "" }
-                        ),
-                    );
+                    note(&self.log, &status_line(started.elapsed(), t));
                 }
             }
             self.kill_hung_restarts();
@@ -555,36 +636,7 @@ impl<'a> Run<'a> {
             };
             match event {
                 Ok(ChildEvent::Exited { name, generation, at, at_ns }) => {
-                    let current = self.children.get(&name).map(|c| c.generation) == Some(generation);
-                    if !current {
-                        continue;
-                    }
-                    let status = self.children.get_mut(&name).and_then(|c| c.reap());
-                    let desc = status.as_ref().map(describe_status).unwrap_or_else(|| "unknown".into());
-                    note(&self.log, &format!("{name} exited: {desc}"));
-                    if name == "control" {
-                        control_death = Some((at, at_ns, desc));
-                        note(
-                            &self.log,
-                            &format!(
-                                "control is dead: the rest keep running {grace:?} for the flight controller's watchdog"
-                            ),
-                        );
-                    } else if name == "sim" {
-                        failure = Some(format!("the simulator died ({desc})"));
-                    } else {
-                        let attempt = match self.restarting.remove(&name) {
-                            Some(r) => {
-                                note(&self.log, &format!("{name} exited before it was ready (see its log)"));
-                                r.attempt + 1
-                            }
-                            None => 1,
-                        };
-                        if let Err(e) = self.restart(&name, attempt) {
-                            note(&self.log, &e);
-                            failure = Some(e);
-                        }
-                    }
+                    failure = self.on_exit(&name, generation, (at, at_ns), grace, &mut control_death);
                 }
                 Ok(ChildEvent::Ready { name, generation }) => self.note_back(&name, generation),
                 Ok(e) => self.handle_bookkeeping(e),
@@ -611,18 +663,10 @@ impl<'a> Run<'a> {
         self.stop_all();
         // Control has exited: what it sent is all in the recorder's buffer.
         self.record_report = self.recorder.take().map(|r| r.finish());
-        if let (Some(sub), true) = (&fc_sub, control_death.is_some()) {
-            let (n, _) = ipc::drain(sub, &mut fc_buf, 128);
-            for f in &fc_buf[..n] {
-                if f.source == FcSource::RcPassthrough as u8 && watch.first_passthrough.is_none() {
-                    watch.first_passthrough = Some(*f);
-                }
-            }
+        if control_death.is_some() {
+            taps.take_passthrough(&mut watch);
         }
-        drop(telemetry_sub);
-        drop(truth_sub);
-        drop(fc_sub);
-        drop(bus);
+        drop(taps);
         let mut summary = self.summary(started.elapsed(), &watch, control_death.as_ref(), failure.as_deref());
         if scheduled > 0 {
             for report in &mut fault_reports {
