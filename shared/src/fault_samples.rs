@@ -14,6 +14,8 @@ pub const SEQS_PER_INJECTION: u64 = 1 << 28;
 pub const STALE_AGE_NS: u64 = 1_000_000_000;
 /// XL-320 hardware error bit `servo-error` sets: overload.
 pub const OVERLOAD_ERROR_BIT: u8 = 0x01;
+/// How fast `pose-flood` sends NaN poses, per second: ten per cycle of the 1 kHz control loop.
+pub const FLOOD_RATE_HZ: u32 = 10_000;
 /// The gain `tune-bad` sends as out of range: far above any profile's bound.
 pub const HUGE_GAIN: f64 = 1e9;
 

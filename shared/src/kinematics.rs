@@ -271,7 +271,9 @@ pub use crate::msg::SERVO_COUNT;
 /// Highest XL-320 position count, under the name the kinematics' callers know it by.
 pub use crate::proto::xl320::POSITION_MAX as MAX_COUNT;
 /// One XL-320 position count: 300°/1024, in radians.
-pub const RAD_PER_COUNT: f64 = 300.0 / 1024.0 * (std::f64::consts::PI / 180.0);
+pub const RAD_PER_COUNT: f64 = crate::proto::xl320::POSITION_RANGE_DEG
+    / (crate::proto::xl320::POSITION_MAX as f64 + 1.0)
+    * (std::f64::consts::PI / 180.0);
 
 /// Servo position counts ↔ joint angles: θ = (pos − zero)·(300°/1024)·dir (SPEC §4). Servo
 /// index 0..3 is joint 1, joint 2, joint 3, gripper.

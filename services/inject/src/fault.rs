@@ -148,7 +148,7 @@ impl Fault {
     pub fn default_rate_hz(&self) -> Option<f64> {
         match self {
             Fault::PoseNan | Fault::PoseJump | Fault::PoseStale | Fault::PoseFrozen => Some(120.0),
-            Fault::PoseFlood => Some(10_000.0),
+            Fault::PoseFlood => Some(f64::from(quadpipe_shared::fault_samples::FLOOD_RATE_HZ)),
             Fault::RcGlitch => Some(50.0),
             Fault::ServoError => Some(100.0),
             Fault::TuneBad => Some(10.0),

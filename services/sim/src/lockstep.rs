@@ -91,7 +91,8 @@ pub enum SampleFault {
     PoseStale,
     /// The last real pose again every cycle, same seq and stamp.
     PoseFrozen,
-    /// Ten bad (NaN) poses per millisecond: a 10 kHz flood.
+    /// Bad (NaN) poses at the live injector's flood rate, as many per step as it sends per
+    /// millisecond.
     PoseFlood,
     /// A copy of each real RC sample with the mode switch flipped.
     RcGlitch,
@@ -103,7 +104,8 @@ pub enum SampleFault {
     TuneBad,
 }
 
-const FLOOD_PER_CYCLE: usize = 10;
+/// The live flood's samples per millisecond (each lockstep step is one cycle of the 1 kHz loop).
+const FLOOD_PER_CYCLE: usize = (quadpipe_shared::fault_samples::FLOOD_RATE_HZ / 1000) as usize;
 
 impl Lockstep {
     pub fn new(cfg: &Config, world_cfg: &WorldConfig, mission: Event, seed: u64) -> Self {
