@@ -233,7 +233,7 @@ fn a_sim_run_that_ends_before_its_measuring_window_measures_nothing_and_fails() 
     let v = sim_json(&["--mission", "hover", "--duration", "5"]);
     assert_eq!(v["success_rate"], 0.0, "{v}");
     assert!(v["hover_std_m"].is_null() && v["max_error_m"].is_null(), "not measured is not 0: {v}");
-    assert_eq!(v["trials_detail"][0]["hover"]["measured_s"], 0.0, "{v}");
+    assert!(v["trials_detail"][0]["hover"].is_null(), "nor in the trial's detail: {v}");
     let v = sim_json(&["--mission", "transit", "--duration", "3"]);
     assert!(v["settle_time_s"].is_null() && v["overshoot_m"].is_null(), "{v}");
 }

@@ -427,8 +427,8 @@ pub fn remove_instance_residue(instance: &str) {
 }
 
 /// Removes what an instance left in shared memory when it drops: the resources of its dead
-/// nodes, and its global segment once no node is alive. Declare it before the instance's `Bus`
-/// and ports, so that it drops after them, on every path out.
+/// nodes, and its global segment once no node is alive. It must drop after the instance's `Bus`
+/// and ports, on every path out: as a local, declare it before them; as a struct field, after.
 pub struct InstanceResidue(pub String);
 
 impl Drop for InstanceResidue {

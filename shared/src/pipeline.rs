@@ -899,6 +899,15 @@ mod tests {
     }
 
     #[test]
+    fn the_input_overflow_count_stops_at_its_maximum() {
+        let mut p = pipeline();
+        for now in [100 * MS, 101 * MS] {
+            p.step(now, &Inputs { overflowed: u64::MAX, ..Inputs::default() });
+        }
+        assert_eq!(p.rejected()[Rejection::InputOverflow as usize], u64::MAX);
+    }
+
+    #[test]
     fn a_gripper_position_above_the_servo_range_is_reported_and_not_used() {
         for bad in [POSITION_MAX + 1, u16::MAX] {
             let mut p = pipeline();

@@ -238,7 +238,7 @@ impl Injector {
             Fault::Sample(SampleFault::RcGlitch) => (sim.injected_last_step > 0).then_some(now + self.rc_period_ns),
             // Physically knowable once the jaws, no longer held apart, reach their commanded angle.
             Fault::BlockSlip => delivered.servo.and_then(|s| {
-                let angle = self.servo_map.angle_rad(GRIPPER, s.servos[GRIPPER].position).to_degrees();
+                let angle = self.servo_map.checked_angle_rad(GRIPPER, s.servos[GRIPPER].position)?.to_degrees();
                 ((self.gripper_close_deg - angle).abs() < self.reached_tolerance_deg).then_some(now)
             }),
             Fault::Sample(_) => (sim.injected_last_step > 0).then_some(now),

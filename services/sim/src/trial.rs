@@ -302,7 +302,8 @@ pub fn run_trial_with(cfg: &Config, world: &WorldConfig, spec: &TrialSpec, hook:
                 measured_s: hover.moments.n * quadpipe_shared::seconds_between(0, cfg.period_ns()),
             };
             let ok = hover.moments.n >= 2.0 && r.max_error_m < HOVER_MAX_ERROR_M;
-            report.hover = Some(r);
+            // A window that never opened measured nothing: no figures rather than zeros.
+            report.hover = (r.measured_s > 0.0).then_some(r);
             ok
         }
         Event::Transit => {
