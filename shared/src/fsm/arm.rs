@@ -235,43 +235,8 @@ impl ArmFsm {
             _ => self.open_deg,
         };
         let status = self.detector.update(now, commanded_gripper, fb.gripper_deg, fb.gripper_load);
-
-        // The gripper itself faulty: nothing it reports can be trusted, so abort whatever needs
-        // it (SPEC §8: a servo error resets the arm).
-        let gripper_needed =
-            matches!(self.state, ArmState::Reach | ArmState::Grasp | ArmState::Retract | ArmState::Dropping);
-        if !fb.gripper_deg.is_finite() && gripper_needed {
-            self.enter(ArmState::Reset, now);
-            return (ArmEvent::ServoFault, self.home, self.open_deg, status);
-        }
-        if fb.joints_rad.is_none() {
-            // Carrying with a faulty joint but a working gripper: keep the block and keep the
-            // arm where it is, for up to JOINT_FAULT_HOLD_S; letting go would drop the block
-            // wherever the vehicle is. That holds for a drop asked for meanwhile too: it was
-            // judged with an effector the joints can no longer place, so it waits until they
-            // answer again. A block the gripper no longer feels is lost all the same.
-            let gripper_works = fb.gripper_deg.is_finite();
-            let holding = self.state == ArmState::PickSuccess
-                && gripper_works
-                && status != GripperStatus::NoBlock
-                && !matches!(cmd, ArmCommand::Reset);
-            if holding {
-                let since = *self.joint_fault_since.get_or_insert(now);
-                if now.saturating_sub(since) <= self.joint_fault_hold_ns {
-                    return (ArmEvent::None, self.goal, self.close_deg, status);
-                }
-            }
-        }
-        if fb.joints_rad.is_some() {
-            self.joint_fault_since = None;
-        }
-        if fb.joints_rad.is_none() && !matches!(self.state, ArmState::Reset | ArmState::Dropping) {
-            self.enter(ArmState::Reset, now);
-            return (ArmEvent::ServoFault, self.home, self.open_deg, status);
-        }
-        if matches!(cmd, ArmCommand::Reset) && !matches!(self.state, ArmState::Reset | ArmState::Idle) {
-            self.enter(ArmState::Reset, now);
-            return (ArmEvent::None, self.home, self.open_deg, status);
+        if let Some(overridden) = self.faults_and_reset(now, cmd, fb, status) {
+            return overridden;
         }
 
         match self.state {
@@ -381,6 +346,56 @@ impl ArmFsm {
                 (ArmEvent::None, self.home, self.open_deg, status)
             }
         }
+    }
+
+    /// What overrides the state's own step: a faulty gripper or joint, or a reset asked for.
+    /// `None` lets the state decide.
+    fn faults_and_reset(
+        &mut self,
+        now: u64,
+        cmd: &ArmCommand,
+        fb: &ArmFeedback,
+        status: GripperStatus,
+    ) -> Option<(ArmEvent, Vector3<f64>, f64, GripperStatus)> {
+        // The gripper itself faulty: nothing it reports can be trusted, so abort whatever needs
+        // it (SPEC §8: a servo error resets the arm).
+        let gripper_needed =
+            matches!(self.state, ArmState::Reach | ArmState::Grasp | ArmState::Retract | ArmState::Dropping);
+        if !fb.gripper_deg.is_finite() && gripper_needed {
+            self.enter(ArmState::Reset, now);
+            return Some((ArmEvent::ServoFault, self.home, self.open_deg, status));
+        }
+        if fb.joints_rad.is_none() {
+            // Carrying with a faulty joint but a working gripper: keep the block and keep the
+            // arm where it is, for up to JOINT_FAULT_HOLD_S; letting go would drop the block
+            // wherever the vehicle is. That holds for a drop asked for meanwhile too: it was
+            // judged with an effector the joints can no longer place, so it waits until they
+            // answer again. A block the gripper no longer feels is lost all the same.
+            let gripper_works = fb.gripper_deg.is_finite();
+            let holding = self.state == ArmState::PickSuccess
+                && gripper_works
+                && status != GripperStatus::NoBlock
+                && !matches!(cmd, ArmCommand::Reset);
+            if holding {
+                let since = *self.joint_fault_since.get_or_insert(now);
+                if now.saturating_sub(since) <= self.joint_fault_hold_ns {
+                    return Some((ArmEvent::None, self.goal, self.close_deg, status));
+                }
+            }
+        }
+        if fb.joints_rad.is_some() {
+            self.joint_fault_since = None;
+        }
+        if fb.joints_rad.is_none() && !matches!(self.state, ArmState::Reset | ArmState::Dropping) {
+            self.enter(ArmState::Reset, now);
+            return Some((ArmEvent::ServoFault, self.home, self.open_deg, status));
+        }
+        if matches!(cmd, ArmCommand::Reset) && !matches!(self.state, ArmState::Reset | ArmState::Idle) {
+            self.enter(ArmState::Reset, now);
+            return Some((ArmEvent::None, self.home, self.open_deg, status));
+        }
+
+        None
     }
 
     fn approach_point(&self, target: Vector3<f64>) -> Vector3<f64> {
