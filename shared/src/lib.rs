@@ -22,6 +22,7 @@ pub mod proto;
 pub mod reconnect;
 pub mod record;
 pub mod service;
+#[cfg(feature = "test-support")]
 pub mod test_support;
 
 pub use config::{Config, ConfigError};
