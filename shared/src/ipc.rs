@@ -18,6 +18,10 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use std::fmt::Debug;
+use std::time::Duration;
+
+mod segment_lock;
+pub use segment_lock::{lock_path as segment_lock_path, SegmentLock, LOCK_WAIT};
 
 /// The iceoryx2 service flavour every process uses: inter-process, single-threaded ports.
 pub type Svc = ipc::Service;
@@ -204,6 +208,7 @@ impl Bus {
     /// Cleans up after dead nodes of the instance, then creates this process's node.
     pub fn open(instance: &str, node_name: &str) -> Result<Self, IpcError> {
         let config = instance_config(instance)?;
+        let _creating = SegmentLock::shared_within(LOCK_WAIT);
         cleanup_dead_nodes(instance)?;
         let name = NodeName::new(node_name).map_err(|e| iox_err(format!("node name {node_name:?}"))(&e))?;
         let node = NodeBuilder::new()
@@ -414,16 +419,37 @@ pub fn drain_tracked<T: Payload + Stamped>(
     (kept, overflowed)
 }
 
+/// What [`remove_instance_residue`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ResidueRemoval {
+    /// No node of the instance was alive, and its global segment is gone (or there was none).
+    Removed,
+    /// A node of the instance is alive, or the nodes could not be listed: left in place.
+    InUse,
+    /// A node was being created somewhere (the segment lock stayed shared): left in place.
+    Busy,
+    /// The instance name is not one iceoryx2 accepts.
+    BadInstance,
+}
+
 /// Removes the instance's global management segment, which iceoryx2 keeps across runs. Only
-/// when no node of the instance is alive (the segment is shared by all of them).
-pub fn remove_instance_residue(instance: &str) {
-    let Ok(config) = instance_config(instance) else { return };
+/// when no node of the instance is alive (the segment is shared by all of them), and never
+/// while another process is creating its node (see [`SegmentLock`]).
+pub fn remove_instance_residue(instance: &str) -> ResidueRemoval {
+    remove_instance_residue_within(instance, LOCK_WAIT)
+}
+
+/// [`remove_instance_residue`], waiting at most `wait` for node creations under way.
+pub fn remove_instance_residue_within(instance: &str, wait: Duration) -> ResidueRemoval {
+    let Ok(config) = instance_config(instance) else { return ResidueRemoval::BadInstance };
+    let Some(_removing) = SegmentLock::exclusive_within(wait) else { return ResidueRemoval::Busy };
     if live_nodes(instance).map(|n| !n.is_empty()).unwrap_or(true) {
-        return;
+        return ResidueRemoval::InUse;
     }
-    // SAFETY: no process uses the instance's domain any more (no live node), which is the
-    // documented precondition.
+    // SAFETY: no process uses the instance's domain any more (no live node, and none being
+    // created while the lock is held), which is the documented precondition.
     let _ = unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Svc>(&config) };
+    ResidueRemoval::Removed
 }
 
 /// Removes what an instance left in shared memory when it drops: the resources of its dead
