@@ -144,7 +144,14 @@ pub fn default_config_path() -> PathBuf {
     if local.exists() {
         return local;
     }
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/default.toml"))
+    source_tree_config_path()
+}
+
+/// `config/default.toml` of the workspace this binary was built from, named without `..` so
+/// that messages show a path a person can use.
+fn source_tree_config_path() -> PathBuf {
+    let shared_crate = Path::new(env!("CARGO_MANIFEST_DIR"));
+    shared_crate.parent().unwrap_or(shared_crate).join("config/default.toml")
 }
 
 fn profiles_dir(system_file: &Path) -> PathBuf {
@@ -206,4 +213,20 @@ fn in_plain_words(reason: &str) -> String {
     ]
     .iter()
     .fold(reason.to_string(), |r, (rust, plain)| r.replace(rust, plain))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_source_tree_config_is_named_without_parent_steps_and_exists() {
+        let path = source_tree_config_path();
+        assert!(
+            !path.components().any(|c| c == std::path::Component::ParentDir),
+            "{} has a `..` in it",
+            path.display()
+        );
+        assert!(path.is_file(), "{} is not the shipped config", path.display());
+    }
 }
