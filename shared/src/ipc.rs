@@ -426,7 +426,8 @@ pub enum ResidueRemoval {
     Removed,
     /// A node of the instance is alive, or the nodes could not be listed: left in place.
     InUse,
-    /// A node was being created somewhere (the segment lock stayed shared): left in place.
+    /// A node was being created somewhere (the segment lock stayed shared), or the lock file
+    /// could not be opened: left in place.
     Busy,
     /// The instance name is not one iceoryx2 accepts.
     BadInstance,
