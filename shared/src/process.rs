@@ -3,8 +3,9 @@
 //!
 //! Protocol with the supervisor (`quadpipe up`): a process writes `READY` as one line on
 //! stdout once it is serving, and may end with one line of JSON (its summary); everything
-//! else goes to stderr.
+//! else goes to stderr. Under systemd (`Type=notify`), the same moments go to `$NOTIFY_SOCKET`.
 
+use sd_notify::NotifyState;
 use std::io::Write;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -41,11 +42,34 @@ pub fn stopping(flag: &AtomicBool) -> bool {
     flag.load(Ordering::Relaxed)
 }
 
-/// Tells the supervisor this process is serving.
+/// Tells the supervisor this process is serving: `READY` on stdout for `quadpipe up`, and
+/// `READY=1` to systemd when it started this process as a `Type=notify` service.
 pub fn notify_ready() {
     let mut out = std::io::stdout().lock();
     let _ = writeln!(out, "{READY_LINE}");
     let _ = out.flush();
+    notify_service_manager(&[NotifyState::Ready]);
+}
+
+/// One line for `systemctl status` (nothing when systemd did not start this process).
+pub fn notify_status(line: &str) {
+    notify_service_manager(&[NotifyState::Status(line)]);
+}
+
+/// Tells systemd this process is shutting down (nothing when systemd did not start it).
+pub fn notify_stopping() {
+    notify_service_manager(&[NotifyState::Stopping]);
+}
+
+/// Sends to `$NOTIFY_SOCKET` when it is set; a failure is reported once, and the process goes
+/// on (systemd then times the start out, which says more than a process that died here).
+fn notify_service_manager(states: &[NotifyState]) {
+    static WARNED: AtomicBool = AtomicBool::new(false);
+    if let Err(e) = sd_notify::notify(states) {
+        if !WARNED.swap(true, Ordering::Relaxed) {
+            eprintln!("warning: cannot notify systemd at $NOTIFY_SOCKET: {e}");
+        }
+    }
 }
 
 /// Prints the final summary line on stdout.

@@ -77,7 +77,7 @@ pub fn parse_args<T: clap::Parser>(args: Vec<OsString>) -> Result<T, ExitCode> {
 /// `loaded` (an error exits 2), `start` opens its device and iceoryx2 ports (an error exits 1;
 /// the bus comes first so that it outlives the driver's ports), it logs `banner` and says READY,
 /// `serve`s until SIGINT/SIGTERM and prints its counts as the summary line
-/// `{summary_key: counts}`.
+/// `{summary_key: counts}`. The last process of the instance to stop removes its global segment.
 pub fn run_driver<S, D, E: std::fmt::Display, R: serde::Serialize>(
     name: &str,
     summary_key: &str,
@@ -94,6 +94,8 @@ pub fn run_driver<S, D, E: std::fmt::Display, R: serde::Serialize>(
         }
     };
     let stop = crate::process::shutdown_flag();
+    // The last process of the instance to stop takes its global segment with it.
+    let _residue = ipc::InstanceResidue(instance.clone());
     let (_bus, mut driver) = match start(&settings, &instance) {
         Ok(started) => started,
         Err(e) => {
@@ -105,6 +107,7 @@ pub fn run_driver<S, D, E: std::fmt::Display, R: serde::Serialize>(
     crate::process::notify_ready();
     let counts = serve(&mut driver, &stop);
     eprintln!("{name}: stopping");
+    crate::process::notify_stopping();
     crate::process::print_summary(&serde_json::json!({ summary_key: counts }).to_string());
     ExitCode::SUCCESS
 }

@@ -18,7 +18,7 @@ use cycle::{ControlLoop, Ports, INPUT_NAMES, OUTPUT_NAMES};
 use latency::Stage;
 use quadpipe_shared::failsafe::FailsafeState;
 use quadpipe_shared::fsm::{ArmState, QuadState};
-use quadpipe_shared::ipc::Bus;
+use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::pipeline::mission_state_json;
 use quadpipe_shared::process::{self, monotonic_ns, stopping};
 use quadpipe_shared::service::{parse_args, ServiceArgs};
@@ -86,6 +86,7 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
     let (cfg, instance) = args.service.load(args.profile.as_deref()).map_err(|e| (process::EXIT_CONFIG, e))?;
     quadpipe_shared::service::check_duration(args.duration).map_err(|e| (process::EXIT_CONFIG, e))?;
     let stop = process::shutdown_flag();
+    let _residue = ipc::InstanceResidue(instance.clone());
     let bus = Bus::open(&instance, "quadpipe-control").map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?;
     let ports = Ports::open(&bus).map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?;
     let mut control = ControlLoop::new(&cfg, ports);
@@ -139,6 +140,7 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
         }
     }
     let run_time = Duration::from_nanos(monotonic_ns() - started);
+    process::notify_stopping();
     rt::restore_normal_scheduling();
     leave_snapshot(&snapshot, &control, true);
     if let Some(handle) = reporter {
@@ -199,8 +201,8 @@ fn spawn_reporter(snapshot: Arc<Mutex<Snapshot>>) -> std::thread::JoinHandle<()>
             }
             last_cycles = s.cycles;
             let us = |ns: u64| ns as f64 / 1000.0;
-            eprintln!(
-                "control: cycles {} missed {} | p99 us: wake {:.1} compute {:.2} cycle {:.1} pose_age {:.0} e2e {:.0} | quad {} arm {} failsafe {}",
+            let line = format!(
+                "cycles {} missed {} | p99 us: wake {:.1} compute {:.2} cycle {:.1} pose_age {:.0} e2e {:.0} | quad {} arm {} failsafe {}",
                 s.cycles,
                 s.cycles_missed,
                 us(s.p99_ns[0]),
@@ -212,6 +214,8 @@ fn spawn_reporter(snapshot: Arc<Mutex<Snapshot>>) -> std::thread::JoinHandle<()>
                 ArmState::from_u8(s.arm).map_or("?", |a| a.name()),
                 FailsafeState::from_u8(s.failsafe).map_or("?", |f| f.name()),
             );
+            eprintln!("control: {line}");
+            process::notify_status(&line);
         }
     })
 }

@@ -166,7 +166,7 @@ fn serve(args: &Args) -> Result<(), Failure> {
     let world_cfg = cfg.load_world().map_err(|e| (process::EXIT_CONFIG, e.to_string()))?;
     let mission = Event::from_name(&args.mission).unwrap_or(Event::PickPlace);
     let stop = process::shutdown_flag();
-
+    let _residue = ipc::InstanceResidue(instance.clone());
     let bus = Bus::open(&instance, "quadpipe-sim").map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?;
     let ports = Ports {
         truth: bus.publisher(&ipc::SIM_TRUTH).map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?,
