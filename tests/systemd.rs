@@ -122,13 +122,18 @@ fn messages_until(socket: &UnixDatagram, until: &str, within: Duration) -> Vec<S
     seen
 }
 
-#[test]
-fn control_started_by_systemd_says_ready_then_its_status_then_stopping() {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("notify-{}", std::process::id()));
+/// A socket for `$NOTIFY_SOCKET`, in a directory of its own.
+fn notify_socket(test: &str) -> (UnixDatagram, std::path::PathBuf) {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("notify-{test}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let socket_path = dir.join("notify.sock");
-    let socket = UnixDatagram::bind(&socket_path).unwrap();
+    let path = dir.join("notify.sock");
+    (UnixDatagram::bind(&path).unwrap(), path)
+}
+
+#[test]
+fn control_started_by_systemd_says_ready_then_its_status_then_stopping() {
+    let (socket, socket_path) = notify_socket("control");
     let inst = instance("sdnotify");
     let mut control = Command::new(built_binary("quadpipe-control"))
         .args(["--no-rt", "--instance", &inst, "--duration", "30"])
@@ -154,5 +159,30 @@ fn control_started_by_systemd_says_ready_then_its_status_then_stopping() {
     let left = ipc::residual_files(&inst);
     ipc::remove_instance_residue(&inst);
     assert_eq!(left, Vec::<String>::new(), "the instance's last process to stop leaves nothing behind");
-    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_file(&socket_path);
+}
+
+#[test]
+fn up_as_a_systemd_service_is_ready_once_every_child_is_and_its_children_say_nothing() {
+    let _one = common::one_up_at_a_time();
+    let (socket, socket_path) = notify_socket("up");
+    let inst = instance("sdup");
+    let up = Command::new(common::quadpipe_bin())
+        .args(["up", "--mission", "hover", "--duration", "4", "--quiet", "--json", "--instance", &inst, "--run-dir"])
+        .arg(socket_path.with_file_name("run"))
+        .current_dir(repo_root())
+        .env("NOTIFY_SOCKET", &socket_path)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let to_stopping = messages_until(&socket, "STOPPING=1", Duration::from_secs(40));
+    let out = up.wait_with_output().unwrap();
+    assert!(out.status.success(), "up exited {}", out.status);
+    let readies = to_stopping.iter().filter(|m| m.as_str() == "READY=1\n").count();
+    assert_eq!(readies, 1, "one READY=1, from up, not one per child: {to_stopping:?}");
+    assert_eq!(to_stopping.first().map(String::as_str), Some("READY=1\n"), "{to_stopping:?}");
+    assert!(to_stopping.iter().any(|m| m.starts_with("STATUS=")), "no status line: {to_stopping:?}");
+    assert_eq!(to_stopping.last().map(String::as_str), Some("STOPPING=1\n"), "{to_stopping:?}");
+    let _ = std::fs::remove_file(&socket_path);
 }

@@ -48,6 +48,11 @@ pub fn notify_ready() {
     let mut out = std::io::stdout().lock();
     let _ = writeln!(out, "{READY_LINE}");
     let _ = out.flush();
+    notify_systemd_ready();
+}
+
+/// `READY=1` to systemd alone (`quadpipe up`, whose stdout is its summary).
+pub fn notify_systemd_ready() {
     notify_service_manager(&[NotifyState::Ready]);
 }
 

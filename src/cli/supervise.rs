@@ -37,6 +37,7 @@ pub enum ChildEvent {
 
 /// How `up` finds the binary of a service: the `quadpipe-NAME` beside this executable when it
 /// is at least as new, else this executable's hidden `service NAME` subcommand (same code).
+/// Its children do not inherit `$NOTIFY_SOCKET`: under systemd, `up` is the service.
 pub fn service_command(name: &str) -> Command {
     let me = std::env::current_exe().unwrap_or_else(|_| PathBuf::from("quadpipe"));
     let sibling = me.with_file_name(format!("quadpipe-{name}"));
@@ -44,13 +45,15 @@ pub fn service_command(name: &str) -> Command {
         let m = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
         matches!((m(a), m(b)), (Some(x), Some(y)) if x >= y)
     };
-    if sibling.exists() && newer_or_same(&sibling, &me) {
+    let mut c = if sibling.exists() && newer_or_same(&sibling, &me) {
         Command::new(sibling)
     } else {
         let mut c = Command::new(me);
         c.arg("service").arg(name);
         c
-    }
+    };
+    c.env_remove("NOTIFY_SOCKET");
+    c
 }
 
 pub struct Supervised {

@@ -595,6 +595,7 @@ impl<'a> Run<'a> {
                         self.run_dir.display()
                     ),
                 );
+                process::notify_systemd_ready();
                 (None, false)
             }
         };
@@ -626,7 +627,9 @@ impl<'a> Run<'a> {
             if last_status.elapsed() >= Duration::from_secs(1) {
                 last_status = Instant::now();
                 if let Some(t) = &watch.truth {
-                    note(&self.log, &status_line(started.elapsed(), t));
+                    let line = status_line(started.elapsed(), t);
+                    note(&self.log, &line);
+                    process::notify_status(&line);
                 }
             }
             self.kill_hung_restarts();
@@ -650,6 +653,7 @@ impl<'a> Run<'a> {
         if let (None, Some((_, _, desc))) = (&failure, &control_death) {
             failure = Some(format!("control died ({desc})"));
         }
+        process::notify_stopping();
         injections_stop.store(true, std::sync::atomic::Ordering::Relaxed);
         let mut fault_reports = Vec::new();
         if let Some(rx) = &reports {
