@@ -21,7 +21,7 @@ use std::fmt::Debug;
 use std::time::Duration;
 
 mod segment_lock;
-pub use segment_lock::{lock_path as segment_lock_path, SegmentLock, LOCK_WAIT};
+pub use segment_lock::{SegmentLock, LOCK_PATH as SEGMENT_LOCK_PATH, LOCK_WAIT};
 
 /// The iceoryx2 service flavour every process uses: inter-process, single-threaded ports.
 pub type Svc = ipc::Service;

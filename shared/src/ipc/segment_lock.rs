@@ -4,7 +4,8 @@
 
 use std::fs::{File, OpenOptions};
 use std::os::fd::AsRawFd;
-use std::path::PathBuf;
+use std::os::unix::fs::PermissionsExt;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// How long node creation waits for a remover, and a remover for node creations, before going
@@ -13,10 +14,9 @@ pub const LOCK_WAIT: Duration = Duration::from_secs(2);
 const RETRY_EVERY: Duration = Duration::from_millis(1);
 
 /// The lock file, one for every instance (never removed: an advisory lock's file must outlive
-/// every holder, and one empty file is all it leaves).
-pub fn lock_path() -> PathBuf {
-    std::env::temp_dir().join("quadpipe-iceoryx2-segments.lock")
-}
+/// every holder, and one empty file is all it leaves). A fixed path beside iceoryx2's own root
+/// (`/tmp/iceoryx2`), not `$TMPDIR`: every process of every user must take the same lock.
+pub const LOCK_PATH: &str = "/tmp/quadpipe-iceoryx2-segments.lock";
 
 /// A held lock, released on drop (closing the file releases its flock).
 pub struct SegmentLock {
@@ -54,17 +54,31 @@ impl SegmentLock {
 }
 
 fn open_lock_file() -> Option<File> {
-    let path = lock_path();
-    // Made by the first run; a run of another user, who may not write it, opens it for reading,
-    // which is all flock needs.
-    OpenOptions::new()
+    // Made by the first run, readable by all whatever its umask; a run of another user, who may
+    // not write it, opens it for reading, which is all flock needs.
+    let opened = OpenOptions::new()
         .read(true)
         .write(true)
         .create(true)
         .truncate(false)
-        .open(&path)
-        .or_else(|_| OpenOptions::new().read(true).open(&path))
-        .ok()
+        .open(LOCK_PATH)
+        .inspect(|file| {
+            let _ = file.set_permissions(std::fs::Permissions::from_mode(0o644));
+        })
+        .or_else(|_| OpenOptions::new().read(true).open(LOCK_PATH));
+    match opened {
+        Ok(file) => Some(file),
+        Err(e) => {
+            static WARNED: AtomicBool = AtomicBool::new(false);
+            if !WARNED.swap(true, Ordering::Relaxed) {
+                eprintln!(
+                    "warning: cannot open {LOCK_PATH} ({e}): nodes are created unlocked and no instance's \
+                     global segment is removed (make the file readable by this user, or remove it)"
+                );
+            }
+            None
+        }
+    }
 }
 
 #[cfg(test)]
