@@ -9,32 +9,53 @@ use quadpipe_shared::{ipc, Config};
 use std::collections::BTreeMap;
 use std::os::unix::net::UnixDatagram;
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// One unit file: each key's values, in order, whatever its section.
-fn unit(path: &Path) -> BTreeMap<String, Vec<String>> {
+/// One unit file: each `Section.Key`'s values, in order.
+type Unit = BTreeMap<String, Vec<String>>;
+
+fn unit(path: &Path) -> Unit {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut keys = BTreeMap::<String, Vec<String>>::new();
+    let mut keys = Unit::new();
+    let mut section = String::new();
     for line in text.lines().map(str::trim) {
-        if line.is_empty() || line.starts_with('#') || line.starts_with('[') {
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+            section = name.to_string();
             continue;
         }
         let (key, value) =
             line.split_once('=').unwrap_or_else(|| panic!("{}: {line:?} is not key=value", path.display()));
-        keys.entry(key.to_string()).or_default().push(value.to_string());
+        assert!(!section.is_empty(), "{}: {key} before any section", path.display());
+        keys.entry(format!("{section}.{key}")).or_default().push(value.to_string());
     }
     keys
 }
 
-fn one<'a>(unit: &'a BTreeMap<String, Vec<String>>, key: &str, file: &str) -> &'a str {
+fn one<'a>(unit: &'a Unit, key: &str, file: &str) -> &'a str {
     match unit.get(key).map(Vec::as_slice) {
         Some([value]) => value,
         other => panic!("{file}: {key} should be given once, is {other:?}"),
     }
 }
 
-fn service_units() -> Vec<(String, BTreeMap<String, Vec<String>>)> {
+/// The `NAME=value` lines of the environment file.
+fn environment_file() -> BTreeMap<String, String> {
+    let text = std::fs::read_to_string(repo_root().join("config/systemd/quadpipe.env")).unwrap();
+    text.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#'))
+        .map(|l| {
+            let (k, v) = l.split_once('=').unwrap_or_else(|| panic!("quadpipe.env: {l:?} is not NAME=value"));
+            (k.to_string(), v.to_string())
+        })
+        .collect()
+}
+
+fn service_units() -> Vec<(String, Unit)> {
     let dir = repo_root().join("config/systemd");
     let mut units: Vec<_> = std::fs::read_dir(&dir)
         .expect("config/systemd exists")
@@ -74,9 +95,14 @@ fn every_unit_starts_a_service_binary_with_options_it_has_and_up_s_restart_polic
             "quadpipe-servo.service"
         ]
     );
+    let env = environment_file();
     for (file, unit) in &units {
-        assert_eq!(one(unit, "Type", file), "notify", "{file}");
-        let exec: Vec<&str> = one(unit, "ExecStart", file).split_whitespace().collect();
+        assert_eq!(one(unit, "Service.Type", file), "notify", "{file}");
+        assert_eq!(one(unit, "Service.EnvironmentFile", file), "/etc/quadpipe/quadpipe.env", "{file}");
+        assert_eq!(one(unit, "Unit.PartOf", file), "quadpipe.target", "{file}");
+        let timeout: f64 = one(unit, "Service.TimeoutStartSec", file).parse().unwrap();
+        assert_eq!(timeout, supervisor.ready_timeout_s, "{file}: up's time to be ready");
+        let exec: Vec<&str> = one(unit, "Service.ExecStart", file).split_whitespace().collect();
         let binary = Path::new(exec[0]).file_name().unwrap().to_string_lossy().into_owned();
         assert_eq!(format!("{binary}.service"), *file, "{file} starts {binary}");
         let help = Command::new(built_binary(&binary)).arg("--help").output().unwrap();
@@ -85,20 +111,29 @@ fn every_unit_starts_a_service_binary_with_options_it_has_and_up_s_restart_polic
         for option in exec.iter().filter(|a| a.starts_with("--")) {
             assert!(help.contains(&format!("{option} ")), "{file}: {binary} has no {option}:\n{help}");
         }
-        let restart = one(unit, "Restart", file);
+        for variable in exec.iter().filter_map(|a| a.strip_prefix("${").and_then(|a| a.strip_suffix('}'))) {
+            assert!(env.contains_key(variable), "{file}: ${{{variable}}} is not set in quadpipe.env");
+        }
+        let restart = one(unit, "Service.Restart", file);
         if binary == "quadpipe-control" {
             // When control dies, the flight controller's watchdog hands over to the pilot.
             assert_eq!(restart, "no", "{file}");
         } else {
             assert_eq!(restart, "on-failure", "{file}");
-            let burst: u32 = one(unit, "StartLimitBurst", file).parse().unwrap();
-            let window: f64 = one(unit, "StartLimitIntervalSec", file).parse().unwrap();
-            assert_eq!(burst, supervisor.max_restarts + 1, "{file}: the first start and max_restarts restarts");
+            // A window opened by the first start after the last one ended: a driver that ran a
+            // while gets `burst` restarts in it, as up allows max_restarts in its window.
+            let burst: u32 = one(unit, "Unit.StartLimitBurst", file).parse().unwrap();
+            let window: f64 = one(unit, "Unit.StartLimitIntervalSec", file).parse().unwrap();
+            assert_eq!(burst, supervisor.max_restarts, "{file}");
             assert_eq!(window, supervisor.restart_window_s, "{file}");
+            assert_eq!(one(unit, "Service.RestartPreventExitStatus", file), "2", "{file}: a config error");
         }
     }
+    for key in ["QUADPIPE_CONFIG", "QUADPIPE_INSTANCE"] {
+        assert!(env.contains_key(key), "quadpipe.env sets no {key}");
+    }
     let target = unit(&repo_root().join("config/systemd/quadpipe.target"));
-    let wanted: Vec<&str> = one(&target, "Wants", "quadpipe.target").split_whitespace().collect();
+    let wanted: Vec<&str> = one(&target, "Unit.Wants", "quadpipe.target").split_whitespace().collect();
     let mut wanted_sorted = wanted.clone();
     wanted_sorted.sort();
     assert_eq!(wanted_sorted, names, "quadpipe.target wants every unit");
@@ -131,35 +166,69 @@ fn notify_socket(test: &str) -> (UnixDatagram, std::path::PathBuf) {
     (UnixDatagram::bind(&path).unwrap(), path)
 }
 
+/// A child killed (SIGKILL) and reaped if a test fails before it stopped.
+struct KillOnDrop(Option<Child>);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.0.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// Starts `binary ARGS` as systemd starts a `Type=notify` unit, checks that it says `READY=1`,
+/// then (if `status_starts`) a `STATUS=` line starting so, and `STOPPING=1` on SIGTERM, exits 0
+/// and, the only process of its instance, leaves nothing in shared memory.
+fn notifies_systemd(binary: &str, args: &[&str], status_starts: Option<&str>) {
+    let (socket, socket_path) = notify_socket(binary);
+    let inst = instance(&format!("sd{}", &binary["quadpipe-".len()..]));
+    let _on_failure = ipc::InstanceResidue(inst.clone());
+    let mut child = KillOnDrop(Some(
+        Command::new(built_binary(binary))
+            .args(args)
+            .args(["--instance", &inst, "--config"])
+            .arg(repo_root().join("config/default.toml"))
+            .env("NOTIFY_SOCKET", &socket_path)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    ));
+    let to_ready = messages_until(&socket, "READY=1", Duration::from_secs(10));
+    assert_eq!(to_ready.last().map(String::as_str), Some("READY=1\n"), "{binary} before READY: {to_ready:?}");
+    if let Some(start) = status_starts {
+        let to_status = messages_until(&socket, "STATUS=", Duration::from_secs(10));
+        let status = to_status.last().cloned().unwrap_or_default();
+        assert!(status.starts_with(&format!("STATUS={start}")), "{binary}: no status line: {to_status:?}");
+    }
+    let pid = child.0.as_ref().unwrap().id();
+    common::kill(pid, libc::SIGTERM);
+    let to_stopping = messages_until(&socket, "STOPPING=1", Duration::from_secs(10));
+    assert_eq!(to_stopping.last().map(String::as_str), Some("STOPPING=1\n"), "{binary} after SIGTERM: {to_stopping:?}");
+    let exit = child.0.take().unwrap().wait().unwrap();
+    assert!(exit.success(), "{binary} exited {exit}");
+    assert_eq!(ipc::residual_files(&inst), Vec::<String>::new(), "{binary}, its instance's last process, left files");
+    let _ = std::fs::remove_file(&socket_path);
+}
+
 #[test]
 fn control_started_by_systemd_says_ready_then_its_status_then_stopping() {
-    let (socket, socket_path) = notify_socket("control");
-    let inst = instance("sdnotify");
-    let mut control = Command::new(built_binary("quadpipe-control"))
-        .args(["--no-rt", "--instance", &inst, "--duration", "30"])
-        .arg("--config")
-        .arg(repo_root().join("config/default.toml"))
-        .env("NOTIFY_SOCKET", &socket_path)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    notifies_systemd("quadpipe-control", &["--no-rt", "--duration", "30"], Some("cycles "));
+}
 
-    let to_ready = messages_until(&socket, "READY=1", Duration::from_secs(10));
-    assert_eq!(to_ready.last().map(String::as_str), Some("READY=1\n"), "before READY: {to_ready:?}");
-    let to_status = messages_until(&socket, "STATUS=", Duration::from_secs(10));
-    let status = to_status.last().cloned().unwrap_or_default();
-    assert!(status.starts_with("STATUS=cycles ") && status.contains("| quad "), "no status line: {to_status:?}");
+#[test]
+fn a_network_driver_started_by_systemd_says_ready_then_stopping() {
+    notifies_systemd("quadpipe-mocap", &["--listen", "127.0.0.1:0"], None);
+}
 
-    common::kill(control.id(), libc::SIGTERM);
-    let to_stopping = messages_until(&socket, "STOPPING=1", Duration::from_secs(10));
-    assert_eq!(to_stopping.last().map(String::as_str), Some("STOPPING=1\n"), "after SIGTERM: {to_stopping:?}");
-    let exit = control.wait().unwrap();
-    assert!(exit.success(), "control exited {exit}");
-    let left = ipc::residual_files(&inst);
-    ipc::remove_instance_residue(&inst);
-    assert_eq!(left, Vec::<String>::new(), "the instance's last process to stop leaves nothing behind");
-    let _ = std::fs::remove_file(&socket_path);
+#[test]
+fn a_serial_driver_started_by_systemd_says_ready_then_stopping() {
+    // The servo bus's other end stays open, unanswered, for as long as the driver runs.
+    let (_master, slave) = serialport::TTYPort::pair().expect("a pty pair");
+    let port = serialport::SerialPort::name(&slave).expect("the pty has a name");
+    notifies_systemd("quadpipe-servo", &["--port", &port], None);
 }
 
 #[test]

@@ -72,7 +72,8 @@ fn notify_service_manager(states: &[NotifyState]) {
     static WARNED: AtomicBool = AtomicBool::new(false);
     if let Err(e) = sd_notify::notify(states) {
         if !WARNED.swap(true, Ordering::Relaxed) {
-            eprintln!("warning: cannot notify systemd at $NOTIFY_SOCKET: {e}");
+            let socket = std::env::var_os("NOTIFY_SOCKET").unwrap_or_default();
+            eprintln!("warning: cannot notify systemd at $NOTIFY_SOCKET = {}: {e}", socket.to_string_lossy());
         }
     }
 }

@@ -67,7 +67,12 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
     };
     let mut bus = ServoBus::new(port, &args.port, Timing::from_config(&cfg.servo));
     let stop = process::shutdown_flag();
-    match serve::serve(&mut bus, &cfg.servo, &instance, &stop, process::notify_ready) {
+    // The last process of the instance to stop takes its global segment with it (`serve` holds
+    // the bus, so this drops after it).
+    let _residue = ipc::InstanceResidue(instance.clone());
+    let served = serve::serve(&mut bus, &cfg.servo, &instance, &stop, process::notify_ready);
+    process::notify_stopping();
+    match served {
         Ok(summary) => {
             eprintln!("quadpipe-servo: stopped: {summary}");
             let json = serde_json::json!({
