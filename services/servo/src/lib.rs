@@ -24,11 +24,10 @@ pub use bus::{Budget, ServoBus, ServoSnapshot, Timing};
 pub use error::BusError;
 
 use clap::Parser;
-use quadpipe_shared::config::{default_config_path, Config};
 use quadpipe_shared::ipc;
 use quadpipe_shared::process::{self, EXIT_CONFIG, EXIT_RUNTIME};
+use quadpipe_shared::service::ServiceArgs;
 use std::ffi::OsString;
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// Drive the arm's Dynamixel XL-320 servos: goals in from control/servo_goal, state out on
@@ -39,12 +38,8 @@ struct Args {
     /// Serial device of the servo bus (a pty path when the simulator serves it).
     #[arg(long, value_name = "PATH")]
     port: String,
-    /// System configuration file [default: $QUADPIPE_CONFIG, else ./config/default.toml, else the source tree's].
-    #[arg(long, value_name = "FILE")]
-    config: Option<PathBuf>,
-    /// IPC instance [default: $QUADPIPE_INSTANCE, or main].
-    #[arg(long, value_name = "NAME")]
-    instance: Option<String>,
+    #[command(flatten)]
+    service: ServiceArgs,
 }
 
 pub fn run(args: Vec<OsString>) -> ExitCode {
@@ -52,15 +47,10 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
         Ok(args) => args,
         Err(code) => return code,
     };
-    let config_path = args.config.unwrap_or_else(default_config_path);
-    let cfg = match Config::load(&config_path) {
-        Ok(cfg) => cfg,
+    let (cfg, instance) = match args.service.load(None) {
+        Ok(loaded) => loaded,
         Err(e) => return fail(EXIT_CONFIG, &e),
     };
-    let instance = args.instance.unwrap_or_else(ipc::instance_from_env);
-    if let Err(e) = ipc::validate_instance(&instance) {
-        return fail(EXIT_CONFIG, &format!("--instance: {e}"));
-    }
     let port = match port::open(&args.port, cfg.servo.baud) {
         Ok(port) => port,
         Err(e) => return fail(EXIT_RUNTIME, &e),
