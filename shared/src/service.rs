@@ -7,6 +7,7 @@ use crate::process::EXIT_CONFIG;
 use std::ffi::OsString;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
 
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct ServiceArgs {
@@ -75,16 +76,17 @@ pub fn parse_args<T: clap::Parser>(args: Vec<OsString>) -> Result<T, ExitCode> {
 
 /// The life of a driver process once its arguments are parsed: the settings and instance
 /// `loaded` (an error exits 2), `start` opens its device and iceoryx2 ports (an error exits 1;
-/// the bus comes first so that it outlives the driver's ports), it logs `banner` and says READY,
-/// `serve`s until SIGINT/SIGTERM and prints its counts as the summary line
+/// the bus comes first so that it outlives the driver's ports; `start` is given the stop flag for
+/// what it may wait for, and a start cut short by SIGINT/SIGTERM exits 0), it logs `banner` and
+/// says READY, `serve`s until SIGINT/SIGTERM and prints its counts as the summary line
 /// `{summary_key: counts}`. The last process of the instance to stop removes its global segment.
 pub fn run_driver<S, D, E: std::fmt::Display, R: serde::Serialize>(
     name: &str,
     summary_key: &str,
     loaded: Result<(S, String), String>,
-    start: impl FnOnce(&S, &str) -> Result<(ipc::Bus, D), E>,
+    start: impl FnOnce(&S, &str, &AtomicBool) -> Result<(ipc::Bus, D), E>,
     banner: impl FnOnce(&S, &str) -> String,
-    serve: impl FnOnce(&mut D, &std::sync::atomic::AtomicBool) -> R,
+    serve: impl FnOnce(&mut D, &AtomicBool) -> R,
 ) -> ExitCode {
     let (settings, instance) = match loaded {
         Ok(s) => s,
@@ -96,8 +98,13 @@ pub fn run_driver<S, D, E: std::fmt::Display, R: serde::Serialize>(
     let stop = crate::process::shutdown_flag();
     // The last process of the instance to stop takes its global segment with it.
     let _residue = ipc::InstanceResidue(instance.clone());
-    let (_bus, mut driver) = match start(&settings, &instance) {
+    let (_bus, mut driver) = match start(&settings, &instance, &stop) {
         Ok(started) => started,
+        Err(e) if crate::process::stopping(&stop) => {
+            eprintln!("{name}: {e}");
+            crate::process::notify_stopping();
+            return ExitCode::SUCCESS;
+        }
         Err(e) => {
             eprintln!("{name}: {e}");
             return ExitCode::from(crate::process::EXIT_RUNTIME);

@@ -21,10 +21,13 @@ pub mod watchdog;
 pub use driver::{DriverError, FcDriver, Settings, Stats};
 
 use clap::Parser;
+use quadpipe_shared::device_wait::wait_for_device;
 use quadpipe_shared::ipc::Bus;
 use quadpipe_shared::service::{parse_args, run_driver, ServiceArgs};
+use quadpipe_shared::Config;
 use std::ffi::OsString;
 use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
 
 const NAME: &str = "quadpipe-fc";
 
@@ -35,7 +38,7 @@ const NAME: &str = "quadpipe-fc";
     about = "Flight-controller output stage: S.BUS out, PWM watchdog with RC passthrough"
 )]
 struct Args {
-    /// Serial port of the flight controller's S.BUS input (a /dev/pts path in simulation).
+    /// Serial port of the flight controller's S.BUS input (a /dev/pts path in simulation); waited for up to supervisor.device_wait_s at start.
     #[arg(long, value_name = "PATH")]
     port: String,
     #[command(flatten)]
@@ -47,13 +50,13 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
         Ok(args) => args,
         Err(code) => return code,
     };
-    let loaded = args.service.load(None).map(|(cfg, instance)| (Settings::from_config(&cfg), instance));
     run_driver(
         NAME,
         "fc",
-        loaded,
-        |settings, instance| start(&args.port, settings, instance),
-        |settings, instance| {
+        args.service.load(None),
+        |cfg, instance, stop| start(&args.port, cfg, instance, stop),
+        |cfg, instance| {
+            let settings = Settings::from_config(cfg);
             format!(
                 "S.BUS on {} every {:.1} ms, PWM watchdog {:.0} ms, RC timeout {:.0} ms, instance {instance}",
                 args.port,
@@ -66,9 +69,10 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
     )
 }
 
-fn start(path: &str, settings: &Settings, instance: &str) -> Result<(Bus, FcDriver), DriverError> {
+fn start(path: &str, cfg: &Config, instance: &str, stop: &AtomicBool) -> Result<(Bus, FcDriver), DriverError> {
+    wait_for_device(NAME, path, cfg.supervisor.device_wait(), stop)?;
     let port = output::open(path).map_err(|source| DriverError::Open { path: path.to_string(), source })?;
     let bus = Bus::open(instance, "fc")?;
-    let driver = FcDriver::new(settings, port, &bus)?;
+    let driver = FcDriver::new(&Settings::from_config(cfg), port, &bus)?;
     Ok((bus, driver))
 }

@@ -60,7 +60,7 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
         NAME,
         "mocap",
         settings(&args),
-        start,
+        |settings, instance, _stop| start(settings, instance),
         |settings, instance| {
             format!(
                 "receiving NatNet on {} from {} (up axis {}), instance {instance}",

@@ -28,6 +28,8 @@ pub enum DriverError {
     #[error("cannot open serial port {path}: {source}")]
     Open { path: String, source: serialport::Error },
     #[error("{0}")]
+    DeviceMissing(#[from] quadpipe_shared::device_wait::DeviceWaitError),
+    #[error("{0}")]
     Ipc(#[from] IpcError),
 }
 

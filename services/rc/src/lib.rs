@@ -16,18 +16,20 @@ pub mod driver;
 pub use driver::{open, DriverError, RcDriver, Stats};
 
 use clap::Parser;
-use quadpipe_shared::config::RcConfig;
+use quadpipe_shared::device_wait::wait_for_device;
 use quadpipe_shared::ipc::Bus;
 use quadpipe_shared::service::{parse_args, run_driver, ServiceArgs};
+use quadpipe_shared::Config;
 use std::ffi::OsString;
 use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
 
 const NAME: &str = "quadpipe-rc";
 
 #[derive(Parser, Debug)]
 #[command(name = "quadpipe-rc", version, about = "Spektrum satellite RC receiver driver: publishes rc/input")]
 struct Args {
-    /// Serial port of the receiver (a /dev/pts path when the simulator serves it).
+    /// Serial port of the receiver (a /dev/pts path when the simulator serves it); waited for up to supervisor.device_wait_s at start.
     #[arg(long, value_name = "PATH")]
     port: String,
     #[command(flatten)]
@@ -39,25 +41,25 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
         Ok(args) => args,
         Err(code) => return code,
     };
-    let loaded = args.service.load(None).map(|(cfg, instance)| (cfg.rc.clone(), instance));
     run_driver(
         NAME,
         "rc",
-        loaded,
-        |cfg, instance| start(&args.port, cfg, instance),
+        args.service.load(None),
+        |cfg, instance, stop| start(&args.port, cfg, instance, stop),
         |cfg, instance| {
             format!(
                 "reading Spektrum {}-resolution frames on {} at {} baud, instance {instance}",
-                cfg.resolution, args.port, cfg.baud
+                cfg.rc.resolution, args.port, cfg.rc.baud
             )
         },
         RcDriver::run,
     )
 }
 
-fn start(path: &str, cfg: &RcConfig, instance: &str) -> Result<(Bus, RcDriver), DriverError> {
-    let port = open(path, cfg.baud)?;
+fn start(path: &str, cfg: &Config, instance: &str, stop: &AtomicBool) -> Result<(Bus, RcDriver), DriverError> {
+    wait_for_device(NAME, path, cfg.supervisor.device_wait(), stop)?;
+    let port = open(path, cfg.rc.baud)?;
     let bus = Bus::open(instance, "rc")?;
-    let driver = RcDriver::new(cfg, port, &bus)?;
+    let driver = RcDriver::new(&cfg.rc, port, &bus)?;
     Ok((bus, driver))
 }

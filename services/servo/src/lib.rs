@@ -1,7 +1,7 @@
 //! quadpipe-servo: the Dynamixel XL-320 bus driver (SPEC §3, issue 4).
 //!
 //! `quadpipe-servo --port PATH [--config FILE] [--instance NAME]` opens the bus at the
-//! configured baud, enables torque, then at `servo.rate_hz` writes the newest
+//! configured baud (waiting up to `supervisor.device_wait_s` for a device not there yet), enables torque, then at `servo.rate_hz` writes the newest
 //! `control/servo_goal` with one SYNC_WRITE, reads every servo back with one SYNC_READ and
 //! publishes `servo/status` (see [`driver`] for the cycle and how a silent servo is handled).
 //! It prints `READY` once serving and stops cleanly on SIGINT / SIGTERM, leaving torque as it
@@ -24,18 +24,21 @@ pub use bus::{Budget, ServoBus, ServoSnapshot, Timing};
 pub use error::BusError;
 
 use clap::Parser;
+use quadpipe_shared::device_wait::{wait_for_device, DeviceWaitError};
 use quadpipe_shared::ipc;
 use quadpipe_shared::process::{self, EXIT_CONFIG, EXIT_RUNTIME};
 use quadpipe_shared::service::ServiceArgs;
 use std::ffi::OsString;
 use std::process::ExitCode;
 
+const NAME: &str = "quadpipe-servo";
+
 /// Drive the arm's Dynamixel XL-320 servos: goals in from control/servo_goal, state out on
 /// servo/status.
 #[derive(Parser, Debug)]
 #[command(name = "quadpipe-servo", version)]
 struct Args {
-    /// Serial device of the servo bus (a pty path when the simulator serves it).
+    /// Serial device of the servo bus (a pty path when the simulator serves it); waited for up to supervisor.device_wait_s at start.
     #[arg(long, value_name = "PATH")]
     port: String,
     #[command(flatten)]
@@ -51,12 +54,21 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
         Ok(loaded) => loaded,
         Err(e) => return fail(EXIT_CONFIG, &e),
     };
+    let stop = process::shutdown_flag();
+    match wait_for_device(NAME, &args.port, cfg.supervisor.device_wait(), &stop) {
+        Ok(()) => {}
+        Err(e @ DeviceWaitError::Stopped { .. }) => {
+            eprintln!("{NAME}: {e}");
+            process::notify_stopping();
+            return ExitCode::SUCCESS;
+        }
+        Err(e) => return fail(EXIT_RUNTIME, &e),
+    }
     let port = match port::open(&args.port, cfg.servo.baud) {
         Ok(port) => port,
         Err(e) => return fail(EXIT_RUNTIME, &e),
     };
     let mut bus = ServoBus::new(port, &args.port, Timing::from_config(&cfg.servo));
-    let stop = process::shutdown_flag();
     // The last process of the instance to stop takes its global segment with it (`serve` holds
     // the bus, so this drops after it).
     let _residue = ipc::InstanceResidue(instance.clone());
@@ -64,7 +76,7 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
     process::notify_stopping();
     match served {
         Ok(summary) => {
-            eprintln!("quadpipe-servo: stopped: {summary}");
+            eprintln!("{NAME}: stopped: {summary}");
             let json = serde_json::json!({
                 "servo": {
                     "published": summary.published,
@@ -82,6 +94,6 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
 }
 
 fn fail(code: u8, message: &dyn std::fmt::Display) -> ExitCode {
-    eprintln!("quadpipe-servo: {message}");
+    eprintln!("{NAME}: {message}");
     ExitCode::from(code)
 }

@@ -230,8 +230,18 @@ pub struct SupervisorConfig {
     /// How long a child may take to report ready: at start-up `up` then gives up; a driver's
     /// restart not ready in time is killed and counts as one more failure.
     pub ready_timeout_s: f64,
+    /// How long a serial driver waits at start for its device to appear (a USB adapter still
+    /// being enumerated at boot) before it fails; at most `ready_timeout_s`.
+    pub device_wait_s: f64,
     /// How long a child may take to exit after SIGTERM before SIGKILL.
     pub stop_timeout_s: f64,
+}
+
+impl SupervisorConfig {
+    /// `device_wait_s` (checked finite and non-negative when the file was loaded).
+    pub fn device_wait(&self) -> std::time::Duration {
+        std::time::Duration::from_nanos(crate::s_to_ns(self.device_wait_s))
+    }
 }
 
 /// `config/profiles/<name>.toml`: everything that makes one controller.

@@ -187,6 +187,8 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
     c.range("restart_window_s", sp.restart_window_s, 0.1, 3600.0)?;
     c.range("control_grace_s", sp.control_grace_s, 0.0, 600.0)?;
     c.range("ready_timeout_s", sp.ready_timeout_s, 0.1, 600.0)?;
+    c.range("device_wait_s", sp.device_wait_s, 0.0, 600.0)?;
+    c.ordered("device_wait_s", sp.device_wait_s, "ready_timeout_s", sp.ready_timeout_s)?;
     c.range("stop_timeout_s", sp.stop_timeout_s, 0.1, 600.0)?;
     Ok(())
 }

@@ -1,0 +1,203 @@
+//! A serial driver started before its device exists (a USB adapter still enumerating at boot)
+//! waits for it up to `supervisor.device_wait_s`: it serves once the device appears, fails
+//! naming the path and the key when it does not, and stops cleanly if asked to while waiting.
+
+mod common;
+
+use common::{instance, repo_root, temp_config_dir};
+use quadpipe_shared::ipc;
+use std::io::{BufRead, BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::{self, Receiver};
+use std::time::{Duration, Instant};
+
+const SERIAL_DRIVERS: [(&str, &str); 3] = [
+    ("quadpipe-rc", env!("CARGO_BIN_EXE_quadpipe-rc")),
+    ("quadpipe-servo", env!("CARGO_BIN_EXE_quadpipe-servo")),
+    ("quadpipe-fc", env!("CARGO_BIN_EXE_quadpipe-fc")),
+];
+
+/// A path in a directory of this test's own, with nothing at it yet.
+fn absent_device(test: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("device-wait-{test}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join("ttyQP0")
+}
+
+/// A driver process whose output lines arrive on channels; killed if a test fails first.
+struct Driver {
+    child: Option<Child>,
+    stdout: Receiver<String>,
+    stderr: Receiver<String>,
+}
+
+impl Driver {
+    fn start(binary: &str, device: &Path, inst: &str, config: &Path) -> Driver {
+        let mut child = Command::new(binary)
+            .arg("--port")
+            .arg(device)
+            .args(["--instance", inst, "--config"])
+            .arg(config)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let stdout = lines_of(child.stdout.take().unwrap());
+        let stderr = lines_of(child.stderr.take().unwrap());
+        Driver { child: Some(child), stdout, stderr }
+    }
+
+    fn pid(&self) -> u32 {
+        self.child.as_ref().unwrap().id()
+    }
+
+    /// Waits for the exit, at most 10 s.
+    fn exit_code(&mut self) -> Option<i32> {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        let child = self.child.as_mut().unwrap();
+        while Instant::now() < deadline {
+            if let Some(status) = child.try_wait().unwrap() {
+                self.child = None;
+                return status.code();
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        panic!("the driver did not exit within 10 s");
+    }
+}
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+fn lines_of(stream: impl Read + Send + 'static) -> Receiver<String> {
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stream).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    rx
+}
+
+/// The lines received until one contains `needle` (which is last), at most `within`.
+fn lines_until(lines: &Receiver<String>, needle: &str, within: Duration) -> Vec<String> {
+    let deadline = Instant::now() + within;
+    let mut seen = Vec::new();
+    while let Some(left) = deadline.checked_duration_since(Instant::now()) {
+        match lines.recv_timeout(left) {
+            Ok(line) => {
+                let done = line.contains(needle);
+                seen.push(line);
+                if done {
+                    break;
+                }
+            }
+            Err(_) => break,
+        }
+    }
+    seen
+}
+
+fn found(lines: &[String], needle: &str) -> bool {
+    lines.last().is_some_and(|l| l.contains(needle))
+}
+
+#[test]
+fn a_serial_driver_started_before_its_device_serves_once_the_device_appears() {
+    let config = repo_root().join("config/default.toml");
+    for (name, binary) in SERIAL_DRIVERS {
+        let device = absent_device(name);
+        let inst = instance(&format!("dw{}", &name["quadpipe-".len()..]));
+        let _on_failure = ipc::InstanceResidue(inst.clone());
+        let mut driver = Driver::start(binary, &device, &inst, &config);
+
+        let before = lines_until(&driver.stderr, "waiting up to", Duration::from_secs(10));
+        assert!(found(&before, &format!("waiting up to 5 s for {}", device.display())), "{name}: {before:?}");
+        assert!(driver.stdout.try_recv().is_err(), "{name} said something before its device existed");
+
+        // The device appears as udev makes a /dev/serial/by-id/ link: a symlink to the tty.
+        let (_master, slave) = serialport::TTYPort::pair().expect("a pty pair");
+        let tty = serialport::SerialPort::name(&slave).expect("the pty has a name");
+        std::os::unix::fs::symlink(&tty, &device).unwrap();
+
+        let ready = lines_until(&driver.stdout, "READY", Duration::from_secs(10));
+        assert!(found(&ready, "READY"), "{name} did not serve the device once it appeared: {ready:?}");
+        let appeared = lines_until(&driver.stderr, "appeared after", Duration::from_secs(1));
+        assert!(found(&appeared, "appeared after"), "{name}: {appeared:?}");
+
+        common::kill(driver.pid(), libc::SIGTERM);
+        assert_eq!(driver.exit_code(), Some(0), "{name} after SIGTERM");
+        assert_eq!(ipc::residual_files(&inst), Vec::<String>::new(), "{name} left files");
+    }
+}
+
+#[test]
+fn a_device_that_never_appears_fails_the_driver_naming_the_path_and_the_key() {
+    let dir = temp_config_dir("devicewait");
+    let config = dir.join("default.toml");
+    let text = std::fs::read_to_string(&config).unwrap();
+    assert!(text.contains("device_wait_s = 5.0"), "config/default.toml changed: mend this test");
+    std::fs::write(&config, text.replace("device_wait_s = 5.0", "device_wait_s = 0.3")).unwrap();
+    for (name, binary) in SERIAL_DRIVERS {
+        let device = absent_device(&format!("never-{name}"));
+        let inst = instance(&format!("dn{}", &name["quadpipe-".len()..]));
+        let _on_failure = ipc::InstanceResidue(inst.clone());
+        let started = Instant::now();
+        let mut driver = Driver::start(binary, &device, &inst, &config);
+        assert_eq!(driver.exit_code(), Some(1), "{name}");
+        assert!(started.elapsed() >= Duration::from_millis(300), "{name} gave up before device_wait_s");
+        let stderr: Vec<String> = driver.stderr.try_iter().collect();
+        let message = stderr.last().cloned().unwrap_or_default();
+        let path = device.display().to_string();
+        for needle in [path.as_str(), "did not appear within 0.3 s", "supervisor.device_wait_s"] {
+            assert!(message.contains(needle), "{name}: {needle:?} not in {stderr:?}");
+        }
+        assert!(driver.stdout.try_recv().is_err(), "{name} said READY without its device");
+        assert_eq!(ipc::residual_files(&inst), Vec::<String>::new(), "{name} left files");
+    }
+}
+
+#[test]
+fn a_driver_waiting_for_its_device_stops_cleanly_on_sigterm() {
+    let config = repo_root().join("config/default.toml");
+    for (name, binary) in SERIAL_DRIVERS {
+        let device = absent_device(&format!("stop-{name}"));
+        let inst = instance(&format!("ds{}", &name["quadpipe-".len()..]));
+        let mut driver = Driver::start(binary, &device, &inst, &config);
+        let before = lines_until(&driver.stderr, "waiting up to", Duration::from_secs(10));
+        assert!(found(&before, "waiting up to"), "{name}: {before:?}");
+        common::kill(driver.pid(), libc::SIGTERM);
+        assert_eq!(driver.exit_code(), Some(0), "{name} stopped while waiting");
+        let after = lines_until(&driver.stderr, "stopped while waiting", Duration::from_secs(1));
+        assert!(found(&after, "stopped while waiting"), "{name}: {after:?}");
+        assert_eq!(ipc::residual_files(&inst), Vec::<String>::new(), "{name} left files");
+    }
+}
+
+#[test]
+fn device_wait_s_over_ready_timeout_s_is_a_config_error() {
+    let dir = temp_config_dir("devicewaitover");
+    let config = dir.join("default.toml");
+    let text = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(&config, text.replace("device_wait_s = 5.0", "device_wait_s = 11.0")).unwrap();
+    let out = Command::new(SERIAL_DRIVERS[0].1)
+        .args(["--port", "/nonexistent/tty", "--instance", &instance("dwover"), "--config"])
+        .arg(&config)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    for needle in ["supervisor.device_wait_s", "11", "supervisor.ready_timeout_s"] {
+        assert!(stderr.contains(needle), "{needle:?} not in {stderr}");
+    }
+}
