@@ -352,7 +352,13 @@ fn up_whose_mocap_restarts_find(
         let default = "ready_timeout_s = 10.0";
         let text = std::fs::read_to_string(&config).unwrap();
         assert!(text.contains(default), "the default config has {default}");
-        std::fs::write(&config, text.replace(default, &format!("ready_timeout_s = {timeout:?}"))).unwrap();
+        // A serial driver's wait for its device may not exceed the ready timeout.
+        let device_wait = "device_wait_s = 5.0";
+        assert!(text.contains(device_wait), "the default config has {device_wait}");
+        let text = text
+            .replace(default, &format!("ready_timeout_s = {timeout:?}"))
+            .replace(device_wait, &format!("device_wait_s = {:?}", timeout.min(5.0)));
+        std::fs::write(&config, text).unwrap();
     }
     let inst = instance(test);
     let mut args = up_args(&inst, "hover", &duration.to_string());
