@@ -351,6 +351,13 @@ pub struct PickConfig {
     pub reach_timeout_s: f64,
     /// Give up a grasp that has not detected a block after this, seconds.
     pub grasp_timeout_s: f64,
+    /// Picks that may fail in a row (closed on nothing, on the pole base, timed out) before the
+    /// quad waits between attempts: an empty holder is not tried three times a second.
+    pub failures_before_backoff: u32,
+    /// The first wait, seconds; it doubles with each further failure, up to
+    /// `retry_backoff_max_s`. 0 retries at once (the paper).
+    pub retry_backoff_s: f64,
+    pub retry_backoff_max_s: f64,
 }
 
 /// How the block is released over the bucket.

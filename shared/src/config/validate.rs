@@ -252,6 +252,10 @@ pub fn profile(file: &Path, p: &ProfileConfig, s: &SystemFile) -> R {
     c.range("reach_tolerance_m", k.reach_tolerance_m, 0.0001, 0.5)?;
     c.range("reach_timeout_s", k.reach_timeout_s, 0.01, 60.0)?;
     c.range("grasp_timeout_s", k.grasp_timeout_s, 0.01, 60.0)?;
+    c.range_u64("failures_before_backoff", k.failures_before_backoff as u64, 1, 1000)?;
+    c.range("retry_backoff_s", k.retry_backoff_s, 0.0, 600.0)?;
+    c.range("retry_backoff_max_s", k.retry_backoff_max_s, 0.0, 600.0)?;
+    c.ordered("retry_backoff_s", k.retry_backoff_s, "retry_backoff_max_s", k.retry_backoff_max_s)?;
     let c = at(file, "release");
     let r = &p.release;
     c.range("above_rim_m", r.above_rim_m, 0.0, 3.0)?;

@@ -105,6 +105,12 @@ pub struct PickPlaceFsm {
     /// effector's velocity, and an arm still chasing a moving aim adds to it what the prediction,
     /// made from the vehicle's velocity, does not see.
     dwell_aim: Option<Vector3<f64>>,
+    /// The arm is in a pick this FSM commanded (so that its reset is a failed pick).
+    picking: bool,
+    /// Picks failed in a row since the last success (or the start).
+    failed_picks: u32,
+    /// No new pick before this (the backoff after repeated failures).
+    retry_not_before_ns: u64,
 }
 
 impl PickPlaceFsm {
@@ -123,6 +129,9 @@ impl PickPlaceFsm {
             state: QuadState::Idle,
             release_since: None,
             dwell_aim: None,
+            picking: false,
+            failed_picks: 0,
+            retry_not_before_ns: 0,
         }
     }
 
@@ -134,6 +143,33 @@ impl PickPlaceFsm {
         self.state = QuadState::MoveWithoutBlock;
         self.release_since = None;
         self.dwell_aim = None;
+        self.picking = false;
+        self.failed_picks = 0;
+        self.retry_not_before_ns = 0;
+    }
+
+    /// Picks failed in a row since the last success.
+    pub fn failed_picks(&self) -> u32 {
+        self.failed_picks
+    }
+
+    /// A pick ended without the block: after `failures_before_backoff` of them in a row the next
+    /// waits `retry_backoff_s`, doubled for each further one, at most `retry_backoff_max_s`.
+    fn pick_failed(&mut self, now: u64) {
+        self.picking = false;
+        self.failed_picks = self.failed_picks.saturating_add(1);
+        let Some(beyond) = self.failed_picks.checked_sub(self.pick.failures_before_backoff) else {
+            return;
+        };
+        let backoff_s =
+            (self.pick.retry_backoff_s * 2f64.powi(beyond.min(30) as i32)).min(self.pick.retry_backoff_max_s);
+        self.retry_not_before_ns = now.saturating_add(s_to_ns(backoff_s));
+    }
+
+    fn picked(&mut self) {
+        self.picking = false;
+        self.failed_picks = 0;
+        self.retry_not_before_ns = 0;
     }
 
     pub fn stop(&mut self) {
@@ -180,6 +216,7 @@ impl PickPlaceFsm {
         let (setpoint, feedforward_velocity, arm) = match self.state {
             QuadState::MoveWithoutBlock => {
                 if ctx.arm == ArmState::PickSuccess {
+                    self.picked();
                     self.state = QuadState::MoveWithBlock;
                     (drop_sp, target_velocity, ArmCommand::Carry { aim: None })
                 } else {
@@ -192,12 +229,21 @@ impl PickPlaceFsm {
             QuadState::PickUpBlock => {
                 let arm = match ctx.arm {
                     ArmState::PickSuccess => {
+                        self.picked();
                         self.state = QuadState::MoveWithBlock;
                         ArmCommand::Carry { aim: None }
                     }
-                    ArmState::Idle if self.ready_to_pick(ctx, pick_sp) => self.pick_command(ctx),
+                    ArmState::Idle if ctx.now >= self.retry_not_before_ns && self.ready_to_pick(ctx, pick_sp) => {
+                        self.picking = true;
+                        self.pick_command(ctx)
+                    }
                     ArmState::Reach | ArmState::Grasp | ArmState::Retract => self.pick_command(ctx),
-                    _ => ArmCommand::Idle,
+                    _ => {
+                        if self.picking {
+                            self.pick_failed(ctx.now);
+                        }
+                        ArmCommand::Idle
+                    }
                 };
                 (pick_sp, Vector3::zeros(), arm)
             }
@@ -321,6 +367,9 @@ mod tests {
             track_target: track,
             reach_timeout_s: 2.0,
             grasp_timeout_s: 1.0,
+            failures_before_backoff: 2,
+            retry_backoff_s: 2.0,
+            retry_backoff_max_s: 8.0,
         };
         let release = ReleaseConfig {
             above_rim_m: 0.1,
@@ -400,6 +449,60 @@ mod tests {
             };
             assert_eq!((out.state, got), (*state, *kind), "at {t} ms");
         }
+    }
+
+    /// One pick at `ms` that fails: commanded from Idle, the arm reaching, then reset.
+    fn failed_pick(f: &mut PickPlaceFsm, ms: u64, at_pick: Vector3<f64>) {
+        assert!(matches!(f.step(&ctx(ms, at_pick, ArmState::Idle)).arm, ArmCommand::Pick { .. }), "no pick at {ms} ms");
+        assert!(matches!(f.step(&ctx(ms + 1, at_pick, ArmState::Grasp)).arm, ArmCommand::Pick { .. }));
+        assert_eq!(f.step(&ctx(ms + 2, at_pick, ArmState::Reset)).arm, ArmCommand::Idle);
+    }
+
+    fn picks_at(f: &mut PickPlaceFsm, ms: u64, at_pick: Vector3<f64>) -> bool {
+        matches!(f.step(&ctx(ms, at_pick, ArmState::Idle)).arm, ArmCommand::Pick { .. })
+    }
+
+    #[test]
+    fn repeated_failed_picks_wait_longer_and_longer_and_a_success_ends_the_wait() {
+        let mut f = fsm(true, 0.0);
+        f.start();
+        let at_pick = Vector3::new(1.5, 0.0, 1.01);
+        assert_eq!(f.step(&ctx(0, at_pick, ArmState::Idle)).state, QuadState::PickUpBlock);
+        // Two failures in a row are retried at once.
+        failed_pick(&mut f, 10, at_pick);
+        failed_pick(&mut f, 20, at_pick);
+        assert_eq!(f.failed_picks(), 2);
+        // The second one's reset (at 22 ms) starts a 2 s wait, then 4 s, then at most 8 s.
+        let mut failed_at = 22;
+        for wait_ms in [2_000, 4_000, 8_000, 8_000] {
+            assert!(!picks_at(&mut f, failed_at + wait_ms - 1, at_pick), "picked before {wait_ms} ms had passed");
+            failed_pick(&mut f, failed_at + wait_ms, at_pick);
+            failed_at += wait_ms + 2;
+        }
+        assert_eq!(f.failed_picks(), 6);
+        // A block put back is taken after the wait, and that ends the backoff: the next pick
+        // that fails is retried at once.
+        assert!(picks_at(&mut f, failed_at + 8_000, at_pick));
+        assert_eq!(f.step(&ctx(failed_at + 8_001, at_pick, ArmState::PickSuccess)).state, QuadState::MoveWithBlock);
+        assert_eq!(f.failed_picks(), 0);
+        f.state = QuadState::PickUpBlock;
+        failed_pick(&mut f, failed_at + 8_100, at_pick);
+        assert!(picks_at(&mut f, failed_at + 8_110, at_pick));
+    }
+
+    #[test]
+    fn a_profile_without_backoff_retries_at_once_however_often_it_fails() {
+        let mut f = fsm(false, 0.0);
+        f.pick.failures_before_backoff = 1;
+        f.pick.retry_backoff_s = 0.0;
+        f.pick.retry_backoff_max_s = 0.0;
+        f.start();
+        let at_pick = Vector3::new(1.5, 0.0, 1.01);
+        f.step(&ctx(0, at_pick, ArmState::Idle));
+        for i in 0..50 {
+            failed_pick(&mut f, 10 + i * 10, at_pick);
+        }
+        assert_eq!(f.failed_picks(), 50);
     }
 
     #[test]
