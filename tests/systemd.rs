@@ -180,8 +180,9 @@ impl Drop for KillOnDrop {
 
 /// Starts `binary ARGS` as systemd starts a `Type=notify` unit, checks that it says `READY=1`,
 /// then (if `status_starts`) a `STATUS=` line starting so, and `STOPPING=1` on SIGTERM, exits 0
-/// and, the only process of its instance, leaves nothing in shared memory.
-fn notifies_systemd(binary: &str, args: &[&str], status_starts: Option<&str>) {
+/// and, the only process of its instance, leaves nothing in shared memory. Returns what it sent
+/// up to its READY=1.
+fn notifies_systemd(binary: &str, args: &[&str], status_starts: Option<&str>) -> Vec<String> {
     let (socket, socket_path) = notify_socket(binary);
     let inst = instance(&format!("sd{}", &binary["quadpipe-".len()..]));
     let _on_failure = ipc::InstanceResidue(inst.clone());
@@ -211,6 +212,7 @@ fn notifies_systemd(binary: &str, args: &[&str], status_starts: Option<&str>) {
     assert!(exit.success(), "{binary} exited {exit}");
     assert_eq!(ipc::residual_files(&inst), Vec::<String>::new(), "{binary}, its instance's last process, left files");
     let _ = std::fs::remove_file(&socket_path);
+    to_ready
 }
 
 #[test]
@@ -220,7 +222,8 @@ fn control_started_by_systemd_says_ready_then_its_status_then_stopping() {
 
 #[test]
 fn a_network_driver_started_by_systemd_says_ready_then_stopping() {
-    notifies_systemd("quadpipe-mocap", &["--listen", "127.0.0.1:0"], None);
+    let to_ready = notifies_systemd("quadpipe-mocap", &["--listen", "127.0.0.1:0"], None);
+    assert!(to_ready.iter().any(|m| m.starts_with("STATUS=receiving NatNet on 127.0.0.1:")), "{to_ready:?}");
 }
 
 #[test]
@@ -228,7 +231,9 @@ fn a_serial_driver_started_by_systemd_says_ready_then_stopping() {
     // The servo bus's other end stays open, unanswered, for as long as the driver runs.
     let (_master, slave) = serialport::TTYPort::pair().expect("a pty pair");
     let port = serialport::SerialPort::name(&slave).expect("the pty has a name");
-    notifies_systemd("quadpipe-servo", &["--port", &port], None);
+    let to_ready = notifies_systemd("quadpipe-servo", &["--port", &port], None);
+    let serving = format!("STATUS=serving the servo bus on {port} ");
+    assert!(to_ready.iter().any(|m| m.starts_with(&serving)), "{serving:?} not in {to_ready:?}");
 }
 
 #[test]

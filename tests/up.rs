@@ -352,12 +352,12 @@ fn up_whose_mocap_restarts_find(
         let default = "ready_timeout_s = 10.0";
         let text = std::fs::read_to_string(&config).unwrap();
         assert!(text.contains(default), "the default config has {default}");
-        // A serial driver's wait for its device may not exceed the ready timeout.
+        // A serial driver's wait for its device may not exceed half the ready timeout.
         let device_wait = "device_wait_s = 5.0";
         assert!(text.contains(device_wait), "the default config has {device_wait}");
         let text = text
             .replace(default, &format!("ready_timeout_s = {timeout:?}"))
-            .replace(device_wait, &format!("device_wait_s = {:?}", timeout.min(5.0)));
+            .replace(device_wait, &format!("device_wait_s = {:?}", (timeout / 2.0).min(5.0)));
         std::fs::write(&config, text).unwrap();
     }
     let inst = instance(test);

@@ -77,8 +77,8 @@ pub fn parse_args<T: clap::Parser>(args: Vec<OsString>) -> Result<T, ExitCode> {
 /// The life of a driver process once its arguments are parsed: the settings and instance
 /// `loaded` (an error exits 2), `start` opens its device and iceoryx2 ports (an error exits 1;
 /// the bus comes first so that it outlives the driver's ports; `start` is given the stop flag for
-/// what it may wait for, and a start cut short by SIGINT/SIGTERM exits 0), it logs `banner` and
-/// says READY, `serve`s until SIGINT/SIGTERM and prints its counts as the summary line
+/// what it may wait for, and a start cut short by SIGINT/SIGTERM exits 0), it logs `banner` (also
+/// systemd's status line) and says READY, `serve`s until SIGINT/SIGTERM and prints its counts as the summary line
 /// `{summary_key: counts}`. The last process of the instance to stop removes its global segment.
 pub fn run_driver<S, D, E: std::fmt::Display, R: serde::Serialize>(
     name: &str,
@@ -110,7 +110,9 @@ pub fn run_driver<S, D, E: std::fmt::Display, R: serde::Serialize>(
             return ExitCode::from(crate::process::EXIT_RUNTIME);
         }
     };
-    eprintln!("{name}: {}", banner(&settings, &instance));
+    let banner = banner(&settings, &instance);
+    eprintln!("{name}: {banner}");
+    crate::process::notify_status(&banner);
     crate::process::notify_ready();
     let counts = serve(&mut driver, &stop);
     eprintln!("{name}: stopping");

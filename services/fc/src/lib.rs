@@ -70,7 +70,7 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
 }
 
 fn start(path: &str, cfg: &Config, instance: &str, stop: &AtomicBool) -> Result<(Bus, FcDriver), DriverError> {
-    wait_for_device(NAME, path, cfg.supervisor.device_wait(), stop)?;
+    wait_for_device(NAME, path, cfg.supervisor.device_wait(), &cfg.system_file, stop)?;
     let port = output::open(path).map_err(|source| DriverError::Open { path: path.to_string(), source })?;
     let bus = Bus::open(instance, "fc")?;
     let driver = FcDriver::new(&Settings::from_config(cfg), port, &bus)?;

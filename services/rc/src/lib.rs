@@ -57,7 +57,7 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
 }
 
 fn start(path: &str, cfg: &Config, instance: &str, stop: &AtomicBool) -> Result<(Bus, RcDriver), DriverError> {
-    wait_for_device(NAME, path, cfg.supervisor.device_wait(), stop)?;
+    wait_for_device(NAME, path, cfg.supervisor.device_wait(), &cfg.system_file, stop)?;
     let port = open(path, cfg.rc.baud)?;
     let bus = Bus::open(instance, "rc")?;
     let driver = RcDriver::new(&cfg.rc, port, &bus)?;

@@ -5,8 +5,9 @@
 //! `control/servo_goal` with one SYNC_WRITE, reads every servo back with one SYNC_READ and
 //! publishes `servo/status` (see [`driver`] for the cycle and how a silent servo is handled).
 //! It prints `READY` once serving and stops cleanly on SIGINT / SIGTERM, leaving torque as it
-//! is. Exit codes: 2 for bad arguments or configuration, 1 when the port cannot be opened or
-//! the IPC cannot be set up.
+//! is. Exit codes: 2 for bad arguments or configuration, 1 when the device does not appear within
+//! `supervisor.device_wait_s`, the port cannot be opened or the IPC cannot be set up; 0 when
+//! stopped, also while waiting for the device.
 //!
 //! Protocol use: PING, READ, WRITE, SYNC_READ and SYNC_WRITE of Dynamixel Protocol 2.0
 //! ([`quadpipe_shared::proto::dynamixel`]), XL-320 addresses 24 (torque enable), 30 (goal
@@ -55,7 +56,7 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
         Err(e) => return fail(EXIT_CONFIG, &e),
     };
     let stop = process::shutdown_flag();
-    match wait_for_device(NAME, &args.port, cfg.supervisor.device_wait(), &stop) {
+    match wait_for_device(NAME, &args.port, cfg.supervisor.device_wait(), &cfg.system_file, &stop) {
         Ok(()) => {}
         Err(e @ DeviceWaitError::Stopped { .. }) => {
             eprintln!("{NAME}: {e}");
@@ -72,7 +73,12 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
     // The last process of the instance to stop takes its global segment with it (`serve` holds
     // the bus, so this drops after it).
     let _residue = ipc::InstanceResidue(instance.clone());
-    let served = serve::serve(&mut bus, &cfg.servo, &instance, &stop, process::notify_ready);
+    let serving = format!("serving the servo bus on {} at {} baud, instance {instance}", args.port, cfg.servo.baud);
+    let ready = || {
+        process::notify_status(&serving);
+        process::notify_ready();
+    };
+    let served = serve::serve(&mut bus, &cfg.servo, &instance, &stop, ready);
     process::notify_stopping();
     match served {
         Ok(summary) => {

@@ -231,7 +231,7 @@ pub struct SupervisorConfig {
     /// restart not ready in time is killed and counts as one more failure.
     pub ready_timeout_s: f64,
     /// How long a serial driver waits at start for its device to appear (a USB adapter still
-    /// being enumerated at boot) before it fails; at most `ready_timeout_s`.
+    /// being enumerated at boot) before it fails; at most half of `ready_timeout_s`.
     pub device_wait_s: f64,
     /// How long a child may take to exit after SIGTERM before SIGKILL.
     pub stop_timeout_s: f64,

@@ -188,7 +188,11 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
     c.range("control_grace_s", sp.control_grace_s, 0.0, 600.0)?;
     c.range("ready_timeout_s", sp.ready_timeout_s, 0.1, 600.0)?;
     c.range("device_wait_s", sp.device_wait_s, 0.0, 600.0)?;
-    c.ordered("device_wait_s", sp.device_wait_s, "ready_timeout_s", sp.ready_timeout_s)?;
+    // The wait comes before the port and the IPC are opened, within the same ready timeout.
+    if sp.device_wait_s > sp.ready_timeout_s / 2.0 {
+        let allowed = format!("must not exceed half of `supervisor.ready_timeout_s` ({} s)", sp.ready_timeout_s / 2.0);
+        return Err(c.invalid("device_wait_s", sp.device_wait_s, allowed));
+    }
     c.range("stop_timeout_s", sp.stop_timeout_s, 0.1, 600.0)?;
     Ok(())
 }

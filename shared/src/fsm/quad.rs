@@ -105,7 +105,7 @@ pub struct PickPlaceFsm {
     /// effector's velocity, and an arm still chasing a moving aim adds to it what the prediction,
     /// made from the vehicle's velocity, does not see.
     dwell_aim: Option<Vector3<f64>>,
-    /// The arm is in a pick this FSM commanded (so that its reset is a failed pick).
+    /// The arm has started a pick (so that its reset is a failed pick).
     picking: bool,
     /// Picks failed in a row since the last success (or the start).
     failed_picks: u32,
@@ -234,10 +234,13 @@ impl PickPlaceFsm {
                         ArmCommand::Carry { aim: None }
                     }
                     ArmState::Idle if ctx.now >= self.retry_not_before_ns && self.ready_to_pick(ctx, pick_sp) => {
+                        self.pick_command(ctx)
+                    }
+                    // Counted from here: a pick the arm refused (out of reach) never left Idle.
+                    ArmState::Reach | ArmState::Grasp | ArmState::Retract => {
                         self.picking = true;
                         self.pick_command(ctx)
                     }
-                    ArmState::Reach | ArmState::Grasp | ArmState::Retract => self.pick_command(ctx),
                     _ => {
                         if self.picking {
                             self.pick_failed(ctx.now);
@@ -488,6 +491,40 @@ mod tests {
         f.state = QuadState::PickUpBlock;
         failed_pick(&mut f, failed_at + 8_100, at_pick);
         assert!(picks_at(&mut f, failed_at + 8_110, at_pick));
+    }
+
+    #[test]
+    fn a_failure_counts_once_however_long_the_reset_and_a_refused_pick_not_at_all() {
+        let mut f = fsm(true, 0.0);
+        f.start();
+        let at_pick = Vector3::new(1.5, 0.0, 1.01);
+        f.step(&ctx(0, at_pick, ArmState::Idle));
+        failed_pick(&mut f, 10, at_pick);
+        for ms in 13..40 {
+            f.step(&ctx(ms, at_pick, ArmState::Reset));
+        }
+        assert_eq!(f.failed_picks(), 1);
+        // Out of reach, the arm stays Idle: picks are commanded, none is counted, none waits.
+        for ms in 40..100 {
+            assert!(picks_at(&mut f, ms, at_pick), "at {ms} ms");
+        }
+        assert_eq!(f.failed_picks(), 1);
+    }
+
+    #[test]
+    fn a_mission_started_again_forgets_the_failures_and_the_wait() {
+        let mut f = fsm(true, 0.0);
+        f.start();
+        let at_pick = Vector3::new(1.5, 0.0, 1.01);
+        f.step(&ctx(0, at_pick, ArmState::Idle));
+        failed_pick(&mut f, 10, at_pick);
+        failed_pick(&mut f, 20, at_pick);
+        assert!(!picks_at(&mut f, 30, at_pick), "in the backoff");
+        f.stop();
+        f.start();
+        assert_eq!(f.failed_picks(), 0);
+        assert_eq!(f.step(&ctx(40, at_pick, ArmState::Idle)).state, QuadState::PickUpBlock);
+        assert!(picks_at(&mut f, 41, at_pick));
     }
 
     #[test]
