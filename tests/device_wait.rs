@@ -4,12 +4,11 @@
 
 mod common;
 
-use common::{instance, repo_root, temp_config_dir};
+use common::{instance, lines_of, lines_until, repo_root, temp_config_dir};
 use quadpipe_shared::ipc;
-use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::mpsc::{self, Receiver};
+use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
 
 const SERIAL_DRIVERS: [(&str, &str); 3] = [
@@ -75,37 +74,6 @@ impl Drop for Driver {
             let _ = child.wait();
         }
     }
-}
-
-fn lines_of(stream: impl Read + Send + 'static) -> Receiver<String> {
-    let (tx, rx) = mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stream).lines().map_while(Result::ok) {
-            if tx.send(line).is_err() {
-                break;
-            }
-        }
-    });
-    rx
-}
-
-/// The lines received until one contains `needle` (which is last), at most `within`.
-fn lines_until(lines: &Receiver<String>, needle: &str, within: Duration) -> Vec<String> {
-    let deadline = Instant::now() + within;
-    let mut seen = Vec::new();
-    while let Some(left) = deadline.checked_duration_since(Instant::now()) {
-        match lines.recv_timeout(left) {
-            Ok(line) => {
-                let done = line.contains(needle);
-                seen.push(line);
-                if done {
-                    break;
-                }
-            }
-            Err(_) => break,
-        }
-    }
-    seen
 }
 
 fn found(lines: &[String], needle: &str) -> bool {

@@ -3,10 +3,12 @@
 
 mod common;
 
-use common::{instance, quadpipe, quadpipe_bin, repo_root};
+use common::{instance, lines_of, lines_until, quadpipe, quadpipe_bin, repo_root};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Stdio};
+use std::sync::mpsc::Receiver;
+use std::time::Duration;
 
 fn scratch(name: &str) -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("record-{name}-{}", std::process::id()));
@@ -187,4 +189,88 @@ fn a_lockstep_trial_recorded_by_sim_replays_identically_flies_as_without_the_rec
     let out = quadpipe(&["sim", "--trials", "2", "--record", &file.display().to_string()]);
     assert_eq!(out.status.code(), Some(2));
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `quadpipe record --out FILE --instance INST --seconds S --json` and its output lines.
+fn start_recorder(file: &Path, inst: &str, seconds: &str) -> (std::process::Child, Receiver<String>, Receiver<String>) {
+    let mut child = Command::new(quadpipe_bin())
+        .args(["record", "--out", &file.display().to_string(), "--instance", inst, "--seconds", seconds, "--json"])
+        .current_dir(repo_root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stdout = lines_of(child.stdout.take().unwrap());
+    let stderr = lines_of(child.stderr.take().unwrap());
+    (child, stdout, stderr)
+}
+
+fn control_recording(inst: &str, duration_s: &str) -> Command {
+    let mut control = Command::new(env!("CARGO_BIN_EXE_quadpipe-control"));
+    control
+        .args(["--instance", inst, "--no-rt", "--quiet", "--record", "--duration", duration_s, "--config"])
+        .arg(repo_root().join("config/default.toml"));
+    control
+}
+
+#[test]
+fn quadpipe_record_started_before_control_writes_a_recording_that_replays_bit_for_bit() {
+    let inst = instance("reccmd");
+    let _on_failure = quadpipe_shared::ipc::InstanceResidue(inst.clone());
+    let file = scratch("cmd").join("control.mcap");
+    let (mut recorder, stdout, stderr) = start_recorder(&file, &inst, "60");
+    let subscribed = lines_until(&stderr, "record: recording control/record", Duration::from_secs(10));
+    assert!(subscribed.last().is_some_and(|l| l.contains(&inst)), "{subscribed:?}");
+    let control = control_recording(&inst, "1").output().unwrap();
+    assert!(control.status.success(), "{control:?}");
+    common::kill(recorder.id(), libc::SIGINT);
+    assert!(recorder.wait().unwrap().success());
+    let summary: Value = serde_json::from_str(&lines_until(&stdout, "{", Duration::from_secs(5)).concat()).unwrap();
+    assert_eq!((summary["first_seq"].as_u64(), summary["lost"].as_u64()), (Some(0), Some(0)), "{summary}");
+    assert_eq!(summary["replayable"], true, "{summary}");
+    let cycles = summary["records"].as_u64().unwrap();
+    assert!((900..=1100).contains(&cycles), "1 s of control at 1 kHz recorded {cycles} cycles");
+    let (code, replayed) = replay(&file);
+    assert_eq!(code, Some(0), "{replayed}");
+    assert_eq!(replayed["cycles"].as_u64(), Some(cycles), "{replayed}");
+    assert_eq!(quadpipe_shared::ipc::residual_files(&inst), Vec::<String>::new());
+}
+
+#[test]
+fn a_recording_that_joined_a_flight_under_way_is_reported_but_not_replayed() {
+    let inst = instance("recjoin");
+    let _on_failure = quadpipe_shared::ipc::InstanceResidue(inst.clone());
+    let file = scratch("join").join("joined.mcap");
+    let mut control = control_recording(&inst, "30").stdout(Stdio::piped()).stderr(Stdio::null()).spawn().unwrap();
+    let control_out = lines_of(control.stdout.take().unwrap());
+    assert_eq!(lines_until(&control_out, "READY", Duration::from_secs(10)), ["READY"]);
+    let (mut recorder, stdout, _stderr) = start_recorder(&file, &inst, "0.5");
+    assert!(recorder.wait().unwrap().success());
+    common::kill(control.id(), libc::SIGTERM);
+    assert!(control.wait().unwrap().success());
+    let summary: Value = serde_json::from_str(&lines_until(&stdout, "{", Duration::from_secs(5)).concat()).unwrap();
+    assert!(summary["first_seq"].as_u64().is_some_and(|first| first > 0), "{summary}");
+    assert_eq!(summary["replayable"], false, "{summary}");
+
+    let out = quadpipe(&["replay", &file.display().to_string()]);
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let first = summary["first_seq"].as_u64().unwrap();
+    assert!(stderr.contains(&format!("starts at cycle {first}")) && stderr.contains("quadpipe report"), "{stderr}");
+    let report = quadpipe(&["report", &file.display().to_string(), "--json"]);
+    assert_eq!(report.status.code(), Some(0), "{report:?}");
+    assert_eq!(quadpipe_shared::ipc::residual_files(&inst), Vec::<String>::new());
+}
+
+#[test]
+fn quadpipe_record_with_no_control_recording_fails_and_leaves_no_file() {
+    let inst = instance("recnone");
+    let file = scratch("none").join("nothing.mcap");
+    let out = quadpipe(&["record", "--out", &file.display().to_string(), "--instance", &inst, "--seconds", "0.3"]);
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("nothing recorded"), "{out:?}");
+    assert!(!file.exists(), "an empty recording was left at {}", file.display());
+    let bad_dir = quadpipe(&["record", "--out", "/nonexistent-dir/f.mcap", "--instance", &inst, "--seconds", "1"]);
+    assert_eq!(bad_dir.status.code(), Some(2), "{bad_dir:?}");
+    assert_eq!(quadpipe_shared::ipc::residual_files(&inst), Vec::<String>::new());
 }

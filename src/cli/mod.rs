@@ -49,7 +49,10 @@ enum Command {
     Tune(tune::TuneArgs),
     /// Watch a running instance's topics: rates, samples, gaps, ports, age; or echo one topic.
     Spy(spy::SpyArgs),
-    /// Step the flight core through a recording (`up --record FILE`) and check that every
+    /// Record every cycle of a running control (started with `--record`) to an MCAP file, as
+    /// `up --record FILE` does.
+    Record(record::RecordArgs),
+    /// Step the flight core through a recording (`up --record FILE`, or `record` from the first cycle) and check that every
     /// output is the recorded one, bit for bit.
     Replay(replay::ReplayArgs),
     /// What a recorded flight did: time per mission and failsafe state, position error, picks;
@@ -120,6 +123,7 @@ pub fn run() -> ExitCode {
         Some(Command::Tune(args)) => tune::run(&args),
         Some(Command::Spy(args)) => spy::run(&args),
         Some(Command::Sim(args)) => sim::run(&args),
+        Some(Command::Record(args)) => record::run(&args),
         Some(Command::Replay(args)) => replay::run(&args),
         Some(Command::Report(args)) => report::run(&args),
         Some(Command::Servo(args)) => servo::run(&args),

@@ -1,18 +1,22 @@
-//! The recorder `up --record FILE` runs beside the flight: a thread of its own (on `up`'s CPUs,
-//! never control's) that subscribes to `control/record` before control starts, so that the file
-//! begins at control's first cycle, and writes each record as it comes. It drains in batches
+//! The recorder `up --record FILE` runs beside the flight, and `quadpipe record --out FILE` runs on
+//! its own (on the vehicle, beside control started with `--record`): a thread (on `up`'s CPUs,
+//! never control's) that subscribes to `control/record`, before control starts so that the file
+//! begins at control's first cycle (or while it flies: then the file can be reported, not
+//! replayed), and writes each record as it comes. It drains in batches
 //! every few milliseconds rather than being woken per cycle: a wake-up would cost the control
 //! loop a notification each cycle, and the topic's buffer holds a second of cycles.
 
 use super::flight_file::{ConfigTexts, FlightWriter};
+use super::{CliError, ConfigArg};
 use quadpipe_shared::ipc::{self, Bus};
+use quadpipe_shared::process::{shutdown_flag, stopping};
 use quadpipe_shared::Config;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 const DRAIN_EVERY: Duration = Duration::from_millis(5);
 /// The recorder must be subscribed within this.
@@ -49,6 +53,96 @@ impl RecordReport {
             "error": self.error,
             "replayable": !self.write_failed && self.lost == 0 && self.incomplete == 0 && self.first_seq == Some(0),
         })
+    }
+}
+
+#[derive(clap::Args, Debug)]
+pub struct RecordArgs {
+    /// The recording to write (MCAP); its directory must exist.
+    #[arg(long, value_name = "FILE.mcap")]
+    out: PathBuf,
+    #[command(flatten)]
+    config: ConfigArg,
+    /// Controller profile control runs with, if it was given one (the recording holds the
+    /// configuration, for `replay`).
+    #[arg(long)]
+    profile: Option<String>,
+    /// iceoryx2 instance [default: $QUADPIPE_INSTANCE, or main].
+    #[arg(long, value_name = "NAME")]
+    instance: Option<String>,
+    /// Stop after this many seconds [default: at Ctrl-C or SIGTERM].
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// At the end, the recording's summary as one line of JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `quadpipe record`: records `control/record` (control started with `--record`) until Ctrl-C,
+/// SIGTERM or `--seconds`.
+pub fn run(args: &RecordArgs) -> Result<(), CliError> {
+    if let Some(s) = args.seconds {
+        if !(s.is_finite() && s > 0.0 && Duration::try_from_secs_f64(s).is_ok()) {
+            return Err(CliError::Usage(format!("--seconds {s}: must be a positive number of seconds")));
+        }
+    }
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        if !dir.is_dir() {
+            return Err(CliError::Usage(format!("--out: directory {} does not exist", dir.display())));
+        }
+    }
+    let cfg = args.config.load(args.profile.as_deref())?;
+    let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
+    ipc::validate_instance(&instance).map_err(|e| CliError::Usage(format!("--instance: {e}")))?;
+    let stop = shutdown_flag();
+    let _residue = ipc::InstanceResidue(instance.clone());
+    let recorder = Recorder::start(&instance, &args.out, &cfg).map_err(CliError::Failed)?;
+    let until = args.seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
+    eprintln!(
+        "record: recording {} of instance {instance:?} to {} ({}); control must run with --record",
+        ipc::RECORD.name,
+        args.out.display(),
+        match args.seconds {
+            Some(s) => format!("for {s} s"),
+            None => "Ctrl-C to stop".into(),
+        }
+    );
+    while !stopping(&stop) && until.is_none_or(|t| Instant::now() < t) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let report = recorder.finish();
+    let summary = report.to_json();
+    if report.records == 0 {
+        // Nothing was recorded: leave no file that looks like a recording.
+        let _ = std::fs::remove_file(&args.out);
+    }
+    if args.json {
+        println!("{summary}");
+    } else if report.records > 0 {
+        eprintln!("record: {}", describe(&report, &summary));
+    }
+    match (&report.error, report.records) {
+        (Some(e), _) => Err(CliError::Failed(format!("recording {}: {e}", args.out.display()))),
+        (None, 0) => Err(CliError::Failed(format!(
+            "nothing recorded: no control of instance {instance:?} published on {} (start it with --record)",
+            ipc::RECORD.name
+        ))),
+        (None, _) => Ok(()),
+    }
+}
+
+fn describe(report: &RecordReport, summary: &Value) -> String {
+    let file = report.path.display();
+    let head = format!("{} cycles ({} bytes) to {file}", report.records, report.bytes);
+    if summary["replayable"] == true {
+        format!("{head}: `quadpipe replay {file}` checks them")
+    } else if let Some(first) = report.first_seq.filter(|first| *first > 0) {
+        format!(
+            "{head}, from cycle {first} of a flight under way: `quadpipe report {file}` reads it; \
+             `replay` needs a recording from control's first cycle"
+        )
+    } else {
+        format!("{head}, not all replayable: {summary}")
     }
 }
 

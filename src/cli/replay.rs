@@ -13,7 +13,7 @@ use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
 pub struct ReplayArgs {
-    /// A recording made by `quadpipe up --record FILE` or `quadpipe sim --record FILE`.
+    /// A recording made by `quadpipe up --record FILE`, `quadpipe record --out FILE` or `quadpipe sim --record FILE`.
     #[arg(value_name = "FILE.mcap")]
     file: PathBuf,
     /// Print the result as one JSON object.
@@ -35,8 +35,13 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
     let mut divergence = None;
     let mut span_ns = (None, 0u64);
     let started = Instant::now();
+    let mut joined_at = None;
     let cut = file
         .for_each_cycle(|record| {
+            if span_ns.0.is_none() && record.seq != 0 {
+                joined_at = Some(record.seq);
+                return false;
+            }
             span_ns.0.get_or_insert(record.now_ns);
             span_ns.1 = record.now_ns;
             match replay.step(record) {
@@ -48,6 +53,14 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
             }
         })
         .map_err(CliError::Usage)?;
+    if let Some(first) = joined_at {
+        return Err(CliError::Failed(format!(
+            "{}: it starts at cycle {first}, recorded from a flight under way (`quadpipe record` started \
+             after control); the flight core's state before it is not in the file, so it cannot be \
+             replayed (`quadpipe report` reads it)",
+            args.file.display()
+        )));
+    }
     let replay_s = started.elapsed().as_secs_f64();
     let flown_s = span_ns.0.map_or(0.0, |first| span_ns.1.saturating_sub(first) as f64 / 1e9);
     let summary = summary(&args.file, &cfg.profile_name, &replay, divergence.as_ref(), &cut, flown_s, replay_s);

@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Debug)]
 pub struct ReportArgs {
-    /// A recording made by `quadpipe up --record FILE` or `quadpipe sim --record FILE`.
+    /// A recording made by `quadpipe up --record FILE`, `quadpipe record --out FILE` or `quadpipe sim --record FILE`.
     #[arg(value_name = "FILE.mcap")]
     file: PathBuf,
     /// Where the plot goes [default: FILE with the extension .svg].

@@ -1,8 +1,11 @@
 //! Helpers shared by the integration tests: run the real binaries, make scratch configs.
 #![allow(dead_code)]
 
+use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use std::sync::mpsc::{self, Receiver};
+use std::time::{Duration, Instant};
 
 pub fn quadpipe_bin() -> &'static str {
     env!("CARGO_BIN_EXE_quadpipe")
@@ -89,4 +92,36 @@ pub fn assert_recovered_by(s: &serde_json::Value, settled_s: f64) {
     if !all_clear(all[all.len() - 1]) {
         eprintln!("note: the run ended in a stall's hold: {}", s["final_state"]);
     }
+}
+
+/// The lines of `stream`, as a reader thread receives them.
+pub fn lines_of(stream: impl Read + Send + 'static) -> Receiver<String> {
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stream).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    rx
+}
+
+/// The lines received until one contains `needle` (which is last), at most `within`.
+pub fn lines_until(lines: &Receiver<String>, needle: &str, within: Duration) -> Vec<String> {
+    let deadline = Instant::now() + within;
+    let mut seen = Vec::new();
+    while let Some(left) = deadline.checked_duration_since(Instant::now()) {
+        match lines.recv_timeout(left) {
+            Ok(line) => {
+                let done = line.contains(needle);
+                seen.push(line);
+                if done {
+                    break;
+                }
+            }
+            Err(_) => break,
+        }
+    }
+    seen
 }
