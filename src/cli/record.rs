@@ -1,10 +1,10 @@
-//! The recorder `up --record FILE` runs beside the flight, and `quadpipe record --out FILE` runs on
-//! its own (on the vehicle, beside control started with `--record`): a thread (on `up`'s CPUs,
-//! never control's) that subscribes to `control/record`, before control starts so that the file
-//! begins at control's first cycle (or while it flies: then the file can be reported, not
-//! replayed), and writes each record as it comes. It drains in batches
-//! every few milliseconds rather than being woken per cycle: a wake-up would cost the control
-//! loop a notification each cycle, and the topic's buffer holds a second of cycles.
+//! The recorder `up --record FILE` runs beside the flight, and `quadpipe record --out FILE` runs
+//! on its own (on the vehicle, beside control started with `--record`): a thread (on `up`'s
+//! CPUs, never control's) that subscribes to `control/record`, before control starts so that the
+//! file begins at control's first cycle (or while it flies: then the file can be reported, not
+//! replayed), and writes each record as it comes. It drains in batches every few milliseconds
+//! rather than being woken per cycle: a wake-up would cost the control loop a notification each
+//! cycle, and the topic's buffer holds a second of cycles.
 
 use super::flight_file::{ConfigTexts, FlightWriter};
 use super::{CliError, ConfigArg};

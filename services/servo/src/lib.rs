@@ -1,11 +1,12 @@
 //! quadpipe-servo: the Dynamixel XL-320 bus driver (SPEC §3, issue 4).
 //!
 //! `quadpipe-servo --port PATH [--config FILE] [--instance NAME]` opens the bus at the
-//! configured baud (waiting up to `supervisor.device_wait_s` for a device not there yet), enables torque, then at `servo.rate_hz` writes the newest
-//! `control/servo_goal` with one SYNC_WRITE, reads every servo back with one SYNC_READ and
-//! publishes `servo/status` (see [`driver`] for the cycle and how a silent servo is handled).
-//! It prints `READY` once serving and stops cleanly on SIGINT / SIGTERM, leaving torque as it
-//! is. Exit codes: 2 for bad arguments or configuration, 1 when the device does not appear within
+//! configured baud (waiting up to `supervisor.device_wait_s` for a device not there yet),
+//! enables torque, then at `servo.rate_hz` writes the newest `control/servo_goal` with one
+//! SYNC_WRITE, reads every servo back with one SYNC_READ and publishes `servo/status` (see
+//! [`driver`] for the cycle and how a silent servo is handled). It prints `READY` once serving
+//! and stops cleanly on SIGINT / SIGTERM, leaving torque as it is. Exit codes: 2 for bad
+//! arguments or configuration; 1 when the device does not appear within
 //! `supervisor.device_wait_s`, the port cannot be opened or the IPC cannot be set up; 0 when
 //! stopped, also while waiting for the device.
 //!
