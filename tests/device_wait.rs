@@ -4,10 +4,10 @@
 
 mod common;
 
-use common::{instance, lines_of, lines_until, repo_root, temp_config_dir};
+use common::{instance, lines_of, lines_until, repo_root, temp_config_dir, KillOnDrop};
 use quadpipe_shared::ipc;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
 
@@ -27,7 +27,7 @@ fn absent_device(test: &str) -> PathBuf {
 
 /// A driver process whose output lines arrive on channels; killed if a test fails first.
 struct Driver {
-    child: Option<Child>,
+    child: KillOnDrop,
     stdout: Receiver<String>,
     stderr: Receiver<String>,
 }
@@ -45,34 +45,16 @@ impl Driver {
             .unwrap();
         let stdout = lines_of(child.stdout.take().unwrap());
         let stderr = lines_of(child.stderr.take().unwrap());
-        Driver { child: Some(child), stdout, stderr }
+        Driver { child: KillOnDrop::new(child), stdout, stderr }
     }
 
     fn pid(&self) -> u32 {
-        self.child.as_ref().unwrap().id()
+        self.child.id()
     }
 
     /// Waits for the exit, at most 10 s.
     fn exit_code(&mut self) -> Option<i32> {
-        let deadline = Instant::now() + Duration::from_secs(10);
-        let child = self.child.as_mut().unwrap();
-        while Instant::now() < deadline {
-            if let Some(status) = child.try_wait().unwrap() {
-                self.child = None;
-                return status.code();
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        panic!("the driver did not exit within 10 s");
-    }
-}
-
-impl Drop for Driver {
-    fn drop(&mut self) {
-        if let Some(mut child) = self.child.take() {
-            let _ = child.kill();
-            let _ = child.wait();
-        }
+        self.child.wait_within(Duration::from_secs(10)).code()
     }
 }
 

@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{instance, lines_of, lines_until, quadpipe, quadpipe_bin, repo_root};
+use common::{instance, lines_of, lines_until, quadpipe, quadpipe_bin, repo_root, KillOnDrop};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -192,7 +192,7 @@ fn a_lockstep_trial_recorded_by_sim_replays_identically_flies_as_without_the_rec
 }
 
 /// `quadpipe record --out FILE --instance INST --seconds S --json` and its output lines.
-fn start_recorder(file: &Path, inst: &str, seconds: &str) -> (std::process::Child, Receiver<String>, Receiver<String>) {
+fn start_recorder(file: &Path, inst: &str, seconds: &str) -> (KillOnDrop, Receiver<String>, Receiver<String>) {
     let mut child = Command::new(quadpipe_bin())
         .args(["record", "--out", &file.display().to_string(), "--instance", inst, "--seconds", seconds, "--json"])
         .current_dir(repo_root())
@@ -202,7 +202,19 @@ fn start_recorder(file: &Path, inst: &str, seconds: &str) -> (std::process::Chil
         .unwrap();
     let stdout = lines_of(child.stdout.take().unwrap());
     let stderr = lines_of(child.stderr.take().unwrap());
-    (child, stdout, stderr)
+    (KillOnDrop::new(child), stdout, stderr)
+}
+
+/// Waits for the recorder to say it is subscribed.
+fn subscribed(stderr: &Receiver<String>, inst: &str) {
+    let lines = lines_until(stderr, "record: recording control/record", Duration::from_secs(10));
+    assert!(lines.last().is_some_and(|l| l.contains(inst)), "the recorder did not subscribe: {lines:?}");
+}
+
+/// The recorder's `--json` summary, once it has exited.
+fn recorder_summary(stdout: &Receiver<String>) -> Value {
+    let line = lines_until(stdout, "{", Duration::from_secs(5)).concat();
+    serde_json::from_str(&line).unwrap_or_else(|e| panic!("no summary ({e}): {line:?}"))
 }
 
 fn control_recording(inst: &str, duration_s: &str) -> Command {
@@ -213,64 +225,120 @@ fn control_recording(inst: &str, duration_s: &str) -> Command {
     control
 }
 
+/// Runs a control for `duration_s` and answers the cycles it ran (its summary's `cycles`).
+fn run_control(inst: &str, duration_s: &str) -> u64 {
+    let out = control_recording(inst, duration_s).output().unwrap();
+    assert!(out.status.success(), "{out:?}");
+    let summary = String::from_utf8_lossy(&out.stdout);
+    let last: Value = serde_json::from_str(summary.lines().last().unwrap_or_default()).unwrap();
+    last["cycles"].as_u64().unwrap_or_else(|| panic!("no cycles in control's summary: {last}"))
+}
+
 #[test]
 fn quadpipe_record_started_before_control_writes_a_recording_that_replays_bit_for_bit() {
+    let _one = common::one_up_at_a_time();
     let inst = instance("reccmd");
     let _on_failure = quadpipe_shared::ipc::InstanceResidue(inst.clone());
-    let file = scratch("cmd").join("control.mcap");
+    let dir = scratch("cmd");
+    let file = dir.join("control.mcap");
     let (mut recorder, stdout, stderr) = start_recorder(&file, &inst, "60");
-    let subscribed = lines_until(&stderr, "record: recording control/record", Duration::from_secs(10));
-    assert!(subscribed.last().is_some_and(|l| l.contains(&inst)), "{subscribed:?}");
-    let control = control_recording(&inst, "1").output().unwrap();
-    assert!(control.status.success(), "{control:?}");
+    subscribed(&stderr, &inst);
+    let cycles = run_control(&inst, "1");
     common::kill(recorder.id(), libc::SIGINT);
-    assert!(recorder.wait().unwrap().success());
-    let summary: Value = serde_json::from_str(&lines_until(&stdout, "{", Duration::from_secs(5)).concat()).unwrap();
+    assert!(recorder.wait_within(Duration::from_secs(10)).success());
+    let summary = recorder_summary(&stdout);
     assert_eq!((summary["first_seq"].as_u64(), summary["lost"].as_u64()), (Some(0), Some(0)), "{summary}");
     assert_eq!(summary["replayable"], true, "{summary}");
-    let cycles = summary["records"].as_u64().unwrap();
-    assert!((900..=1100).contains(&cycles), "1 s of control at 1 kHz recorded {cycles} cycles");
+    assert_eq!(summary["records"].as_u64(), Some(cycles), "every cycle control ran: {summary}");
     let (code, replayed) = replay(&file);
     assert_eq!(code, Some(0), "{replayed}");
     assert_eq!(replayed["cycles"].as_u64(), Some(cycles), "{replayed}");
     assert_eq!(quadpipe_shared::ipc::residual_files(&inst), Vec::<String>::new());
+
+    // An existing file is never written over.
+    let again = quadpipe(&["record", "--out", &file.display().to_string(), "--instance", &inst, "--seconds", "1"]);
+    assert_eq!(again.status.code(), Some(2), "{again:?}");
+    assert!(String::from_utf8_lossy(&again.stderr).contains("already exists"), "{again:?}");
+    assert_eq!(replay(&file).0, Some(0), "the recording was damaged");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_recording_ends_with_the_run_of_control_it_began_with() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("recrerun");
+    let _on_failure = quadpipe_shared::ipc::InstanceResidue(inst.clone());
+    let dir = scratch("rerun");
+    let file = dir.join("first-run.mcap");
+    let (mut recorder, stdout, stderr) = start_recorder(&file, &inst, "60");
+    subscribed(&stderr, &inst);
+    let first = run_control(&inst, "0.5");
+    // A second recorder is turned away while the first records, and leaves its file alone.
+    let second = quadpipe(&["record", "--out", &dir.join("second.mcap").display().to_string(), "--instance", &inst]);
+    assert_eq!(second.status.code(), Some(1), "{second:?}");
+    assert!(String::from_utf8_lossy(&second.stderr).contains("already being recorded"), "{second:?}");
+    // Control again: the recording ends with the first run, on its own.
+    run_control(&inst, "0.5");
+    assert!(recorder.wait_within(Duration::from_secs(10)).success());
+    let summary = recorder_summary(&stdout);
+    assert_eq!(summary["records"].as_u64(), Some(first), "{summary}");
+    assert_eq!(summary["control_restarted_after"].as_u64(), Some(first - 1), "{summary}");
+    assert_eq!(summary["replayable"], true, "{summary}");
+    let said = lines_until(&stderr, "control started again", Duration::from_secs(5));
+    assert!(said.last().is_some_and(|l| l.contains("start `quadpipe record` again")), "{said:?}");
+    assert_eq!(replay(&file).0, Some(0));
+    assert_eq!(quadpipe_shared::ipc::residual_files(&inst), Vec::<String>::new());
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn a_recording_that_joined_a_flight_under_way_is_reported_but_not_replayed() {
+    let _one = common::one_up_at_a_time();
     let inst = instance("recjoin");
     let _on_failure = quadpipe_shared::ipc::InstanceResidue(inst.clone());
-    let file = scratch("join").join("joined.mcap");
+    let dir = scratch("join");
+    let file = dir.join("joined.mcap");
     let mut control = control_recording(&inst, "30").stdout(Stdio::piped()).stderr(Stdio::null()).spawn().unwrap();
     let control_out = lines_of(control.stdout.take().unwrap());
+    let mut control = KillOnDrop::new(control);
     assert_eq!(lines_until(&control_out, "READY", Duration::from_secs(10)), ["READY"]);
     let (mut recorder, stdout, _stderr) = start_recorder(&file, &inst, "0.5");
-    assert!(recorder.wait().unwrap().success());
+    assert!(recorder.wait_within(Duration::from_secs(10)).success());
     common::kill(control.id(), libc::SIGTERM);
-    assert!(control.wait().unwrap().success());
-    let summary: Value = serde_json::from_str(&lines_until(&stdout, "{", Duration::from_secs(5)).concat()).unwrap();
-    assert!(summary["first_seq"].as_u64().is_some_and(|first| first > 0), "{summary}");
+    assert!(control.wait_within(Duration::from_secs(10)).success());
+    let summary = recorder_summary(&stdout);
+    let first = summary["first_seq"].as_u64().unwrap_or_else(|| panic!("nothing recorded: {summary}"));
+    assert!(first > 0, "{summary}");
     assert_eq!(summary["replayable"], false, "{summary}");
 
     let out = quadpipe(&["replay", &file.display().to_string()]);
     assert_eq!(out.status.code(), Some(1), "{out:?}");
     let stderr = String::from_utf8_lossy(&out.stderr);
-    let first = summary["first_seq"].as_u64().unwrap();
     assert!(stderr.contains(&format!("starts at cycle {first}")) && stderr.contains("quadpipe report"), "{stderr}");
+    let (code, json) = replay(&file);
+    assert_eq!((code, json["starts_at_cycle"].as_u64()), (Some(1), Some(first)), "{json}");
     let report = quadpipe(&["report", &file.display().to_string(), "--json"]);
     assert_eq!(report.status.code(), Some(0), "{report:?}");
     assert_eq!(quadpipe_shared::ipc::residual_files(&inst), Vec::<String>::new());
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn quadpipe_record_with_no_control_recording_fails_and_leaves_no_file() {
     let inst = instance("recnone");
-    let file = scratch("none").join("nothing.mcap");
+    let dir = scratch("none");
+    let file = dir.join("nothing.mcap");
     let out = quadpipe(&["record", "--out", &file.display().to_string(), "--instance", &inst, "--seconds", "0.3"]);
     assert_eq!(out.status.code(), Some(1), "{out:?}");
     assert!(String::from_utf8_lossy(&out.stderr).contains("nothing recorded"), "{out:?}");
     assert!(!file.exists(), "an empty recording was left at {}", file.display());
-    let bad_dir = quadpipe(&["record", "--out", "/nonexistent-dir/f.mcap", "--instance", &inst, "--seconds", "1"]);
-    assert_eq!(bad_dir.status.code(), Some(2), "{bad_dir:?}");
+    for bad in [["--out", "/nonexistent-dir/f.mcap", "--seconds", "1"], ["--out", "/tmp", "--seconds", "1"]] {
+        let out = quadpipe(&[&["record", "--instance", &inst][..], &bad[..]].concat());
+        assert_eq!(out.status.code(), Some(2), "{bad:?}: {out:?}");
+    }
+    let out = quadpipe(&["record", "--out", &file.display().to_string(), "--instance", &inst, "--seconds", "1e19"]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    assert!(!file.exists());
     assert_eq!(quadpipe_shared::ipc::residual_files(&inst), Vec::<String>::new());
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -4,12 +4,12 @@
 
 mod common;
 
-use common::{instance, repo_root};
+use common::{instance, repo_root, KillOnDrop};
 use quadpipe_shared::{ipc, Config};
 use std::collections::BTreeMap;
 use std::os::unix::net::UnixDatagram;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// One unit file: each `Section.Key`'s values, in order.
@@ -164,18 +164,6 @@ fn notify_socket(test: &str) -> (UnixDatagram, std::path::PathBuf) {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("notify.sock");
     (UnixDatagram::bind(&path).unwrap(), path)
-}
-
-/// A child killed (SIGKILL) and reaped if a test fails before it stopped.
-struct KillOnDrop(Option<Child>);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        if let Some(mut child) = self.0.take() {
-            let _ = child.kill();
-            let _ = child.wait();
-        }
-    }
 }
 
 /// Starts `binary ARGS` as systemd starts a `Type=notify` unit, checks that it says `READY=1`,

@@ -38,6 +38,9 @@ pub struct RecordReport {
     /// The first failure; a write failure ends the writing (the file is then short).
     pub error: Option<String>,
     write_failed: bool,
+    /// Control started again (its cycles began at 0 again): the recording ended with its first
+    /// run, at the cycle given.
+    pub control_restarted_after: Option<u64>,
 }
 
 impl RecordReport {
@@ -51,8 +54,29 @@ impl RecordReport {
             "receive_errors": self.receive_errors,
             "bytes": self.bytes,
             "error": self.error,
-            "replayable": !self.write_failed && self.lost == 0 && self.incomplete == 0 && self.first_seq == Some(0),
+            "control_restarted_after": self.control_restarted_after,
+            "replayable": self.replayable(),
         })
+    }
+
+    pub fn replayable(&self) -> bool {
+        !self.write_failed && self.lost == 0 && self.incomplete == 0 && self.first_seq == Some(0)
+    }
+
+    /// One line for a person: what was recorded, and what can be done with it.
+    pub fn describe(&self) -> String {
+        let file = self.path.display();
+        let head = format!("{} cycles ({} bytes) to {file}", self.records, self.bytes);
+        if self.replayable() {
+            format!("{head}: `quadpipe replay {file}` checks them")
+        } else if let Some(first) = self.first_seq.filter(|first| *first > 0 && !self.write_failed) {
+            format!(
+                "{head}, from cycle {first} of a flight under way: `quadpipe report {file}` reads it; \
+                 `replay` needs a recording from control's first cycle"
+            )
+        } else {
+            format!("{head}, not all replayable: {}", self.to_json())
+        }
     }
 }
 
@@ -81,23 +105,47 @@ pub struct RecordArgs {
 /// `quadpipe record`: records `control/record` (control started with `--record`) until Ctrl-C,
 /// SIGTERM or `--seconds`.
 pub fn run(args: &RecordArgs) -> Result<(), CliError> {
-    if let Some(s) = args.seconds {
-        if !(s.is_finite() && s > 0.0 && Duration::try_from_secs_f64(s).is_ok()) {
-            return Err(CliError::Usage(format!("--seconds {s}: must be a positive number of seconds")));
+    let until = match args.seconds {
+        None => None,
+        Some(s) => {
+            let until =
+                Duration::try_from_secs_f64(s).ok().filter(|_| s > 0.0).and_then(|d| Instant::now().checked_add(d));
+            Some(until.ok_or_else(|| {
+                CliError::Usage(format!("--seconds {s}: must be a positive number of seconds the clock can count to"))
+            })?)
         }
-    }
+    };
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         if !dir.is_dir() {
             return Err(CliError::Usage(format!("--out: directory {} does not exist", dir.display())));
         }
     }
+    if args.out.exists() {
+        return Err(CliError::Usage(format!(
+            "--out {}: already exists; a recording is never written over (remove it, or name another)",
+            args.out.display()
+        )));
+    }
     let cfg = args.config.load(args.profile.as_deref())?;
     let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
     ipc::validate_instance(&instance).map_err(|e| CliError::Usage(format!("--instance: {e}")))?;
     let stop = shutdown_flag();
+    // A dropped terminal session ends the recording cleanly too (the file gets its footer).
+    if let Err(e) = signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(&stop)) {
+        eprintln!("warning: cannot handle SIGHUP: {e}");
+    }
     let _residue = ipc::InstanceResidue(instance.clone());
-    let recorder = Recorder::start(&instance, &args.out, &cfg).map_err(CliError::Failed)?;
-    let until = args.seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
+    let recorder = Recorder::start(&instance, &args.out, &cfg).map_err(|e| {
+        if e.contains("ExceedsMaxSupportedSubscribers") {
+            CliError::Failed(format!(
+                "instance {instance:?} is already being recorded (by another `quadpipe record` or \
+                 `up --record`): {} takes one recorder",
+                ipc::RECORD.name
+            ))
+        } else {
+            CliError::Failed(e)
+        }
+    })?;
     eprintln!(
         "record: recording {} of instance {instance:?} to {} ({}); control must run with --record",
         ipc::RECORD.name,
@@ -107,19 +155,24 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
             None => "Ctrl-C to stop".into(),
         }
     );
-    while !stopping(&stop) && until.is_none_or(|t| Instant::now() < t) {
+    while !stopping(&stop) && !recorder.ended() && until.is_none_or(|t| Instant::now() < t) {
         std::thread::sleep(Duration::from_millis(50));
     }
     let report = recorder.finish();
-    let summary = report.to_json();
     if report.records == 0 {
         // Nothing was recorded: leave no file that looks like a recording.
         let _ = std::fs::remove_file(&args.out);
     }
     if args.json {
-        println!("{summary}");
+        println!("{}", report.to_json());
     } else if report.records > 0 {
-        eprintln!("record: {}", describe(&report, &summary));
+        eprintln!("record: {}", report.describe());
+    }
+    if let Some(last) = report.control_restarted_after {
+        eprintln!(
+            "record: control started again after cycle {last}: this recording holds its run until then; \
+             start `quadpipe record` again for the next"
+        );
     }
     match (&report.error, report.records) {
         (Some(e), _) => Err(CliError::Failed(format!("recording {}: {e}", args.out.display()))),
@@ -131,23 +184,11 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
     }
 }
 
-fn describe(report: &RecordReport, summary: &Value) -> String {
-    let file = report.path.display();
-    let head = format!("{} cycles ({} bytes) to {file}", report.records, report.bytes);
-    if summary["replayable"] == true {
-        format!("{head}: `quadpipe replay {file}` checks them")
-    } else if let Some(first) = report.first_seq.filter(|first| *first > 0) {
-        format!(
-            "{head}, from cycle {first} of a flight under way: `quadpipe report {file}` reads it; \
-             `replay` needs a recording from control's first cycle"
-        )
-    } else {
-        format!("{head}, not all replayable: {summary}")
-    }
-}
-
 pub struct Recorder {
     stop: Arc<AtomicBool>,
+    /// Set by the thread when it stopped recording on its own (a write failed, control started
+    /// again).
+    ended: Arc<AtomicBool>,
     thread: JoinHandle<RecordReport>,
 }
 
@@ -157,15 +198,20 @@ impl Recorder {
         let texts = ConfigTexts::of(cfg)?;
         let writer = FlightWriter::create(path, &texts)?;
         let stop = Arc::new(AtomicBool::new(false));
+        let ended = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = mpsc::channel();
         let instance = instance.to_string();
-        let thread_stop = Arc::clone(&stop);
+        let (thread_stop, thread_ended) = (Arc::clone(&stop), Arc::clone(&ended));
         let thread = std::thread::Builder::new()
             .name("recorder".into())
-            .spawn(move || record(&instance, writer, &thread_stop, ready_tx))
+            .spawn(move || {
+                let report = record(&instance, writer, &thread_stop, ready_tx);
+                thread_ended.store(true, Ordering::Relaxed);
+                report
+            })
             .map_err(|e| format!("cannot start the recorder thread: {e}"))?;
         let failed = match ready_rx.recv_timeout(READY_TIMEOUT) {
-            Ok(Ok(())) => return Ok(Self { stop, thread }),
+            Ok(Ok(())) => return Ok(Self { stop, ended, thread }),
             Ok(Err(e)) => {
                 let _ = thread.join();
                 format!("recorder: {e}")
@@ -178,6 +224,11 @@ impl Recorder {
         // Nothing was recorded: leave no file that looks like a recording.
         let _ = std::fs::remove_file(path);
         Err(failed)
+    }
+
+    /// Whether the recording ended on its own: a write failed, or control started again.
+    pub fn ended(&self) -> bool {
+        self.ended.load(Ordering::Relaxed)
     }
 
     /// Takes what is left (call it once control has exited), closes the file.
@@ -228,6 +279,11 @@ fn record(
                 }
             };
             let rec = sample.payload();
+            if next_seq.is_some_and(|expected| rec.seq < expected) {
+                // A new control run: its cycles belong in a recording of their own.
+                report.control_restarted_after = next_seq.map(|next| next - 1);
+                break;
+            }
             report.first_seq.get_or_insert(rec.seq);
             if let Some(expected) = next_seq {
                 report.lost += rec.seq.saturating_sub(expected);
@@ -244,7 +300,7 @@ fn record(
                 }
             }
         }
-        if last_drain {
+        if last_drain || report.write_failed || report.control_restarted_after.is_some() {
             break;
         }
         std::thread::sleep(DRAIN_EVERY);

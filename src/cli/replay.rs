@@ -54,9 +54,14 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
         })
         .map_err(CliError::Usage)?;
     if let Some(first) = joined_at {
+        if args.json {
+            print_json(
+                &json!({ "file": args.file.display().to_string(), "starts_at_cycle": first, "replayed": false }),
+            );
+        }
         return Err(CliError::Failed(format!(
-            "{}: it starts at cycle {first}, recorded from a flight under way (`quadpipe record` started \
-             after control); the flight core's state before it is not in the file, so it cannot be \
+            "{}: it starts at cycle {first}, not 0 (a recorder started after control, or one that lost \
+             the first records); the flight core's state before it is not in the file, so it cannot be \
              replayed (`quadpipe report` reads it)",
             args.file.display()
         )));

@@ -125,3 +125,39 @@ pub fn lines_until(lines: &Receiver<String>, needle: &str, within: Duration) -> 
     }
     seen
 }
+
+/// A child killed (SIGKILL) and reaped if a test fails before it stopped.
+pub struct KillOnDrop(pub Option<std::process::Child>);
+
+impl KillOnDrop {
+    pub fn new(child: std::process::Child) -> Self {
+        Self(Some(child))
+    }
+
+    pub fn id(&self) -> u32 {
+        self.0.as_ref().expect("the child is still held").id()
+    }
+
+    /// Waits at most `within` for the child to exit, and hands back its status.
+    pub fn wait_within(&mut self, within: Duration) -> std::process::ExitStatus {
+        let deadline = Instant::now() + within;
+        let child = self.0.as_mut().expect("the child is still held");
+        loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                self.0 = None;
+                return status;
+            }
+            assert!(Instant::now() < deadline, "the child did not exit within {within:?}");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.0.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
