@@ -94,7 +94,8 @@ pub struct RecordArgs {
     /// iceoryx2 instance [default: $QUADPIPE_INSTANCE, or main].
     #[arg(long, value_name = "NAME")]
     instance: Option<String>,
-    /// Stop after this many seconds [default: at Ctrl-C or SIGTERM].
+    /// Stop after this many seconds [default: at Ctrl-C, SIGTERM or SIGHUP; a recording also
+    /// ends when control starts again].
     #[arg(long)]
     seconds: Option<f64>,
     /// At the end, the recording's summary as one line of JSON.
@@ -103,7 +104,7 @@ pub struct RecordArgs {
 }
 
 /// `quadpipe record`: records `control/record` (control started with `--record`) until Ctrl-C,
-/// SIGTERM or `--seconds`.
+/// SIGTERM, SIGHUP, `--seconds`, a write failure or control starting again.
 pub fn run(args: &RecordArgs) -> Result<(), CliError> {
     let until = match args.seconds {
         None => None,
