@@ -4,10 +4,10 @@
 
 mod common;
 
-use common::{instance, lines_of, lines_until, repo_root, temp_config_dir, KillOnDrop};
+use common::{instance, lines_until, repo_root, spawn_reading_lines, temp_config_dir, KillOnDrop};
 use quadpipe_shared::ipc;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
 
@@ -34,18 +34,10 @@ struct Driver {
 
 impl Driver {
     fn start(binary: &str, device: &Path, inst: &str, config: &Path) -> Driver {
-        let mut child = Command::new(binary)
-            .arg("--port")
-            .arg(device)
-            .args(["--instance", inst, "--config"])
-            .arg(config)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let stdout = lines_of(child.stdout.take().unwrap());
-        let stderr = lines_of(child.stderr.take().unwrap());
-        Driver { child: KillOnDrop::new(child), stdout, stderr }
+        let (child, stdout, stderr) = spawn_reading_lines(
+            Command::new(binary).arg("--port").arg(device).args(["--instance", inst, "--config"]).arg(config),
+        );
+        Driver { child, stdout, stderr }
     }
 
     fn pid(&self) -> u32 {

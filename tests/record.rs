@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{instance, lines_of, lines_until, quadpipe, quadpipe_bin, repo_root, KillOnDrop};
+use common::{instance, lines_of, lines_until, quadpipe, quadpipe_bin, repo_root, spawn_reading_lines, KillOnDrop};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -193,16 +193,11 @@ fn a_lockstep_trial_recorded_by_sim_replays_identically_flies_as_without_the_rec
 
 /// `quadpipe record --out FILE --instance INST --seconds S --json` and its output lines.
 fn start_recorder(file: &Path, inst: &str, seconds: &str) -> (KillOnDrop, Receiver<String>, Receiver<String>) {
-    let mut child = Command::new(quadpipe_bin())
-        .args(["record", "--out", &file.display().to_string(), "--instance", inst, "--seconds", seconds, "--json"])
-        .current_dir(repo_root())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stdout = lines_of(child.stdout.take().unwrap());
-    let stderr = lines_of(child.stderr.take().unwrap());
-    (KillOnDrop::new(child), stdout, stderr)
+    spawn_reading_lines(
+        Command::new(quadpipe_bin())
+            .args(["record", "--out", &file.display().to_string(), "--instance", inst, "--seconds", seconds, "--json"])
+            .current_dir(repo_root()),
+    )
 }
 
 /// Waits for the recorder to say it is subscribed.

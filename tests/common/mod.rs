@@ -161,3 +161,12 @@ impl Drop for KillOnDrop {
         }
     }
 }
+
+/// Starts `command` with its stdout and stderr read line by line, killed on drop.
+pub fn spawn_reading_lines(command: &mut Command) -> (KillOnDrop, Receiver<String>, Receiver<String>) {
+    let mut child =
+        command.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().expect("it starts");
+    let stdout = lines_of(child.stdout.take().unwrap());
+    let stderr = lines_of(child.stderr.take().unwrap());
+    (KillOnDrop::new(child), stdout, stderr)
+}
