@@ -287,6 +287,32 @@ fn a_recording_ends_with_the_run_of_control_it_began_with() {
 }
 
 #[test]
+fn a_recorder_given_another_profile_than_control_says_its_recording_will_not_replay() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("recprofile");
+    let _on_failure = quadpipe_shared::ipc::InstanceResidue(inst.clone());
+    let dir = scratch("profile");
+    let file = dir.join("paper.mcap");
+    let (mut recorder, stdout, stderr) = spawn_reading_lines(
+        Command::new(quadpipe_bin())
+            .args(["record", "--out", &file.display().to_string(), "--instance", &inst, "--profile", "paper"])
+            .args(["--seconds", "60", "--json"])
+            .current_dir(repo_root()),
+    );
+    subscribed(&stderr, &inst);
+    run_control(&inst, "0.3");
+    common::kill(recorder.id(), libc::SIGINT);
+    assert!(recorder.wait_within(Duration::from_secs(10)).success());
+    let summary = recorder_summary(&stdout);
+    assert_eq!(summary["replayable"], false, "{summary}");
+    assert!(summary["config_differs"].as_str().is_some_and(|d| d.starts_with("cycle 0")), "{summary}");
+    let warning = lines_until(&stderr, "will not replay", Duration::from_secs(5));
+    assert!(warning.last().is_some_and(|l| l.contains("profile paper") && l.contains("--profile")), "{warning:?}");
+    assert_eq!(replay(&file).0, Some(1), "replay agrees");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn a_recording_that_joined_a_flight_under_way_is_reported_but_not_replayed() {
     let _one = common::one_up_at_a_time();
     let inst = instance("recjoin");

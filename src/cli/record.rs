@@ -6,10 +6,11 @@
 //! rather than being woken per cycle: a wake-up would cost the control loop a notification each
 //! cycle, and the topic's buffer holds a second of cycles.
 
-use super::flight_file::{ConfigTexts, FlightWriter};
+use super::flight_file::{ConfigTexts, FlightFile, FlightWriter};
 use super::{CliError, ConfigArg};
 use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::process::{shutdown_flag, stopping};
+use quadpipe_shared::record::Replay;
 use quadpipe_shared::Config;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
@@ -41,6 +42,9 @@ pub struct RecordReport {
     /// Control started again (its cycles began at 0 again): the recording ended with its first
     /// run, at the cycle given.
     pub control_restarted_after: Option<u64>,
+    /// The flight core rebuilt from the recorded configuration did not give control's outputs in
+    /// the first cycles (`quadpipe record` given another `--config` or `--profile` than control).
+    pub config_differs: Option<String>,
 }
 
 impl RecordReport {
@@ -55,12 +59,17 @@ impl RecordReport {
             "bytes": self.bytes,
             "error": self.error,
             "control_restarted_after": self.control_restarted_after,
+            "config_differs": self.config_differs,
             "replayable": self.replayable(),
         })
     }
 
     pub fn replayable(&self) -> bool {
-        !self.write_failed && self.lost == 0 && self.incomplete == 0 && self.first_seq == Some(0)
+        !self.write_failed
+            && self.lost == 0
+            && self.incomplete == 0
+            && self.first_seq == Some(0)
+            && self.config_differs.is_none()
     }
 
     /// One line for a person: what was recorded, and what can be done with it.
@@ -159,7 +168,10 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
     while !stopping(&stop) && !recorder.ended() && until.is_none_or(|t| Instant::now() < t) {
         std::thread::sleep(Duration::from_millis(50));
     }
-    let report = recorder.finish();
+    let mut report = recorder.finish();
+    if report.replayable() {
+        report.config_differs = first_cycles_diverge(&args.out);
+    }
     if report.records == 0 {
         // Nothing was recorded: leave no file that looks like a recording.
         let _ = std::fs::remove_file(&args.out);
@@ -168,6 +180,15 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
         println!("{}", report.to_json());
     } else if report.records > 0 {
         eprintln!("record: {}", report.describe());
+    }
+    if let Some(divergence) = &report.config_differs {
+        eprintln!(
+            "record: warning: this recording will not replay: the flight core built from the configuration \
+             it holds ({}, profile {}) did not give control's outputs ({divergence}); give `quadpipe record` \
+             control's --config and --profile",
+            cfg.system_file.display(),
+            cfg.profile_name
+        );
     }
     if let Some(last) = report.control_restarted_after {
         eprintln!(
@@ -183,6 +204,29 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
         ))),
         (None, _) => Ok(()),
     }
+}
+
+/// Cycles stepped to check a recording's configuration against what control did.
+const CONFIG_CHECK_CYCLES: u64 = 50;
+
+/// Whether the flight core rebuilt from the configuration `path` holds diverges from the recorded
+/// outputs within its first cycles, and how.
+fn first_cycles_diverge(path: &Path) -> Option<String> {
+    let checked = || -> Result<Option<String>, String> {
+        let file = FlightFile::open(path)?;
+        let cfg = file.config()?.config().map_err(|e| e.to_string())?;
+        let mut replay = Replay::new(&cfg);
+        let (mut stepped, mut divergence) = (0, None);
+        file.for_each_cycle(|record| {
+            stepped += 1;
+            if let Err(d) = replay.step(record) {
+                divergence = Some(d.to_string());
+            }
+            divergence.is_none() && stepped < CONFIG_CHECK_CYCLES
+        })?;
+        Ok(divergence)
+    };
+    checked().unwrap_or_else(|e| Some(format!("the file does not read back: {e}")))
 }
 
 pub struct Recorder {
