@@ -166,6 +166,39 @@ fn notify_socket(test: &str) -> (UnixDatagram, std::path::PathBuf) {
     (UnixDatagram::bind(&path).unwrap(), path)
 }
 
+/// The CPUs each thread of process `pid` may run on (`Cpus_allowed_list`, as `0-1,3`).
+fn cpus_of_each_thread(pid: u32) -> Vec<(String, Vec<usize>)> {
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).unwrap();
+    tasks
+        .flatten()
+        .map(|task| {
+            let status = std::fs::read_to_string(task.path().join("status")).unwrap_or_default();
+            let list = status.lines().find_map(|l| l.strip_prefix("Cpus_allowed_list:")).unwrap_or("").trim();
+            let cpus = list
+                .split(',')
+                .filter(|r| !r.is_empty())
+                .flat_map(|range| {
+                    let (first, last) = range.split_once('-').unwrap_or((range, range));
+                    first.parse::<usize>().unwrap()..=last.parse::<usize>().unwrap()
+                })
+                .collect();
+            (task.file_name().to_string_lossy().into_owned(), cpus)
+        })
+        .collect()
+}
+
+/// Started without `up` (which places its children), a service other than control moves every
+/// thread off control's CPU by itself, onto the others this test may use.
+fn assert_keeps_off_control_cpu(binary: &str, pid: u32) {
+    let control = Config::load(&repo_root().join("config/default.toml")).unwrap().control_loop.cpu;
+    let allowed = quadpipe_shared::cpus::cpus_allowed_now();
+    let others: Vec<usize> = allowed.iter().copied().filter(|c| *c != control).collect();
+    let expected = if others.is_empty() { allowed } else { others };
+    for (tid, cpus) in cpus_of_each_thread(pid) {
+        assert_eq!(cpus, expected, "{binary} thread {tid}: control's CPU is {control}");
+    }
+}
+
 /// Starts `binary ARGS` as systemd starts a `Type=notify` unit, checks that it says `READY=1`,
 /// then (if `status_starts`) a `STATUS=` line starting so, and `STOPPING=1` on SIGTERM, exits 0
 /// and, the only process of its instance, leaves nothing in shared memory. Returns what it sent
@@ -187,6 +220,9 @@ fn notifies_systemd(binary: &str, args: &[&str], status_starts: Option<&str>) ->
     ));
     let to_ready = messages_until(&socket, "READY=1", Duration::from_secs(10));
     assert_eq!(to_ready.last().map(String::as_str), Some("READY=1\n"), "{binary} before READY: {to_ready:?}");
+    if binary != "quadpipe-control" {
+        assert_keeps_off_control_cpu(binary, child.0.as_ref().unwrap().id());
+    }
     if let Some(start) = status_starts {
         let to_status = messages_until(&socket, "STATUS=", Duration::from_secs(10));
         let status = to_status.last().cloned().unwrap_or_default();

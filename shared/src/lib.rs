@@ -8,6 +8,7 @@
 pub mod alloc_count;
 pub mod config;
 pub mod control;
+pub mod cpus;
 pub mod device_wait;
 pub mod devices;
 pub mod failsafe;

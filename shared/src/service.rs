@@ -37,6 +37,14 @@ impl ServiceArgs {
         let cfg = Config::load_with_profile(&self.config_path(), profile).map_err(|e| e.to_string())?;
         Ok((cfg, self.instance()?))
     }
+
+    /// [`load`](Self::load) for a service other than control, which then moves this process
+    /// off control's CPU (config `control_loop.cpu`; a refusal is a warning on stderr).
+    pub fn load_off_control_cpu(&self, name: &str) -> Result<(Config, String), String> {
+        let (cfg, instance) = self.load(None)?;
+        crate::cpus::keep_off_control_cpu_or_warn(name, &cfg);
+        Ok((cfg, instance))
+    }
 }
 
 /// A `--duration` of seconds to run for, if given: positive and finite.

@@ -1,10 +1,10 @@
 //! `quadpipe bench loop` and `quadpipe bench ipc` (issue 5): the realtime figures, each against
 //! its baseline measured in the same run.
 
-use super::supervise::{confine_this_thread, cpus_allowed_now_except};
 use super::{print_json, CliError, ConfigArg};
 use indicatif::{ProgressBar, ProgressStyle};
 use quadpipe_control::bench;
+use quadpipe_shared::cpus::{confine_this_thread, cpus_allowed_now_except};
 use serde_json::Value;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;

@@ -139,6 +139,7 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
     let cfg = args.config.load(args.profile.as_deref())?;
     let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
     ipc::validate_instance(&instance).map_err(|e| CliError::Usage(format!("--instance: {e}")))?;
+    quadpipe_shared::cpus::keep_off_control_cpu_or_warn("quadpipe record", &cfg);
     let stop = shutdown_flag();
     // A dropped terminal session ends the recording cleanly too (the file gets its footer).
     if let Err(e) = signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(&stop)) {

@@ -81,7 +81,7 @@ impl Supervised {
         // children in order; and SIGTERM if `up` itself dies, so none is orphaned.
         cmd.process_group(0);
         // The CPU set is applied before exec, so that every thread the child starts inherits it.
-        let cpus = self.cpus.as_deref().map(cpu_set);
+        let cpus = self.cpus.as_deref().map(quadpipe_shared::cpus::cpu_set);
         let supervisor = std::process::id();
         // SAFETY: prctl, getppid, _exit and sched_setaffinity are async-signal-safe system calls
         // on values made before the fork; nothing else runs between fork and exec.
@@ -189,58 +189,6 @@ pub fn describe_status(s: &ExitStatus) -> String {
         (None, Some(sig)) => format!("killed by signal {sig}{}", if sig == libc::SIGKILL { " (SIGKILL)" } else { "" }),
         _ => "unknown exit".to_string(),
     }
-}
-
-fn cpu_set(cpus: &[usize]) -> libc::cpu_set_t {
-    // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET on it is sound.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        for cpu in cpus {
-            libc::CPU_SET(*cpu, &mut set);
-        }
-        set
-    }
-}
-
-/// The CPUs this thread may run on now (its affinity mask: a cgroup or `taskset` may have
-/// narrowed it, so not simply 0..N).
-pub fn cpus_allowed_now() -> Vec<usize> {
-    // SAFETY: sched_getaffinity fills a cpu_set_t we own; CPU_ISSET reads it within its size.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return Vec::new();
-        }
-        (0..libc::CPU_SETSIZE as usize).filter(|&cpu| libc::CPU_ISSET(cpu, &set)).collect()
-    }
-}
-
-/// The CPUs this thread may run on now, less `cpu`.
-pub fn cpus_allowed_now_except(cpu: usize) -> Vec<usize> {
-    cpus_allowed_now().into_iter().filter(|c| *c != cpu).collect()
-}
-
-/// Keeps every thread of this process (and every thread and child it starts later) on `cpus`,
-/// so that the supervisor's own wake-ups (log readers, the status loop) leave the control
-/// loop's core alone. Returns false when the system refused it.
-pub fn confine_this_process(cpus: &[usize]) -> bool {
-    let set = cpu_set(cpus);
-    let tids: Vec<libc::pid_t> = std::fs::read_dir("/proc/self/task")
-        .map(|dir| dir.filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok()).collect())
-        .unwrap_or_default();
-    let mut ok = !tids.is_empty();
-    for tid in tids {
-        // SAFETY: sched_setaffinity reads a cpu_set_t we own; a tid that has exited just fails.
-        ok &= unsafe { libc::sched_setaffinity(tid, std::mem::size_of::<libc::cpu_set_t>(), &set) } == 0;
-    }
-    ok
-}
-
-/// Keeps the calling thread on `cpus`. Returns false when the system refused it.
-pub fn confine_this_thread(cpus: &[usize]) -> bool {
-    let set = cpu_set(cpus);
-    // SAFETY: sched_setaffinity (0: the calling thread) reads a cpu_set_t we own.
-    unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0 }
 }
 
 /// Waits for one child's READY (or its exit) for at most `timeout`; other events that arrive

@@ -3,12 +3,10 @@
 //! (restarts drivers by policy; on control's death lets the flight controller's watchdog take
 //! over for the grace period, then stops), and ends with the latency summary.
 
-use super::supervise::{
-    confine_this_process, cpus_allowed_now_except, describe_status, wait_ready, ChildEvent, Log, Supervised,
-    INTERRUPTED,
-};
+use super::supervise::{describe_status, wait_ready, ChildEvent, Log, Supervised, INTERRUPTED};
 use super::{print_json, CliError, ConfigArg};
 use quadpipe_shared::config::Config;
+use quadpipe_shared::cpus::{confine_this_process, cpus_allowed_now_except};
 use quadpipe_shared::ipc::{self, Bus, TopicSubscriber};
 use quadpipe_shared::msg::{Event, FcOutput, FcSource, SimTruth, Telemetry};
 use quadpipe_shared::process;

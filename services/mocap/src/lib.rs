@@ -40,7 +40,7 @@ struct Args {
 
 /// Everything checked before anything starts (exit 2 on failure).
 fn settings(args: &Args) -> Result<(Settings, String), String> {
-    let (cfg, instance) = args.service.load(None)?;
+    let (cfg, instance) = args.service.load_off_control_cpu(NAME)?;
     let mut settings = Settings::from_config(&cfg.mocap).map_err(|e| e.to_string())?;
     if let Some(listen) = &args.listen {
         settings.listen = driver::parse_addr("--listen", listen).map_err(|e| e.to_string())?;

@@ -44,7 +44,7 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
     run_driver(
         NAME,
         "rc",
-        args.service.load(None),
+        args.service.load_off_control_cpu(NAME),
         |cfg, instance, stop| start(&args.port, cfg, instance, stop),
         |cfg, instance| {
             format!(

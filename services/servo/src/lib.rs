@@ -52,7 +52,7 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
         Ok(args) => args,
         Err(code) => return code,
     };
-    let (cfg, instance) = match args.service.load(None) {
+    let (cfg, instance) = match args.service.load_off_control_cpu(NAME) {
         Ok(loaded) => loaded,
         Err(e) => return fail(EXIT_CONFIG, &e),
     };

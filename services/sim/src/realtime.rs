@@ -161,7 +161,7 @@ fn apply_fault(cmd: &FaultCommand, world: &mut World, devices: &mut Devices, fau
 }
 
 fn serve(args: &Args) -> Result<(), Failure> {
-    let (cfg, instance) = args.service.load(None).map_err(|e| (process::EXIT_CONFIG, e))?;
+    let (cfg, instance) = args.service.load_off_control_cpu("quadpipe-sim").map_err(|e| (process::EXIT_CONFIG, e))?;
     quadpipe_shared::service::check_duration(args.duration).map_err(|e| (process::EXIT_CONFIG, e))?;
     let world_cfg = cfg.load_world().map_err(|e| (process::EXIT_CONFIG, e.to_string()))?;
     let mission = Event::from_name(&args.mission).unwrap_or(Event::PickPlace);

@@ -1,0 +1,110 @@
+//! Which CPUs a process runs on. Control pins itself to config `control_loop.cpu`; every other
+//! long-running process keeps off that CPU by itself ([`keep_off_control_cpu`]), so that the
+//! control loop has its core whoever started them: `quadpipe up`, systemd or a shell.
+
+use crate::config::Config;
+
+pub fn cpu_set(cpus: &[usize]) -> libc::cpu_set_t {
+    // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET on it is sound.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for cpu in cpus {
+            libc::CPU_SET(*cpu, &mut set);
+        }
+        set
+    }
+}
+
+/// The CPUs this thread may run on now (its affinity mask: a cgroup or `taskset` may have
+/// narrowed it, so not simply 0..N).
+pub fn cpus_allowed_now() -> Vec<usize> {
+    // SAFETY: sched_getaffinity fills a cpu_set_t we own; CPU_ISSET reads it within its size.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Vec::new();
+        }
+        (0..libc::CPU_SETSIZE as usize).filter(|&cpu| libc::CPU_ISSET(cpu, &set)).collect()
+    }
+}
+
+/// The CPUs this thread may run on now, less `cpu`.
+pub fn cpus_allowed_now_except(cpu: usize) -> Vec<usize> {
+    cpus_allowed_now().into_iter().filter(|c| *c != cpu).collect()
+}
+
+/// Keeps every thread of this process (and every thread and child it starts later) on `cpus`.
+/// Returns false when the system refused it.
+pub fn confine_this_process(cpus: &[usize]) -> bool {
+    let set = cpu_set(cpus);
+    let tids: Vec<libc::pid_t> = std::fs::read_dir("/proc/self/task")
+        .map(|dir| dir.filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok()).collect())
+        .unwrap_or_default();
+    let mut ok = !tids.is_empty();
+    for tid in tids {
+        // SAFETY: sched_setaffinity reads a cpu_set_t we own; a tid that has exited just fails.
+        ok &= unsafe { libc::sched_setaffinity(tid, std::mem::size_of::<libc::cpu_set_t>(), &set) } == 0;
+    }
+    ok
+}
+
+/// Keeps the calling thread on `cpus`. Returns false when the system refused it.
+pub fn confine_this_thread(cpus: &[usize]) -> bool {
+    let set = cpu_set(cpus);
+    // SAFETY: sched_setaffinity (0: the calling thread) reads a cpu_set_t we own.
+    unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0 }
+}
+
+/// Where [`keep_off_control_cpu`] left this process.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Placement {
+    /// Now on these CPUs, none of them control's.
+    Confined(Vec<usize>),
+    /// Control's CPU was not among those this process may use: nothing to move.
+    AlreadyOff,
+    /// Control's CPU is the only one this process may use: it stays, and shares it.
+    OnlyCpu,
+}
+
+/// Moves this process off CPU `control_cpu`, onto the others it may use. Err names the CPUs
+/// when the system refused the move.
+pub fn keep_off_control_cpu(control_cpu: usize) -> Result<Placement, String> {
+    let allowed = cpus_allowed_now();
+    if !allowed.contains(&control_cpu) {
+        return Ok(Placement::AlreadyOff);
+    }
+    let others: Vec<usize> = allowed.into_iter().filter(|c| *c != control_cpu).collect();
+    if others.is_empty() {
+        return Ok(Placement::OnlyCpu);
+    }
+    if confine_this_process(&others) {
+        Ok(Placement::Confined(others))
+    } else {
+        Err(format!("could not keep off control's CPU {control_cpu} (onto CPUs {others:?}): it may share the core"))
+    }
+}
+
+/// [`keep_off_control_cpu`] for config `control_loop.cpu`, as a service starts (before its
+/// threads, though threads already running are moved too); a refusal is a warning on stderr
+/// and the service runs on.
+pub fn keep_off_control_cpu_or_warn(name: &str, cfg: &Config) -> Placement {
+    match keep_off_control_cpu(cfg.control_loop.cpu) {
+        Ok(placement) => placement,
+        Err(e) => {
+            eprintln!("{name}: warning: {e}");
+            Placement::OnlyCpu
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_cpu_this_thread_may_not_use_needs_no_move() {
+        let beyond = libc::CPU_SETSIZE as usize - 1;
+        assert!(!cpus_allowed_now().contains(&beyond));
+        assert_eq!(keep_off_control_cpu(beyond), Ok(Placement::AlreadyOff));
+    }
+}
