@@ -1,0 +1,241 @@
+#!/usr/bin/env bash
+# The units of config/systemd/ under a real systemd: systemd runs as PID 1 of a throwaway PID and
+# mount namespace, the units are installed as README's "On the vehicle (systemd)" says, and the
+# simulated world (quadpipe-sim, as a transient unit) stands in for the devices. Checks what the
+# unit files and README promise, then powers the namespace off. Nothing is written outside it:
+# /etc, /var, /tmp and /usr/local/bin are overlays on a tmpfs, /run and /dev/shm are its own.
+# The network is the host's: the sim and mocap use config's loopback ports (127.0.0.1:1510/1511).
+#
+#   cargo build --release && sudo tests/systemd_boot.sh [--seconds S]
+#
+# Needs root, systemd, unshare and nsenter (util-linux) and jq. Exit 0: every check passed.
+set -euo pipefail
+
+repo=$(cd "$(dirname "$0")/.." && pwd)
+bin=${QUADPIPE_BIN_DIR:-$repo/target/release}
+seconds=10
+while [ $# -gt 0 ]; do
+    case $1 in
+    --seconds) seconds=$2; shift 2 ;;
+    -h | --help) sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    *) echo "systemd_boot.sh: unknown argument $1 (allowed: --seconds S)" >&2; exit 2 ;;
+    esac
+done
+[[ $seconds =~ ^[0-9]+$ ]] && [ "$seconds" -ge 3 ] ||
+    { echo "systemd_boot.sh: --seconds $seconds: a whole number of seconds, at least 3" >&2; exit 2; }
+[ "$(id -u)" = 0 ] || { echo "systemd_boot.sh: must run as root (it mounts and boots systemd)" >&2; exit 2; }
+for tool in /lib/systemd/systemd unshare nsenter jq; do
+    command -v "$tool" >/dev/null || { echo "systemd_boot.sh: $tool not found" >&2; exit 2; }
+done
+for b in quadpipe quadpipe-sim quadpipe-control quadpipe-mocap quadpipe-rc quadpipe-servo quadpipe-fc; do
+    [ -x "$bin/$b" ] || { echo "systemd_boot.sh: $bin/$b missing: cargo build --release (or set QUADPIPE_BIN_DIR)" >&2; exit 2; }
+done
+
+scratch=$(mktemp -d "${TMPDIR:-/tmp}/quadpipe-systemd-boot.XXXXXX")
+cat >"$scratch/boot" <<EOF
+#!/bin/bash
+set -e
+mount --make-rprivate /
+mount -t tmpfs quadpipe-boot "$scratch"
+mount -t tmpfs tmpfs /run
+mkdir /run/quadpipe-boot
+mount --bind "$scratch" /run/quadpipe-boot
+for d in etc var usr/local/bin tmp; do
+    n=\${d//\//_}
+    mkdir -p "/run/quadpipe-boot/\$n/upper" "/run/quadpipe-boot/\$n/work"
+    mount -t overlay overlay -o "lowerdir=/\$d,upperdir=/run/quadpipe-boot/\$n/upper,workdir=/run/quadpipe-boot/\$n/work" "/\$d"
+done
+mount -t tmpfs tmpfs /dev/shm
+exec env container=quadpipe-boot /lib/systemd/systemd --system --unit=basic.target --show-status=no
+EOF
+chmod +x "$scratch/boot"
+unshare --pid --fork --mount --mount-proc --kill-child "$scratch/boot" >"$scratch/console" 2>&1 </dev/null &
+unshare_pid=$!
+
+failures=0
+pass() { echo "ok    $*"; }
+fail() { echo "FAIL  $*"; failures=$((failures + 1)); }
+pid1=""
+for _ in $(seq 100); do
+    pid1=$(pgrep -P "$unshare_pid" -x systemd || true)
+    [ -n "$pid1" ] && break
+    sleep 0.1
+done
+[ -n "$pid1" ] || { echo "systemd_boot.sh: systemd did not start:"; cat "$scratch/console"; kill "$unshare_pid"; rm -rf "$scratch"; exit 1; }
+inside() { nsenter -t "$pid1" -m -p "$@"; }
+prop() { inside systemctl show "$1" -p "$2" --value; }
+prop_is() { [ "$(prop "$1" "$2")" = "$3" ]; }
+# Whether the cpu list $1 (as `0-1,3`) holds CPU $2.
+cpu_list_has() {
+    local part
+    for part in ${1//,/ }; do
+        [ "$2" -ge "${part%-*}" ] && [ "$2" -le "${part#*-}" ] && return 0
+    done
+    return 1
+}
+# Bounded poll: `until_true SECONDS COMMAND...`.
+until_true() {
+    local end=$((SECONDS + $1)); shift
+    until "$@" >/dev/null 2>&1; do
+        [ $SECONDS -lt $end ] || return 1
+        sleep 0.1
+    done
+}
+shutdown() {
+    inside systemctl poweroff --no-block >/dev/null 2>&1 || true
+    until_true 15 bash -c "! kill -0 $unshare_pid" || kill -KILL "$unshare_pid" 2>/dev/null || true
+    wait "$unshare_pid" 2>/dev/null || true
+    rm -rf "$scratch"
+}
+trap shutdown EXIT
+
+until_true 30 inside test -S /run/systemd/private ||
+    { echo "systemd_boot.sh: systemd's socket did not appear in 30 s:"; cat "$scratch/console"; exit 1; }
+state=$(inside timeout 60 systemctl is-system-running --wait 2>/dev/null || true)
+echo "systemd $(inside systemctl --version | head -1 | cut -d' ' -f2) as PID 1 of the namespace: $state"
+
+# README's install steps, the binaries linked in place of `cargo install --root /usr/local`.
+inside bash -e -c "
+    mkdir -p /etc/quadpipe
+    cp -r '$repo/config/default.toml' '$repo/config/profiles' '$repo/config/world' '$repo/config/systemd/quadpipe.env' /etc/quadpipe/
+    for b in '$bin'/quadpipe '$bin'/quadpipe-*; do [ -f \"\$b\" ] && [ -x \"\$b\" ] && ln -sf \"\$b\" /usr/local/bin/; done
+    cp '$repo'/config/systemd/quadpipe*.service '$repo/config/systemd/quadpipe.target' /etc/systemd/system/
+    systemctl daemon-reload"
+inside systemd-run --quiet --unit=quadpipe-sim -p Type=notify -p EnvironmentFile=/etc/quadpipe/quadpipe.env \
+    /usr/local/bin/quadpipe-sim --devices-file /run/quadpipe-sim.json
+devices=$(inside cat /run/quadpipe-sim.json)
+inside sed -i "s|^QUADPIPE_RC_PORT=.*|QUADPIPE_RC_PORT=$(jq -r .rc_port <<<"$devices")|
+    s|^QUADPIPE_SERVO_PORT=.*|QUADPIPE_SERVO_PORT=$(jq -r .servo_port <<<"$devices")|
+    s|^QUADPIPE_FC_PORT=.*|QUADPIPE_FC_PORT=$(jq -r .fc_port <<<"$devices")|" /etc/quadpipe/quadpipe.env
+
+services="quadpipe-mocap quadpipe-rc quadpipe-servo quadpipe-fc quadpipe-control"
+drivers="quadpipe-mocap quadpipe-rc quadpipe-servo quadpipe-fc"
+if inside timeout 30 systemctl start quadpipe.target; then
+    pass "systemctl start quadpipe.target returned (every Type=notify unit sent READY=1)"
+else
+    fail "systemctl start quadpipe.target"
+fi
+# Control's status line comes once a second.
+until_true 3 sh -c "nsenter -t $pid1 -m -p systemctl show quadpipe-control -p StatusText --value | grep -q ." || true
+for s in $services; do
+    sub=$(prop $s SubState) status=$(prop $s StatusText)
+    if [ "$sub" = running ] && [ -n "$status" ]; then pass "$s running: $status"; else fail "$s: $sub, status '$status'"; fi
+done
+control_cpu=$(sed -n '/^\[control_loop\]/,/^\[/s/^cpu *= *\([0-9]*\).*/\1/p' "$repo/config/default.toml")
+for s in $drivers quadpipe-sim; do
+    pid=$(prop $s MainPID) on_control=""
+    lists=$(inside sh -c "cat /proc/$pid/task/*/status" | sed -n 's/^Cpus_allowed_list:\s*//p' | sort -u)
+    for list in $lists; do cpu_list_has "$list" "$control_cpu" && on_control="$on_control $list"; done
+    if [ -z "$on_control" ]; then
+        pass "$s keeps off control's CPU $control_cpu: its threads on CPUs $(echo $lists)"
+    else
+        fail "$s has threads that may run on control's CPU $control_cpu: CPUs$on_control"
+    fi
+done
+
+sleep "$seconds"
+cycles=$(prop quadpipe-control StatusText | sed -n 's/^cycles \([0-9]*\).*/\1/p')
+if [ -n "$cycles" ] && [ "$cycles" -ge $((seconds * 900)) ]; then
+    pass "control flew $cycles cycles in ${seconds}+ s: $(prop quadpipe-control StatusText)"
+else
+    fail "control's cycles after ${seconds} s: '$cycles'"
+fi
+
+# Stopped by systemd, control leaves its histograms and summary in its StateDirectory; started
+# again, it joins the running drivers.
+inside systemctl stop quadpipe-control
+summary=$(inside cat /var/lib/quadpipe/control/control.json 2>/dev/null || true)
+if [ -n "$summary" ] && inside test -s /var/lib/quadpipe/control/control.hlog; then
+    pass "control's run in /var/lib/quadpipe/control: $(jq -c '{cycles, deadline_misses, picks: .final_state.picks,
+        compute_p99_ns: .compute.p99_ns, cycle_p99_ns: .cycle.p99_ns, wake_p99_ns: .wake_lateness.p99_ns}' <<<"$summary")"
+else
+    fail "no control.json / control.hlog in /var/lib/quadpipe/control after stopping control"
+fi
+if inside timeout 15 systemctl start quadpipe-control && prop_is quadpipe-control SubState running; then
+    pass "quadpipe-control started again beside the running drivers"
+else
+    fail "quadpipe-control did not start again: $(prop quadpipe-control SubState)"
+fi
+
+# A driver killed is restarted a second later, and its stream resumes.
+inside systemctl kill -s KILL quadpipe-mocap
+mocap_back() { prop_is quadpipe-mocap NRestarts 1 && prop_is quadpipe-mocap SubState running; }
+if until_true 10 mocap_back; then
+    pass "quadpipe-mocap killed with SIGKILL: restarted (NRestarts 1), running"
+else
+    fail "quadpipe-mocap after SIGKILL: NRestarts $(prop quadpipe-mocap NRestarts), $(prop quadpipe-mocap SubState)"
+fi
+poses=$(inside /usr/local/bin/quadpipe spy --instance main --seconds 2 --json 2>/dev/null |
+    jq '.topics["mocap/pose"].received // empty' 2>/dev/null || true)
+if [ -n "$poses" ] && [ "$poses" -gt 100 ]; then
+    pass "mocap/pose flows again: $poses poses in 2 s (quadpipe spy)"
+else
+    fail "mocap/pose after the restart: '$poses' poses in 2 s"
+fi
+
+# Control killed: not restarted; the flight controller hands the sticks to the pilot; the
+# drivers keep running.
+inside systemctl kill -s KILL quadpipe-control
+until_true 5 prop_is quadpipe-control ActiveState failed || true
+if [ "$(prop quadpipe-control ActiveState)" = failed ] && [ "$(prop quadpipe-control NRestarts)" = 0 ]; then
+    pass "quadpipe-control killed with SIGKILL: failed, not restarted"
+else
+    fail "quadpipe-control after SIGKILL: $(prop quadpipe-control ActiveState), NRestarts $(prop quadpipe-control NRestarts)"
+fi
+if until_true 2 sh -c "nsenter -t $pid1 -m -p journalctl -u quadpipe-fc --no-pager -o cat | grep -q 'control -> rc_passthrough'"; then
+    pass "quadpipe-fc: $(inside journalctl -u quadpipe-fc --no-pager -o cat | grep 'control -> rc_passthrough' | tail -1)"
+else
+    fail "quadpipe-fc never switched to RC passthrough after control died"
+fi
+sleep 1
+for s in $drivers; do
+    [ "$(prop $s SubState)" = running ] && pass "$s still running without control" || fail "$s: $(prop $s SubState) after control died"
+done
+
+# A bad configuration (exit 2) is not restarted.
+inside bash -c 'mkdir -p /run/systemd/system/quadpipe-rc.service.d &&
+    printf "[Service]\nExecStart=\nExecStart=/usr/local/bin/quadpipe-rc --port \${QUADPIPE_RC_PORT} --config /etc/quadpipe/missing.toml\n" \
+        >/run/systemd/system/quadpipe-rc.service.d/bad.conf &&
+    systemctl daemon-reload'
+inside systemctl restart quadpipe-rc >/dev/null 2>&1 || true
+until_true 5 prop_is quadpipe-rc ActiveState failed || true
+if [ "$(prop quadpipe-rc ActiveState)" = failed ] && [ "$(prop quadpipe-rc ExecMainStatus)" = 2 ]; then
+    sleep 2
+    restarts=$(prop quadpipe-rc NRestarts)
+    [ "$restarts" = 0 ] && pass "quadpipe-rc with a missing config: exit 2, failed, not restarted" ||
+        fail "quadpipe-rc exit 2 restarted $restarts times"
+else
+    fail "quadpipe-rc with a missing config: $(prop quadpipe-rc ActiveState), exit $(prop quadpipe-rc ExecMainStatus)"
+fi
+inside bash -c 'rm -r /run/systemd/system/quadpipe-rc.service.d && systemctl daemon-reload && systemctl reset-failed quadpipe-rc'
+
+# A driver that fails at once (exit 1) runs 3 times in all (2 restarts) and is then left
+# failed, as the unit comment says (systemd 252 counts the refused third restart in NRestarts
+# and keeps Result=exit-code): mocap, its listen port held by another socket.
+inside systemctl stop quadpipe-mocap
+inside systemctl reset-failed quadpipe-mocap
+inside systemd-run --quiet --unit=quadpipe-boot-port-holder python3 -c \
+    'import socket, time; s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(("127.0.0.1", 1511)); time.sleep(60)'
+until_true 5 sh -c "nsenter -t $pid1 -m -p ss -uln | grep -q 127.0.0.1:1511" || true
+inside systemctl start quadpipe-mocap >/dev/null 2>&1 || true
+mocap_journal() { inside journalctl -u quadpipe-mocap --no-pager -o cat; }
+gave_up() { mocap_journal | grep -q 'Start request repeated too quickly'; }
+until_true 10 gave_up || true
+sleep 2
+runs=$(mocap_journal | grep -c 'cannot bind UDP 127.0.0.1:1511' || true)
+if gave_up && [ "$runs" = 3 ] && prop_is quadpipe-mocap ActiveState failed; then
+    pass "quadpipe-mocap failing at once: ran $runs times (2 restarts), then 'Start request repeated too quickly', left failed"
+else
+    fail "quadpipe-mocap failing at once: ran $runs times, $(prop quadpipe-mocap ActiveState), NRestarts $(prop quadpipe-mocap NRestarts)"
+    inside journalctl -u quadpipe-mocap -n 20 --no-pager -o short-monotonic | sed 's/^/      /'
+fi
+inside systemctl stop quadpipe-boot-port-holder >/dev/null 2>&1 || true
+
+# Stopped, the last process of the instance leaves nothing in shared memory.
+inside systemctl stop quadpipe.target quadpipe-sim
+# What the namespace wrote in /tmp is the overlay's upper layer (the host's files are below it).
+left=$(inside sh -c "ls /dev/shm; find /run/quadpipe-boot/tmp/upper/iceoryx2 -type f 2>/dev/null" | tr '\n' ' ')
+[ -z "${left// /}" ] && pass "stopped: nothing left in /dev/shm or /tmp/iceoryx2" || fail "left after stopping: $left"
+
+if [ $failures = 0 ]; then echo "systemd_boot.sh: every check passed"; else echo "systemd_boot.sh: $failures check(s) failed"; fi
+[ $failures = 0 ]
