@@ -124,7 +124,8 @@ done
 control_cpu=$(sed -n '/^\[control_loop\]/,/^\[/s/^cpu *= *\([0-9]*\).*/\1/p' "$repo/config/default.toml")
 for s in $drivers quadpipe-sim; do
     pid=$(prop $s MainPID) on_control=""
-    lists=$(inside sh -c "cat /proc/$pid/task/*/status" | sed -n 's/^Cpus_allowed_list:\s*//p' | sort -u)
+    lists=$(inside sh -c "cat /proc/$pid/task/*/status" 2>/dev/null | sed -n 's/^Cpus_allowed_list:\s*//p' | sort -u || true)
+    [ -n "$lists" ] || { fail "$s: no threads to look at (main PID '$pid')"; continue; }
     for list in $lists; do cpu_list_has "$list" "$control_cpu" && on_control="$on_control $list"; done
     if [ -z "$on_control" ]; then
         pass "$s keeps off control's CPU $control_cpu: its threads on CPUs $(echo $lists)"
@@ -175,6 +176,9 @@ fi
 
 # Control killed: not restarted; the flight controller hands the sticks to the pilot; the
 # drivers keep running.
+fc_handovers() { inside journalctl -u quadpipe-fc --no-pager -o cat | grep 'control -> rc_passthrough' || true; }
+handed_over_again() { [ "$(fc_handovers | wc -l)" -gt "$handovers_before" ]; }
+handovers_before=$(fc_handovers | wc -l)
 inside systemctl kill -s KILL quadpipe-control
 until_true 5 prop_is quadpipe-control ActiveState failed || true
 if [ "$(prop quadpipe-control ActiveState)" = failed ] && [ "$(prop quadpipe-control NRestarts)" = 0 ]; then
@@ -182,8 +186,8 @@ if [ "$(prop quadpipe-control ActiveState)" = failed ] && [ "$(prop quadpipe-con
 else
     fail "quadpipe-control after SIGKILL: $(prop quadpipe-control ActiveState), NRestarts $(prop quadpipe-control NRestarts)"
 fi
-if until_true 2 sh -c "nsenter -t $pid1 -m -p journalctl -u quadpipe-fc --no-pager -o cat | grep -q 'control -> rc_passthrough'"; then
-    pass "quadpipe-fc: $(inside journalctl -u quadpipe-fc --no-pager -o cat | grep 'control -> rc_passthrough' | tail -1)"
+if until_true 2 handed_over_again; then
+    pass "quadpipe-fc: $(fc_handovers | tail -1)"
 else
     fail "quadpipe-fc never switched to RC passthrough after control died"
 fi
