@@ -58,6 +58,8 @@ fn a_live_pick_place_flight_with_injected_faults_replays_bit_for_bit_and_a_chang
     let up: Value = serde_json::from_slice(&out.stdout).unwrap();
     let rec = &up["record"];
     assert_eq!(rec["replayable"], true, "{rec}");
+    let says_replay = format!("`quadpipe replay {}` checks them", file.display());
+    assert!(rec["summary"].as_str().is_some_and(|s| s.ends_with(&says_replay)), "{rec}");
     assert_eq!(rec["first_seq"], 0);
     assert_eq!(rec["lost"], 0);
     // Every cycle control ran was published, and every record published reached the file.

@@ -43,8 +43,9 @@ pub struct UpArgs {
     /// Where logs, histograms and summaries go [default: runs/<time>-<instance>].
     #[arg(long, value_name = "DIR")]
     pub run_dir: Option<PathBuf>,
-    /// Run control without pinning, SCHED_FIFO, mlockall or the zero CPU-latency request, and the
-    /// other services on any CPU.
+    /// Run control without pinning, SCHED_FIFO, mlockall or the zero CPU-latency request, and
+    /// `up` itself on any CPU (the other services still move off config control_loop.cpu, as
+    /// they do however they are started).
     #[arg(long)]
     pub no_rt: bool,
     /// Do not echo the children's logs (they are still written to the run directory).
@@ -823,7 +824,9 @@ impl<'a> Run<'a> {
             out.insert("control_died".into(), json!({ "status": status, "passthrough": switch }));
         }
         if let Some(r) = &self.record_report {
-            out.insert("record".into(), r.to_json());
+            let mut record = r.to_json();
+            record["summary"] = json!(r.describe());
+            out.insert("record".into(), record);
         }
         out.insert("fc_frames_seen".into(), json!(watch.fc_frames));
         let events: Vec<Value> = watch
@@ -876,13 +879,8 @@ fn print_table(s: &Value) {
     if let Some(d) = s.get("control_died") {
         println!("  control died: {d}");
     }
-    if let Some(r) = s.get("record") {
-        let file = r["file"].as_str().unwrap_or("?");
-        if r["replayable"] == true {
-            println!("  recorded {} cycles to {file}: `quadpipe replay {file}` checks them", r["records"]);
-        } else {
-            println!("  recorded {} cycles to {file}, not all replayable: {r}", r["records"]);
-        }
+    if let Some(summary) = s.get("record").and_then(|r| r["summary"].as_str()) {
+        println!("  recorded {summary}");
     }
     for (name, p) in s["processes"].as_object().into_iter().flatten() {
         let starts = p["starts"].as_u64().unwrap_or(0);
