@@ -184,6 +184,8 @@ fn cpus_of_each_thread(pid: u32) -> Vec<(String, Vec<usize>)> {
                 .collect();
             (task.file_name().to_string_lossy().into_owned(), cpus)
         })
+        // A thread that ended between the listing and the read.
+        .filter(|(_, cpus): &(String, Vec<usize>)| !cpus.is_empty())
         .collect()
 }
 

@@ -1,6 +1,8 @@
-//! Which CPUs a process runs on. Control pins itself to config `control_loop.cpu`; every other
-//! long-running process keeps off that CPU by itself ([`keep_off_control_cpu`]), so that the
-//! control loop has its core whoever started them: `quadpipe up`, systemd or a shell.
+//! Which CPUs a process runs on. Control pins itself to config `control_loop.cpu`; the drivers,
+//! `quadpipe-sim` and `quadpipe record` keep off that CPU by themselves
+//! ([`keep_off_control_cpu`]), so that the control loop has its core whoever started them:
+//! `quadpipe up`, systemd or a shell. (The short-lived tools, `spy`, `inject` and `tune`, do
+//! not: they load no configuration unless asked to.)
 
 use crate::config::Config;
 
@@ -87,13 +89,9 @@ pub fn keep_off_control_cpu(control_cpu: usize) -> Result<Placement, String> {
 /// [`keep_off_control_cpu`] for config `control_loop.cpu`, as a service starts (before its
 /// threads, though threads already running are moved too); a refusal is a warning on stderr
 /// and the service runs on.
-pub fn keep_off_control_cpu_or_warn(name: &str, cfg: &Config) -> Placement {
-    match keep_off_control_cpu(cfg.control_loop.cpu) {
-        Ok(placement) => placement,
-        Err(e) => {
-            eprintln!("{name}: warning: {e}");
-            Placement::OnlyCpu
-        }
+pub fn keep_off_control_cpu_or_warn(name: &str, cfg: &Config) {
+    if let Err(e) = keep_off_control_cpu(cfg.control_loop.cpu) {
+        eprintln!("{name}: warning: {e}");
     }
 }
 

@@ -171,7 +171,7 @@ pub struct MissionConfig {
 #[serde(deny_unknown_fields)]
 pub struct LoopConfig {
     pub rate_hz: f64,
-    /// CPU the control loop pins itself to; every other quadpipe process moves off it (`cpus`).
+    /// CPU the control loop pins itself to; the drivers, the simulator and the recorder move off it.
     pub cpu: usize,
     /// SCHED_FIFO priority, 1..99.
     pub priority: i32,
