@@ -193,9 +193,8 @@ fn cpus_of_each_thread(pid: u32) -> Vec<(String, Vec<usize>)> {
 /// thread off control's CPU by itself, onto the others this test may use.
 fn assert_keeps_off_control_cpu(binary: &str, pid: u32) {
     let control = Config::load(&repo_root().join("config/default.toml")).unwrap().control_loop.cpu;
-    let allowed = quadpipe_shared::cpus::cpus_allowed_now();
-    let others: Vec<usize> = allowed.iter().copied().filter(|c| *c != control).collect();
-    let expected = if others.is_empty() { allowed } else { others };
+    let others = quadpipe_shared::cpus::cpus_allowed_now_except(control);
+    let expected = if others.is_empty() { quadpipe_shared::cpus::cpus_allowed_now() } else { others };
     for (tid, cpus) in cpus_of_each_thread(pid) {
         assert_eq!(cpus, expected, "{binary} thread {tid}: control's CPU is {control}");
     }
