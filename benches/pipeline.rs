@@ -4,11 +4,15 @@
 //! the bench then steps a copy of that pipeline with a fresh pose, RC and servo sample every
 //! cycle (the heaviest cycle the loop sees).
 //!
+//! Beside it, taking a keyframe of that pipeline's state (what control does once a second while
+//! recording), and reading one back (what `quadpipe replay` does to start from it).
+//!
 //! `cargo bench --bench pipeline`
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use quadpipe_shared::config::Config;
 use quadpipe_shared::fsm::QuadState;
+use quadpipe_shared::keyframe::Keyframe;
 use quadpipe_shared::msg::{Event, PoseSample, RcSample, ServoStatus};
 use quadpipe_shared::{Inputs, Pipeline};
 use quadpipe_sim::lockstep::Lockstep;
@@ -97,5 +101,19 @@ fn bench_states(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_states);
+fn bench_keyframes(c: &mut Criterion) {
+    let cfg = Config::load_default().expect("default config");
+    let (pipeline, ..) = reach(&cfg, Event::PickPlace, QuadState::MoveWithBlock);
+    let mut keyframe = Box::<Keyframe>::default();
+    let mut group = c.benchmark_group("keyframe");
+    group.bench_function("capture_move_with_block", |b| {
+        b.iter(|| keyframe.capture(7, std::hint::black_box(&pipeline)).expect("it fits"))
+    });
+    keyframe.capture(7, &pipeline).expect("it fits");
+    eprintln!("keyframe of move_with_block: {} bytes", keyframe.len);
+    group.bench_function("read_back_move_with_block", |b| b.iter(|| keyframe.pipeline().expect("it reads")));
+    group.finish();
+}
+
+criterion_group!(benches, bench_states, bench_keyframes);
 criterion_main!(benches);

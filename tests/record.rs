@@ -75,6 +75,10 @@ fn a_live_pick_place_flight_with_injected_faults_replays_bit_for_bit_and_a_chang
     assert_eq!(r["identical"], true, "{r}");
     assert_eq!(r["cycles"], up["cycles"]);
     assert_eq!(r["file_complete"], true);
+    // The replayed core's whole state equals the live one's at each keyframe control sent.
+    let keyframes = up["services"]["control/keyframe"]["published"].as_u64().unwrap_or_default();
+    assert!(keyframes >= 9, "{}", up["services"]);
+    assert_eq!((r["keyframes_checked"].as_u64(), rec["keyframes"].as_u64()), (Some(keyframes), Some(keyframes)));
     // The replayed core ends where the live one did.
     for key in ["quad", "arm", "failsafe", "picks", "releases"] {
         assert_eq!(r["final_state"][key], up["final_state"][key], "{key}: {r} against {}", up["final_state"]);
@@ -155,6 +159,7 @@ fn a_lockstep_trial_recorded_by_sim_replays_identically_flies_as_without_the_rec
     assert_eq!(code, Some(0), "{r}");
     assert_eq!(r["identical"], true);
     assert_eq!(r["cycles"], steps);
+    assert_eq!(r["keyframes_checked"], steps / 1000, "a keyframe a second, as control writes them: {r}");
     // Every block delivered was picked by the replayed core too.
     assert!(r["final_state"]["picks"].as_u64() >= recorded["blocks_delivered"].as_u64(), "{r}");
 
@@ -315,7 +320,7 @@ fn a_recorder_given_another_profile_than_control_says_its_recording_will_not_rep
 }
 
 #[test]
-fn a_recording_that_joined_a_flight_under_way_is_reported_but_not_replayed() {
+fn a_recording_that_joined_a_flight_under_way_replays_from_its_first_keyframe() {
     let _one = common::one_up_at_a_time();
     let inst = instance("recjoin");
     let _on_failure = quadpipe_shared::ipc::InstanceResidue(inst.clone());
@@ -325,21 +330,30 @@ fn a_recording_that_joined_a_flight_under_way_is_reported_but_not_replayed() {
     let control_out = lines_of(control.stdout.take().unwrap());
     let mut control = KillOnDrop::new(control);
     assert_eq!(lines_until(&control_out, "READY", Duration::from_secs(10)), ["READY"]);
-    let (mut recorder, stdout, _stderr) = start_recorder(&file, &inst, "0.5");
+    // Long enough to hold two of control's keyframes (one a second).
+    let (mut recorder, stdout, _stderr) = start_recorder(&file, &inst, "2.5");
     assert!(recorder.wait_within(Duration::from_secs(10)).success());
     common::kill(control.id(), libc::SIGTERM);
     assert!(control.wait_within(Duration::from_secs(10)).success());
     let summary = recorder_summary(&stdout);
     let first = summary["first_seq"].as_u64().unwrap_or_else(|| panic!("nothing recorded: {summary}"));
     assert!(first > 0, "{summary}");
-    assert_eq!(summary["replayable"], false, "{summary}");
+    let keyframe = summary["first_keyframe"].as_u64().unwrap_or_else(|| panic!("no keyframe: {summary}"));
+    assert!(keyframe + 1 >= first && summary["keyframes"].as_u64() >= Some(2), "{summary}");
+    assert_eq!(summary["replayable"], true, "{summary}");
 
-    let out = quadpipe(&["replay", &file.display().to_string()]);
-    assert_eq!(out.status.code(), Some(1), "{out:?}");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains(&format!("starts at cycle {first}")) && stderr.contains("quadpipe report"), "{stderr}");
     let (code, json) = replay(&file);
-    assert_eq!((code, json["starts_at_cycle"].as_u64()), (Some(1), Some(first)), "{json}");
+    assert_eq!(code, Some(0), "{json}");
+    assert_eq!((json["starts_at_cycle"].as_u64(), json["from_keyframe"].as_u64()), (Some(first), Some(keyframe)));
+    assert_eq!(json["identical"], true, "{json}");
+    assert!(json["keyframes_checked"].as_u64() >= Some(1), "the state was checked at the next keyframe: {json}");
+    let replayed = json["cycles"].as_u64().unwrap_or_default();
+    let records = summary["records"].as_u64().unwrap_or_default();
+    assert_eq!(replayed + json["skipped"].as_u64().unwrap_or_default(), records, "{json}\n{summary}");
+    assert!(replayed > 500, "{json}");
+    let out = quadpipe(&["replay", &file.display().to_string()]);
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(said.contains(&format!("replayed from its keyframe after cycle {keyframe}")), "{said}");
     let report = quadpipe(&["report", &file.display().to_string(), "--json"]);
     assert_eq!(report.status.code(), Some(0), "{report:?}");
     assert_eq!(quadpipe_shared::ipc::residual_files(&inst), Vec::<String>::new());

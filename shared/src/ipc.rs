@@ -5,6 +5,7 @@
 //! the iceoryx2 file prefix, so two runs on one machine (parallel tests, say) never share a
 //! service, and everything a run leaves in shared memory can be found and checked by name.
 
+use crate::keyframe::Keyframe;
 use crate::msg::{
     FaultCommand, FcOutput, PoseSample, PwmCommand, RcSample, ServoGoal, ServoStatus, SimTruth, Stamped, Telemetry,
     TuneCommand,
@@ -81,6 +82,10 @@ pub const SIM_FAULT: Topic<FaultCommand> = Topic::new("sim/fault", 16, 0);
 /// publisher and one subscriber (the recorder) keep its shared memory to ~12.5 MiB (1 028
 /// records of 12.5 KiB). Not in [`TOPIC_NAMES`]: a spy could not join it.
 pub const RECORD: Topic<CycleRecord> = Topic::new("control/record", 1024, 0).with_ports(1, 1);
+
+/// The flight core's state once a second while recording, so that a recording that starts
+/// later replays from it (8 KiB each; the buffer holds eight seconds of them).
+pub const KEYFRAME: Topic<Keyframe> = Topic::new("control/keyframe", 8, 0).with_ports(1, 1);
 
 /// Topic names, for listings and the spy tool.
 pub const TOPIC_NAMES: [&str; 10] = [

@@ -45,7 +45,7 @@ pub enum KinError {
 ///
 /// Every derived constant (w_B, u_P, a, b, c, …) is recomputed from the public fields on each
 /// call — a few multiplications — so editing a field can never leave a stale cache behind.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DeltaGeometry {
     /// s_B: side of the base triangle through the three shoulder joints.
     pub base_side_m: f64,
@@ -277,7 +277,7 @@ pub const RAD_PER_COUNT: f64 = crate::proto::xl320::POSITION_RANGE_DEG
 
 /// Servo position counts ↔ joint angles: θ = (pos − zero)·(300°/1024)·dir (SPEC §4). Servo
 /// index 0..3 is joint 1, joint 2, joint 3, gripper.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ServoMap {
     zero_counts: [f64; SERVO_COUNT],
     direction: [f64; SERVO_COUNT],

@@ -15,6 +15,7 @@ pub mod failsafe;
 pub mod fault_samples;
 pub mod fsm;
 pub mod ipc;
+pub mod keyframe;
 pub mod kinematics;
 pub mod msg;
 pub mod pipeline;

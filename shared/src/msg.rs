@@ -97,7 +97,7 @@ impl PoseSample {
 
 /// Flight mode chosen on the RC mode switch.
 #[repr(u8)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
 pub enum RcMode {
     #[default]
     Manual = 0,
@@ -116,7 +116,7 @@ impl RcMode {
 
 /// Mission event chosen on the RC event selector.
 #[repr(u8)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
 pub enum Event {
     #[default]
     Hover = 0,
@@ -361,7 +361,7 @@ impl TuneCommand {
 
 /// Outcome of the last tune command, reported in telemetry.
 #[repr(u8)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
 pub enum TuneResult {
     #[default]
     None = 0,

@@ -19,6 +19,7 @@ use crate::msg::{
 use crate::proto::xl320::POSITION_CENTER;
 use crate::{s_to_ns, seconds_between};
 use nalgebra::{UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
 
 /// The most samples of one input the control loop takes per cycle; the service drains the
 /// rest and reports them as overflow.
@@ -51,10 +52,13 @@ pub struct Inputs<'a> {
 
 /// Everything a cycle sends. `stamp_ns` fields hold the cycle time; the service overwrites
 /// them with the send time.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Outputs {
+    #[serde(with = "crate::keyframe::pod")]
     pub pwm: PwmCommand,
+    #[serde(with = "crate::keyframe::pod")]
     pub servo_goal: ServoGoal,
+    #[serde(with = "crate::keyframe::pod")]
     pub telemetry: Telemetry,
 }
 
@@ -71,7 +75,7 @@ pub fn mission_state_json(tel: &Telemetry) -> serde_json::Value {
 }
 
 /// The newest accepted pose, turned into what the controller needs.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 struct PoseEstimate {
     stamp_ns: u64,
     /// Quad centre (the marker offset calibrated out), world frame.
@@ -91,7 +95,7 @@ struct Decision {
 }
 
 /// The mission flown in AUTO, once it has a hold point.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 struct ActiveMission {
     event: Event,
     hold_point: Vector3<f64>,
@@ -99,7 +103,7 @@ struct ActiveMission {
     geofence: Geofence,
 }
 
-#[derive(Clone)]
+#[derive(Clone, Serialize, Deserialize)]
 pub struct Pipeline {
     period_s: f64,
     failsafe_cfg: FailsafeConfig,
@@ -126,7 +130,9 @@ pub struct Pipeline {
     pose: Option<PoseEstimate>,
     pickup: Option<Vector3<f64>>,
     dropoff: Option<Vector3<f64>>,
+    #[serde(with = "crate::keyframe::pod::option")]
     rc: Option<RcSample>,
+    #[serde(with = "crate::keyframe::pod::option")]
     servo: Option<ServoStatus>,
     mission: Option<ActiveMission>,
     /// AUTO was selected (or the event changed) and the mission waits for a good pose.

@@ -4,9 +4,11 @@
 //! Control publishes one [`CycleRecord`] per cycle on `control/record` when asked to
 //! (`quadpipe up --record FILE`); the recorder writes them to a file; [`Replay`] steps a fresh
 //! `Pipeline` built from the same configuration through them and compares every output.
-//! A replay needs every record from the first cycle on: the pipeline's state is not recorded,
-//! it is rebuilt by stepping.
+//! A replay starts from the first cycle, with a fresh pipeline, or from a [`Keyframe`] (the
+//! pipeline's state, which control sends once a second while recording), and then needs every
+//! record after it. Passing a keyframe, it checks the state too.
 
+use crate::keyframe::{self, Keyframe, KeyframeError, KEYFRAME_BYTES};
 use crate::msg::{PoseSample, PwmCommand, RcSample, ServoGoal, ServoStatus, Stamped, Telemetry, TuneCommand};
 use crate::pipeline::{MAX_SAMPLES_PER_CYCLE, MAX_TUNES_PER_CYCLE};
 use crate::{Config, Inputs, Outputs, Pipeline};
@@ -110,11 +112,16 @@ pub enum Divergence {
     NotRecorded { seq: u64, left_out: [u32; 4] },
     /// `step` returned different outputs; `outputs` names which (pwm, servo_goal, telemetry).
     Outputs { seq: u64, outputs: Vec<&'static str>, recorded: Box<Outputs>, replayed: Box<Outputs> },
+    /// The outputs agreed, but the state after cycle `seq` is not the keyframe's.
+    State { seq: u64 },
 }
 
 impl std::fmt::Display for Divergence {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
+            Divergence::Gap { expected_seq, got_seq } if got_seq < expected_seq => {
+                write!(f, "the record of cycle {got_seq} comes again after cycle {}", expected_seq - 1)
+            }
             Divergence::Gap { expected_seq, got_seq } => {
                 write!(f, "record of cycle {expected_seq} is missing (the next one is cycle {got_seq})")
             }
@@ -126,24 +133,70 @@ impl std::fmt::Display for Divergence {
             Divergence::Outputs { seq, outputs, .. } => {
                 write!(f, "cycle {seq}: {} differ from the recording", outputs.join(", "))
             }
+            Divergence::State { seq } => write!(
+                f,
+                "after cycle {seq} the flight core's state differs from the recorded keyframe (the outputs agreed)"
+            ),
         }
     }
 }
 
-/// Steps a fresh pipeline through a recording, record by record, from cycle 0.
+/// Steps a pipeline through a recording, record by record: a fresh one from cycle 0, or one
+/// read from a keyframe from the cycle after it.
 pub struct Replay {
     pipeline: Pipeline,
     next_seq: u64,
+    replayed: u64,
+    keyframes_checked: u64,
+    /// Where the keyframe's encoding of the replayed state goes (8 KiB: kept off the stack).
+    scratch: Box<[u8; KEYFRAME_BYTES]>,
 }
 
 impl Replay {
     pub fn new(cfg: &Config) -> Self {
-        Self { pipeline: Pipeline::new(cfg), next_seq: 0 }
+        Self::starting(Pipeline::new(cfg), 0)
+    }
+
+    /// Starts from the state `keyframe` holds: the first record replayed is cycle `keyframe.seq + 1`.
+    pub fn from_keyframe(keyframe: &Keyframe) -> Result<Self, KeyframeError> {
+        Ok(Self::starting(keyframe.pipeline()?, keyframe.seq.saturating_add(1)))
+    }
+
+    fn starting(pipeline: Pipeline, next_seq: u64) -> Self {
+        Self { pipeline, next_seq, replayed: 0, keyframes_checked: 0, scratch: Box::new([0; KEYFRAME_BYTES]) }
     }
 
     /// Records replayed and found identical so far.
     pub fn cycles(&self) -> u64 {
+        self.replayed
+    }
+
+    /// The cycle the next record must be.
+    pub fn next_seq(&self) -> u64 {
         self.next_seq
+    }
+
+    /// Keyframes found identical to the replayed state.
+    pub fn keyframes_checked(&self) -> u64 {
+        self.keyframes_checked
+    }
+
+    /// Compares the replayed state with a keyframe of the cycle just replayed. `Ok(false)`: it
+    /// was not checked (it is of another cycle, or from another build, whose encoding differs).
+    pub fn check_keyframe(&mut self, keyframe: &Keyframe) -> Result<bool, Divergence> {
+        if self.replayed == 0
+            || keyframe.seq.checked_add(1) != Some(self.next_seq)
+            || keyframe.fingerprint != keyframe::build_fingerprint()
+        {
+            return Ok(false);
+        }
+        let same = keyframe::encode(&self.pipeline, &mut self.scratch[..])
+            .is_ok_and(|n| self.scratch[..n] == *keyframe.state_bytes());
+        if !same {
+            return Err(Divergence::State { seq: keyframe.seq });
+        }
+        self.keyframes_checked += 1;
+        Ok(true)
     }
 
     pub fn pipeline(&self) -> &Pipeline {
@@ -167,7 +220,8 @@ impl Replay {
                 replayed: Box::new(replayed),
             });
         }
-        self.next_seq += 1;
+        self.next_seq = self.next_seq.saturating_add(1);
+        self.replayed += 1;
         Ok(())
     }
 }
@@ -245,6 +299,66 @@ mod tests {
         assert_eq!(replay.cycles(), 2000);
         // The flight did something worth replaying: it accepted poses and RC.
         assert!(replay.pipeline().accepted()[0] > 200 && replay.pipeline().accepted()[1] > 50);
+    }
+
+    /// [`fly`], with the pipeline's keyframe after every cycle `k` with `(k + 1) % every == 0`.
+    fn fly_with_keyframes(cfg: &Config, cycles: u64, every: u64) -> (Vec<CycleRecord>, Vec<Keyframe>) {
+        let mut pipeline = Pipeline::new(cfg);
+        let (mut records, mut keyframes) = (Vec::new(), Vec::new());
+        for (i, rec) in fly(cfg, cycles).into_iter().enumerate() {
+            let inputs = rec.inputs().expect("whole");
+            pipeline.step(rec.now_ns, &inputs);
+            if (i as u64 + 1) % every == 0 {
+                let mut k = Keyframe::default();
+                k.capture(i as u64, &pipeline).expect("the state fits a keyframe");
+                keyframes.push(k);
+            }
+            records.push(rec);
+        }
+        (records, keyframes)
+    }
+
+    #[test]
+    fn a_replay_from_a_keyframe_goes_on_bit_for_bit_and_checks_the_next_keyframe() {
+        let cfg = config();
+        let (records, keyframes) = fly_with_keyframes(&cfg, 3000, 1000);
+        assert_eq!(keyframes.len(), 3);
+        let mut replay = Replay::from_keyframe(&keyframes[0]).unwrap();
+        assert_eq!(replay.next_seq(), 1000);
+        for r in &records[1000..2000] {
+            replay.step(r).unwrap();
+        }
+        assert_eq!(replay.check_keyframe(&keyframes[1]), Ok(true));
+        // A keyframe of another cycle is not checked.
+        assert_eq!(replay.check_keyframe(&keyframes[0]), Ok(false));
+        assert_eq!((replay.cycles(), replay.keyframes_checked()), (1000, 1));
+        // It needs the record after the keyframe.
+        let mut replay = Replay::from_keyframe(&keyframes[1]).unwrap();
+        assert_eq!(replay.step(&records[2001]), Err(Divergence::Gap { expected_seq: 2000, got_seq: 2001 }));
+    }
+
+    #[test]
+    fn a_replay_from_cycle_0_checks_every_keyframe_it_passes_and_finds_a_changed_state() {
+        let cfg = config();
+        let (records, mut keyframes) = fly_with_keyframes(&cfg, 2000, 500);
+        let mut replay = Replay::new(&cfg);
+        let mut k = keyframes.iter();
+        for r in &records {
+            replay.step(r).unwrap();
+            if let Some(next) = k.as_slice().first().filter(|k| k.seq == r.seq) {
+                assert_eq!(replay.check_keyframe(next), Ok(true), "after cycle {}", r.seq);
+                k.next();
+            }
+        }
+        assert_eq!(replay.keyframes_checked(), 4);
+
+        // One bit of state changed, which no output shows yet: the keyframe check finds it.
+        let mut replay = Replay::new(&cfg);
+        records[..500].iter().for_each(|r| replay.step(r).unwrap());
+        let changed = &mut keyframes[0];
+        let last = changed.len as usize - 1;
+        changed.state[last] ^= 1;
+        assert_eq!(replay.check_keyframe(changed), Err(Divergence::State { seq: 499 }));
     }
 
     #[test]

@@ -6,10 +6,14 @@
 //! order) without its unused sample slots: the fields up to `left_out`, the samples kept of each
 //! input, then the outputs. A typical cycle takes no new sample, so that is ~0.7 KiB instead
 //! of the record's 12.5 KiB. Beside them, every 10th cycle as JSON on `control/telemetry`
-//! ([`super::flight_view`]), for tools that know no quadpipe layout.
+//! ([`super::flight_view`]), for tools that know no quadpipe layout, and a keyframe of the
+//! flight core's state once a second on `control/keyframe` (the cycle, the build's fingerprint,
+//! then the state in postcard), each after the record of its cycle (or, where that record was
+//! lost, before the next).
 
 use super::flight_view as view;
 use mcap::records::{op, Record};
+use quadpipe_shared::keyframe::{Keyframe, KEYFRAME_BYTES};
 use quadpipe_shared::record::CycleRecord;
 use quadpipe_shared::Config;
 use std::collections::BTreeMap;
@@ -21,6 +25,13 @@ const CONFIG_METADATA: &str = "quadpipe.config";
 const SCHEMA_NAME: &str = "quadpipe.CycleRecord";
 /// Not a well-known MCAP encoding: the raw bytes of a `#[repr(C)]` struct.
 const ENCODING: &str = "x-quadpipe-repr-c";
+const KEYFRAME_SCHEMA_NAME: &str = "quadpipe.Keyframe";
+/// The cycle (u64, little-endian), the 32-byte build fingerprint, then the postcard state.
+const KEYFRAME_ENCODING: &str = "x-quadpipe-keyframe";
+const KEYFRAME_SCHEMA: &str = "quadpipe Keyframe (shared/src/keyframe.rs): the flight core's state after the cycle; \
+     u64 little-endian cycle, 32-byte build fingerprint, then the Pipeline in postcard";
+/// Bytes of a keyframe message before its state.
+const KEYFRAME_HEAD: usize = 8 + 32;
 
 /// The texts a configuration was loaded from.
 #[derive(Debug, Clone, PartialEq)]
@@ -79,6 +90,7 @@ pub struct FlightWriter {
     writer: mcap::Writer<BufWriter<std::fs::File>>,
     channel: u16,
     view_channel: u16,
+    keyframe_channel: u16,
     buffer: Vec<u8>,
     pub path: PathBuf,
 }
@@ -106,10 +118,16 @@ impl FlightWriter {
         let view_schema = writer.add_schema(view::SCHEMA_NAME, "jsonschema", &view_schema).map_err(fail)?;
         let every = BTreeMap::from([("every_nth_cycle".to_string(), view::VIEW_EVERY.to_string())]);
         let view_channel = writer.add_channel(view_schema, view::TOPIC, "json", &every).map_err(fail)?;
+        let keyframe_schema =
+            writer.add_schema(KEYFRAME_SCHEMA_NAME, KEYFRAME_ENCODING, KEYFRAME_SCHEMA.as_bytes()).map_err(fail)?;
+        let keyframe_channel = writer
+            .add_channel(keyframe_schema, quadpipe_shared::ipc::KEYFRAME.name, KEYFRAME_ENCODING, &BTreeMap::new())
+            .map_err(fail)?;
         Ok(Self {
             writer,
             channel,
             view_channel,
+            keyframe_channel,
             buffer: Vec::with_capacity(std::mem::size_of::<CycleRecord>()),
             path: path.to_path_buf(),
         })
@@ -137,6 +155,22 @@ impl FlightWriter {
             self.writer.write_to_known_channel(&header, &self.buffer).map_err(fail)?;
         }
         Ok(())
+    }
+
+    /// Writes a keyframe: after the record of its cycle, or, where that was lost, before the
+    /// next record (a replay reads them in order).
+    pub fn write_keyframe(&mut self, keyframe: &Keyframe) -> Result<(), String> {
+        let header = mcap::records::MessageHeader {
+            channel_id: self.keyframe_channel,
+            sequence: keyframe.seq as u32,
+            log_time: keyframe.stamp_ns,
+            publish_time: keyframe.stamp_ns,
+        };
+        self.buffer.clear();
+        self.buffer.extend_from_slice(&keyframe.seq.to_le_bytes());
+        self.buffer.extend_from_slice(&keyframe.fingerprint);
+        self.buffer.extend_from_slice(keyframe.state_bytes());
+        self.writer.write_to_known_channel(&header, &self.buffer).map_err(|e| format!("{}: {e}", self.path.display()))
     }
 
     pub fn finish(mut self) -> Result<(), String> {
@@ -200,6 +234,27 @@ fn decode(bytes: &[u8]) -> Option<CycleRecord> {
     take(bytes, &mut at, std::slice::from_mut(&mut r.servo_goal))?;
     take(bytes, &mut at, std::slice::from_mut(&mut r.telemetry))?;
     (at == bytes.len()).then_some(r)
+}
+
+fn decode_keyframe(bytes: &[u8]) -> Option<Keyframe> {
+    let state = bytes.get(KEYFRAME_HEAD..).filter(|s| !s.is_empty() && s.len() <= KEYFRAME_BYTES)?;
+    let mut k = Keyframe {
+        seq: u64::from_le_bytes(bytes.get(..8)?.try_into().ok()?),
+        fingerprint: bytes.get(8..KEYFRAME_HEAD)?.try_into().ok()?,
+        len: state.len() as u64,
+        ..Keyframe::default()
+    };
+    k.state[..state.len()].copy_from_slice(state);
+    Some(k)
+}
+
+/// What a recording holds, in file order.
+pub enum Item<'a> {
+    Cycle(&'a CycleRecord),
+    Keyframe(&'a Keyframe),
+    /// A keyframe this build cannot hold (a larger one, from another build) or a damaged one:
+    /// why. The reading goes on.
+    UnreadableKeyframe(String),
 }
 
 /// A recording, read record by record from disk (never whole: an hour of flight is ~2.6 GB).
@@ -298,11 +353,37 @@ impl FlightFile {
     /// of cycle records whose schema is not this build's layout is an error (nothing of it is
     /// decoded); a record that does not decode ends the reading as damage.
     pub fn for_each_cycle(&self, mut each: impl FnMut(&CycleRecord) -> bool) -> Result<Cut, String> {
+        self.for_each(|item| match item {
+            Item::Cycle(record) => each(record),
+            Item::Keyframe(_) | Item::UnreadableKeyframe(_) => true,
+        })
+    }
+
+    /// [`Self::for_each_cycle`], with the keyframes between the records. (A keyframe of
+    /// another build is passed on: [`Keyframe::pipeline`] refuses it; one that does not fit
+    /// this build's [`Keyframe`] is passed on as unreadable.)
+    pub fn for_each(&self, mut each: impl FnMut(Item<'_>) -> bool) -> Result<Cut, String> {
         let expected_schema = schema_text();
         let mut schemas = BTreeMap::new();
         let mut channels = std::collections::BTreeSet::new();
+        let mut keyframe_schemas = std::collections::BTreeSet::new();
+        let mut keyframe_channels = std::collections::BTreeSet::new();
         let mut damage = None;
         let cut = self.scan(|record| match record {
+            Record::Schema { header, .. }
+                if header.name == KEYFRAME_SCHEMA_NAME && header.encoding == KEYFRAME_ENCODING =>
+            {
+                keyframe_schemas.insert(header.id);
+                Ok(true)
+            }
+            Record::Channel(c)
+                if c.topic == quadpipe_shared::ipc::KEYFRAME.name
+                    && c.message_encoding == KEYFRAME_ENCODING
+                    && keyframe_schemas.contains(&c.schema_id) =>
+            {
+                keyframe_channels.insert(c.id);
+                Ok(true)
+            }
             Record::Schema { header, data } => {
                 let ours = header.name == SCHEMA_NAME && header.encoding == ENCODING;
                 schemas.insert(header.id, (ours && *data == *expected_schema.as_bytes(), String::from_utf8_lossy(&data).into_owned()));
@@ -320,8 +401,18 @@ impl FlightFile {
                     other.map_or("no schema", |(_, text)| text.as_str()),
                 )),
             },
+            Record::Message { header, data } if keyframe_channels.contains(&header.channel_id) => {
+                match decode_keyframe(&data) {
+                    Some(keyframe) => Ok(each(Item::Keyframe(&keyframe))),
+                    None => Ok(each(Item::UnreadableKeyframe(format!(
+                        "keyframe message {} ({} bytes): not a keyframe this build can hold",
+                        header.sequence,
+                        data.len()
+                    )))),
+                }
+            }
             Record::Message { header, data } if channels.contains(&header.channel_id) => match decode(&data) {
-                Some(record) => Ok(each(&record)),
+                Some(record) => Ok(each(Item::Cycle(&record))),
                 None => {
                     damage = Some(format!("cycle record {} ({} bytes) does not decode", header.sequence, data.len()));
                     Ok(false)

@@ -52,8 +52,9 @@ enum Command {
     /// Record every cycle of a running control (started with `--record`) to an MCAP file, as
     /// `up --record FILE` does.
     Record(record::RecordArgs),
-    /// Step the flight core through a recording (`up --record FILE`, or `record` from the first cycle) and check that every
-    /// output is the recorded one, bit for bit.
+    /// Step the flight core through a recording (`up --record FILE`, `record`, `sim --record`),
+    /// from cycle 0 or its first keyframe, and check that every output, and the state at each
+    /// keyframe, is the recorded one, bit for bit.
     Replay(replay::ReplayArgs),
     /// What a recorded flight did: time per mission and failsafe state, position error, picks;
     /// and a plot (SVG) of position, set point, PWM and error.

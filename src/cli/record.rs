@@ -1,16 +1,17 @@
 //! The recorder `up --record FILE` runs beside the flight, and `quadpipe record --out FILE` runs
 //! on its own (on the vehicle, beside control started with `--record`): a thread (on `up`'s
-//! CPUs, never control's) that subscribes to `control/record`, before control starts so that the
-//! file begins at control's first cycle (or while it flies: then the file can be reported, not
-//! replayed), and writes each record as it comes. It drains in batches every few milliseconds
+//! CPUs, never control's) that subscribes to `control/record` and `control/keyframe`, before
+//! control starts so that the file begins at control's first cycle (or while it flies: then a
+//! replay starts from the first keyframe), and writes each record as it comes, each keyframe
+//! after its cycle's record. It drains in batches every few milliseconds
 //! rather than being woken per cycle: a wake-up would cost the control loop a notification each
 //! cycle, and the topic's buffer holds a second of cycles.
 
 use super::flight_file::{ConfigTexts, FlightFile, FlightWriter};
 use super::{CliError, ConfigArg};
 use quadpipe_shared::ipc::{self, Bus};
+use quadpipe_shared::keyframe::Keyframe;
 use quadpipe_shared::process::{shutdown_flag, stopping};
-use quadpipe_shared::record::Replay;
 use quadpipe_shared::Config;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
@@ -33,6 +34,9 @@ pub struct RecordReport {
     pub lost: u64,
     /// Records of cycles that took more samples than a record holds.
     pub incomplete: u64,
+    /// Keyframes written, and the cycle of the first.
+    pub keyframes: u64,
+    pub first_keyframe: Option<u64>,
     /// Failed receives (the first is in `error` when nothing else failed).
     pub receive_errors: u64,
     pub bytes: u64,
@@ -55,6 +59,8 @@ impl RecordReport {
             "first_seq": self.first_seq,
             "lost": self.lost,
             "incomplete": self.incomplete,
+            "keyframes": self.keyframes,
+            "first_keyframe": self.first_keyframe,
             "receive_errors": self.receive_errors,
             "bytes": self.bytes,
             "error": self.error,
@@ -68,23 +74,46 @@ impl RecordReport {
         !self.write_failed
             && self.lost == 0
             && self.incomplete == 0
-            && self.first_seq == Some(0)
+            && (self.first_seq == Some(0) || self.joined_replayable_from().is_some())
             && self.config_differs.is_none()
+    }
+
+    /// For a recording that joined a flight under way: the keyframe its replay starts from,
+    /// when records follow it.
+    fn joined_replayable_from(&self) -> Option<u64> {
+        let last_seq = self.first_seq? + self.records.checked_sub(1)? + self.lost;
+        self.first_keyframe.filter(|k| *k < last_seq)
     }
 
     /// One line for a person: what was recorded, and what can be done with it.
     pub fn describe(&self) -> String {
         let file = self.path.display();
         let head = format!("{} cycles ({} bytes) to {file}", self.records, self.bytes);
-        if self.replayable() {
-            format!("{head}: `quadpipe replay {file}` checks them")
-        } else if let Some(first) = self.first_seq.filter(|first| *first > 0 && !self.write_failed) {
-            format!(
-                "{head}, from cycle {first} of a flight under way: `quadpipe report {file}` reads it; \
-                 `replay` needs a recording from control's first cycle"
-            )
-        } else {
-            format!("{head}, not all replayable: {}", self.to_json())
+        match (self.replayable(), self.first_seq.filter(|first| *first > 0)) {
+            (true, None) => format!("{head}: `quadpipe replay {file}` checks them"),
+            (true, Some(first)) => format!(
+                "{head}, from cycle {first} of a flight under way: `quadpipe replay {file}` checks the cycles \
+                 after its first keyframe (cycle {})",
+                self.first_keyframe.unwrap_or_default()
+            ),
+            (false, Some(first))
+                if !self.write_failed
+                    && self.lost == 0
+                    && self.config_differs.is_none()
+                    && self.joined_replayable_from().is_none() =>
+            {
+                format!(
+                    "{head}, from cycle {first} of a flight under way, with no keyframe of control's (one a \
+                     second) before its last record: `quadpipe report {file}` reads it; `replay` needs a \
+                     keyframe or cycle 0"
+                )
+            }
+            (false, _) if self.lost > 0 && !self.write_failed && self.config_differs.is_none() => format!(
+                "{head}, {} records lost (the recorder fell behind): `quadpipe replay {file}` checks the others \
+                 it can, going on from the keyframe after each gap",
+                self.lost
+            ),
+            _ => format!("{head}, not all replayable: {}", self.to_json()),
         }
     }
 }
@@ -186,7 +215,7 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
         eprintln!(
             "record: warning: this recording will not replay: the flight core built from the configuration \
              it holds ({}, profile {}) did not give control's outputs ({divergence}); give `quadpipe record` \
-             control's --config and --profile",
+             control's --config and --profile, and run the same build of quadpipe as control",
             cfg.system_file.display(),
             cfg.profile_name
         );
@@ -211,21 +240,20 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
 const CONFIG_CHECK_CYCLES: u64 = 50;
 
 /// Whether the flight core rebuilt from the configuration `path` holds diverges from the recorded
-/// outputs within its first cycles, and how.
+/// outputs within its first cycles (from cycle 0, or from the first keyframe), and how.
 fn first_cycles_diverge(path: &Path) -> Option<String> {
     let checked = || -> Result<Option<String>, String> {
         let file = FlightFile::open(path)?;
         let cfg = file.config()?.config().map_err(|e| e.to_string())?;
-        let mut replay = Replay::new(&cfg);
-        let (mut stepped, mut divergence) = (0, None);
-        file.for_each_cycle(|record| {
-            stepped += 1;
-            if let Err(d) = replay.step(record) {
-                divergence = Some(d.to_string());
-            }
-            divergence.is_none() && stepped < CONFIG_CHECK_CYCLES
-        })?;
-        Ok(divergence)
+        let replayed = super::replay::replay_file(&file, &cfg, Some(CONFIG_CHECK_CYCLES))?;
+        Ok(match (replayed.divergence, replayed.cycles) {
+            (Some(d), _) => Some(d.to_string()),
+            (None, 0) => Some(format!(
+                "no cycle replayed ({})",
+                replayed.keyframe_error.as_deref().unwrap_or("no keyframe with records after it")
+            )),
+            (None, _) => None,
+        })
     };
     checked().unwrap_or_else(|e| Some(format!("the file does not read back: {e}")))
 }
@@ -294,9 +322,9 @@ fn record(
 ) -> RecordReport {
     let mut report = RecordReport { path: writer.path.clone(), ..Default::default() };
     let opened = Bus::open(instance, "quadpipe-record")
-        .and_then(|bus| bus.subscriber(&ipc::RECORD).map(|s| (bus, s)))
+        .and_then(|bus| Ok((bus.subscriber(&ipc::RECORD)?, bus.subscriber(&ipc::KEYFRAME)?, bus)))
         .map_err(|e| e.to_string());
-    let (_bus, subscriber) = match opened {
+    let (subscriber, keyframes, _bus) = match opened {
         Ok(ports) => {
             let _ = ready.send(Ok(()));
             ports
@@ -308,6 +336,7 @@ fn record(
         }
     };
     let mut next_seq = None;
+    let mut pending = Pending::default();
     let mut last_drain = false;
     loop {
         // The stop is looked at before draining, so the last drain comes after it.
@@ -325,6 +354,9 @@ fn record(
                 }
             };
             let rec = sample.payload();
+            // Control sends keyframe k before record k + 1, so the keyframes of the cycles before
+            // this record are all there now.
+            pending.receive(&keyframes, &mut report);
             if next_seq.is_some_and(|expected| rec.seq < expected) {
                 // A new control run: its cycles belong in a recording of their own.
                 report.control_restarted_after = next_seq.map(|next| next - 1);
@@ -334,6 +366,7 @@ fn record(
             if let Some(expected) = next_seq {
                 report.lost += rec.seq.saturating_sub(expected);
             }
+            pending.write_before(rec.seq, next_seq, &mut writer, &mut report);
             next_seq = Some(rec.seq + 1);
             report.records += 1;
             if rec.left_out != [0; 4] {
@@ -345,6 +378,11 @@ fn record(
                     report.error.get_or_insert(e);
                 }
             }
+        }
+        // The keyframe of the last record written, if it came (a new run's are dropped as stale).
+        pending.receive(&keyframes, &mut report);
+        if let Some(next) = next_seq {
+            pending.write_before(next, next_seq, &mut writer, &mut report);
         }
         if last_drain || report.write_failed || report.control_restarted_after.is_some() {
             break;
@@ -358,4 +396,118 @@ fn record(
     }
     report.bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
     report
+}
+
+/// Keyframes received whose cycle's record is not written yet.
+#[derive(Default)]
+struct Pending(std::collections::VecDeque<Box<Keyframe>>);
+
+impl Pending {
+    /// Control sends one a second, and the topic holds eight: more waiting than that is stale.
+    const MAX: usize = 8;
+
+    /// Takes every keyframe received.
+    fn receive(&mut self, keyframes: &ipc::TopicSubscriber<Keyframe>, report: &mut RecordReport) {
+        loop {
+            match keyframes.receive() {
+                Ok(Some(k)) => self.push(k.payload()),
+                Ok(None) => return,
+                Err(e) => {
+                    report.receive_errors += 1;
+                    report.error.get_or_insert(format!("receiving from {}: {e:?}", ipc::KEYFRAME.name));
+                    return;
+                }
+            }
+        }
+    }
+
+    fn push(&mut self, keyframe: &Keyframe) {
+        if self.0.len() == Self::MAX {
+            self.0.pop_front();
+        }
+        self.0.push_back(Box::new(*keyframe));
+    }
+
+    /// Writes the keyframes of cycles before `seq` (the next record's), in order: each after
+    /// its cycle's record, or, where that record was lost, before the next one (a replay goes
+    /// on from it). One older than the records written (`next_seq`: the cycle after the last)
+    /// is dropped: it is of cycles the file has passed, or of a new run of control.
+    fn write_before(&mut self, seq: u64, next_seq: Option<u64>, writer: &mut FlightWriter, report: &mut RecordReport) {
+        while let Some(k) = self.0.front().filter(|k| k.seq < seq) {
+            let stale = k.seq.saturating_add(1) < next_seq.unwrap_or(seq);
+            if !stale && !report.write_failed {
+                match writer.write_keyframe(k) {
+                    Ok(()) => {
+                        report.keyframes += 1;
+                        report.first_keyframe.get_or_insert(k.seq);
+                    }
+                    Err(e) => {
+                        report.write_failed = true;
+                        report.error.get_or_insert(e);
+                    }
+                }
+            }
+            self.0.pop_front();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::flight_file::{FlightFile, Item};
+    use super::*;
+    use quadpipe_shared::record::CycleRecord;
+
+    fn keyframe(seq: u64) -> Keyframe {
+        Keyframe { seq, len: 1, ..Keyframe::default() }
+    }
+
+    /// Writes records of `seqs` as the recorder does, with the keyframes `arrived` before each
+    /// record (by its index); answers the file's order as "r<seq>" and "k<seq>".
+    fn order(test: &str, seqs: &[u64], arrived: &[(usize, u64)]) -> Vec<String> {
+        let dir = std::env::temp_dir().join(format!("quadpipe-pending-{test}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("f.mcap");
+        let _ = std::fs::remove_file(&path);
+        let cfg = Config::load_default().unwrap();
+        let mut writer = FlightWriter::create(&path, &ConfigTexts::of(&cfg).unwrap()).unwrap();
+        let (mut pending, mut report, mut next_seq) = (Pending::default(), RecordReport::default(), None);
+        for (i, &seq) in seqs.iter().enumerate() {
+            arrived.iter().filter(|(at, _)| *at == i).for_each(|(_, k)| pending.push(&keyframe(*k)));
+            pending.write_before(seq, next_seq, &mut writer, &mut report);
+            writer.write(&CycleRecord { seq, ..Default::default() }).unwrap();
+            next_seq = Some(seq + 1);
+        }
+        arrived.iter().filter(|(at, _)| *at == seqs.len()).for_each(|(_, k)| pending.push(&keyframe(*k)));
+        pending.write_before(next_seq.unwrap(), next_seq, &mut writer, &mut report);
+        writer.finish().unwrap();
+        let mut items = Vec::new();
+        FlightFile::open(&path)
+            .unwrap()
+            .for_each(|item| {
+                items.push(match item {
+                    Item::Cycle(r) => format!("r{}", r.seq),
+                    Item::Keyframe(k) => format!("k{}", k.seq),
+                    Item::UnreadableKeyframe(why) => why,
+                });
+                true
+            })
+            .unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        items
+    }
+
+    #[test]
+    fn a_keyframe_is_written_after_its_cycle_s_record_or_where_that_was_lost_before_the_next() {
+        // Keyframe 11 arrives before record 12 is taken (control sends it first).
+        assert_eq!(order("after", &[10, 11, 12], &[(2, 11)]), ["r10", "r11", "k11", "r12"]);
+        // Its record lost: before the next record, where a replay goes on from it.
+        assert_eq!(order("lost", &[10, 13], &[(1, 11)]), ["r10", "k11", "r13"]);
+        // The last record's keyframe, taken after the records.
+        assert_eq!(order("last", &[10, 11], &[(2, 11)]), ["r10", "r11", "k11"]);
+        // The one just before the first record is kept; older ones are of cycles not in the file.
+        assert_eq!(order("first", &[20, 21], &[(0, 5), (0, 19)]), ["k19", "r20", "r21"]);
+        // A new run of control's (cycle 4 after cycle 30): dropped.
+        assert_eq!(order("rerun", &[29, 30], &[(2, 30), (2, 4)]), ["r29", "r30", "k30"]);
+    }
 }

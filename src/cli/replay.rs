@@ -1,12 +1,17 @@
 //! `quadpipe replay FILE`: steps a fresh flight core, built from the configuration the
 //! recording holds, through every recorded cycle, and checks that each cycle's outputs are the
-//! recorded ones, bit for bit (SPEC §1). Exit 0: identical; 1: they diverged, or the file has
-//! no replayable cycle; 2: the file cannot be read as a recording.
+//! recorded ones, bit for bit (SPEC §1), and the state at each keyframe. A file that starts
+//! after cycle 0 (a recorder that joined a flight) is replayed from its first keyframe, and
+//! after records missing, from the next keyframe. Exit 0: every cycle checked identical (the
+//! summary says which were not checked: `complete`); 1: they diverged, or the file has no
+//! replayable cycle; 2: the file cannot be read as a recording.
 
-use super::flight_file::{Cut, FlightFile};
+use super::flight_file::{Cut, FlightFile, Item};
 use super::{print_json, CliError};
+use quadpipe_shared::keyframe::{self, Keyframe};
 use quadpipe_shared::pipeline::mission_state_json;
-use quadpipe_shared::record::{Divergence, Replay};
+use quadpipe_shared::record::{CycleRecord, Divergence, Replay};
+use quadpipe_shared::Config;
 use serde_json::{json, Value};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -21,6 +26,209 @@ pub struct ReplayArgs {
     json: bool,
 }
 
+/// How a recording replayed.
+pub struct Replayed {
+    /// The core as the replay left it; `None`: it never started (the file starts after cycle 0
+    /// and holds no usable keyframe).
+    pub replay: Option<Replay>,
+    pub divergence: Option<Divergence>,
+    pub cut: Cut,
+    /// The cycle of the file's first record.
+    pub first_seq: Option<u64>,
+    /// The keyframe the replay started from (`None`: from cycle 0, or it never started).
+    pub from_keyframe: Option<u64>,
+    /// Records found identical, and keyframes found identical to the replayed state.
+    pub cycles: u64,
+    pub keyframes_checked: u64,
+    /// Records not checked before the first cycle replayed (a recording that joined a flight
+    /// under way), and after gaps, each until the next keyframe.
+    pub skipped: u64,
+    pub skipped_after_gaps: u64,
+    /// Records the file lacks (a recorder that fell behind), each gap where the replay resumed.
+    pub gaps: Vec<Gap>,
+    /// Why the first keyframe that could not be used was refused.
+    pub keyframe_error: Option<String>,
+    /// The recorded times (`now_ns`) of the first and last records replayed.
+    pub span_ns: Option<(u64, u64)>,
+}
+
+/// Cycles `first..=last` are not in the file; the replay went on from the keyframe after
+/// cycle `resumed_after`, if one came.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gap {
+    pub first: u64,
+    pub last: u64,
+    pub resumed_after: Option<u64>,
+}
+
+/// Replays `file` with a core built from `cfg`: from cycle 0 when the file starts there, else
+/// from its first keyframe; passing a keyframe checks the state; after records missing, from
+/// the next keyframe. Stops at a divergence, or after `max_cycles`.
+pub fn replay_file(file: &FlightFile, cfg: &Config, max_cycles: Option<u64>) -> Result<Replayed, String> {
+    let mut replayer = Replayer {
+        cfg,
+        max_cycles,
+        waiting: true,
+        next_record: None,
+        out: Replayed {
+            replay: None,
+            divergence: None,
+            cut: Cut::End,
+            first_seq: None,
+            from_keyframe: None,
+            cycles: 0,
+            keyframes_checked: 0,
+            skipped: 0,
+            skipped_after_gaps: 0,
+            gaps: Vec::new(),
+            keyframe_error: None,
+            span_ns: None,
+        },
+    };
+    let cut = file.for_each(|item| match item {
+        Item::Cycle(record) => replayer.record(record),
+        Item::Keyframe(keyframe) => replayer.keyframe(keyframe),
+        Item::UnreadableKeyframe(why) => {
+            replayer.out.keyframe_error.get_or_insert(why);
+            true
+        }
+    })?;
+    replayer.out.cut = cut;
+    Ok(replayer.out)
+}
+
+struct Replayer<'a> {
+    cfg: &'a Config,
+    max_cycles: Option<u64>,
+    out: Replayed,
+    /// No core to step the next record with: not started yet, or records went missing.
+    waiting: bool,
+    /// The cycle the file's next record should be (after the last record, or a keyframe that
+    /// showed records missing).
+    next_record: Option<u64>,
+}
+
+impl Replayer<'_> {
+    /// Takes the next record; answers whether to go on.
+    fn record(&mut self, record: &CycleRecord) -> bool {
+        self.out.first_seq.get_or_insert(record.seq);
+        match self.next_record {
+            Some(next) if record.seq < next => {
+                // A cycle again, or out of order: not a file the recorder writes.
+                self.out.divergence = Some(Divergence::Gap { expected_seq: next, got_seq: record.seq });
+                return false;
+            }
+            Some(next) if record.seq > next => self.gap(next, record.seq - 1),
+            _ => {}
+        }
+        self.next_record = Some(record.seq.saturating_add(1));
+        if self.waiting && self.out.replay.is_none() && record.seq == 0 {
+            self.out.replay = Some(Replay::new(self.cfg));
+            self.waiting = false;
+        }
+        let Some(replay) = self.out.replay.as_mut().filter(|_| !self.waiting) else {
+            self.skip();
+            return true;
+        };
+        if replay.cycles() == 0 && record.seq != replay.next_seq() {
+            if record.seq > replay.next_seq() {
+                // Its keyframe came before the file's first record, of a cycle before it: wait
+                // for the next keyframe.
+                self.out.replay = None;
+                self.out.from_keyframe = None;
+                self.waiting = true;
+            }
+            self.skip();
+            return true;
+        }
+        match replay.step(record) {
+            Ok(()) => {
+                self.out.cycles += 1;
+                let span = self.out.span_ns.get_or_insert((record.now_ns, record.now_ns));
+                span.1 = record.now_ns;
+                self.max_cycles.is_none_or(|max| self.out.cycles < max)
+            }
+            Err(d) => {
+                self.out.divergence = Some(d);
+                false
+            }
+        }
+    }
+
+    /// Takes the next keyframe: checks the state against it, or starts from it.
+    fn keyframe(&mut self, keyframe: &Keyframe) -> bool {
+        match self.next_record {
+            // Written where its cycle's record was lost: the records up to it are missing.
+            Some(next) if keyframe.seq >= next => {
+                self.gap(next, keyframe.seq);
+                self.next_record = Some(keyframe.seq.saturating_add(1));
+            }
+            // Of cycles the file has passed.
+            Some(next) if keyframe.seq.saturating_add(1) < next => return true,
+            _ => {}
+        }
+        if let Some(replay) = self.out.replay.as_mut().filter(|r| !self.waiting && r.cycles() > 0) {
+            if keyframe.fingerprint != keyframe::build_fingerprint() {
+                if let Err(e) = keyframe.pipeline() {
+                    self.out
+                        .keyframe_error
+                        .get_or_insert(format!("keyframe after cycle {} not checked: {e}", keyframe.seq));
+                }
+                return true;
+            }
+            return match replay.check_keyframe(keyframe) {
+                Ok(checked) => {
+                    self.out.keyframes_checked += u64::from(checked);
+                    true
+                }
+                Err(d) => {
+                    self.out.divergence = Some(d);
+                    false
+                }
+            };
+        }
+        // Waiting, or started from a keyframe with no record after it yet: start from this one.
+        match Replay::from_keyframe(keyframe) {
+            Ok(replay) => {
+                self.out.replay = Some(replay);
+                self.waiting = false;
+                if self.out.cycles == 0 {
+                    self.out.from_keyframe = Some(keyframe.seq);
+                }
+                for gap in self.out.gaps.iter_mut().rev().take_while(|g| g.resumed_after.is_none()) {
+                    gap.resumed_after = Some(keyframe.seq);
+                }
+            }
+            Err(e) => {
+                self.out.keyframe_error.get_or_insert(format!("keyframe after cycle {}: {e}", keyframe.seq));
+            }
+        }
+        true
+    }
+
+    fn gap(&mut self, first: u64, last: u64) {
+        let resumed_in_vain = !self.waiting && self.out.replay.as_ref().is_some_and(|r| r.cycles() == 0);
+        match self.out.gaps.last_mut() {
+            // Resumed from a keyframe, and the records after it are missing too: one gap.
+            Some(gap) if resumed_in_vain && gap.last.checked_add(1) == Some(first) => {
+                gap.last = last;
+                gap.resumed_after = None;
+            }
+            _ => self.out.gaps.push(Gap { first, last, resumed_after: None }),
+        }
+        self.waiting = true;
+    }
+
+    /// Counts a record not checked.
+    fn skip(&mut self) {
+        if self.out.cycles == 0 {
+            self.out.skipped += 1;
+        } else {
+            self.out.skipped_after_gaps += 1;
+        }
+    }
+}
+
 pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
     let file = FlightFile::open(&args.file).map_err(CliError::Usage)?;
     let texts = file.config().map_err(CliError::Usage)?;
@@ -31,55 +239,52 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
             texts.system_file.display()
         ))
     })?;
-    let mut replay = Replay::new(&cfg);
-    let mut divergence = None;
-    let mut span_ns = (None, 0u64);
     let started = Instant::now();
-    let mut joined_at = None;
-    let cut = file
-        .for_each_cycle(|record| {
-            if span_ns.0.is_none() && record.seq != 0 {
-                joined_at = Some(record.seq);
-                return false;
-            }
-            span_ns.0.get_or_insert(record.now_ns);
-            span_ns.1 = record.now_ns;
-            match replay.step(record) {
-                Ok(()) => true,
-                Err(d) => {
-                    divergence = Some(d);
-                    false
-                }
-            }
-        })
-        .map_err(CliError::Usage)?;
-    if let Some(first) = joined_at {
-        if args.json {
-            print_json(
-                &json!({ "file": args.file.display().to_string(), "starts_at_cycle": first, "replayed": false }),
-            );
-        }
-        return Err(CliError::Failed(format!(
-            "{}: it starts at cycle {first}, not 0 (a recorder started after control, or one that lost \
-             the first records); the flight core's state before it is not in the file, so it cannot be \
-             replayed (`quadpipe report` reads it)",
-            args.file.display()
-        )));
-    }
+    let replayed = replay_file(&file, &cfg, None).map_err(CliError::Usage)?;
     let replay_s = started.elapsed().as_secs_f64();
-    let flown_s = span_ns.0.map_or(0.0, |first| span_ns.1.saturating_sub(first) as f64 / 1e9);
-    let summary = summary(&args.file, &cfg.profile_name, &replay, divergence.as_ref(), &cut, flown_s, replay_s);
+    if let (None, Some(d)) = (&replayed.replay, &replayed.divergence) {
+        return Err(CliError::Failed(format!("{}: {d}", args.file.display())));
+    }
+    let Some(replay) = &replayed.replay else {
+        let first = replayed.first_seq;
+        if args.json {
+            print_json(&json!({
+                "file": args.file.display().to_string(),
+                "starts_at_cycle": first,
+                "keyframe_error": replayed.keyframe_error,
+                "replayed": false,
+            }));
+        }
+        return Err(CliError::Failed(match first {
+            None => format!("{}: no cycle records to replay", args.file.display()),
+            Some(first) => format!(
+                "{}: it starts at cycle {first}, not 0 (a recorder started after control, or one that lost \
+                 the first records), and holds no keyframe to start from ({}: control sends one a second \
+                 while recording), so it cannot be replayed (`quadpipe report` reads it)",
+                args.file.display(),
+                replayed.keyframe_error.as_deref().unwrap_or("none in the file")
+            ),
+        }));
+    };
+    let flown_s = replayed.span_ns.map_or(0.0, |(first, last)| last.saturating_sub(first) as f64 / 1e9);
+    let summary = summary(&args.file, &cfg.profile_name, &replayed, replay, flown_s, replay_s);
+    let divergence = replayed.divergence.as_ref();
     if args.json {
         print_json(&summary);
     } else {
-        print_text(&summary, divergence.as_ref());
+        print_text(&summary, divergence);
     }
-    match (&divergence, replay.cycles()) {
+    match (divergence, replayed.cycles) {
         (Some(d), _) => Err(CliError::Failed(format!("replay diverged: {d}"))),
-        (None, _) if matches!(cut, Cut::Damaged(_)) => {
+        (None, _) if matches!(replayed.cut, Cut::Damaged(_)) => {
             Err(CliError::Failed(format!("{}: a damaged record ends the replay", args.file.display())))
         }
-        (None, 0) => Err(CliError::Failed(format!("{}: no cycle records to replay", args.file.display()))),
+        (None, 0) => Err(CliError::Failed(match replayed.from_keyframe {
+            Some(k) => {
+                format!("{}: no cycle records after its keyframe (after cycle {k}) to replay", args.file.display())
+            }
+            None => format!("{}: no cycle records to replay", args.file.display()),
+        })),
         (None, _) => Ok(()),
     }
 }
@@ -87,26 +292,41 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
 fn summary(
     file: &std::path::Path,
     profile: &str,
+    replayed: &Replayed,
     replay: &Replay,
-    divergence: Option<&Divergence>,
-    cut: &Cut,
     flown_s: f64,
     replay_s: f64,
 ) -> Value {
     let tel = replay.pipeline().outputs().telemetry;
-    let divergence = divergence.map(|d| {
+    let cut = &replayed.cut;
+    let divergence = replayed.divergence.as_ref().map(|d| {
         let (kind, cycle, outputs) = match d {
+            Divergence::Gap { expected_seq, got_seq } if got_seq < expected_seq => ("out_of_order", *got_seq, vec![]),
             Divergence::Gap { expected_seq, .. } => ("gap", *expected_seq, vec![]),
             Divergence::NotRecorded { seq, .. } => ("not_recorded", *seq, vec![]),
             Divergence::Outputs { seq, outputs, .. } => ("outputs", *seq, outputs.clone()),
+            Divergence::State { seq } => ("state", *seq, vec![]),
         };
         json!({ "kind": kind, "cycle": cycle, "outputs": outputs, "message": d.to_string() })
     });
     json!({
         "file": file.display().to_string(),
         "profile": profile,
-        "cycles": replay.cycles(),
-        "identical": divergence.is_none() && replay.cycles() > 0 && !matches!(cut, Cut::Damaged(_)),
+        "cycles": replayed.cycles,
+        "starts_at_cycle": replayed.first_seq,
+        // The keyframe the replay began from, when the file starts after cycle 0.
+        "from_keyframe": replayed.from_keyframe,
+        "skipped": replayed.skipped,
+        "skipped_after_gaps": replayed.skipped_after_gaps,
+        "keyframes_checked": replayed.keyframes_checked,
+        // Records the file lacks, and the keyframe the replay went on from after each.
+        "gaps": replayed.gaps.iter().map(|g| json!({
+            "first": g.first, "last": g.last, "resumed_after_keyframe": g.resumed_after,
+        })).collect::<Vec<_>>(),
+        "keyframe_error": replayed.keyframe_error,
+        // Every record in the file checked: none before a start from a keyframe, none missing.
+        "complete": replayed.skipped == 0 && replayed.gaps.is_empty(),
+        "identical": divergence.is_none() && replayed.cycles > 0 && !matches!(cut, Cut::Damaged(_)),
         "divergence": divergence,
         // Unknown when the replay stopped at a divergence, before the end.
         "file_complete": match cut { Cut::End => Some(true), Cut::Stopped => None, _ => Some(false) },
@@ -128,6 +348,32 @@ fn print_text(s: &Value, divergence: Option<&Divergence>) {
         s["flown_seconds"].as_f64().unwrap_or(0.0),
         s["replay_seconds"].as_f64().unwrap_or(0.0),
     );
+    if let Some(k) = s["from_keyframe"].as_u64() {
+        println!(
+            "  the file starts at cycle {}: replayed from its keyframe after cycle {k} ({} records before it not checked)",
+            s["starts_at_cycle"], s["skipped"]
+        );
+    }
+    match s["keyframes_checked"].as_u64() {
+        Some(0) | None => {}
+        Some(n) => println!("  the flight core's state identical to {n} recorded keyframes"),
+    }
+    for gap in s["gaps"].as_array().into_iter().flatten() {
+        let resumed = match gap["resumed_after_keyframe"].as_u64() {
+            Some(k) => format!("resumed from the keyframe after cycle {k}"),
+            None => "no keyframe after them: the rest not checked".into(),
+        };
+        println!(
+            "  records of cycles {}-{} are missing (the recorder lost them): {resumed}",
+            gap["first"], gap["last"]
+        );
+    }
+    if s["skipped_after_gaps"].as_u64() > Some(0) {
+        println!("  {} records after missing ones not checked", s["skipped_after_gaps"]);
+    }
+    if let Some(why) = s["keyframe_error"].as_str() {
+        println!("  a keyframe could not be used: {why}");
+    }
     if let Some(why) = s["truncated"].as_str() {
         println!("  the file ends early ({why}): replayed what it holds");
     }
@@ -135,7 +381,12 @@ fn print_text(s: &Value, divergence: Option<&Divergence>) {
         println!("  DAMAGED: {why}; replayed the cycles before it");
     }
     match divergence {
-        None if s["identical"] == true => println!("  every output identical to the recording, bit for bit"),
+        None if s["identical"] == true && s["complete"] == true => {
+            println!("  every output identical to the recording, bit for bit")
+        }
+        None if s["identical"] == true => {
+            println!("  every output of the {} cycles checked identical to the recording, bit for bit", s["cycles"])
+        }
         None => {}
         Some(d) => {
             println!("  DIVERGED: {d}");
@@ -156,4 +407,182 @@ fn print_text(s: &Value, divergence: Option<&Divergence>) {
         "  final state: quad {} arm {} failsafe {}, picks {} releases {}",
         f["quad"], f["arm"], f["failsafe"], f["picks"], f["releases"]
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cli::flight_file::{ConfigTexts, FlightWriter};
+    use quadpipe_shared::msg::Event;
+    use quadpipe_sim::lockstep::Lockstep;
+
+    /// A lockstep hover of `steps` cycles: every record, and a keyframe after each 1000th cycle.
+    fn flight(cfg: &Config, steps: u64) -> (Vec<CycleRecord>, Vec<Keyframe>) {
+        let world = cfg.load_world().unwrap();
+        let mut sim = Lockstep::new(cfg, &world, Event::Hover, 3);
+        sim.record_steps();
+        let (mut records, mut keyframes) = (Vec::new(), Vec::new());
+        for _ in 0..steps {
+            sim.step();
+            let record = *sim.last_record().unwrap();
+            if (record.seq + 1) % 1000 == 0 {
+                let mut k = Keyframe { stamp_ns: record.stamp_ns, ..Default::default() };
+                k.capture(record.seq, &sim.pipeline).unwrap();
+                keyframes.push(k);
+            }
+            records.push(record);
+        }
+        (records, keyframes)
+    }
+
+    /// Writes `records` and, each after the record of its cycle (or, where that is not there,
+    /// before the next), `keyframes`.
+    fn write(test: &str, cfg: &Config, records: &[CycleRecord], keyframes: &[Keyframe]) -> FlightFile {
+        let dir = std::env::temp_dir().join(format!("quadpipe-replay-{test}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("flight.mcap");
+        let _ = std::fs::remove_file(&path);
+        let mut w = FlightWriter::create(&path, &ConfigTexts::of(cfg).unwrap()).unwrap();
+        // As the recorder does, but the first record gets every keyframe before it.
+        let mut before = 0;
+        for r in records {
+            for k in keyframes.iter().filter(|k| (before..r.seq).contains(&k.seq)) {
+                w.write_keyframe(k).unwrap();
+            }
+            w.write(r).unwrap();
+            for k in keyframes.iter().filter(|k| k.seq == r.seq) {
+                w.write_keyframe(k).unwrap();
+            }
+            before = r.seq + 1;
+        }
+        w.finish().unwrap();
+        FlightFile::open(&path).unwrap()
+    }
+
+    #[test]
+    fn a_file_joined_under_way_replays_from_its_first_keyframe_and_checks_the_next() {
+        let cfg = Config::load_default().unwrap();
+        let (records, keyframes) = flight(&cfg, 3500);
+        let file = write("joined", &cfg, &records[1200..], &keyframes);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert!(r.divergence.is_none(), "{:?}", r.divergence.map(|d| d.to_string()));
+        assert_eq!((r.first_seq, r.from_keyframe, r.skipped), (Some(1200), Some(1999), 800));
+        assert_eq!((r.cycles, r.keyframes_checked), (1500, 1));
+        assert_eq!(r.cut, Cut::End);
+        // The first keyframe may come before the first record (a recorder that joined between them).
+        let file = write("joined-at", &cfg, &records[2000..], &keyframes);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert_eq!((r.from_keyframe, r.skipped, r.cycles), (Some(1999), 0, 1500));
+    }
+
+    #[test]
+    fn a_joined_file_without_a_usable_keyframe_is_not_replayed_and_says_why() {
+        let cfg = Config::load_default().unwrap();
+        let (records, keyframes) = flight(&cfg, 1900);
+        let file = write("no-keyframe", &cfg, &records[1200..], &keyframes);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert!(r.replay.is_none() && r.keyframe_error.is_none());
+        assert_eq!((r.first_seq, r.skipped), (Some(1200), 700));
+
+        let mut other = keyframes[0];
+        other.fingerprint[0] ^= 0xff;
+        let file = write("other-build", &cfg, &records[500..], &[other]);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert!(r.replay.is_none());
+        let why = r.keyframe_error.unwrap_or_default();
+        assert!(why.starts_with("keyframe after cycle 999: ") && why.contains("another build"), "{why}");
+    }
+
+    #[test]
+    fn a_file_from_cycle_0_checks_every_keyframe_and_a_changed_one_diverges() {
+        let cfg = Config::load_default().unwrap();
+        let (records, mut keyframes) = flight(&cfg, 2500);
+        let file = write("from-0", &cfg, &records, &keyframes);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert!(r.divergence.is_none() && r.from_keyframe.is_none() && r.gaps.is_empty());
+        assert_eq!((r.cycles, r.keyframes_checked), (2500, 2));
+
+        keyframes[1].state[7] ^= 0x10;
+        let file = write("changed-keyframe", &cfg, &records, &keyframes);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert_eq!(r.divergence, Some(Divergence::State { seq: 1999 }));
+        assert_eq!(r.cycles, 2000);
+    }
+
+    #[test]
+    fn after_records_missing_the_replay_goes_on_from_the_next_keyframe() {
+        let cfg = Config::load_default().unwrap();
+        let (records, keyframes) = flight(&cfg, 3500);
+        let kept: Vec<_> = records.iter().filter(|r| !(1500..1700).contains(&r.seq)).copied().collect();
+        let file = write("gap", &cfg, &kept, &keyframes);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert!(r.divergence.is_none(), "{:?}", r.divergence.map(|d| d.to_string()));
+        assert_eq!(r.gaps, [Gap { first: 1500, last: 1699, resumed_after: Some(1999) }]);
+        // 0..1500 and 2000..3500 checked, 1700..2000 not; the keyframes after 999 and 2999 checked.
+        assert_eq!((r.cycles, r.skipped, r.skipped_after_gaps, r.keyframes_checked), (3000, 0, 300, 2));
+
+        // Missing records with no keyframe after them: the rest is not checked.
+        let kept: Vec<_> = records.iter().filter(|r| !(3100..3200).contains(&r.seq)).copied().collect();
+        let file = write("gap-at-end", &cfg, &kept, &keyframes);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert!(r.divergence.is_none());
+        assert_eq!(r.gaps, [Gap { first: 3100, last: 3199, resumed_after: None }]);
+        assert_eq!((r.cycles, r.skipped_after_gaps, r.keyframes_checked), (3100, 300, 3));
+
+        // The keyframe's own record lost too: it shows the gap, and the replay goes on at once.
+        let kept: Vec<_> = records.iter().filter(|r| !(1500..2000).contains(&r.seq)).copied().collect();
+        let file = write("gap-keyframe", &cfg, &kept, &keyframes);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert!(r.divergence.is_none());
+        assert_eq!(r.gaps, [Gap { first: 1500, last: 1999, resumed_after: Some(1999) }]);
+        assert_eq!((r.cycles, r.skipped_after_gaps, r.keyframes_checked), (3000, 0, 2));
+
+        // Two gaps, the second before the first was resumed: both are named.
+        let kept: Vec<_> =
+            records.iter().filter(|r| !(1500..1600).contains(&r.seq) && r.seq != 1800).copied().collect();
+        let file = write("two-gaps", &cfg, &kept, &keyframes);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        let expected = [
+            Gap { first: 1500, last: 1599, resumed_after: Some(1999) },
+            Gap { first: 1800, last: 1800, resumed_after: Some(1999) },
+        ];
+        assert_eq!(r.gaps, expected);
+
+        // A long stall: the keyframe written where its record was lost has no record after it
+        // either, so it is one gap, resumed at the next keyframe.
+        let kept: Vec<_> = records.iter().filter(|r| !(500..=1500).contains(&r.seq)).copied().collect();
+        let file = write("stall", &cfg, &kept, &keyframes);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert_eq!(r.gaps, [Gap { first: 500, last: 1500, resumed_after: Some(1999) }]);
+        assert_eq!((r.cycles, r.skipped_after_gaps), (2000, 499));
+
+        // Records lost before a joined file's first start: it still starts from its keyframe.
+        let kept: Vec<_> = records[1200..].iter().filter(|r| !(1300..1400).contains(&r.seq)).copied().collect();
+        let file = write("joined-gap", &cfg, &kept, &keyframes);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert_eq!((r.from_keyframe, r.skipped, r.skipped_after_gaps, r.cycles), (Some(1999), 700, 0, 1500));
+    }
+
+    #[test]
+    fn a_record_out_of_order_ends_the_replay_naming_it() {
+        let cfg = Config::load_default().unwrap();
+        let (mut records, keyframes) = flight(&cfg, 1200);
+        records.insert(1001, records[1000]);
+        let file = write("again", &cfg, &records, &keyframes);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        let said = r.divergence.map(|d| d.to_string()).unwrap_or_default();
+        assert_eq!(said, "the record of cycle 1000 comes again after cycle 1000");
+        assert_eq!(r.cycles, 1001);
+    }
+
+    #[test]
+    fn a_keyframe_this_build_cannot_hold_is_named_and_the_reading_goes_on() {
+        let cfg = Config::load_default().unwrap();
+        let (records, mut keyframes) = flight(&cfg, 2500);
+        keyframes[0].len = 0;
+        let file = write("unreadable", &cfg, &records, &keyframes);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert!(r.keyframe_error.is_some_and(|e| e.contains("not a keyframe this build can hold")));
+        assert_eq!((r.cycles, r.keyframes_checked, r.cut), (2500, 1, Cut::End));
+    }
 }

@@ -5,6 +5,7 @@ use super::flight_file::{ConfigTexts, FlightWriter};
 use super::{print_json, CliError, ConfigArg};
 use indicatif::{ProgressBar, ProgressStyle};
 use quadpipe_shared::config::SHIPPED_PROFILES;
+use quadpipe_shared::keyframe::{self, Keyframe};
 use quadpipe_shared::msg::Event;
 use quadpipe_sim::lockstep::Lockstep;
 use quadpipe_sim::monte_carlo::{self, RunSpec};
@@ -106,11 +107,13 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-/// Writes each step of a trial to the recording.
+/// Writes each step of a trial to the recording, and a keyframe once a second, as control does.
 struct Recorder {
     writer: FlightWriter,
     records: u64,
     error: Option<String>,
+    keyframe: Box<Keyframe>,
+    keyframe_every: u64,
 }
 
 impl Intervention for Recorder {
@@ -123,6 +126,16 @@ impl Intervention for Recorder {
             match self.writer.write(record) {
                 Ok(()) => self.records += 1,
                 Err(e) => self.error = Some(e),
+            }
+            if self.error.is_none() && (record.seq + 1) % self.keyframe_every == 0 {
+                self.keyframe.stamp_ns = record.stamp_ns;
+                let written = match self.keyframe.capture(record.seq, &sim.pipeline) {
+                    Ok(()) => self.writer.write_keyframe(&self.keyframe),
+                    Err(e) => Err(format!("keyframe after cycle {}: {e}", record.seq)),
+                };
+                if let Err(e) = written {
+                    self.error = Some(e);
+                }
             }
         }
     }
@@ -141,12 +154,13 @@ fn record_one_trial(
     }
     let texts = ConfigTexts::of(cfg).map_err(CliError::Failed)?;
     let writer = FlightWriter::create(path, &texts).map_err(CliError::Failed)?;
-    let mut recorder = Recorder { writer, records: 0, error: None };
+    let keyframe_every = keyframe::keyframe_every_cycles(cfg.control_loop.rate_hz);
+    let mut recorder = Recorder { writer, records: 0, error: None, keyframe: Box::default(), keyframe_every };
     let trial = spec.trial(spec.first_trial);
     let started = Instant::now();
     let report = run_trial_with(cfg, world, &trial, &mut recorder);
     let wall = started.elapsed().as_secs_f64();
-    let Recorder { writer, records, error } = recorder;
+    let Recorder { writer, records, error, .. } = recorder;
     let error = error.or_else(|| writer.finish().err());
     let mut summary = monte_carlo::summary(spec, &cfg.profile_name, &[report], wall);
     summary["record"] = serde_json::json!({ "file": path.display().to_string(), "records": records, "error": error });

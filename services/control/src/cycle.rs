@@ -288,7 +288,7 @@ impl ControlLoop {
             self.cycles_missed += 1;
         }
         if let Some(recording) = self.recording.as_mut() {
-            recording.publish(self.cycles - 1, wake_ns, &self.inputs.as_inputs(), self.pipeline.outputs());
+            recording.publish(self.cycles - 1, wake_ns, &self.inputs.as_inputs(), &self.pipeline);
         }
         self.inputs.clear();
     }

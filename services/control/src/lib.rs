@@ -51,7 +51,9 @@ pub struct Args {
     #[arg(long)]
     pub quiet: bool,
     /// Publish every cycle's inputs and outputs on control/record, for a recorder
-    /// (`quadpipe up --record FILE` starts one and passes this).
+    /// (`quadpipe up --record FILE` starts one and passes this), and a keyframe of the flight
+    /// core's state once a second on control/keyframe (a recorder that joins later replays
+    /// from it).
     #[arg(long)]
     pub record: bool,
 }
@@ -91,7 +93,8 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
     let ports = Ports::open(&bus).map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?;
     let mut control = ControlLoop::new(&cfg, ports);
     if args.record {
-        let recording = recording::Recording::open(&bus).map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?;
+        let recording = recording::Recording::open(&bus, cfg.control_loop.rate_hz)
+            .map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?;
         control.recording = Some(recording);
     }
 
@@ -261,6 +264,11 @@ fn summary_json(control: &ControlLoop, status: &rt::RtStatus, skipped: u64, run_
         services.insert(
             quadpipe_shared::ipc::RECORD.name.to_string(),
             json!({ "published": r.published, "errors": r.errors, "incomplete": r.incomplete }),
+        );
+        out.insert("keyframe".into(), latency::summary(&r.keyframe_hist));
+        services.insert(
+            quadpipe_shared::ipc::KEYFRAME.name.to_string(),
+            json!({ "published": r.keyframes, "errors": r.keyframe_errors, "bytes": r.keyframe_bytes }),
         );
     }
     out.insert("services".into(), Value::Object(services));

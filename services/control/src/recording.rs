@@ -1,17 +1,30 @@
 //! `--record`: each cycle's inputs and outputs published on `control/record`, for a recorder
 //! to write and `quadpipe replay` to step through again. It runs after the cycle's outputs
 //! are sent, so it lengthens none of the measured stages; its own time is `cycle_record`.
+//! Once a second of cycles it also sends a keyframe of the flight core's state on
+//! `control/keyframe`, so that a recorder that joins a flight under way can be replayed from it.
 
 use iceoryx2::port::publisher::Publisher;
 use quadpipe_shared::ipc::{self, Bus, IpcError, Svc};
+use quadpipe_shared::keyframe::{self, Keyframe};
 use quadpipe_shared::process::monotonic_ns;
 use quadpipe_shared::record::CycleRecord;
-use quadpipe_shared::{Inputs, Outputs};
+use quadpipe_shared::{Inputs, Pipeline};
 
 pub struct Recording {
     publisher: Publisher<Svc, CycleRecord, ()>,
     /// Filled each cycle, then copied into the loaned sample (12.5 KiB: kept off the stack).
     record: Box<CycleRecord>,
+    keyframe_publisher: Publisher<Svc, Keyframe, ()>,
+    keyframe: Box<Keyframe>,
+    keyframe_every: u64,
+    pub keyframes: u64,
+    /// Keyframes not sent: the state did not fit, or the publish failed.
+    pub keyframe_errors: u64,
+    /// Time to take and send each keyframe (also in `hist`, in its cycle's time).
+    pub keyframe_hist: hdrhistogram::Histogram<u64>,
+    /// Bytes of state in the last keyframe.
+    pub keyframe_bytes: u64,
     pub hist: hdrhistogram::Histogram<u64>,
     pub published: u64,
     pub errors: u64,
@@ -20,10 +33,17 @@ pub struct Recording {
 }
 
 impl Recording {
-    pub fn open(bus: &Bus) -> Result<Self, IpcError> {
+    pub fn open(bus: &Bus, rate_hz: f64) -> Result<Self, IpcError> {
         Ok(Self {
             publisher: bus.publisher(&ipc::RECORD)?,
             record: Box::default(),
+            keyframe_publisher: bus.publisher(&ipc::KEYFRAME)?,
+            keyframe: Box::default(),
+            keyframe_every: keyframe::keyframe_every_cycles(rate_hz),
+            keyframes: 0,
+            keyframe_errors: 0,
+            keyframe_hist: crate::latency::new_histogram(),
+            keyframe_bytes: 0,
             hist: crate::latency::new_histogram(),
             published: 0,
             errors: 0,
@@ -31,11 +51,12 @@ impl Recording {
         })
     }
 
-    /// Publishes cycle `seq`, which gave `step` the time `now_ns` and `inputs` and got `outputs`.
-    pub fn publish(&mut self, seq: u64, now_ns: u64, inputs: &Inputs, outputs: &Outputs) {
+    /// Publishes cycle `seq`, which gave `step` the time `now_ns` and `inputs` and left `pipeline`
+    /// as it is (with its outputs); every `keyframe_every` cycles, `pipeline`'s keyframe too.
+    pub fn publish(&mut self, seq: u64, now_ns: u64, inputs: &Inputs, pipeline: &Pipeline) {
         let start = monotonic_ns();
         let record = &mut *self.record;
-        record.capture(now_ns, inputs, outputs);
+        record.capture(now_ns, inputs, pipeline.outputs());
         record.seq = seq;
         record.stamp_ns = start;
         if record.left_out != [0; 4] {
@@ -45,6 +66,23 @@ impl Recording {
             Ok(_) => self.published += 1,
             Err(_) => self.errors += 1,
         }
+        if (seq + 1) % self.keyframe_every == 0 {
+            self.publish_keyframe(seq, pipeline);
+        }
         self.hist.saturating_record((monotonic_ns() - start).max(1));
+    }
+
+    fn publish_keyframe(&mut self, seq: u64, pipeline: &Pipeline) {
+        let keyframe = &mut *self.keyframe;
+        let start = monotonic_ns();
+        keyframe.stamp_ns = start;
+        let sent = keyframe.capture(seq, pipeline).is_ok() && ipc::publish(&self.keyframe_publisher, keyframe).is_ok();
+        if sent {
+            self.keyframes += 1;
+            self.keyframe_bytes = keyframe.len;
+        } else {
+            self.keyframe_errors += 1;
+        }
+        self.keyframe_hist.saturating_record((monotonic_ns() - start).max(1));
     }
 }

@@ -1,10 +1,12 @@
 //! Issue 2: `Pipeline::step` allocates nothing, fed with changing inputs through every mission
 //! state. The whole lockstep step (world, sample plumbing and the flight core) is counted, which
-//! is the stronger claim.
+//! is the stronger claim. So does taking a keyframe of its state (control does, once a second,
+//! while recording).
 
 use quadpipe_shared::alloc_count::allocations_during;
 use quadpipe_shared::config::Config;
 use quadpipe_shared::fsm::QuadState;
+use quadpipe_shared::keyframe::Keyframe;
 use quadpipe_shared::msg::Event;
 use quadpipe_sim::lockstep::Lockstep;
 use std::collections::HashSet;
@@ -19,6 +21,7 @@ fn lockstep_steps_allocate_nothing_in_any_mission_state() {
     let mut states = HashSet::new();
     let mut steps = 0u64;
     let mut allocations = 0u64;
+    let mut keyframe = Box::<Keyframe>::default();
     for mission in [Event::Hover, Event::Transit, Event::PickPlace, Event::Chase] {
         let mut sim = Lockstep::new(&cfg, &world, mission, 5);
         let n = if matches!(mission, Event::PickPlace | Event::Chase) { 30_000 } else { 12_000 };
@@ -26,6 +29,9 @@ fn lockstep_steps_allocate_nothing_in_any_mission_state() {
             allocations += allocations_during(|| {
                 sim.step();
             });
+            if steps % 1000 == 999 {
+                allocations += allocations_during(|| keyframe.capture(steps, &sim.pipeline).expect("it fits"));
+            }
             states.insert(sim.pipeline.quad_state());
             steps += 1;
         }

@@ -93,7 +93,7 @@ pub struct MocapConfig {
     pub priority: i32,
 }
 
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RcConfig {
     /// Channel index (0-based) of each function.
@@ -121,7 +121,7 @@ pub struct FcConfig {
     pub rate_hz: f64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct FailsafeConfig {
     pub pose_timeout_s: f64,
@@ -208,7 +208,7 @@ pub struct DeadlineConfig {
 }
 
 /// Bounds a `control/tune` command must respect.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct TuneBounds {
     pub kp_max: f64,
@@ -291,7 +291,7 @@ impl PidSet {
 }
 
 /// One PID: velocity error (m/s; heading error in rad for yaw) → PWM µs.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct PidConfig {
     pub kp: f64,
@@ -314,7 +314,7 @@ pub struct PidConfig {
 }
 
 /// Gripper block detection (paper Algorithm 1, and its fix).
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct GripperConfig {
     /// The gripper counts as having reached its commanded angle within this, degrees.
@@ -329,7 +329,7 @@ pub struct GripperConfig {
 }
 
 /// How the pick is flown and reached.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct PickConfig {
     /// Effector depth below the arm base at which the grasp is made, metres (negative).
@@ -361,7 +361,7 @@ pub struct PickConfig {
 }
 
 /// How the block is released over the bucket.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ReleaseConfig {
     /// Effector height above the bucket rim when releasing, metres.

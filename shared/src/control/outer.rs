@@ -9,7 +9,7 @@ use crate::msg::{PidAxis, PWM_NEUTRAL_US};
 use nalgebra::Vector3;
 
 /// Stick values for the flight controller, µs.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Sticks {
     pub thrust_us: f64,
     pub roll_us: f64,
@@ -49,7 +49,7 @@ pub struct OuterLoopOutput {
     pub position_error: Vector3<f64>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct OuterLoop {
     ramp: Ramp,
     /// Indexed by [`PidAxis`].

@@ -23,7 +23,7 @@ pub struct PidInput {
     pub dt: f64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Pid {
     cfg: PidConfig,
     sign: f64,

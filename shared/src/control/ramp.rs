@@ -3,7 +3,7 @@
 use crate::config::RampConfig;
 use nalgebra::Vector3;
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Ramp {
     /// The paper's ramp, per axis: `sign(e)·min(v_max, s_o + s_l·|e|)` outside the deadband.
     Paper { deadband_m: f64, start_mps: f64, slope_per_s: f64, max_mps: f64 },

@@ -4,7 +4,7 @@
 use nalgebra::Vector3;
 
 /// First-order low-pass filter on a 3-vector with a cut-off in Hz; the step is given per update.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct LowPass3 {
     cutoff_hz: f64,
     value: Option<Vector3<f64>>,
@@ -34,7 +34,7 @@ impl LowPass3 {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct VelocityEstimator {
     filter: LowPass3,
     last: Option<(u64, Vector3<f64>)>,

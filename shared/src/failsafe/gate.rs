@@ -29,7 +29,7 @@ enum Freshness {
 }
 
 /// Motion-capture samples: finite, tracked, fresh, advancing, and no jump.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PoseGate {
     timeout_ns: u64,
     max_jump_m: f64,
@@ -92,7 +92,7 @@ impl PoseGate {
 }
 
 /// RC samples: decodable, channels in range, fresh, advancing, receiver not in failsafe.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RcGate {
     timeout_ns: u64,
     last: Option<(u64, u64)>,
@@ -128,7 +128,7 @@ impl RcGate {
 /// sample is still the truth about the other servos on the bus.
 ///
 /// [`ServoState::is_healthy`]: crate::msg::ServoState::is_healthy
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ServoGate {
     timeout_ns: u64,
     last: Option<(u64, u64)>,

@@ -2,7 +2,7 @@
 
 use nalgebra::Vector3;
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Geofence {
     pub min: Vector3<f64>,
     pub max: Vector3<f64>,

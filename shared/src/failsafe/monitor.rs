@@ -5,7 +5,7 @@ use crate::s_to_ns;
 
 /// The failsafe reaction in force.
 #[repr(u8)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
 pub enum FailsafeState {
     /// No reaction: the mode (MANUAL or AUTO) decides.
     #[default]
@@ -125,7 +125,7 @@ pub struct Observations {
     pub height_m: Option<f64>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FailsafeMonitor {
     resume_ns: u64,
     position_lost_hold_ns: u64,

@@ -9,7 +9,7 @@ use crate::s_to_ns;
 use nalgebra::Vector3;
 
 #[repr(u8)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
 pub enum ArmState {
     #[default]
     Idle = 0,
@@ -125,7 +125,7 @@ const JOINT_FAULT_HOLD_S: f64 = 1.0;
 /// tolerance: it only needs to clear the block, not to be precise.
 const APPROACH_TOLERANCE_FACTOR: f64 = 3.0;
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ArmFsm {
     geometry: DeltaGeometry,
     home: Vector3<f64>,

@@ -32,7 +32,7 @@ impl GripperStatus {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GripperDetector {
     cfg: GripperConfig,
     dwell_ns: u64,

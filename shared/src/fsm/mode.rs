@@ -12,7 +12,7 @@ pub enum ModeChange {
     EventChanged,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ModeLogic {
     debounce_ns: u64,
     mode: RcMode,

@@ -9,7 +9,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 /// Every state of the mission layer, as reported in telemetry (`quad_state`).
 #[repr(u8)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
 pub enum QuadState {
     #[default]
     Idle = 0,
@@ -91,7 +91,7 @@ const PICK_HEIGHT_TOLERANCE_M: f64 = 0.05;
 const AIM_MAX_OFFSET_M: f64 = 0.05;
 const GRAVITY_MPS2: f64 = 9.81;
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PickPlaceFsm {
     pick: PickConfig,
     release: ReleaseConfig,

@@ -3,7 +3,7 @@
 use nalgebra::Vector3;
 
 #[repr(u8)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum TransitState {
     Idle = 0,
     Update = 1,
@@ -11,7 +11,7 @@ pub enum TransitState {
     Transit = 3,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TransitFsm {
     state: TransitState,
     /// false: the set point is the hold point (moving towards the target next).

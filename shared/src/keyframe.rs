@@ -1,0 +1,231 @@
+//! Keyframes: the flight core's whole state at the end of a cycle, so that a recording joined
+//! while a flight is under way (or one that lost records) replays from there instead of only
+//! from cycle 0.
+//!
+//! A keyframe is the [`Pipeline`] in postcard's encoding (exact: every `f64` as its 8 bytes),
+//! written into a fixed buffer without allocating. Postcard does not describe itself, so a
+//! keyframe carries the build it came from (a hash of the core's sources), and one from
+//! another build is refused rather than misread.
+
+use crate::msg::Stamped;
+use crate::Pipeline;
+use iceoryx2::prelude::ZeroCopySend;
+use serde::{Deserialize, Serialize};
+
+/// Bytes a keyframe can hold; the standard world's pipeline takes about a third of it.
+pub const KEYFRAME_BYTES: usize = 8192;
+
+/// Control sends a keyframe once a second of cycles while recording.
+pub fn keyframe_every_cycles(rate_hz: f64) -> u64 {
+    if rate_hz.is_finite() && rate_hz >= 1.0 {
+        rate_hz.round() as u64
+    } else {
+        1
+    }
+}
+
+/// `control/keyframe`: the flight core's state after cycle `seq`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Keyframe {
+    /// When it was sent.
+    pub stamp_ns: u64,
+    /// The cycle whose `step` the state follows: a replay from it starts at cycle `seq + 1`.
+    pub seq: u64,
+    /// The build that wrote it ([`build_fingerprint`]).
+    pub fingerprint: [u8; 32],
+    /// Bytes of `state` in use.
+    pub len: u64,
+    pub state: [u8; KEYFRAME_BYTES],
+}
+
+impl Default for Keyframe {
+    fn default() -> Self {
+        bytemuck::Zeroable::zeroed()
+    }
+}
+
+impl Stamped for Keyframe {
+    fn stamp_ns(&self) -> u64 {
+        self.stamp_ns
+    }
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+}
+
+impl Keyframe {
+    /// Takes `pipeline`'s state after cycle `seq` (not `stamp_ns`). Allocates nothing.
+    pub fn capture(&mut self, seq: u64, pipeline: &Pipeline) -> Result<(), KeyframeError> {
+        self.seq = seq;
+        self.fingerprint = build_fingerprint();
+        self.len = 0;
+        self.len = encode(pipeline, &mut self.state)? as u64;
+        Ok(())
+    }
+
+    /// The bytes of the state in use (none when `len` is damaged).
+    pub fn state_bytes(&self) -> &[u8] {
+        usize::try_from(self.len).ok().and_then(|n| self.state.get(..n)).unwrap_or(&[])
+    }
+
+    /// The pipeline it holds.
+    pub fn pipeline(&self) -> Result<Pipeline, KeyframeError> {
+        if self.state_bytes().is_empty() {
+            return Err(KeyframeError::Damaged(format!("it says it holds {} bytes", self.len)));
+        }
+        decode(&self.fingerprint, self.state_bytes())
+    }
+}
+
+/// What a keyframe must match to be read back: the crate's version and a hash of the core's
+/// sources (`build.rs`), so that a keyframe is read only by the build that wrote it.
+pub fn build_fingerprint() -> [u8; 32] {
+    let mut out = [0u8; 32];
+    let name = concat!("quadpipe-shared ", env!("CARGO_PKG_VERSION")).as_bytes();
+    let n = name.len().min(24);
+    out[..n].copy_from_slice(&name[..n]);
+    let sources = u64::from_str_radix(env!("QUADPIPE_CORE_SOURCES_HASH"), 16).unwrap_or_default();
+    out[24..].copy_from_slice(&sources.to_le_bytes());
+    out
+}
+
+/// A fingerprint for a person: `quadpipe-shared 0.1.0, sources 0123456789abcdef`.
+fn describe(fingerprint: &[u8; 32]) -> String {
+    let name: String = fingerprint[..24].iter().take_while(|&&b| b != 0).map(|&b| char::from(b)).collect();
+    let mut sources = [0u8; 8];
+    sources.copy_from_slice(&fingerprint[24..]);
+    format!("{name}, sources {:016x}", u64::from_le_bytes(sources))
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum KeyframeError {
+    #[error("the flight core's state takes more than {KEYFRAME_BYTES} bytes")]
+    TooLarge,
+    #[error("the keyframe was written by another build of quadpipe ({0})")]
+    OtherBuild(String),
+    #[error("the keyframe is damaged: {0}")]
+    Damaged(String),
+}
+
+/// Writes `pipeline` into `out`; returns the bytes used. Allocates nothing.
+pub fn encode(pipeline: &Pipeline, out: &mut [u8]) -> Result<usize, KeyframeError> {
+    postcard::to_slice(pipeline, out).map(|used| used.len()).map_err(|_| KeyframeError::TooLarge)
+}
+
+/// Reads a pipeline back from the bytes [`encode`] wrote, with the fingerprint they came with.
+pub fn decode(fingerprint: &[u8; 32], bytes: &[u8]) -> Result<Pipeline, KeyframeError> {
+    if *fingerprint != build_fingerprint() {
+        return Err(KeyframeError::OtherBuild(format!(
+            "{}; this is {}",
+            describe(fingerprint),
+            describe(&build_fingerprint())
+        )));
+    }
+    match postcard::take_from_bytes::<Pipeline>(bytes) {
+        Ok((pipeline, [])) => Ok(pipeline),
+        Ok((_, rest)) => Err(KeyframeError::Damaged(format!("{} bytes left over", rest.len()))),
+        Err(e) => Err(KeyframeError::Damaged(e.to_string())),
+    }
+}
+
+/// Serde for the `#[repr(C)]` messages the core keeps (they are `Pod`: no padding, any bytes
+/// valid), as their bytes.
+pub(crate) mod pod {
+    use super::*;
+    use serde::{Deserializer, Serializer};
+
+    pub fn serialize<T: bytemuck::Pod, S: Serializer>(value: &T, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_bytes(bytemuck::bytes_of(value))
+    }
+
+    pub fn deserialize<'de, T: bytemuck::Pod, D: Deserializer<'de>>(d: D) -> Result<T, D::Error> {
+        let bytes: &[u8] = Deserialize::deserialize(d)?;
+        bytemuck::try_pod_read_unaligned(bytes).map_err(|_| {
+            serde::de::Error::invalid_length(bytes.len(), &format!("{} bytes", std::mem::size_of::<T>()).as_str())
+        })
+    }
+
+    /// The same for an `Option` of a message.
+    pub mod option {
+        use super::*;
+
+        struct Ref<'a, T>(&'a T);
+        impl<T: bytemuck::Pod> Serialize for Ref<'_, T> {
+            fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                super::serialize(self.0, s)
+            }
+        }
+
+        struct Owned<T>(T);
+        impl<'de, T: bytemuck::Pod> Deserialize<'de> for Owned<T> {
+            fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                super::deserialize(d).map(Owned)
+            }
+        }
+
+        pub fn serialize<T: bytemuck::Pod, S: Serializer>(value: &Option<T>, s: S) -> Result<S::Ok, S::Error> {
+            value.as_ref().map(Ref).serialize(s)
+        }
+
+        pub fn deserialize<'de, T: bytemuck::Pod, D: Deserializer<'de>>(d: D) -> Result<Option<T>, D::Error> {
+            Ok(Option::<Owned<T>>::deserialize(d)?.map(|Owned(v)| v))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Config, Inputs};
+
+    fn flown(cycles: u64) -> Pipeline {
+        let cfg = Config::load_default().expect("the standard config loads");
+        let mut pipeline = Pipeline::new(&cfg);
+        for i in 0..cycles {
+            pipeline.step(1_000_000_000 + i * 1_000_000, &Inputs::default());
+        }
+        pipeline
+    }
+
+    #[test]
+    fn a_keyframe_gives_back_a_pipeline_that_encodes_to_the_same_bytes() {
+        let mut k = Keyframe::default();
+        k.capture(99, &flown(100)).unwrap();
+        assert!(k.len > 0 && k.len < KEYFRAME_BYTES as u64 / 2, "{} bytes: the buffer has no margin", k.len);
+        let back = k.pipeline().unwrap();
+        let mut again = Keyframe::default();
+        again.capture(99, &back).unwrap();
+        assert_eq!(again.state_bytes(), k.state_bytes());
+        assert_eq!(back.outputs(), flown(100).outputs());
+    }
+
+    #[test]
+    fn a_keyframe_of_another_build_or_a_damaged_one_is_refused_with_the_reason() {
+        let mut k = Keyframe::default();
+        k.capture(0, &flown(1)).unwrap();
+        let mut other = k;
+        other.fingerprint[24..].copy_from_slice(&1u64.to_le_bytes());
+        let err = other.pipeline().err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(err.contains("another build") && err.contains("sources 0000000000000001; this is"), "{err}");
+        let mut short = k;
+        short.len -= 9;
+        assert!(matches!(short.pipeline(), Err(KeyframeError::Damaged(_))));
+        let mut long = k;
+        long.len += 3;
+        assert!(matches!(long.pipeline(), Err(KeyframeError::Damaged(_))));
+        let mut nonsense = k;
+        nonsense.len = u64::MAX;
+        assert!(matches!(nonsense.pipeline(), Err(KeyframeError::Damaged(_))));
+        assert_eq!(encode(&flown(1), &mut [0u8; 16]), Err(KeyframeError::TooLarge));
+    }
+
+    #[test]
+    fn one_keyframe_a_second_of_cycles() {
+        assert_eq!(keyframe_every_cycles(1000.0), 1000);
+        assert_eq!(keyframe_every_cycles(499.6), 500);
+        for odd in [0.0, -5.0, f64::NAN, f64::INFINITY, 0.5] {
+            assert_eq!(keyframe_every_cycles(odd), 1, "{odd}");
+        }
+    }
+}
