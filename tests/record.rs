@@ -39,6 +39,42 @@ fn message_of_cycle(bytes: &[u8], seq: u32) -> (usize, usize) {
         .expect("the cycle's message is in the file")
 }
 
+/// A copy of the recording `from` as a recorder that joined at cycle `join` writes it: the
+/// configuration, the schemas and channels, and the messages of the cycles from `join` on, with
+/// the keyframe of the cycle before.
+fn joined_copy(from: &Path, to: &Path, join: u32) {
+    use mcap::records::Record;
+    let bytes = std::fs::read(from).unwrap();
+    let out = std::io::BufWriter::new(std::fs::File::create(to).unwrap());
+    let mut w = mcap::WriteOptions::new().use_chunks(false).compression(None).create(out).unwrap();
+    let mut topics = std::collections::BTreeMap::new();
+    for record in mcap::read::LinearReader::new(&bytes).unwrap() {
+        match record.unwrap() {
+            Record::Metadata(m) => w.write_metadata(&m).unwrap(),
+            Record::Schema { header, data } => {
+                w.add_schema_with_id(header.id, &header.name, &header.encoding, &data).unwrap();
+            }
+            Record::Channel(c) => {
+                w.add_channel_with_id(c.id, c.schema_id, &c.topic, &c.message_encoding, &c.metadata).unwrap();
+                topics.insert(c.id, c.topic);
+            }
+            Record::Message { header, data } => {
+                let seq = header.sequence;
+                let keep = match topics.get(&header.channel_id).map(String::as_str) {
+                    Some("control/record") => seq >= join,
+                    Some("control/keyframe") => seq + 1 >= join,
+                    _ => false,
+                };
+                if keep {
+                    w.write_to_known_channel(&header, &data).unwrap();
+                }
+            }
+            _ => {}
+        }
+    }
+    w.finish().unwrap();
+}
+
 #[test]
 fn a_live_pick_place_flight_with_injected_faults_replays_bit_for_bit_and_a_changed_one_does_not() {
     let _one = common::one_up_at_a_time();
@@ -83,6 +119,18 @@ fn a_live_pick_place_flight_with_injected_faults_replays_bit_for_bit_and_a_chang
     for key in ["quad", "arm", "failsafe", "picks", "releases"] {
         assert_eq!(r["final_state"][key], up["final_state"][key], "{key}: {r} against {}", up["final_state"]);
     }
+
+    // The same flight as a recorder that joined at cycle 5000 writes it: it replays from the
+    // keyframe after cycle 4999 to the same end, every output and keyframe identical.
+    let joined = dir.join("joined.mcap");
+    joined_copy(&file, &joined, 5000);
+    let (code, j) = replay(&joined);
+    assert_eq!(code, Some(0), "{j}");
+    assert_eq!((j["starts_at_cycle"].as_u64(), j["from_keyframe"].as_u64()), (Some(5000), Some(4999)), "{j}");
+    assert_eq!((j["identical"].as_bool(), j["skipped"].as_u64()), (Some(true), Some(0)), "{j}");
+    assert_eq!(j["cycles"].as_u64(), up["cycles"].as_u64().map(|c| c - 5000), "{j}");
+    assert_eq!(j["keyframes_checked"].as_u64(), Some(keyframes - 5), "{j}");
+    assert_eq!(j["final_state"], r["final_state"]);
 
     // One bit of one cycle's recorded PWM changed: the replay names that cycle and output.
     let mut bytes = std::fs::read(&file).unwrap();
