@@ -24,6 +24,13 @@ pub fn keyframe_every_cycles(rate_hz: f64) -> u64 {
     }
 }
 
+/// Whether a keyframe follows cycle `seq` when one comes every `every` cycles: after the last
+/// cycle of each `every` (cycles `every − 1`, `2·every − 1`, …).
+pub fn due_after(seq: u64, every: u64) -> bool {
+    let every = every.max(1);
+    seq % every == every - 1
+}
+
 /// `control/keyframe`: the flight core's state after cycle `seq`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
@@ -227,5 +234,8 @@ mod tests {
         for odd in [0.0, -5.0, f64::NAN, f64::INFINITY, 0.5] {
             assert_eq!(keyframe_every_cycles(odd), 1, "{odd}");
         }
+        let due: Vec<u64> = (0..3000).filter(|&seq| due_after(seq, 1000)).collect();
+        assert_eq!(due, [999, 1999, 2999]);
+        assert!(due_after(u64::MAX, 1) && due_after(7, 0));
     }
 }

@@ -108,6 +108,9 @@ pub enum Divergence {
     /// A record is missing (lost by a recorder that fell behind, or cut off): the pipeline's
     /// state after it is unknown.
     Gap { expected_seq: u64, got_seq: u64 },
+    /// A record of a cycle already replayed (out of order, or twice): not a file a recorder
+    /// writes.
+    OutOfOrder { expected_seq: u64, got_seq: u64 },
     /// The cycle took more samples than its record holds.
     NotRecorded { seq: u64, left_out: [u32; 4] },
     /// `step` returned different outputs; `outputs` names which (pwm, servo_goal, telemetry).
@@ -119,8 +122,8 @@ pub enum Divergence {
 impl std::fmt::Display for Divergence {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Divergence::Gap { expected_seq, got_seq } if got_seq < expected_seq => {
-                write!(f, "the record of cycle {got_seq} comes again after cycle {}", expected_seq - 1)
+            Divergence::OutOfOrder { expected_seq, got_seq } => {
+                write!(f, "the record of cycle {got_seq} comes again after cycle {}", expected_seq.saturating_sub(1))
             }
             Divergence::Gap { expected_seq, got_seq } => {
                 write!(f, "record of cycle {expected_seq} is missing (the next one is cycle {got_seq})")
@@ -206,7 +209,12 @@ impl Replay {
     /// Replays the next record; after a divergence the replay cannot go on.
     pub fn step(&mut self, record: &CycleRecord) -> Result<(), Divergence> {
         if record.seq != self.next_seq {
-            return Err(Divergence::Gap { expected_seq: self.next_seq, got_seq: record.seq });
+            let (expected_seq, got_seq) = (self.next_seq, record.seq);
+            return Err(if got_seq < expected_seq {
+                Divergence::OutOfOrder { expected_seq, got_seq }
+            } else {
+                Divergence::Gap { expected_seq, got_seq }
+            });
         }
         let inputs = record.inputs().ok_or(Divergence::NotRecorded { seq: record.seq, left_out: record.left_out })?;
         let replayed = *self.pipeline.step(record.now_ns, &inputs);

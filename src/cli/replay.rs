@@ -115,7 +115,7 @@ impl Replayer<'_> {
         match self.next_record {
             Some(next) if record.seq < next => {
                 // A cycle again, or out of order: not a file the recorder writes.
-                self.out.divergence = Some(Divergence::Gap { expected_seq: next, got_seq: record.seq });
+                self.out.divergence = Some(Divergence::OutOfOrder { expected_seq: next, got_seq: record.seq });
                 return false;
             }
             Some(next) if record.seq > next => self.gap(next, record.seq - 1),
@@ -301,7 +301,7 @@ fn summary(
     let cut = &replayed.cut;
     let divergence = replayed.divergence.as_ref().map(|d| {
         let (kind, cycle, outputs) = match d {
-            Divergence::Gap { expected_seq, got_seq } if got_seq < expected_seq => ("out_of_order", *got_seq, vec![]),
+            Divergence::OutOfOrder { got_seq, .. } => ("out_of_order", *got_seq, vec![]),
             Divergence::Gap { expected_seq, .. } => ("gap", *expected_seq, vec![]),
             Divergence::NotRecorded { seq, .. } => ("not_recorded", *seq, vec![]),
             Divergence::Outputs { seq, outputs, .. } => ("outputs", *seq, outputs.clone()),

@@ -127,7 +127,7 @@ impl Intervention for Recorder {
                 Ok(()) => self.records += 1,
                 Err(e) => self.error = Some(e),
             }
-            if self.error.is_none() && (record.seq + 1) % self.keyframe_every == 0 {
+            if self.error.is_none() && keyframe::due_after(record.seq, self.keyframe_every) {
                 self.keyframe.stamp_ns = record.stamp_ns;
                 let written = match self.keyframe.capture(record.seq, &sim.pipeline) {
                     Ok(()) => self.writer.write_keyframe(&self.keyframe),

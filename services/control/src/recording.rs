@@ -66,7 +66,7 @@ impl Recording {
             Ok(_) => self.published += 1,
             Err(_) => self.errors += 1,
         }
-        if (seq + 1) % self.keyframe_every == 0 {
+        if keyframe::due_after(seq, self.keyframe_every) {
             self.publish_keyframe(seq, pipeline);
         }
         self.hist.saturating_record((monotonic_ns() - start).max(1));
