@@ -104,7 +104,7 @@ fn bench_states(c: &mut Criterion) {
 fn bench_keyframes(c: &mut Criterion) {
     let cfg = Config::load_default().expect("default config");
     let (pipeline, ..) = reach(&cfg, Event::PickPlace, QuadState::MoveWithBlock);
-    let mut keyframe = Box::<Keyframe>::default();
+    let mut keyframe = Keyframe::of_core_built_from(&cfg);
     let mut group = c.benchmark_group("keyframe");
     group.bench_function("capture_move_with_block", |b| {
         b.iter(|| keyframe.capture(7, std::hint::black_box(&pipeline)).expect("it fits"))

@@ -381,6 +381,25 @@ fn a_recording_that_joined_a_flight_under_way_replays_from_its_first_keyframe() 
     // Long enough to hold two of control's keyframes (one a second).
     let (mut recorder, stdout, _stderr) = start_recorder(&file, &inst, "2.5");
     assert!(recorder.wait_within(Duration::from_secs(10)).success());
+    // Another recorder joins, given another profile than control's: its keyframes say so.
+    let paper = dir.join("paper.mcap");
+    let (mut other, other_stdout, other_stderr) = spawn_reading_lines(
+        Command::new(quadpipe_bin())
+            .args(["record", "--out", &paper.display().to_string(), "--instance", &inst, "--profile", "paper"])
+            .args(["--seconds", "2", "--json"])
+            .current_dir(repo_root()),
+    );
+    assert!(other.wait_within(Duration::from_secs(10)).success());
+    let other_summary = recorder_summary(&other_stdout);
+    assert_eq!(other_summary["replayable"], false, "{other_summary}");
+    let differs = other_summary["config_differs"].as_str().unwrap_or_default();
+    assert!(differs.contains("another configuration"), "{other_summary}");
+    let warning = lines_until(&other_stderr, "will not replay", Duration::from_secs(5));
+    assert!(warning.last().is_some_and(|l| l.contains("profile paper") && l.contains("--profile")), "{warning:?}");
+    let out = quadpipe(&["replay", &paper.display().to_string()]);
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(said.contains("built from another configuration") && said.contains("--profile"), "{said}");
     common::kill(control.id(), libc::SIGTERM);
     assert!(control.wait_within(Duration::from_secs(10)).success());
     let summary = recorder_summary(&stdout);

@@ -5,10 +5,12 @@
 //! A keyframe is the [`Pipeline`] in postcard's encoding (exact: every `f64` as its 8 bytes),
 //! written into a fixed buffer without allocating. Postcard does not describe itself, so a
 //! keyframe carries the build it came from (a hash of the core's sources), and one from
-//! another build is refused rather than misread.
+//! another build is refused rather than misread. It carries the configuration the core was
+//! built from too (a hash of that core before its first cycle), so that a replay from it with
+//! a file's configuration knows whether the file holds control's.
 
 use crate::msg::Stamped;
-use crate::Pipeline;
+use crate::{Config, Pipeline};
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
@@ -41,6 +43,8 @@ pub struct Keyframe {
     pub seq: u64,
     /// The build that wrote it ([`build_fingerprint`]).
     pub fingerprint: [u8; 32],
+    /// The configuration the flight core was built from ([`core_config_hash`]).
+    pub core_config: u64,
     /// Bytes of `state` in use.
     pub len: u64,
     pub state: [u8; KEYFRAME_BYTES],
@@ -62,7 +66,15 @@ impl Stamped for Keyframe {
 }
 
 impl Keyframe {
-    /// Takes `pipeline`'s state after cycle `seq` (not `stamp_ns`). Allocates nothing.
+    /// An empty keyframe of a flight core built from `cfg`: each capture into it says so.
+    pub fn of_core_built_from(cfg: &Config) -> Box<Self> {
+        let mut keyframe: Box<Self> = Box::default();
+        keyframe.core_config = core_config_hash(cfg);
+        keyframe
+    }
+
+    /// Takes `pipeline`'s state after cycle `seq` (not `stamp_ns`, nor `core_config`, which
+    /// stays as it was made). Allocates nothing.
     pub fn capture(&mut self, seq: u64, pipeline: &Pipeline) -> Result<(), KeyframeError> {
         self.seq = seq;
         self.fingerprint = build_fingerprint();
@@ -97,6 +109,29 @@ pub fn build_fingerprint() -> [u8; 32] {
     out
 }
 
+/// The configuration a flight core was built from, as a keyframe carries it: FNV-1a over the
+/// encoding of the core `cfg` builds, before its first cycle. It covers every setting the core
+/// reads and nothing it does not (device paths, ports, the instance), so two configurations
+/// that differ only there give the same. Allocates: call it before a loop, not in one.
+pub fn core_config_hash(cfg: &Config) -> u64 {
+    let mut bytes = vec![0u8; KEYFRAME_BYTES];
+    let used = encode(&Pipeline::new(cfg), &mut bytes).unwrap_or(0);
+    bytes[..used]
+        .iter()
+        .fold(0xcbf2_9ce4_8422_2325, |hash: u64, &byte| (hash ^ u64::from(byte)).wrapping_mul(0x0100_0000_01b3))
+}
+
+/// Checks that `keyframe` is of a flight core built from `cfg` (its build is
+/// [`Keyframe::pipeline`]'s to check).
+pub fn check_core_config(keyframe: &Keyframe, cfg: &Config) -> Result<(), KeyframeError> {
+    let given = core_config_hash(cfg);
+    if keyframe.core_config == given {
+        Ok(())
+    } else {
+        Err(KeyframeError::OtherConfig { keyframe: keyframe.core_config, given })
+    }
+}
+
 /// A fingerprint for a person: `quadpipe-shared 0.1.0, sources 0123456789abcdef`.
 fn describe(fingerprint: &[u8; 32]) -> String {
     let name: String = fingerprint[..24].iter().take_while(|&&b| b != 0).map(|&b| char::from(b)).collect();
@@ -113,6 +148,11 @@ pub enum KeyframeError {
     OtherBuild(String),
     #[error("the keyframe is damaged: {0}")]
     Damaged(String),
+    #[error(
+        "the keyframe's flight core was built from another configuration than the one given \
+         (the keyframe's core {keyframe:016x}, the given configuration's {given:016x})"
+    )]
+    OtherConfig { keyframe: u64, given: u64 },
 }
 
 /// Writes `pipeline` into `out`; returns the bytes used. Allocates nothing.
@@ -225,6 +265,20 @@ mod tests {
         nonsense.len = u64::MAX;
         assert!(matches!(nonsense.pipeline(), Err(KeyframeError::Damaged(_))));
         assert_eq!(encode(&flown(1), &mut [0u8; 16]), Err(KeyframeError::TooLarge));
+    }
+
+    #[test]
+    fn a_keyframe_names_the_configuration_of_its_core_and_keeps_it_through_captures() {
+        let cfg = Config::load_default().expect("the standard config loads");
+        let mut k = Keyframe::of_core_built_from(&cfg);
+        k.capture(99, &flown(100)).unwrap();
+        assert_eq!(k.core_config, core_config_hash(&cfg));
+        assert_eq!(check_core_config(&k, &cfg), Ok(()));
+        let mut other = cfg.clone();
+        other.profile.pid.yaw.ki += 0.01;
+        assert_ne!(core_config_hash(&other), core_config_hash(&cfg));
+        let err = check_core_config(&k, &other).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(err.contains("another configuration"), "{err}");
     }
 
     #[test]

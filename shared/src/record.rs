@@ -161,8 +161,12 @@ impl Replay {
     }
 
     /// Starts from the state `keyframe` holds: the first record replayed is cycle `keyframe.seq + 1`.
-    pub fn from_keyframe(keyframe: &Keyframe) -> Result<Self, KeyframeError> {
-        Ok(Self::starting(keyframe.pipeline()?, keyframe.seq.saturating_add(1)))
+    /// `cfg` is the configuration the recording says control had; the keyframe must be of a
+    /// core built from it (the state it holds is what the replay goes on with).
+    pub fn from_keyframe(keyframe: &Keyframe, cfg: &Config) -> Result<Self, KeyframeError> {
+        let pipeline = keyframe.pipeline()?;
+        keyframe::check_core_config(keyframe, cfg)?;
+        Ok(Self::starting(pipeline, keyframe.seq.saturating_add(1)))
     }
 
     fn starting(pipeline: Pipeline, next_seq: u64) -> Self {
@@ -313,11 +317,12 @@ mod tests {
     fn fly_with_keyframes(cfg: &Config, cycles: u64, every: u64) -> (Vec<CycleRecord>, Vec<Keyframe>) {
         let mut pipeline = Pipeline::new(cfg);
         let (mut records, mut keyframes) = (Vec::new(), Vec::new());
+        let empty = Keyframe::of_core_built_from(cfg);
         for (i, rec) in fly(cfg, cycles).into_iter().enumerate() {
             let inputs = rec.inputs().expect("whole");
             pipeline.step(rec.now_ns, &inputs);
             if (i as u64 + 1) % every == 0 {
-                let mut k = Keyframe::default();
+                let mut k = *empty;
                 k.capture(i as u64, &pipeline).expect("the state fits a keyframe");
                 keyframes.push(k);
             }
@@ -331,7 +336,7 @@ mod tests {
         let cfg = config();
         let (records, keyframes) = fly_with_keyframes(&cfg, 3000, 1000);
         assert_eq!(keyframes.len(), 3);
-        let mut replay = Replay::from_keyframe(&keyframes[0]).unwrap();
+        let mut replay = Replay::from_keyframe(&keyframes[0], &cfg).unwrap();
         assert_eq!(replay.next_seq(), 1000);
         for r in &records[1000..2000] {
             replay.step(r).unwrap();
@@ -341,8 +346,27 @@ mod tests {
         assert_eq!(replay.check_keyframe(&keyframes[0]), Ok(false));
         assert_eq!((replay.cycles(), replay.keyframes_checked()), (1000, 1));
         // It needs the record after the keyframe.
-        let mut replay = Replay::from_keyframe(&keyframes[1]).unwrap();
+        let mut replay = Replay::from_keyframe(&keyframes[1], &cfg).unwrap();
         assert_eq!(replay.step(&records[2001]), Err(Divergence::Gap { expected_seq: 2000, got_seq: 2001 }));
+    }
+
+    #[test]
+    fn a_replay_from_a_keyframe_needs_the_configuration_its_core_was_built_from() {
+        let cfg = config();
+        let (_, keyframes) = fly_with_keyframes(&cfg, 1000, 1000);
+        let mut other = config();
+        other.profile.pid.thrust.kp *= 1.5;
+        match Replay::from_keyframe(&keyframes[0], &other) {
+            Err(KeyframeError::OtherConfig { keyframe, given }) => {
+                assert_eq!((keyframe, given), (keyframe::core_config_hash(&cfg), keyframe::core_config_hash(&other)))
+            }
+            Err(e) => panic!("{e}"),
+            Ok(_) => panic!("started from a keyframe of another configuration"),
+        }
+        // What the core does not read is not the core's configuration.
+        let mut moved = config();
+        moved.system.mocap.listen = "127.0.0.1:9".into();
+        assert!(Replay::from_keyframe(&keyframes[0], &moved).is_ok());
     }
 
     #[test]

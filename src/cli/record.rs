@@ -213,9 +213,9 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
     }
     if let Some(divergence) = &report.config_differs {
         eprintln!(
-            "record: warning: this recording will not replay: the flight core built from the configuration \
-             it holds ({}, profile {}) did not give control's outputs ({divergence}); give `quadpipe record` \
-             control's --config and --profile, and run the same build of quadpipe as control",
+            "record: warning: this recording will not replay with the configuration it holds ({}, profile \
+             {}): {divergence}; give `quadpipe record` control's --config and --profile, and run the same \
+             build of quadpipe as control",
             cfg.system_file.display(),
             cfg.profile_name
         );

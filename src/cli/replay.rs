@@ -8,7 +8,7 @@
 
 use super::flight_file::{Cut, FlightFile, Item};
 use super::{print_json, CliError};
-use quadpipe_shared::keyframe::{self, Keyframe};
+use quadpipe_shared::keyframe::{self, Keyframe, KeyframeError};
 use quadpipe_shared::pipeline::mission_state_json;
 use quadpipe_shared::record::{CycleRecord, Divergence, Replay};
 use quadpipe_shared::Config;
@@ -48,6 +48,9 @@ pub struct Replayed {
     pub gaps: Vec<Gap>,
     /// Why the first keyframe that could not be used was refused.
     pub keyframe_error: Option<String>,
+    /// A keyframe was refused because its core was built from another configuration than the
+    /// file's: the recorder was not given control's configuration.
+    pub keyframe_of_other_config: bool,
     /// The recorded times (`now_ns`) of the first and last records replayed.
     pub span_ns: Option<(u64, u64)>,
 }
@@ -82,6 +85,7 @@ pub fn replay_file(file: &FlightFile, cfg: &Config, max_cycles: Option<u64>) -> 
             skipped_after_gaps: 0,
             gaps: Vec::new(),
             keyframe_error: None,
+            keyframe_of_other_config: false,
             span_ns: None,
         },
     };
@@ -188,7 +192,7 @@ impl Replayer<'_> {
             };
         }
         // Waiting, or started from a keyframe with no record after it yet: start from this one.
-        match Replay::from_keyframe(keyframe) {
+        match Replay::from_keyframe(keyframe, self.cfg) {
             Ok(replay) => {
                 self.out.replay = Some(replay);
                 self.waiting = false;
@@ -200,6 +204,7 @@ impl Replayer<'_> {
                 }
             }
             Err(e) => {
+                self.out.keyframe_of_other_config |= matches!(e, KeyframeError::OtherConfig { .. });
                 self.out.keyframe_error.get_or_insert(format!("keyframe after cycle {}: {e}", keyframe.seq));
             }
         }
@@ -255,16 +260,24 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
                 "replayed": false,
             }));
         }
-        return Err(CliError::Failed(match first {
-            None => format!("{}: no cycle records to replay", args.file.display()),
-            Some(first) => format!(
-                "{}: it starts at cycle {first}, not 0 (a recorder started after control, or one that lost \
-                 the first records), and holds no keyframe to start from ({}: control sends one a second \
-                 while recording), so it cannot be replayed (`quadpipe report` reads it)",
-                args.file.display(),
-                replayed.keyframe_error.as_deref().unwrap_or("none in the file")
+        let Some(first) = first else {
+            return Err(CliError::Failed(format!("{}: no cycle records to replay", args.file.display())));
+        };
+        let why = match (&replayed.keyframe_error, replayed.keyframe_of_other_config) {
+            (Some(e), true) => format!(
+                "its keyframes are of a flight core built from another configuration than the one it holds \
+                 ({} with profile {}; {e}): the recorder was not given control's --config and --profile",
+                texts.system_file.display(),
+                cfg.profile_name
             ),
-        }));
+            (Some(e), false) => format!("holds no keyframe this build can start from ({e})"),
+            (None, _) => "holds no keyframe to start from (control sends one a second while recording)".into(),
+        };
+        return Err(CliError::Failed(format!(
+            "{}: it starts at cycle {first}, not 0 (a recorder started after control, or one that lost the \
+             first records), and {why}, so it cannot be replayed (`quadpipe report` reads it)",
+            args.file.display()
+        )));
     };
     let flown_s = replayed.span_ns.map_or(0.0, |(first, last)| last.saturating_sub(first) as f64 / 1e9);
     let summary = summary(&args.file, &cfg.profile_name, &replayed, replay, flown_s, replay_s);
@@ -422,11 +435,12 @@ mod tests {
         let mut sim = Lockstep::new(cfg, &world, Event::Hover, 3);
         sim.record_steps();
         let (mut records, mut keyframes) = (Vec::new(), Vec::new());
+        let empty = Keyframe::of_core_built_from(cfg);
         for _ in 0..steps {
             sim.step();
             let record = *sim.last_record().unwrap();
             if (record.seq + 1) % 1000 == 0 {
-                let mut k = Keyframe { stamp_ns: record.stamp_ns, ..Default::default() };
+                let mut k = Keyframe { stamp_ns: record.stamp_ns, ..*empty };
                 k.capture(record.seq, &sim.pipeline).unwrap();
                 keyframes.push(k);
             }
@@ -491,6 +505,17 @@ mod tests {
         assert!(r.replay.is_none());
         let why = r.keyframe_error.unwrap_or_default();
         assert!(why.starts_with("keyframe after cycle 999: ") && why.contains("another build"), "{why}");
+        assert!(!r.keyframe_of_other_config);
+
+        // A file that says control had another configuration than its keyframes' core had.
+        let paper = Config::load_with_profile(&quadpipe_shared::config::default_config_path(), Some("paper")).unwrap();
+        let file = write("other-config", &paper, &records[500..], &keyframes);
+        let r = replay_file(&file, &paper, None).unwrap();
+        assert!(r.replay.is_none() && r.keyframe_of_other_config, "{:?}", r.keyframe_error);
+        assert!(r.keyframe_error.is_some_and(|e| e.contains("another configuration")));
+        // Given the configuration the core had, the same records and keyframe replay.
+        let file = write("same-config", &cfg, &records[500..], &keyframes);
+        assert_eq!(replay_file(&file, &cfg, None).unwrap().from_keyframe, Some(999));
     }
 
     #[test]

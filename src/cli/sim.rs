@@ -155,7 +155,8 @@ fn record_one_trial(
     let texts = ConfigTexts::of(cfg).map_err(CliError::Failed)?;
     let writer = FlightWriter::create(path, &texts).map_err(CliError::Failed)?;
     let keyframe_every = keyframe::keyframe_every_cycles(cfg.control_loop.rate_hz);
-    let mut recorder = Recorder { writer, records: 0, error: None, keyframe: Box::default(), keyframe_every };
+    let mut recorder =
+        Recorder { writer, records: 0, error: None, keyframe: Keyframe::of_core_built_from(cfg), keyframe_every };
     let trial = spec.trial(spec.first_trial);
     let started = Instant::now();
     let report = run_trial_with(cfg, world, &trial, &mut recorder);

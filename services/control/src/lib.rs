@@ -93,8 +93,7 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
     let ports = Ports::open(&bus).map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?;
     let mut control = ControlLoop::new(&cfg, ports);
     if args.record {
-        let recording = recording::Recording::open(&bus, cfg.control_loop.rate_hz)
-            .map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?;
+        let recording = recording::Recording::open(&bus, &cfg).map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?;
         control.recording = Some(recording);
     }
 

@@ -9,7 +9,7 @@ use quadpipe_shared::ipc::{self, Bus, IpcError, Svc};
 use quadpipe_shared::keyframe::{self, Keyframe};
 use quadpipe_shared::process::monotonic_ns;
 use quadpipe_shared::record::CycleRecord;
-use quadpipe_shared::{Inputs, Pipeline};
+use quadpipe_shared::{Config, Inputs, Pipeline};
 
 pub struct Recording {
     publisher: Publisher<Svc, CycleRecord, ()>,
@@ -33,13 +33,14 @@ pub struct Recording {
 }
 
 impl Recording {
-    pub fn open(bus: &Bus, rate_hz: f64) -> Result<Self, IpcError> {
+    /// For a control whose flight core is built from `cfg`.
+    pub fn open(bus: &Bus, cfg: &Config) -> Result<Self, IpcError> {
         Ok(Self {
             publisher: bus.publisher(&ipc::RECORD)?,
             record: Box::default(),
             keyframe_publisher: bus.publisher(&ipc::KEYFRAME)?,
-            keyframe: Box::default(),
-            keyframe_every: keyframe::keyframe_every_cycles(rate_hz),
+            keyframe: Keyframe::of_core_built_from(cfg),
+            keyframe_every: keyframe::keyframe_every_cycles(cfg.control_loop.rate_hz),
             keyframes: 0,
             keyframe_errors: 0,
             keyframe_hist: crate::latency::new_histogram(),

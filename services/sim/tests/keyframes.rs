@@ -24,7 +24,7 @@ fn a_core_read_back_from_a_keyframe_in_any_mission_state_flies_on_bit_for_bit() 
         let steps = if matches!(mission, Event::PickPlace | Event::Chase) { 40_000 } else { 12_000 };
         // Cores read back from keyframes, each stepped beside the live one from then on.
         let mut replays: Vec<(u64, Replay)> = Vec::new();
-        let mut keyframe = Box::<Keyframe>::default();
+        let mut keyframe = Keyframe::of_core_built_from(&cfg);
         for _ in 0..steps {
             sim.step();
             let record = sim.last_record().expect("recording");
@@ -38,7 +38,7 @@ fn a_core_read_back_from_a_keyframe_in_any_mission_state_flies_on_bit_for_bit() 
                 }
                 // Every fifth keyframe starts a new core (more would only repeat the work).
                 if (record.seq + 1) % (5 * EVERY) == 0 || record.seq + 1 == EVERY {
-                    replays.push((record.seq, Replay::from_keyframe(&keyframe).unwrap()));
+                    replays.push((record.seq, Replay::from_keyframe(&keyframe, &cfg).unwrap()));
                     restored_in.insert(sim.pipeline.quad_state());
                 }
             }

@@ -21,7 +21,7 @@ fn lockstep_steps_allocate_nothing_in_any_mission_state() {
     let mut states = HashSet::new();
     let mut steps = 0u64;
     let mut allocations = 0u64;
-    let mut keyframe = Box::<Keyframe>::default();
+    let mut keyframe = Keyframe::of_core_built_from(&cfg);
     for mission in [Event::Hover, Event::Transit, Event::PickPlace, Event::Chase] {
         let mut sim = Lockstep::new(&cfg, &world, mission, 5);
         let n = if matches!(mission, Event::PickPlace | Event::Chase) { 30_000 } else { 12_000 };

@@ -27,7 +27,8 @@ impl Rig {
     /// Publishes each cycle's record and the keyframes, as `--record` does.
     #[allow(dead_code)] // not every test binary that shares this module records
     pub fn record(&mut self) {
-        self.control.recording = Some(quadpipe_control::recording::Recording::open(&self.bus, 1000.0).unwrap());
+        let cfg = Config::load_default().unwrap();
+        self.control.recording = Some(quadpipe_control::recording::Recording::open(&self.bus, &cfg).unwrap());
     }
 
     /// Closes every node (drop the test's publishers first), then removes what is left of the
