@@ -47,7 +47,9 @@ pub struct RecordReport {
     /// run, at the cycle given.
     pub control_restarted_after: Option<u64>,
     /// The flight core rebuilt from the recorded configuration did not give control's outputs in
-    /// the first cycles (`quadpipe record` given another `--config` or `--profile` than control).
+    /// the first cycles, or (a recording that joined a flight) control's keyframes are of a core
+    /// built from another configuration: `quadpipe record` was given another `--config` or
+    /// `--profile` than control.
     pub config_differs: Option<String>,
 }
 
@@ -113,6 +115,11 @@ impl RecordReport {
                  it can, going on from the keyframe after each gap",
                 self.lost
             ),
+            (false, _) if self.config_differs.is_some() && !self.write_failed => {
+                format!(
+                    "{head}: `quadpipe report {file}` reads it, but it will not replay (the warning below says why)"
+                )
+            }
             _ => format!("{head}, not all replayable: {}", self.to_json()),
         }
     }
@@ -460,6 +467,22 @@ mod tests {
 
     fn keyframe(seq: u64) -> Keyframe {
         Keyframe { seq, len: 1, ..Keyframe::default() }
+    }
+
+    #[test]
+    fn a_recording_of_another_configuration_than_controls_is_described_as_one_that_will_not_replay() {
+        let joined = RecordReport {
+            path: "f.mcap".into(),
+            records: 2500,
+            first_seq: Some(1492),
+            keyframes: 3,
+            first_keyframe: Some(1999),
+            ..Default::default()
+        };
+        assert!(joined.replayable() && joined.describe().contains("checks the cycles after its first keyframe"));
+        let other = RecordReport { config_differs: Some("no cycle replayed".into()), ..joined };
+        assert!(!other.replayable());
+        assert!(other.describe().ends_with("it will not replay (the warning below says why)"), "{}", other.describe());
     }
 
     /// Writes records of `seqs` as the recorder does, with the keyframes `arrived` before each
