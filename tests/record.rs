@@ -386,11 +386,12 @@ fn a_recording_that_joined_a_flight_under_way_replays_from_its_first_keyframe() 
     let (mut other, other_stdout, other_stderr) = spawn_reading_lines(
         Command::new(quadpipe_bin())
             .args(["record", "--out", &paper.display().to_string(), "--instance", &inst, "--profile", "paper"])
-            .args(["--seconds", "2", "--json"])
+            .args(["--seconds", "3", "--json"])
             .current_dir(repo_root()),
     );
     assert!(other.wait_within(Duration::from_secs(10)).success());
     let other_summary = recorder_summary(&other_stdout);
+    assert!(other_summary["keyframes"].as_u64() >= Some(1), "no keyframe came to check: {other_summary}");
     assert_eq!(other_summary["replayable"], false, "{other_summary}");
     let differs = other_summary["config_differs"].as_str().unwrap_or_default();
     assert!(differs.contains("another configuration"), "{other_summary}");

@@ -111,10 +111,12 @@ pub fn build_fingerprint() -> [u8; 32] {
 
 /// The configuration a flight core was built from, as a keyframe carries it: FNV-1a over the
 /// encoding of the core `cfg` builds, before its first cycle. It covers every setting the core
-/// reads and nothing it does not (device paths, ports, the instance), so two configurations
-/// that differ only there give the same. Allocates: call it before a loop, not in one.
+/// keeps (the RC receiver's whole section among them) and none it does not (the mocap and servo
+/// links' addresses and ports, the instance), so two configurations that differ only there give
+/// the same. Allocates: call it before a loop, not in one.
 pub fn core_config_hash(cfg: &Config) -> u64 {
     let mut bytes = vec![0u8; KEYFRAME_BYTES];
+    // A core too large for a keyframe hashes as nothing; it has no keyframes to compare either.
     let used = encode(&Pipeline::new(cfg), &mut bytes).unwrap_or(0);
     bytes[..used]
         .iter()
@@ -149,8 +151,8 @@ pub enum KeyframeError {
     #[error("the keyframe is damaged: {0}")]
     Damaged(String),
     #[error(
-        "the keyframe's flight core was built from another configuration than the one given \
-         (the keyframe's core {keyframe:016x}, the given configuration's {given:016x})"
+        "its flight core was built from another configuration (core configuration {keyframe:016x}; \
+         this configuration builds {given:016x})"
     )]
     OtherConfig { keyframe: u64, given: u64 },
 }

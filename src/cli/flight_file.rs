@@ -370,22 +370,21 @@ impl FlightFile {
         let expected_schema = schema_text();
         let mut schemas = BTreeMap::new();
         let mut channels = std::collections::BTreeSet::new();
-        let mut keyframe_schemas = std::collections::BTreeSet::new();
-        let mut keyframe_channels = std::collections::BTreeSet::new();
+        // Keyframe schemas and channels, and whether each is laid out as this build's.
+        let mut keyframe_schemas = BTreeMap::new();
+        let mut keyframe_channels = BTreeMap::new();
         let mut damage = None;
         let cut = self.scan(|record| match record {
-            Record::Schema { header, .. }
-                if header.name == KEYFRAME_SCHEMA_NAME && header.encoding == KEYFRAME_ENCODING =>
-            {
-                keyframe_schemas.insert(header.id);
+            Record::Schema { header, data } if header.name == KEYFRAME_SCHEMA_NAME => {
+                let ours = header.encoding == KEYFRAME_ENCODING && *data == *KEYFRAME_SCHEMA.as_bytes();
+                keyframe_schemas.insert(header.id, ours);
                 Ok(true)
             }
             Record::Channel(c)
-                if c.topic == quadpipe_shared::ipc::KEYFRAME.name
-                    && c.message_encoding == KEYFRAME_ENCODING
-                    && keyframe_schemas.contains(&c.schema_id) =>
+                if c.topic == quadpipe_shared::ipc::KEYFRAME.name && keyframe_schemas.contains_key(&c.schema_id) =>
             {
-                keyframe_channels.insert(c.id);
+                let ours = keyframe_schemas[&c.schema_id] && c.message_encoding == KEYFRAME_ENCODING;
+                keyframe_channels.insert(c.id, ours);
                 Ok(true)
             }
             Record::Schema { header, data } => {
@@ -405,13 +404,15 @@ impl FlightFile {
                     other.map_or("no schema", |(_, text)| text.as_str()),
                 )),
             },
-            Record::Message { header, data } if keyframe_channels.contains(&header.channel_id) => {
-                match decode_keyframe(&data) {
+            Record::Message { header, data } if keyframe_channels.contains_key(&header.channel_id) => {
+                let ours = keyframe_channels[&header.channel_id];
+                match decode_keyframe(&data).filter(|_| ours) {
                     Some(keyframe) => Ok(each(Item::Keyframe(&keyframe))),
                     None => Ok(each(Item::UnreadableKeyframe(format!(
-                        "keyframe message {} ({} bytes): not a keyframe this build can hold",
+                        "keyframe message {} ({} bytes): not a keyframe this build can hold{}",
                         header.sequence,
-                        data.len()
+                        data.len(),
+                        if ours { "" } else { " (its schema is not this build's layout)" }
                     )))),
                 }
             }
@@ -644,6 +645,44 @@ mod tests {
         std::fs::write(&path, &changed).unwrap();
         let err = FlightFile::open(&path).unwrap().for_each_cycle(|_| panic!("decoded a foreign layout")).unwrap_err();
         assert!(err.contains("other.mcap") && err.contains("not laid out"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn keyframes_of_another_layout_are_passed_on_as_unreadable_and_the_records_still_read() {
+        let dir = scratch_dir("keyframe-layout");
+        let path = dir.join("other.mcap");
+        let mut w = FlightWriter::create(&path, &texts()).unwrap();
+        w.write(&record(0)).unwrap();
+        w.write_keyframe(&Keyframe { seq: 0, len: 1, ..Keyframe::default() }).unwrap();
+        w.finish().unwrap();
+        let items = |path: &Path| {
+            let mut seen = Vec::new();
+            FlightFile::open(path)
+                .unwrap()
+                .for_each(|item| {
+                    seen.push(match item {
+                        Item::Cycle(r) => format!("r{}", r.seq),
+                        Item::Keyframe(k) => format!("k{}", k.seq),
+                        Item::UnreadableKeyframe(why) => why,
+                    });
+                    true
+                })
+                .unwrap();
+            seen
+        };
+        assert_eq!(items(&path), ["r0", "k0"]);
+        // The same file as if written by a build whose keyframe head is laid out otherwise.
+        let theirs = KEYFRAME_SCHEMA.replace("u64 little-endian hash", "u32 little-endian hash");
+        assert_ne!(theirs, KEYFRAME_SCHEMA);
+        let bytes = std::fs::read(&path).unwrap();
+        let at = bytes.windows(theirs.len()).position(|w| w == KEYFRAME_SCHEMA.as_bytes()).unwrap();
+        let mut changed = bytes.clone();
+        changed[at..at + theirs.len()].copy_from_slice(theirs.as_bytes());
+        std::fs::write(&path, &changed).unwrap();
+        let seen = items(&path);
+        assert_eq!(seen[0], "r0");
+        assert!(seen[1].contains("its schema is not this build's layout"), "{seen:?}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

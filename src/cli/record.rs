@@ -10,7 +10,7 @@
 use super::flight_file::{ConfigTexts, FlightFile, FlightWriter};
 use super::{CliError, ConfigArg};
 use quadpipe_shared::ipc::{self, Bus};
-use quadpipe_shared::keyframe::Keyframe;
+use quadpipe_shared::keyframe::{self, Keyframe};
 use quadpipe_shared::process::{shutdown_flag, stopping};
 use quadpipe_shared::Config;
 use serde_json::{json, Value};
@@ -37,6 +37,8 @@ pub struct RecordReport {
     /// Keyframes written, and the cycle of the first.
     pub keyframes: u64,
     pub first_keyframe: Option<u64>,
+    /// The configuration of the first keyframe's core ([`keyframe::core_config_hash`]).
+    first_keyframe_core_config: Option<u64>,
     /// Failed receives (the first is in `error` when nothing else failed).
     pub receive_errors: u64,
     pub bytes: u64,
@@ -116,9 +118,7 @@ impl RecordReport {
                 self.lost
             ),
             (false, _) if self.config_differs.is_some() && !self.write_failed => {
-                format!(
-                    "{head}: `quadpipe report {file}` reads it, but it will not replay (the warning below says why)"
-                )
+                format!("{head}: it will not replay (the warning below says why)")
             }
             _ => format!("{head}, not all replayable: {}", self.to_json()),
         }
@@ -206,8 +206,15 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
         std::thread::sleep(Duration::from_millis(50));
     }
     let mut report = recorder.finish();
+    let core_config = keyframe::core_config_hash(&cfg);
     if report.replayable() {
         report.config_differs = first_cycles_diverge(&args.out);
+    } else if let Some(theirs) = report.first_keyframe_core_config.filter(|theirs| *theirs != core_config) {
+        // Not replayable for another reason too (records lost, say): the keyframes still tell.
+        report.config_differs = Some(format!(
+            "control's keyframes are of a flight core built from another configuration (core configuration \
+             {theirs:016x}; this configuration builds {core_config:016x})"
+        ));
     }
     if report.records == 0 {
         // Nothing was recorded: leave no file that looks like a recording.
@@ -447,6 +454,7 @@ impl Pending {
                     Ok(()) => {
                         report.keyframes += 1;
                         report.first_keyframe.get_or_insert(k.seq);
+                        report.first_keyframe_core_config.get_or_insert(k.core_config);
                     }
                     Err(e) => {
                         report.write_failed = true;
@@ -482,7 +490,11 @@ mod tests {
         assert!(joined.replayable() && joined.describe().contains("checks the cycles after its first keyframe"));
         let other = RecordReport { config_differs: Some("no cycle replayed".into()), ..joined };
         assert!(!other.replayable());
-        assert!(other.describe().ends_with("it will not replay (the warning below says why)"), "{}", other.describe());
+        assert!(
+            other.describe().ends_with(": it will not replay (the warning below says why)"),
+            "{}",
+            other.describe()
+        );
     }
 
     /// Writes records of `seqs` as the recorder does, with the keyframes `arrived` before each

@@ -48,9 +48,10 @@ pub struct Replayed {
     pub gaps: Vec<Gap>,
     /// Why the first keyframe that could not be used was refused.
     pub keyframe_error: Option<String>,
-    /// A keyframe was refused because its core was built from another configuration than the
-    /// file's: the recorder was not given control's configuration.
-    pub keyframe_of_other_config: bool,
+    /// The first keyframe refused was refused because its core was built from another
+    /// configuration than the file's (the recorder was not given control's): the keyframe's
+    /// [`keyframe::core_config_hash`], and the file configuration's.
+    pub keyframe_of_other_config: Option<(u64, u64)>,
     /// The recorded times (`now_ns`) of the first and last records replayed.
     pub span_ns: Option<(u64, u64)>,
 }
@@ -85,7 +86,7 @@ pub fn replay_file(file: &FlightFile, cfg: &Config, max_cycles: Option<u64>) -> 
             skipped_after_gaps: 0,
             gaps: Vec::new(),
             keyframe_error: None,
-            keyframe_of_other_config: false,
+            keyframe_of_other_config: None,
             span_ns: None,
         },
     };
@@ -204,8 +205,12 @@ impl Replayer<'_> {
                 }
             }
             Err(e) => {
-                self.out.keyframe_of_other_config |= matches!(e, KeyframeError::OtherConfig { .. });
-                self.out.keyframe_error.get_or_insert(format!("keyframe after cycle {}: {e}", keyframe.seq));
+                if self.out.keyframe_error.is_none() {
+                    if let KeyframeError::OtherConfig { keyframe, given } = e {
+                        self.out.keyframe_of_other_config = Some((keyframe, given));
+                    }
+                    self.out.keyframe_error = Some(format!("keyframe after cycle {}: {e}", keyframe.seq));
+                }
             }
         }
         true
@@ -257,6 +262,7 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
                 "file": args.file.display().to_string(),
                 "starts_at_cycle": first,
                 "keyframe_error": replayed.keyframe_error,
+                "keyframe_of_other_config": replayed.keyframe_of_other_config.is_some(),
                 "replayed": false,
             }));
         }
@@ -264,14 +270,15 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
             return Err(CliError::Failed(format!("{}: no cycle records to replay", args.file.display())));
         };
         let why = match (&replayed.keyframe_error, replayed.keyframe_of_other_config) {
-            (Some(e), true) => format!(
+            (_, Some((theirs, ours))) => format!(
                 "its keyframes are of a flight core built from another configuration than the one it holds \
-                 ({} with profile {}; {e}): the recorder was not given control's --config and --profile",
+                 ({} with profile {}: core configuration {ours:016x}, the keyframes' {theirs:016x}; the \
+                 recorder was not given control's --config and --profile)",
                 texts.system_file.display(),
                 cfg.profile_name
             ),
-            (Some(e), false) => format!("holds no keyframe this build can start from ({e})"),
-            (None, _) => "holds no keyframe to start from (control sends one a second while recording)".into(),
+            (Some(e), None) => format!("holds no keyframe this build can start from ({e})"),
+            (None, None) => "holds no keyframe to start from (control sends one a second while recording)".into(),
         };
         return Err(CliError::Failed(format!(
             "{}: it starts at cycle {first}, not 0 (a recorder started after control, or one that lost the \
@@ -505,13 +512,15 @@ mod tests {
         assert!(r.replay.is_none());
         let why = r.keyframe_error.unwrap_or_default();
         assert!(why.starts_with("keyframe after cycle 999: ") && why.contains("another build"), "{why}");
-        assert!(!r.keyframe_of_other_config);
+        assert!(r.keyframe_of_other_config.is_none());
 
         // A file that says control had another configuration than its keyframes' core had.
         let paper = Config::load_with_profile(&quadpipe_shared::config::default_config_path(), Some("paper")).unwrap();
         let file = write("other-config", &paper, &records[500..], &keyframes);
         let r = replay_file(&file, &paper, None).unwrap();
-        assert!(r.replay.is_none() && r.keyframe_of_other_config, "{:?}", r.keyframe_error);
+        assert!(r.replay.is_none(), "{:?}", r.keyframe_error);
+        let hashes = (keyframe::core_config_hash(&cfg), keyframe::core_config_hash(&paper));
+        assert_eq!(r.keyframe_of_other_config, Some(hashes));
         assert!(r.keyframe_error.is_some_and(|e| e.contains("another configuration")));
         // Given the configuration the core had, the same records and keyframe replay.
         let file = write("same-config", &cfg, &records[500..], &keyframes);
