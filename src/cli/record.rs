@@ -37,7 +37,8 @@ pub struct RecordReport {
     /// Keyframes written, and the cycle of the first.
     pub keyframes: u64,
     pub first_keyframe: Option<u64>,
-    /// The configuration of the first keyframe's core ([`keyframe::core_config_hash`]).
+    /// The configuration of the first keyframe's core ([`keyframe::core_config_hash`]), when
+    /// it is of this build (another build's hash of the same configuration differs).
     first_keyframe_core_config: Option<u64>,
     /// Failed receives (the first is in `error` when nothing else failed).
     pub receive_errors: u64,
@@ -453,8 +454,10 @@ impl Pending {
                 match writer.write_keyframe(k) {
                     Ok(()) => {
                         report.keyframes += 1;
+                        if report.first_keyframe.is_none() && k.fingerprint == keyframe::build_fingerprint() {
+                            report.first_keyframe_core_config = Some(k.core_config);
+                        }
                         report.first_keyframe.get_or_insert(k.seq);
-                        report.first_keyframe_core_config.get_or_insert(k.core_config);
                     }
                     Err(e) => {
                         report.write_failed = true;
