@@ -248,9 +248,20 @@ fn a_lockstep_trial_recorded_by_sim_replays_identically_flies_as_without_the_rec
 
 /// `quadpipe record --out FILE --instance INST --seconds S --json` and its output lines.
 fn start_recorder(file: &Path, inst: &str, seconds: &str) -> (KillOnDrop, Receiver<String>, Receiver<String>) {
+    start_recorder_with(file, inst, seconds, &[])
+}
+
+/// [`start_recorder`] with more arguments (`--profile paper`, say).
+fn start_recorder_with(
+    file: &Path,
+    inst: &str,
+    seconds: &str,
+    more: &[&str],
+) -> (KillOnDrop, Receiver<String>, Receiver<String>) {
     spawn_reading_lines(
         Command::new(quadpipe_bin())
             .args(["record", "--out", &file.display().to_string(), "--instance", inst, "--seconds", seconds, "--json"])
+            .args(more)
             .current_dir(repo_root()),
     )
 }
@@ -348,12 +359,7 @@ fn a_recorder_given_another_profile_than_control_says_its_recording_will_not_rep
     let _on_failure = quadpipe_shared::ipc::InstanceResidue(inst.clone());
     let dir = scratch("profile");
     let file = dir.join("paper.mcap");
-    let (mut recorder, stdout, stderr) = spawn_reading_lines(
-        Command::new(quadpipe_bin())
-            .args(["record", "--out", &file.display().to_string(), "--instance", &inst, "--profile", "paper"])
-            .args(["--seconds", "60", "--json"])
-            .current_dir(repo_root()),
-    );
+    let (mut recorder, stdout, stderr) = start_recorder_with(&file, &inst, "60", &["--profile", "paper"]);
     subscribed(&stderr, &inst);
     run_control(&inst, "0.3");
     common::kill(recorder.id(), libc::SIGINT);
@@ -383,12 +389,7 @@ fn a_recording_that_joined_a_flight_under_way_replays_from_its_first_keyframe() 
     assert!(recorder.wait_within(Duration::from_secs(10)).success());
     // Another recorder joins, given another profile than control's: its keyframes say so.
     let paper = dir.join("paper.mcap");
-    let (mut other, other_stdout, other_stderr) = spawn_reading_lines(
-        Command::new(quadpipe_bin())
-            .args(["record", "--out", &paper.display().to_string(), "--instance", &inst, "--profile", "paper"])
-            .args(["--seconds", "3", "--json"])
-            .current_dir(repo_root()),
-    );
+    let (mut other, other_stdout, other_stderr) = start_recorder_with(&paper, &inst, "3", &["--profile", "paper"]);
     assert!(other.wait_within(Duration::from_secs(10)).success());
     let other_summary = recorder_summary(&other_stdout);
     assert!(other_summary["keyframes"].as_u64() >= Some(1), "no keyframe came to check: {other_summary}");

@@ -456,6 +456,25 @@ pub enum Cut {
     Damaged(String),
 }
 
+/// What the recording at `path` holds, in file order: `r<seq>` for a cycle record, `k<seq>`
+/// for a keyframe, and the reason for an unreadable keyframe.
+#[cfg(test)]
+pub(crate) fn items_in_order(path: &Path) -> Vec<String> {
+    let mut items = Vec::new();
+    FlightFile::open(path)
+        .unwrap()
+        .for_each(|item| {
+            items.push(match item {
+                Item::Cycle(r) => format!("r{}", r.seq),
+                Item::Keyframe(k) => format!("k{}", k.seq),
+                Item::UnreadableKeyframe(why) => why,
+            });
+            true
+        })
+        .unwrap();
+    items
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -656,22 +675,7 @@ mod tests {
         w.write(&record(0)).unwrap();
         w.write_keyframe(&Keyframe { seq: 0, len: 1, ..Keyframe::default() }).unwrap();
         w.finish().unwrap();
-        let items = |path: &Path| {
-            let mut seen = Vec::new();
-            FlightFile::open(path)
-                .unwrap()
-                .for_each(|item| {
-                    seen.push(match item {
-                        Item::Cycle(r) => format!("r{}", r.seq),
-                        Item::Keyframe(k) => format!("k{}", k.seq),
-                        Item::UnreadableKeyframe(why) => why,
-                    });
-                    true
-                })
-                .unwrap();
-            seen
-        };
-        assert_eq!(items(&path), ["r0", "k0"]);
+        assert_eq!(items_in_order(&path), ["r0", "k0"]);
         // The same file as if written by a build whose keyframe head is laid out otherwise.
         let theirs = KEYFRAME_SCHEMA.replace("u64 little-endian hash", "u32 little-endian hash");
         assert_ne!(theirs, KEYFRAME_SCHEMA);
@@ -680,7 +684,7 @@ mod tests {
         let mut changed = bytes.clone();
         changed[at..at + theirs.len()].copy_from_slice(theirs.as_bytes());
         std::fs::write(&path, &changed).unwrap();
-        let seen = items(&path);
+        let seen = items_in_order(&path);
         assert_eq!(seen[0], "r0");
         assert!(seen[1].contains("its schema is not this build's layout"), "{seen:?}");
         std::fs::remove_dir_all(&dir).unwrap();

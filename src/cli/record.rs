@@ -472,7 +472,7 @@ impl Pending {
 
 #[cfg(test)]
 mod tests {
-    use super::super::flight_file::{FlightFile, Item};
+    use super::super::flight_file::items_in_order;
     use super::*;
     use quadpipe_shared::record::CycleRecord;
 
@@ -519,18 +519,7 @@ mod tests {
         arrived.iter().filter(|(at, _)| *at == seqs.len()).for_each(|(_, k)| pending.push(&keyframe(*k)));
         pending.write_before(next_seq.unwrap(), next_seq, &mut writer, &mut report);
         writer.finish().unwrap();
-        let mut items = Vec::new();
-        FlightFile::open(&path)
-            .unwrap()
-            .for_each(|item| {
-                items.push(match item {
-                    Item::Cycle(r) => format!("r{}", r.seq),
-                    Item::Keyframe(k) => format!("k{}", k.seq),
-                    Item::UnreadableKeyframe(why) => why,
-                });
-                true
-            })
-            .unwrap();
+        let items = items_in_order(&path);
         std::fs::remove_dir_all(&dir).unwrap();
         items
     }
