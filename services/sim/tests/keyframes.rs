@@ -2,13 +2,15 @@
 //! any mission state goes on exactly as the live one, bit for bit, through the rest of the
 //! mission, and its state matches every later keyframe.
 
+use proptest::prelude::*;
 use quadpipe_shared::config::Config;
 use quadpipe_shared::fsm::QuadState;
 use quadpipe_shared::keyframe::Keyframe;
 use quadpipe_shared::msg::Event;
-use quadpipe_shared::record::Replay;
+use quadpipe_shared::record::{CycleRecord, Replay};
 use quadpipe_sim::lockstep::Lockstep;
 use std::collections::HashSet;
+use std::sync::OnceLock;
 
 /// A keyframe every this many steps (as control at 1 kHz: once a second).
 const EVERY: u64 = 1000;
@@ -62,5 +64,58 @@ fn a_core_read_back_from_a_keyframe_in_any_mission_state_flies_on_bit_for_bit() 
             restored_in.contains(&s),
             "no keyframe was read back in {s:?} (only {restored_in:?}): the test would not cover it"
         );
+    }
+}
+
+/// Keyframes of a pick-place flight in its busy states, each with the records that follow it.
+fn pick_place_keyframes() -> &'static (Vec<Keyframe>, Vec<Vec<CycleRecord>>) {
+    static FLIGHT: OnceLock<(Vec<Keyframe>, Vec<Vec<CycleRecord>>)> = OnceLock::new();
+    FLIGHT.get_or_init(|| {
+        let cfg = Config::load_default().unwrap();
+        let world = cfg.load_world().unwrap();
+        let mut sim = Lockstep::new(&cfg, &world, Event::PickPlace, 7);
+        sim.record_steps();
+        let (mut keyframes, mut after) = (Vec::new(), Vec::<Vec<CycleRecord>>::new());
+        let mut keyframe = Keyframe::of_core_built_from(&cfg);
+        for _ in 0..36_000 {
+            sim.step();
+            let record = *sim.last_record().expect("recording");
+            if let Some(records) = after.last_mut().filter(|r| r.len() < 300) {
+                records.push(record);
+            }
+            if (record.seq + 1) % 4000 == 0 {
+                keyframe.capture(record.seq, &sim.pipeline).unwrap();
+                keyframes.push(*keyframe);
+                after.push(Vec::new());
+            }
+        }
+        (keyframes, after)
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+    /// A keyframe whose state was damaged or crafted (its build and configuration still this
+    /// one's) either does not read back, or gives a core that steps on without panicking: the
+    /// core's state is not trusted to be one a configuration check passed.
+    #[test]
+    fn a_damaged_keyframe_is_refused_or_steps_on_without_panicking(
+        which in any::<prop::sample::Index>(),
+        damage in proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..32),
+    ) {
+        let (keyframes, after) = pick_place_keyframes();
+        let which = which.index(keyframes.len());
+        let mut keyframe = keyframes[which];
+        let len = keyframe.state_bytes().len();
+        for (at, byte) in damage {
+            keyframe.state[at.index(len)] = byte;
+        }
+        if let Ok(mut pipeline) = keyframe.pipeline() {
+            for record in &after[which] {
+                let inputs = record.inputs().expect("every sample recorded");
+                let _ = pipeline.step(record.now_ns, &inputs);
+            }
+        }
     }
 }

@@ -89,7 +89,7 @@ impl OuterLoop {
         if i.feedforward_velocity.iter().all(|v| v.is_finite()) {
             desired += i.feedforward_velocity;
         }
-        desired.z = desired.z.clamp(i.climb_limits.0, i.climb_limits.1);
+        desired.z = super::clamp_within(desired.z, i.climb_limits.0, i.climb_limits.1);
         let yaw = if i.yaw.is_finite() { i.yaw } else { 0.0 };
         let desired_body = rotate_world_to_yaw_frame(desired, yaw);
         let measured_body = rotate_world_to_yaw_frame(i.velocity, yaw);

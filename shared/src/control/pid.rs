@@ -117,11 +117,11 @@ impl Pid {
         let raw = p + self.integral + d + ff;
         let effort = raw + self.deadband_step(raw);
         let (lo, hi) = self.effort_limits();
-        let clamped = effort.clamp(lo, hi);
+        let clamped = super::clamp_within(effort, lo, hi);
 
         let pushing_further_into_limit = (effort >= hi && error > 0.0) || (effort <= lo && error < 0.0);
         if !pushing_further_into_limit {
-            self.integral = (self.integral + c.ki * error * dt).clamp(-c.i_limit_us, c.i_limit_us);
+            self.integral = super::clamp_within(self.integral + c.ki * error * dt, -c.i_limit_us, c.i_limit_us);
         }
         self.last_error = error;
         self.last_output_us = c.base_us + self.sign * clamped;
@@ -165,7 +165,7 @@ impl Pid {
         self.cfg.min_us = min_us;
         self.cfg.max_us = max_us;
         let limit = self.cfg.i_limit_us;
-        self.integral = (self.integral + dp + dd).clamp(-limit, limit);
+        self.integral = super::clamp_within(self.integral + dp + dd, -limit, limit);
     }
 }
 

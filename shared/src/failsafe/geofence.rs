@@ -36,7 +36,7 @@ impl Geofence {
             let lo = self.min[k] + inset;
             let hi = (self.max[k] - inset).max(lo);
             if p[k].is_finite() {
-                p[k].clamp(lo, hi)
+                crate::control::clamp_within(p[k], lo, hi)
             } else {
                 0.5 * (lo + hi)
             }
