@@ -229,6 +229,49 @@ fn tune_inject_and_spy_with_nothing_running_leave_nothing_in_shared_memory() {
 }
 
 #[test]
+fn tune_and_inject_keep_off_the_control_loops_cpu() {
+    let instance = common::instance("offcpu");
+    let _residue = quadpipe_shared::ipc::InstanceResidue(instance.clone());
+    // Control on the first CPU this test may use, so that a tool that stays put is seen.
+    let control_cpu = quadpipe_shared::cpus::cpus_allowed_now()[0];
+    let dir = temp_config_dir("offcpu");
+    let system = dir.join("default.toml");
+    let text = std::fs::read_to_string(&system).unwrap();
+    let edited = text.replace("\ncpu = 1\n", &format!("\ncpu = {control_cpu}\n"));
+    assert!(edited.contains(&format!("\ncpu = {control_cpu}\n")), "no control_loop.cpu line to edit");
+    std::fs::write(&system, edited).unwrap();
+    let expected = common::cpus_off(control_cpu);
+    if expected.contains(&control_cpu) {
+        eprintln!("only CPU {control_cpu} may be used here: nothing to keep off");
+    }
+    let system = system.to_string_lossy().into_owned();
+    for args in [&["tune", "--pid", "thrust", "--kp", "1", "--timeout", "5"][..], &["inject", "pose-nan", "--for", "5"]]
+    {
+        let child = std::process::Command::new(common::quadpipe_bin())
+            .args([args, &["--instance", &instance, "--config", &system]].concat())
+            .current_dir(common::repo_root())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut child = common::KillOnDrop::new(child);
+        // It moves itself as it starts: every thread on the other CPUs within a few seconds.
+        let give_up = std::time::Instant::now() + std::time::Duration::from_secs(4);
+        let placed = |threads: &[(u32, Vec<usize>)]| !threads.is_empty() && threads.iter().all(|(_, c)| *c == expected);
+        let mut seen = common::cpus_of_each_thread(child.id());
+        while !placed(&seen) && std::time::Instant::now() < give_up {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+            seen = common::cpus_of_each_thread(child.id());
+        }
+        assert!(placed(&seen), "{args:?}: control's CPU is {control_cpu}, threads {seen:?}");
+        common::kill(child.id(), libc::SIGKILL);
+        let _ = child.wait_within(std::time::Duration::from_secs(5));
+    }
+    quadpipe_shared::ipc::remove_instance_residue(&instance);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn a_sim_run_that_ends_before_its_measuring_window_measures_nothing_and_fails() {
     let v = sim_json(&["--mission", "hover", "--duration", "5"]);
     assert_eq!(v["success_rate"], 0.0, "{v}");

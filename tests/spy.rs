@@ -136,3 +136,39 @@ fn spy_names_the_topics_when_asked_to_echo_an_unknown_one() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("--echo pose") && err.contains("mocap/pose") && err.contains("sim/fault"), "{err}");
 }
+
+#[test]
+fn spy_keeps_off_the_control_loops_cpu_of_its_configuration() {
+    let dir = common::temp_config_dir("spycpu");
+    let system = dir.join("default.toml");
+    let text = std::fs::read_to_string(&system).unwrap();
+    // Control on the first and on the last CPU this test may use (the spy may use them too).
+    let allowed = quadpipe_shared::cpus::cpus_allowed_now();
+    let (first, last) = (allowed[0], allowed[allowed.len() - 1]);
+    for control_cpu in [first, last] {
+        let edited = text.replace("\ncpu = 1\n", &format!("\ncpu = {control_cpu}\n"));
+        assert!(edited.contains(&format!("\ncpu = {control_cpu}\n")), "no control_loop.cpu line to edit");
+        std::fs::write(&system, edited).unwrap();
+        let inst = instance(&format!("spycpu{control_cpu}"));
+        let out = quadpipe(&[
+            "spy",
+            "--instance",
+            &inst,
+            "--seconds",
+            "0.2",
+            "--json",
+            "--config",
+            &system.to_string_lossy(),
+        ]);
+        assert!(out.status.success(), "{out:?}");
+        let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+        let cpus: Vec<usize> = serde_json::from_value(v["cpus"].clone()).unwrap();
+        assert_eq!(cpus, common::cpus_off(control_cpu), "control's CPU is {control_cpu}: {v}");
+        ipc::remove_instance_residue(&inst);
+    }
+    let missing = dir.join("missing.toml");
+    let out = quadpipe(&["spy", "--seconds", "0.2", "--config", &missing.to_string_lossy()]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("missing.toml"), "{out:?}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

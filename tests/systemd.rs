@@ -166,36 +166,14 @@ fn notify_socket(test: &str) -> (UnixDatagram, std::path::PathBuf) {
     (UnixDatagram::bind(&path).unwrap(), path)
 }
 
-/// The CPUs each thread of process `pid` may run on (`Cpus_allowed_list`, as `0-1,3`).
-fn cpus_of_each_thread(pid: u32) -> Vec<(String, Vec<usize>)> {
-    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).unwrap();
-    tasks
-        .flatten()
-        .map(|task| {
-            let status = std::fs::read_to_string(task.path().join("status")).unwrap_or_default();
-            let list = status.lines().find_map(|l| l.strip_prefix("Cpus_allowed_list:")).unwrap_or("").trim();
-            let cpus = list
-                .split(',')
-                .filter(|r| !r.is_empty())
-                .flat_map(|range| {
-                    let (first, last) = range.split_once('-').unwrap_or((range, range));
-                    first.parse::<usize>().unwrap()..=last.parse::<usize>().unwrap()
-                })
-                .collect();
-            (task.file_name().to_string_lossy().into_owned(), cpus)
-        })
-        // A thread that ended between the listing and the read.
-        .filter(|(_, cpus): &(String, Vec<usize>)| !cpus.is_empty())
-        .collect()
-}
-
 /// Started without `up` (which places its children), a service other than control moves every
 /// thread off control's CPU by itself, onto the others this test may use.
 fn assert_keeps_off_control_cpu(binary: &str, pid: u32) {
     let control = Config::load(&repo_root().join("config/default.toml")).unwrap().control_loop.cpu;
-    let others = quadpipe_shared::cpus::cpus_allowed_now_except(control);
-    let expected = if others.is_empty() { quadpipe_shared::cpus::cpus_allowed_now() } else { others };
-    for (tid, cpus) in cpus_of_each_thread(pid) {
+    let expected = common::cpus_off(control);
+    let threads = common::cpus_of_each_thread(pid);
+    assert!(!threads.is_empty(), "{binary}: no thread of process {pid} in /proc");
+    for (tid, cpus) in threads {
         assert_eq!(cpus, expected, "{binary} thread {tid}: control's CPU is {control}");
     }
 }

@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{instance, quadpipe, quadpipe_bin, repo_root};
+use common::{allowed_cpus, instance, quadpipe, quadpipe_bin, repo_root, threads};
 use quadpipe_shared::failsafe::FailsafeState;
 use quadpipe_shared::fsm::QuadState;
 use quadpipe_shared::ipc::{self, Bus};
@@ -133,30 +133,6 @@ fn finish(child: Child) -> (Option<i32>, Value, String) {
     let json =
         serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("no JSON summary ({e}); stderr:\n{stderr}"));
     (out.status.code(), json, stderr)
-}
-
-/// The CPUs a thread may run on, from /proc (`Cpus_allowed_list`, e.g. `0`, `0-1`, `0,2-3`).
-/// `None` when the thread has gone.
-fn allowed_cpus(pid: u32, tid: u32) -> Option<Vec<usize>> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/status")).ok()?;
-    let list = status.lines().find_map(|l| l.strip_prefix("Cpus_allowed_list:"))?.trim();
-    let mut cpus = Vec::new();
-    for part in list.split(',').filter(|p| !p.is_empty()) {
-        let (a, b) = part.split_once('-').unwrap_or((part, part));
-        if let (Ok(a), Ok(b)) = (a.parse::<usize>(), b.parse::<usize>()) {
-            cpus.extend(a..=b);
-        }
-    }
-    Some(cpus)
-}
-
-fn threads(pid: u32) -> Vec<u32> {
-    std::fs::read_dir(format!("/proc/{pid}/task"))
-        .into_iter()
-        .flatten()
-        .flatten()
-        .filter_map(|e| e.file_name().to_string_lossy().parse().ok())
-        .collect()
 }
 
 /// With more than one CPU, control runs alone on its configured CPU: every thread of the

@@ -1,10 +1,12 @@
 //! Which CPUs a process runs on. Control pins itself to config `control_loop.cpu`; the drivers,
 //! `quadpipe-sim` and `quadpipe record` keep off that CPU by themselves
 //! ([`keep_off_control_cpu`]), so that the control loop has its core whoever started them:
-//! `quadpipe up`, systemd or a shell. (The short-lived tools, `spy`, `inject` and `tune`, do
-//! not: they load no configuration unless asked to.)
+//! `quadpipe up`, systemd or a shell. The tools run beside a flight (`spy`, `inject`, `tune`)
+//! do the same with the configuration their `--config` names, or the default one
+//! ([`keep_tool_off_control_cpu`]).
 
-use crate::config::Config;
+use crate::config::{default_config_path, Config, ConfigError};
+use std::path::Path;
 
 pub fn cpu_set(cpus: &[usize]) -> libc::cpu_set_t {
     // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET on it is sound.
@@ -93,6 +95,20 @@ pub fn keep_off_control_cpu_or_warn(name: &str, cfg: &Config) {
     if let Err(e) = keep_off_control_cpu(cfg.control_loop.cpu) {
         eprintln!("{name}: warning: {e}");
     }
+}
+
+/// For a tool run beside a flight, which needs no configuration of its own: moves this process
+/// off config `control_loop.cpu` of the system file `config`, or of the default one. A given
+/// file that does not load is an error (a bad argument); the default one not loading is a
+/// warning, and the tool runs where it is.
+pub fn keep_tool_off_control_cpu(name: &str, config: Option<&Path>) -> Result<(), ConfigError> {
+    let path = config.map_or_else(default_config_path, Path::to_path_buf);
+    match Config::load(&path) {
+        Ok(cfg) => keep_off_control_cpu_or_warn(name, &cfg),
+        Err(e) if config.is_some() => return Err(e),
+        Err(e) => eprintln!("{name}: warning: cannot tell the control loop's CPU to keep off it: {e}"),
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -32,6 +32,7 @@ pub fn run(args: &InjectArgs) -> Result<(), CliError> {
         return Ok(());
     }
     let injection = options.injection().map_err(cli_error)?;
+    options.keep_off_control_cpu("quadpipe inject").map_err(cli_error)?;
     let instance = options.instance();
     let stop = process::shutdown_flag();
     let injector = Injector::open(&instance, &injection).map_err(cli_error)?;

@@ -28,6 +28,10 @@ pub struct SpyArgs {
     /// At the end, one line of JSON with each topic's totals (instead of the tables).
     #[arg(long)]
     json: bool,
+    /// System configuration file whose `control_loop.cpu` the spy keeps off [default:
+    /// $QUADPIPE_CONFIG, else ./config/default.toml, else the source tree's].
+    #[arg(long, value_name = "FILE")]
+    config: Option<std::path::PathBuf>,
 }
 
 /// How often the topics are read: every buffer holds far more than this at its topic's rate.
@@ -167,6 +171,7 @@ pub fn run(args: &SpyArgs) -> Result<(), CliError> {
     }
     let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
     ipc::validate_instance(&instance).map_err(|e| CliError::Usage(e.to_string()))?;
+    quadpipe_shared::cpus::keep_tool_off_control_cpu("quadpipe spy", args.config.as_deref())?;
     let stop = shutdown_flag();
     let _residue = ipc::InstanceResidue(instance.clone());
     let bus = Bus::open(&instance, "quadpipe-spy").map_err(|e| CliError::Failed(e.to_string()))?;
@@ -294,7 +299,9 @@ fn summary_json(instance: &str, stats: &[TopicStats], seconds: f64, now_ns: u64,
             }),
         );
     }
-    json!({ "instance": instance, "seconds": seconds, "topics": topics, "errors": failures })
+    // Where the spy ran: off the control loop's CPU.
+    let cpus = quadpipe_shared::cpus::cpus_allowed_now();
+    json!({ "instance": instance, "seconds": seconds, "topics": topics, "errors": failures, "cpus": cpus })
 }
 
 #[cfg(test)]

@@ -41,6 +41,11 @@ pub struct TuneArgs {
     /// Print control's answer as one JSON object.
     #[arg(long)]
     json: bool,
+    /// System configuration file whose `control_loop.cpu` this command keeps off [default:
+    /// $QUADPIPE_CONFIG, else ./config/default.toml, else the source tree's]. The gains are
+    /// checked by control, against its own.
+    #[arg(long, value_name = "FILE")]
+    config: Option<std::path::PathBuf>,
 }
 
 pub fn run(args: &TuneArgs) -> Result<(), CliError> {
@@ -64,6 +69,7 @@ pub fn run(args: &TuneArgs) -> Result<(), CliError> {
     if !(args.timeout.is_finite() && args.timeout > 0.0 && args.timeout <= 60.0) {
         return Err(CliError::Usage(format!("--timeout {}: must be more than 0 and at most 60 s", args.timeout)));
     }
+    quadpipe_shared::cpus::keep_tool_off_control_cpu("quadpipe tune", args.config.as_deref())?;
     let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
     let _residue = ipc::InstanceResidue(instance.clone());
     let bus = Bus::open(&instance, "quadpipe-tune").map_err(|e| CliError::Failed(e.to_string()))?;

@@ -170,3 +170,44 @@ pub fn spawn_reading_lines(command: &mut Command) -> (KillOnDrop, Receiver<Strin
     let stderr = lines_of(child.stderr.take().unwrap());
     (KillOnDrop::new(child), stdout, stderr)
 }
+
+/// The CPUs a thread may run on, from /proc (`Cpus_allowed_list`, e.g. `0`, `0-1`, `0,2-3`).
+/// `None` when the thread has gone.
+pub fn allowed_cpus(pid: u32, tid: u32) -> Option<Vec<usize>> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/status")).ok()?;
+    let list = status.lines().find_map(|l| l.strip_prefix("Cpus_allowed_list:"))?.trim();
+    let mut cpus = Vec::new();
+    for part in list.split(',').filter(|p| !p.is_empty()) {
+        let (a, b) = part.split_once('-').unwrap_or((part, part));
+        if let (Ok(a), Ok(b)) = (a.parse::<usize>(), b.parse::<usize>()) {
+            cpus.extend(a..=b);
+        }
+    }
+    Some(cpus)
+}
+
+/// The threads of process `pid` now.
+pub fn threads(pid: u32) -> Vec<u32> {
+    std::fs::read_dir(format!("/proc/{pid}/task"))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| e.file_name().to_string_lossy().parse().ok())
+        .collect()
+}
+
+/// The CPUs each thread of process `pid` may run on (a thread that ended meanwhile is left out).
+pub fn cpus_of_each_thread(pid: u32) -> Vec<(u32, Vec<usize>)> {
+    threads(pid).into_iter().filter_map(|tid| Some((tid, allowed_cpus(pid, tid)?))).collect()
+}
+
+/// Where a process that keeps off `control_cpu` runs when started by this test: on the other
+/// CPUs the test may use, or, when control's is the only one, there.
+pub fn cpus_off(control_cpu: usize) -> Vec<usize> {
+    let others = quadpipe_shared::cpus::cpus_allowed_now_except(control_cpu);
+    if others.is_empty() {
+        quadpipe_shared::cpus::cpus_allowed_now()
+    } else {
+        others
+    }
+}

@@ -38,8 +38,9 @@ pub struct InjectOptions {
     /// iceoryx2 instance [default: $QUADPIPE_INSTANCE or main].
     #[arg(long, value_name = "NAME")]
     pub instance: Option<String>,
-    /// System configuration file of the flight core under test, whose failsafe limits
-    /// pose-jump must break [default: $QUADPIPE_CONFIG, else ./config/default.toml, else the source tree's].
+    /// System configuration file of the flight core under test: pose-jump breaks its failsafe
+    /// limits, and the injector keeps off its `control_loop.cpu` [default: $QUADPIPE_CONFIG,
+    /// else ./config/default.toml, else the source tree's].
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Print the report as one line of JSON.
@@ -71,6 +72,13 @@ impl InjectOptions {
 
     pub fn instance(&self) -> String {
         self.instance.clone().unwrap_or_else(ipc::instance_from_env)
+    }
+
+    /// Moves this process off the control loop's CPU, that of `--config` or of the default
+    /// configuration (a process that floods a topic must not take control's core).
+    pub fn keep_off_control_cpu(&self, name: &str) -> Result<(), InjectError> {
+        quadpipe_shared::cpus::keep_tool_off_control_cpu(name, self.config.as_deref())
+            .map_err(|e| InjectError::Invalid(e.to_string()))
     }
 }
 
@@ -134,6 +142,7 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
 
 fn serve(options: &InjectOptions) -> Result<InjectReport, InjectError> {
     let injection = options.injection()?;
+    options.keep_off_control_cpu("quadpipe-inject")?;
     let instance = options.instance();
     let stop = process::shutdown_flag();
     let injector = Injector::open(&instance, &injection)?;
