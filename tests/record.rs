@@ -18,7 +18,13 @@ fn scratch(name: &str) -> PathBuf {
 }
 
 fn replay(file: &Path) -> (Option<i32>, Value) {
-    let out = quadpipe(&["replay", &file.display().to_string(), "--json"]);
+    replay_with(file, &[])
+}
+
+/// [`replay`] with more arguments (`--profile tuned`, say).
+fn replay_with(file: &Path, more: &[&str]) -> (Option<i32>, Value) {
+    let file = file.display().to_string();
+    let out = quadpipe(&[&["replay", file.as_str(), "--json"], more].concat());
     let json = serde_json::from_slice(&out.stdout)
         .unwrap_or_else(|e| panic!("no JSON ({e}); stderr:\n{}", String::from_utf8_lossy(&out.stderr)));
     (out.status.code(), json)
@@ -112,8 +118,11 @@ fn a_live_pick_place_flight_with_injected_faults_replays_bit_for_bit_and_a_chang
     assert_eq!(r["cycles"], up["cycles"]);
     assert_eq!(r["file_complete"], true);
     // The replayed core's whole state equals the live one's at each keyframe control sent.
+    // One after each 1000th cycle (a loaded host may run fewer cycles in the 10 s than 10 000).
     let keyframes = up["services"]["control/keyframe"]["published"].as_u64().unwrap_or_default();
-    assert!(keyframes >= 9, "{}", up["services"]);
+    let cycles = up["cycles"].as_u64().unwrap_or_default();
+    assert!(cycles > 6000, "the flight ran {cycles} cycles, too few to join at cycle 5000 below");
+    assert_eq!(keyframes, cycles / 1000, "{}", up["services"]);
     assert_eq!((r["keyframes_checked"].as_u64(), rec["keyframes"].as_u64()), (Some(keyframes), Some(keyframes)));
     // The replayed core ends where the live one did.
     for key in ["quad", "arm", "failsafe", "picks", "releases"] {
@@ -368,8 +377,16 @@ fn a_recorder_given_another_profile_than_control_says_its_recording_will_not_rep
     assert_eq!(summary["replayable"], false, "{summary}");
     assert!(summary["config_differs"].as_str().is_some_and(|d| d.starts_with("cycle 0")), "{summary}");
     let warning = lines_until(&stderr, "will not replay", Duration::from_secs(5));
-    assert!(warning.last().is_some_and(|l| l.contains("profile paper") && l.contains("--profile")), "{warning:?}");
+    assert!(
+        warning.last().is_some_and(|l| l.contains("profile paper") && l.contains("--profile …` replays")),
+        "{warning:?}"
+    );
     assert_eq!(replay(&file).0, Some(1), "replay agrees");
+    // Given control's configuration instead of the one the file holds, every cycle replays.
+    let (code, json) = replay_with(&file, &["--profile", "tuned"]);
+    assert_eq!(code, Some(0), "{json}");
+    assert_eq!((&json["identical"], &json["complete"]), (&Value::Bool(true), &Value::Bool(true)), "{json}");
+    assert_eq!((json["profile"].as_str(), json["file_profile"].as_str()), (Some("tuned"), Some("paper")), "{json}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -397,11 +414,18 @@ fn a_recording_that_joined_a_flight_under_way_replays_from_its_first_keyframe() 
     let differs = other_summary["config_differs"].as_str().unwrap_or_default();
     assert!(differs.contains("another configuration"), "{other_summary}");
     let warning = lines_until(&other_stderr, "will not replay", Duration::from_secs(5));
-    assert!(warning.last().is_some_and(|l| l.contains("profile paper") && l.contains("--profile")), "{warning:?}");
+    let warning = warning.last().cloned().unwrap_or_default();
+    assert!(warning.contains("profile paper") && warning.contains("--profile tuned` replays"), "{warning}");
     let out = quadpipe(&["replay", &paper.display().to_string()]);
     assert_eq!(out.status.code(), Some(1), "{out:?}");
     let said = String::from_utf8_lossy(&out.stderr);
-    assert!(said.contains("built from another configuration") && said.contains("--profile"), "{said}");
+    assert!(said.contains("built from another configuration") && said.contains("--profile tuned` replays"), "{said}");
+    // Given control's profile, as the messages say, it replays from its first keyframe.
+    let (code, json) = replay_with(&paper, &["--profile", "tuned"]);
+    assert_eq!(code, Some(0), "{json}");
+    assert_eq!((&json["identical"], &json["config_given"]), (&Value::Bool(true), &Value::Bool(true)), "{json}");
+    assert_eq!((json["profile"].as_str(), json["file_profile"].as_str()), (Some("tuned"), Some("paper")), "{json}");
+    assert!(json["from_keyframe"].as_u64().is_some() && json["cycles"].as_u64() > Some(0), "{json}");
     common::kill(control.id(), libc::SIGTERM);
     assert!(control.wait_within(Duration::from_secs(10)).success());
     let summary = recorder_summary(&stdout);

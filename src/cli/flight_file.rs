@@ -46,13 +46,15 @@ pub struct ConfigTexts {
 
 impl ConfigTexts {
     /// Reads the two files `cfg` was loaded from (a file edited since then is caught by
-    /// parsing the text back: it must give the same configuration).
+    /// parsing the text back: it must give the same configuration). Their paths are kept
+    /// absolute, so that a replay finds what lies beside them from any directory.
     pub fn of(cfg: &Config) -> Result<Self, String> {
         let read = |p: &Path| std::fs::read_to_string(p).map_err(|e| format!("cannot read {}: {e}", p.display()));
+        let absolute = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
         let texts = Self {
-            system_file: cfg.system_file.clone(),
+            system_file: absolute(&cfg.system_file),
             system_toml: read(&cfg.system_file)?,
-            profile_file: cfg.profile_file.clone(),
+            profile_file: absolute(&cfg.profile_file),
             profile_toml: read(&cfg.profile_file)?,
         };
         match texts.config() {
@@ -521,7 +523,13 @@ mod tests {
         let bytes = std::fs::read(&path).unwrap();
         let f = FlightFile::open(&path).unwrap();
         assert_eq!(f.config().unwrap(), texts());
-        assert_eq!(f.config().unwrap().config().unwrap(), Config::load_default().unwrap());
+        let (held, loaded) = (f.config().unwrap().config().unwrap(), Config::load_default().unwrap());
+        assert_eq!(
+            (&held.system, &held.profile, &held.profile_name),
+            (&loaded.system, &loaded.profile, &loaded.profile_name)
+        );
+        // Named absolute, so that a replay finds what lies beside them from any directory.
+        assert!(held.system_file.is_absolute() && held.profile_file.is_absolute(), "{held:?}");
         let mut read = Vec::new();
         assert_eq!(
             f.for_each_cycle(|r| {

@@ -8,6 +8,7 @@
 //! cycle, and the topic's buffer holds a second of cycles.
 
 use super::flight_file::{ConfigTexts, FlightFile, FlightWriter};
+use super::replay::{replay_command, shipped_profile_building, SystemConfig};
 use super::{CliError, ConfigArg};
 use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::keyframe::{self, Keyframe};
@@ -207,16 +208,7 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
         std::thread::sleep(Duration::from_millis(50));
     }
     let mut report = recorder.finish();
-    let core_config = keyframe::core_config_hash(&cfg);
-    if report.replayable() {
-        report.config_differs = first_cycles_diverge(&args.out);
-    } else if let Some(theirs) = report.first_keyframe_core_config.filter(|theirs| *theirs != core_config) {
-        // Not replayable for another reason too (records lost, say): the keyframes still tell.
-        report.config_differs = Some(format!(
-            "control's keyframes are of a flight core built from another configuration (core configuration \
-             {theirs:016x}; this configuration builds {core_config:016x})"
-        ));
-    }
+    report.config_differs = config_differs(&report, &cfg, &args.out);
     if report.records == 0 {
         // Nothing was recorded: leave no file that looks like a recording.
         let _ = std::fs::remove_file(&args.out);
@@ -230,9 +222,10 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
         eprintln!(
             "record: warning: this recording will not replay with the configuration it holds ({}, profile \
              {}): {divergence}; give `quadpipe record` control's --config and --profile, and run the same \
-             build of quadpipe as control",
+             build of quadpipe as control{}",
             cfg.system_file.display(),
-            cfg.profile_name
+            cfg.profile_name,
+            replay_remedy(&report, &cfg, &args.out).map(|r| format!("; {r}")).unwrap_or_default()
         );
     }
     if let Some(last) = report.control_restarted_after {
@@ -249,6 +242,50 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
         ))),
         (None, _) => Ok(()),
     }
+}
+
+/// How to replay the recording at `out`, recorded with `cfg`, when control's core was built from
+/// another configuration: with control's, named when its keyframes are of a shipped profile's
+/// core (with `cfg`'s system file). None when control's keyframes are of `cfg`'s core, or a
+/// joined recording has none of this build to tell by (the trouble is another).
+fn replay_remedy(report: &RecordReport, cfg: &Config, out: &Path) -> Option<String> {
+    match report.first_keyframe_core_config {
+        Some(theirs) if theirs == keyframe::core_config_hash(cfg) => None,
+        Some(theirs) => {
+            // The system configuration the recording holds, which `replay --profile` pairs with.
+            let texts = FlightFile::open(out).and_then(|file| file.config()).ok();
+            let system = texts.as_ref().map(SystemConfig::Held);
+            Some(match system.and_then(|system| Some((system, shipped_profile_building(system, theirs)?))) {
+                Some((system, name)) => format!(
+                    "control's keyframes are of profile {name}'s core: `{}` replays this file",
+                    replay_command(out, system, name)
+                ),
+                None => format!("`quadpipe replay {} --config … --profile …` replays it with control's", out.display()),
+            })
+        }
+        None if report.first_seq == Some(0) => Some(format!(
+            "if control ran another configuration, `quadpipe replay {} --config … --profile …` replays it with \
+             control's",
+            out.display()
+        )),
+        None => None,
+    }
+}
+
+/// Whether control's flight core was built from another configuration than `cfg` (the one the
+/// recording at `path` holds), and how that shows: a replayable file is stepped through its
+/// first cycles; one not replayable for another reason (records lost, say) is judged by
+/// control's first keyframe, when there is one of this build.
+fn config_differs(report: &RecordReport, cfg: &Config, path: &Path) -> Option<String> {
+    if report.replayable() {
+        return first_cycles_diverge(path);
+    }
+    let core_config = keyframe::core_config_hash(cfg);
+    let theirs = report.first_keyframe_core_config.filter(|theirs| *theirs != core_config)?;
+    Some(format!(
+        "control's keyframes are of a flight core built from another configuration (core configuration \
+         {theirs:016x}; this configuration builds {core_config:016x})"
+    ))
 }
 
 /// Cycles stepped to check a recording's configuration against what control did.
@@ -498,6 +535,68 @@ mod tests {
             "{}",
             other.describe()
         );
+    }
+
+    #[test]
+    fn a_recording_not_replayable_for_lost_records_is_still_judged_by_controls_keyframes() {
+        let cfg = Config::load_default().unwrap();
+        let system = quadpipe_shared::config::default_config_path();
+        let paper = Config::load_with_profile(&system, Some("paper")).unwrap();
+        let lossy = RecordReport {
+            path: "never-opened.mcap".into(),
+            records: 2500,
+            first_seq: Some(0),
+            lost: 7,
+            keyframes: 2,
+            first_keyframe: Some(999),
+            first_keyframe_core_config: Some(keyframe::core_config_hash(&cfg)),
+            ..Default::default()
+        };
+        assert!(!lossy.replayable());
+        // Of this configuration's core: nothing to say (the file is not opened).
+        assert_eq!(config_differs(&lossy, &cfg, &lossy.path), None);
+        // Recorded with another profile than control's.
+        let said = config_differs(&lossy, &paper, &lossy.path).unwrap_or_default();
+        assert!(
+            said.starts_with("control's keyframes are of a flight core built from another configuration"),
+            "{said}"
+        );
+        // No keyframe of this build to judge by.
+        let unknown = RecordReport { first_keyframe_core_config: None, ..lossy };
+        assert_eq!(config_differs(&unknown, &paper, &unknown.path), None);
+    }
+
+    #[test]
+    fn the_remedy_is_named_only_when_controls_keyframes_show_another_configuration() {
+        let cfg = Config::load_default().unwrap();
+        let paper = Config::load_with_profile(&quadpipe_shared::config::default_config_path(), Some("paper")).unwrap();
+        // A recording that holds `cfg` (the remedy pairs a profile with its system configuration).
+        let dir = std::env::temp_dir().join(format!("quadpipe-remedy-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let out = dir.join("f.mcap");
+        let _ = std::fs::remove_file(&out);
+        FlightWriter::create(&out, &ConfigTexts::of(&cfg).unwrap()).unwrap().finish().unwrap();
+        let out = out.as_path();
+        let joined = RecordReport { first_seq: Some(1492), ..Default::default() };
+        let of = |c: &Config| RecordReport {
+            first_keyframe_core_config: Some(keyframe::core_config_hash(c)),
+            ..joined.clone()
+        };
+        // Control's keyframes are of this configuration's core: the trouble is another.
+        assert_eq!(replay_remedy(&of(&cfg), &cfg, out), None);
+        // Of another shipped profile's: named, with the command (the file holds the system file).
+        let said = replay_remedy(&of(&paper), &cfg, out).unwrap_or_default();
+        let command = format!("profile paper's core: `quadpipe replay {} --profile paper` replays", out.display());
+        assert!(said.contains(&command), "{said}");
+        // Of no shipped profile's.
+        let mut changed = cfg.clone();
+        changed.profile.pid.yaw.kp += 1.0;
+        assert!(replay_remedy(&of(&changed), &cfg, out).is_some_and(|r| r.contains("--config … --profile …")));
+        // No keyframe of this build: only a file from cycle 0 gets the conditional remedy.
+        assert_eq!(replay_remedy(&joined, &cfg, out), None);
+        let from_0 = RecordReport { first_seq: Some(0), ..joined };
+        assert!(replay_remedy(&from_0, &cfg, out).is_some_and(|r| r.starts_with("if control ran another")));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     /// Writes records of `seqs` as the recorder does, with the keyframes `arrived` before each

@@ -4,16 +4,21 @@
 //! after cycle 0 (a recorder that joined a flight) is replayed from its first keyframe, and
 //! after records missing, from the next keyframe. Exit 0: every cycle checked identical (the
 //! summary says which were not checked: `complete`); 1: they diverged, or the file has no
-//! replayable cycle; 2: the file cannot be read as a recording.
+//! replayable cycle; 2: the file cannot be read as a recording, or `--config`/`--profile` do
+//! not load. Given `--config` or `--profile`, the core is built from the configuration they
+//! load instead (a recorder given another configuration than control's; or, from cycle 0, the
+//! first cycle a changed setting changes the outputs: keyframes of another configuration's core
+//! are then not checked).
 
-use super::flight_file::{Cut, FlightFile, Item};
+use super::flight_file::{ConfigTexts, Cut, FlightFile, Item};
 use super::{print_json, CliError};
+use quadpipe_shared::config::{default_config_path, SHIPPED_PROFILES};
 use quadpipe_shared::keyframe::{self, Keyframe, KeyframeError};
 use quadpipe_shared::pipeline::mission_state_json;
 use quadpipe_shared::record::{CycleRecord, Divergence, Replay};
 use quadpipe_shared::Config;
 use serde_json::{json, Value};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
@@ -21,9 +26,64 @@ pub struct ReplayArgs {
     /// A recording made by `quadpipe up --record FILE`, `quadpipe record --out FILE` or `quadpipe sim --record FILE`.
     #[arg(value_name = "FILE.mcap")]
     file: PathBuf,
+    /// Replay with the configuration this system file loads (with its profile, or --profile's),
+    /// as `up --config` loads it, not the one the recording holds.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Replay with this controller profile, not the recording's: the path of a .toml file, or a
+    /// name in profiles/ beside the system file (the recording's: beside the path it was
+    /// recorded from, else beside the default configuration's), read on this machine. With the
+    /// recording's system configuration unless --config is given.
+    #[arg(long, value_name = "NAME")]
+    profile: Option<String>,
     /// Print the result as one JSON object.
     #[arg(long)]
     json: bool,
+}
+
+/// The system configuration a replay pairs a profile with: the file `--config` names, or the
+/// one the recording holds.
+#[derive(Clone, Copy)]
+pub enum SystemConfig<'a> {
+    File(&'a Path),
+    Held(&'a ConfigTexts),
+}
+
+impl SystemConfig<'_> {
+    /// The configuration with `profile` (its own when None), as `replay --profile` builds it.
+    pub fn with_profile(self, profile: Option<&str>) -> Result<Config, quadpipe_shared::ConfigError> {
+        match (self, profile) {
+            (Self::File(path), _) => Config::load_with_profile(path, profile),
+            (Self::Held(texts), None) => texts.config(),
+            (Self::Held(texts), Some(name)) => Config::from_system_text_with_profile(
+                &texts.system_file,
+                &texts.system_toml,
+                name,
+                &default_config_path(),
+            ),
+        }
+    }
+
+    /// The options of `quadpipe replay FILE` that give it this system configuration.
+    fn options(self) -> String {
+        match self {
+            Self::File(path) => format!(" --config {}", path.display()),
+            Self::Held(_) => String::new(),
+        }
+    }
+}
+
+/// The shipped profile that, with `system`, builds the flight core keyframes of `core_config`
+/// ([`keyframe::core_config_hash`]) were taken from, if one does.
+pub fn shipped_profile_building(system: SystemConfig, core_config: u64) -> Option<&'static str> {
+    SHIPPED_PROFILES
+        .into_iter()
+        .find(|name| system.with_profile(Some(name)).is_ok_and(|cfg| keyframe::core_config_hash(&cfg) == core_config))
+}
+
+/// `quadpipe replay FILE` with the options that replay it with `system` and shipped profile `name`.
+pub fn replay_command(file: &Path, system: SystemConfig, name: &str) -> String {
+    format!("quadpipe replay {}{} --profile {name}", file.display(), system.options())
 }
 
 /// How a recording replayed.
@@ -49,8 +109,8 @@ pub struct Replayed {
     /// Why the first keyframe that could not be used was refused.
     pub keyframe_error: Option<String>,
     /// The first keyframe refused was refused because its core was built from another
-    /// configuration than the file's (the recorder was not given control's): the keyframe's
-    /// [`keyframe::core_config_hash`], and the file configuration's.
+    /// configuration than the replay's (the file's: the recorder was not given control's; or the
+    /// one given): the keyframe's [`keyframe::core_config_hash`], and the replay's.
     pub keyframe_of_other_config: Option<(u64, u64)>,
     /// The recorded times (`now_ns`) of the first and last records replayed.
     pub span_ns: Option<(u64, u64)>,
@@ -65,12 +125,36 @@ pub struct Gap {
     pub resumed_after: Option<u64>,
 }
 
+/// Which configuration a replay's core is built from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Built {
+    /// The one the file holds: a keyframe of another configuration's core is a divergence.
+    FromFile,
+    /// One given instead (`--config`, `--profile`): a keyframe of another configuration's core is
+    /// not checked (its state differs in the settings, whatever the outputs).
+    Given,
+}
+
 /// Replays `file` with a core built from `cfg`: from cycle 0 when the file starts there, else
 /// from its first keyframe; passing a keyframe checks the state; after records missing, from
 /// the next keyframe. Stops at a divergence, or after `max_cycles`.
 pub fn replay_file(file: &FlightFile, cfg: &Config, max_cycles: Option<u64>) -> Result<Replayed, String> {
+    replay_file_built(file, cfg, Built::FromFile, max_cycles)
+}
+
+/// [`replay_file`], saying where `cfg` came from.
+pub fn replay_file_built(
+    file: &FlightFile,
+    cfg: &Config,
+    built: Built,
+    max_cycles: Option<u64>,
+) -> Result<Replayed, String> {
     let mut replayer = Replayer {
         cfg,
+        unchecked_config: match built {
+            Built::FromFile => None,
+            Built::Given => Some(keyframe::core_config_hash(cfg)),
+        },
         max_cycles,
         waiting: true,
         next_record: None,
@@ -104,6 +188,8 @@ pub fn replay_file(file: &FlightFile, cfg: &Config, max_cycles: Option<u64>) -> 
 
 struct Replayer<'a> {
     cfg: &'a Config,
+    /// Given a configuration: its core's hash, so that keyframes of another are not checked.
+    unchecked_config: Option<u64>,
     max_cycles: Option<u64>,
     out: Replayed,
     /// No core to step the next record with: not started yet, or records went missing.
@@ -181,6 +267,13 @@ impl Replayer<'_> {
                 }
                 return true;
             }
+            if self.unchecked_config.is_some_and(|given| given != keyframe.core_config) {
+                self.out.keyframe_error.get_or_insert(format!(
+                    "keyframe after cycle {} not checked: its core was built from another configuration than the one given",
+                    keyframe.seq
+                ));
+                return true;
+            }
             return match replay.check_keyframe(keyframe) {
                 Ok(checked) => {
                     self.out.keyframes_checked += u64::from(checked);
@@ -242,27 +335,53 @@ impl Replayer<'_> {
 pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
     let file = FlightFile::open(&args.file).map_err(CliError::Usage)?;
     let texts = file.config().map_err(CliError::Usage)?;
-    let cfg = texts.config().map_err(|e| {
-        CliError::Usage(format!(
-            "{}: the configuration it holds (recorded from {}) does not load: {e}",
-            args.file.display(),
-            texts.system_file.display()
-        ))
-    })?;
+    let given = args.config.is_some() || args.profile.is_some();
+    // The file's own configuration, which need not load when another is given (an older schema).
+    let held = match texts.config() {
+        Ok(held) => Some(held),
+        Err(_) if given => None,
+        Err(e) => {
+            return Err(CliError::Usage(format!(
+                "{}: the configuration it holds (recorded from {}) does not load: {e} (`--config` replays it \
+                 with another)",
+                args.file.display(),
+                texts.system_file.display()
+            )))
+        }
+    };
+    let held_profile = match &held {
+        Some(held) => held.profile_name.clone(),
+        None => format!("{} (which does not load)", texts.profile_file.display()),
+    };
+    // Absolute, as a suggested command names it, so that it means the same from any directory.
+    let config_file = args.config.as_ref().map(|c| std::fs::canonicalize(c).unwrap_or_else(|_| c.clone()));
+    let system = match &config_file {
+        Some(path) => SystemConfig::File(path),
+        None => SystemConfig::Held(&texts),
+    };
+    let (cfg, built) = match held {
+        Some(held) if !given => (held, Built::FromFile),
+        _ => (system.with_profile(args.profile.as_deref())?, Built::Given),
+    };
     let started = Instant::now();
-    let replayed = replay_file(&file, &cfg, None).map_err(CliError::Usage)?;
+    let replayed = replay_file_built(&file, &cfg, built, None).map_err(CliError::Usage)?;
     let replay_s = started.elapsed().as_secs_f64();
     if let (None, Some(d)) = (&replayed.replay, &replayed.divergence) {
         return Err(CliError::Failed(format!("{}: {d}", args.file.display())));
     }
     let Some(replay) = &replayed.replay else {
         let first = replayed.first_seq;
+        // The shipped profile whose core the keyframes are of, with the system file replay would load.
+        let matching =
+            replayed.keyframe_of_other_config.and_then(|(theirs, _)| shipped_profile_building(system, theirs));
         if args.json {
             print_json(&json!({
                 "file": args.file.display().to_string(),
                 "starts_at_cycle": first,
                 "keyframe_error": replayed.keyframe_error,
                 "keyframe_of_other_config": replayed.keyframe_of_other_config.is_some(),
+                "keyframes_match_profile": matching,
+                "config_given": given,
                 "replayed": false,
             }));
         }
@@ -270,13 +389,25 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
             return Err(CliError::Failed(format!("{}: no cycle records to replay", args.file.display())));
         };
         let why = match (&replayed.keyframe_error, replayed.keyframe_of_other_config) {
-            (_, Some((theirs, ours))) => format!(
-                "its keyframes are of a flight core built from another configuration than the one it holds \
-                 ({} with profile {}: core configuration {ours:016x}, the keyframes' {theirs:016x}; the \
-                 recorder was not given control's --config and --profile)",
-                texts.system_file.display(),
-                cfg.profile_name
-            ),
+            (_, Some((theirs, ours))) => {
+                let remedy = match matching {
+                    Some(name) => {
+                        format!(
+                            "they are of profile {name}'s: `{}` replays it",
+                            replay_command(&args.file, system, name)
+                        )
+                    }
+                    None => "give `quadpipe replay` control's --config and --profile".into(),
+                };
+                format!(
+                    "its keyframes are of a flight core built from another configuration than {} ({} with profile \
+                     {}: core configuration {ours:016x}, the keyframes' {theirs:016x}{}); {remedy}",
+                    if given { "the one given" } else { "the one it holds" },
+                    cfg.system_file.display(),
+                    cfg.profile_name,
+                    if given { "" } else { "; the recorder was not given control's --config and --profile" },
+                )
+            }
             (Some(e), None) => format!("holds no keyframe this build can start from ({e})"),
             (None, None) => "holds no keyframe to start from (control sends one a second while recording)".into(),
         };
@@ -287,7 +418,8 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
         )));
     };
     let flown_s = replayed.span_ns.map_or(0.0, |(first, last)| last.saturating_sub(first) as f64 / 1e9);
-    let summary = summary(&args.file, &cfg.profile_name, &replayed, replay, flown_s, replay_s);
+    let held_profile = given.then_some(held_profile.as_str());
+    let summary = summary(&args.file, &cfg.profile_name, held_profile, &replayed, replay, flown_s, replay_s);
     let divergence = replayed.divergence.as_ref();
     if args.json {
         print_json(&summary);
@@ -309,9 +441,12 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
     }
 }
 
+/// `held_profile`: the profile of the configuration the file holds, when the replay was given
+/// another configuration.
 fn summary(
-    file: &std::path::Path,
+    file: &Path,
     profile: &str,
+    held_profile: Option<&str>,
     replayed: &Replayed,
     replay: &Replay,
     flown_s: f64,
@@ -332,6 +467,9 @@ fn summary(
     json!({
         "file": file.display().to_string(),
         "profile": profile,
+        // Replayed with the configuration `--config`/`--profile` loaded, not the file's.
+        "config_given": held_profile.is_some(),
+        "file_profile": held_profile.unwrap_or(profile),
         "cycles": replayed.cycles,
         "starts_at_cycle": replayed.first_seq,
         // The keyframe the replay began from, when the file starts after cycle 0.
@@ -360,10 +498,14 @@ fn summary(
 }
 
 fn print_text(s: &Value, divergence: Option<&Divergence>) {
+    let profile = s["profile"].as_str().unwrap_or_default();
     println!(
-        "quadpipe replay: {} (profile {}): {} cycles, {:.1} s of flight replayed in {:.2} s",
+        "quadpipe replay: {} (profile {profile}{}): {} cycles, {:.1} s of flight replayed in {:.2} s",
         s["file"].as_str().unwrap_or_default(),
-        s["profile"].as_str().unwrap_or_default(),
+        match s["config_given"] == true {
+            true => format!(", given; the file holds profile {}", s["file_profile"].as_str().unwrap_or_default()),
+            false => String::new(),
+        },
         s["cycles"],
         s["flown_seconds"].as_f64().unwrap_or(0.0),
         s["replay_seconds"].as_f64().unwrap_or(0.0),
@@ -525,6 +667,57 @@ mod tests {
         // Given the configuration the core had, the same records and keyframe replay.
         let file = write("same-config", &cfg, &records[500..], &keyframes);
         assert_eq!(replay_file(&file, &cfg, None).unwrap().from_keyframe, Some(999));
+    }
+
+    #[test]
+    fn given_another_configuration_the_outputs_are_checked_and_keyframes_of_the_recorded_one_are_not() {
+        let cfg = Config::load_default().unwrap();
+        let (records, keyframes) = flight(&cfg, 2500);
+        let file = write("given", &cfg, &records, &keyframes);
+        // A setting a hover never uses: the outputs are the same, the core's state is not.
+        let mut other = cfg.clone();
+        other.profile.release.dwell_s += 0.5;
+        let r = replay_file(&file, &other, None).unwrap();
+        assert_eq!(r.divergence, Some(Divergence::State { seq: 999 }));
+        let r = replay_file_built(&file, &other, Built::Given, None).unwrap();
+        assert!(r.divergence.is_none(), "{:?}", r.divergence.map(|d| d.to_string()));
+        assert_eq!((r.cycles, r.keyframes_checked), (2500, 0));
+        let why = r.keyframe_error.unwrap_or_default();
+        assert!(why.contains("after cycle 999 not checked") && why.contains("than the one given"), "{why}");
+        // Given the recorded configuration itself, every keyframe is checked.
+        let r = replay_file_built(&file, &cfg, Built::Given, None).unwrap();
+        assert_eq!((r.cycles, r.keyframes_checked, r.keyframe_error), (2500, 2, None));
+    }
+
+    #[test]
+    fn the_shipped_profile_whose_core_a_keyframe_is_of_is_found() {
+        let path = quadpipe_shared::config::default_config_path();
+        let texts = ConfigTexts::of(&Config::load_default().unwrap()).unwrap();
+        for system in [SystemConfig::File(&path), SystemConfig::Held(&texts)] {
+            for name in SHIPPED_PROFILES {
+                let cfg = Config::load_with_profile(&path, Some(name)).unwrap();
+                assert_eq!(shipped_profile_building(system, keyframe::core_config_hash(&cfg)), Some(name));
+            }
+            let mut changed = Config::load_default().unwrap();
+            changed.profile.pid.thrust.kp += 1.0;
+            assert_eq!(shipped_profile_building(system, keyframe::core_config_hash(&changed)), None);
+        }
+        let file = Path::new("f.mcap");
+        assert_eq!(replay_command(file, SystemConfig::Held(&texts), "paper"), "quadpipe replay f.mcap --profile paper");
+    }
+
+    #[test]
+    fn a_profile_alone_is_paired_with_the_system_configuration_the_recording_holds() {
+        let cfg = Config::load_default().unwrap();
+        let mut texts = ConfigTexts::of(&cfg).unwrap();
+        // Recorded from a system file with another rate, on a machine where it no longer is.
+        texts.system_toml = texts.system_toml.replace("rate_hz = 1000.0", "rate_hz = 500.0");
+        assert_ne!(texts.system_toml, ConfigTexts::of(&cfg).unwrap().system_toml, "no rate_hz line to edit");
+        texts.system_file = std::env::temp_dir().join("quadpipe-nowhere/default.toml");
+        let paper = SystemConfig::Held(&texts).with_profile(Some("paper")).unwrap();
+        assert_eq!((paper.profile_name.as_str(), paper.system.control_loop.rate_hz), ("paper", 500.0));
+        let err = SystemConfig::Held(&texts).with_profile(Some("nope")).unwrap_err().to_string();
+        assert!(err.contains("--profile") && err.contains("nope") && err.contains("quadpipe-nowhere"), "{err}");
     }
 
     #[test]

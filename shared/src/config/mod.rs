@@ -48,30 +48,37 @@ impl Config {
         let system: SystemFile = read_toml(path)?;
         validate::system(path, &system)?;
         let chosen = profile.unwrap_or(&system.profile).to_string();
-        let profile_file = match profile {
-            // A path on the command line is the working directory's, as any other there.
-            Some(name) if name.ends_with(".toml") => PathBuf::from(name),
-            _ => profile_path(path, &chosen),
-        };
-        if !profile_file.exists() {
-            let allowed = format!(
-                "must be a profile name in {} (shipped: {}) or the path of a .toml file; {} does not exist",
-                profiles_dir(path).display(),
-                SHIPPED_PROFILES.join(", "),
-                profile_file.display()
-            );
-            return Err(match profile {
-                Some(_) => ConfigError::Option { option: "--profile".into(), value: format!("{chosen:?}"), allowed },
-                None => ConfigError::Invalid {
-                    file: path.to_path_buf(),
-                    key: "profile".into(),
-                    value: format!("{chosen:?}"),
-                    allowed,
-                },
-            });
-        }
+        let profile_file = find_profile(path, profile, &chosen)?;
         let profile_cfg: ProfileConfig = read_toml(&profile_file)?;
         Self::assemble(path, system, profile_file, profile_cfg, chosen)
+    }
+
+    /// The system configuration in `system_text` (a flight recording's, from `system_file`) with
+    /// the profile `profile`, as `--profile` gives it: the path of a `.toml` file, or a name in the
+    /// profiles/ beside `system_file` (where it was recorded) or else beside `or_beside`.
+    pub fn from_system_text_with_profile(
+        system_file: &Path,
+        system_text: &str,
+        profile: &str,
+        or_beside: &Path,
+    ) -> Result<Self, ConfigError> {
+        let system = parse_system(system_file, system_text)?;
+        let profile_file = match find_profile(system_file, Some(profile), profile) {
+            Ok(found) => found,
+            Err(e) if profile.ends_with(".toml") => return Err(e),
+            Err(_) => find_profile(or_beside, Some(profile), profile).map_err(|_| ConfigError::Option {
+                option: "--profile".into(),
+                value: format!("{profile:?}"),
+                allowed: format!(
+                    "must be a profile name in {} or {} (shipped: {}) or the path of a .toml file",
+                    profiles_dir(system_file).display(),
+                    profiles_dir(or_beside).display(),
+                    SHIPPED_PROFILES.join(", ")
+                ),
+            })?,
+        };
+        let profile_cfg: ProfileConfig = read_toml(&profile_file)?;
+        Self::assemble(system_file, system, profile_file, profile_cfg, profile.to_string())
     }
 
     /// Builds a configuration from the texts of its two files, as a flight recording keeps
@@ -82,8 +89,7 @@ impl Config {
         profile_file: &Path,
         profile_text: &str,
     ) -> Result<Self, ConfigError> {
-        let system: SystemFile = parse_toml(system_file, system_text)?;
-        validate::system(system_file, &system)?;
+        let system = parse_system(system_file, system_text)?;
         let profile: ProfileConfig = parse_toml(profile_file, profile_text)?;
         let chosen = system.profile.clone();
         Self::assemble(system_file, system, profile_file.to_path_buf(), profile, chosen)
@@ -152,6 +158,41 @@ pub fn default_config_path() -> PathBuf {
 fn source_tree_config_path() -> PathBuf {
     let shared_crate = Path::new(env!("CARGO_MANIFEST_DIR"));
     shared_crate.parent().unwrap_or(shared_crate).join("config/default.toml")
+}
+
+/// A system file's text (a flight recording's), parsed and checked.
+fn parse_system(system_file: &Path, system_text: &str) -> Result<SystemFile, ConfigError> {
+    let system: SystemFile = parse_toml(system_file, system_text)?;
+    validate::system(system_file, &system)?;
+    Ok(system)
+}
+
+/// The file of profile `chosen`: given on the command line (`given`), or named by the system
+/// file `path`, which it is found beside.
+fn find_profile(path: &Path, given: Option<&str>, chosen: &str) -> Result<PathBuf, ConfigError> {
+    let profile_file = match given {
+        // A path on the command line is the working directory's, as any other there.
+        Some(name) if name.ends_with(".toml") => PathBuf::from(name),
+        _ => profile_path(path, chosen),
+    };
+    if profile_file.exists() {
+        return Ok(profile_file);
+    }
+    let allowed = format!(
+        "must be a profile name in {} (shipped: {}) or the path of a .toml file; {} does not exist",
+        profiles_dir(path).display(),
+        SHIPPED_PROFILES.join(", "),
+        profile_file.display()
+    );
+    Err(match given {
+        Some(_) => ConfigError::Option { option: "--profile".into(), value: format!("{chosen:?}"), allowed },
+        None => ConfigError::Invalid {
+            file: path.to_path_buf(),
+            key: "profile".into(),
+            value: format!("{chosen:?}"),
+            allowed,
+        },
+    })
 }
 
 fn profiles_dir(system_file: &Path) -> PathBuf {
