@@ -49,6 +49,16 @@ fn message_of_cycle(bytes: &[u8], seq: u32) -> (usize, usize) {
 /// configuration, the schemas and channels, and the messages of the cycles from `join` on, with
 /// the keyframe of the cycle before.
 fn joined_copy(from: &Path, to: &Path, join: u32) {
+    copy_recording(from, to, join, None);
+}
+
+/// A copy of the recording `from` that holds shipped profile `profile` in its configuration, as
+/// a recorder given that profile wrote it where control sent none.
+fn copy_holding_profile(from: &Path, to: &Path, profile: &str) {
+    copy_recording(from, to, 0, Some(profile));
+}
+
+fn copy_recording(from: &Path, to: &Path, join: u32, profile: Option<&str>) {
     use mcap::records::Record;
     let bytes = std::fs::read(from).unwrap();
     let out = std::io::BufWriter::new(std::fs::File::create(to).unwrap());
@@ -56,7 +66,15 @@ fn joined_copy(from: &Path, to: &Path, join: u32) {
     let mut topics = std::collections::BTreeMap::new();
     for record in mcap::read::LinearReader::new(&bytes).unwrap() {
         match record.unwrap() {
-            Record::Metadata(m) => w.write_metadata(&m).unwrap(),
+            Record::Metadata(mut m) => {
+                if let Some(profile) = profile.filter(|_| m.name == "quadpipe.config") {
+                    let file = repo_root().join(format!("config/profiles/{profile}.toml")).canonicalize().unwrap();
+                    let text = std::fs::read_to_string(&file).unwrap();
+                    m.metadata.insert("profile_file".into(), file.display().to_string());
+                    m.metadata.insert("profile_toml".into(), text);
+                }
+                w.write_metadata(&m).unwrap()
+            }
             Record::Schema { header, data } => {
                 w.add_schema_with_id(header.id, &header.name, &header.encoding, &data).unwrap();
             }
@@ -362,28 +380,31 @@ fn a_recording_ends_with_the_run_of_control_it_began_with() {
 }
 
 #[test]
-fn a_recorder_given_another_profile_than_control_says_its_recording_will_not_replay() {
+fn a_recorder_given_another_profile_than_control_records_controls_configuration() {
     let _one = common::one_up_at_a_time();
     let inst = instance("recprofile");
     let _on_failure = quadpipe_shared::ipc::InstanceResidue(inst.clone());
     let dir = scratch("profile");
-    let file = dir.join("paper.mcap");
+    let file = dir.join("given-paper.mcap");
     let (mut recorder, stdout, stderr) = start_recorder_with(&file, &inst, "60", &["--profile", "paper"]);
     subscribed(&stderr, &inst);
     run_control(&inst, "0.3");
     common::kill(recorder.id(), libc::SIGINT);
     assert!(recorder.wait_within(Duration::from_secs(10)).success());
     let summary = recorder_summary(&stdout);
-    assert_eq!(summary["replayable"], false, "{summary}");
-    assert!(summary["config_differs"].as_str().is_some_and(|d| d.starts_with("cycle 0")), "{summary}");
-    let warning = lines_until(&stderr, "will not replay", Duration::from_secs(5));
-    assert!(
-        warning.last().is_some_and(|l| l.contains("profile paper") && l.contains("--profile …` replays")),
-        "{warning:?}"
-    );
-    assert_eq!(replay(&file).0, Some(1), "replay agrees");
-    // Given control's configuration instead of the one the file holds, every cycle replays.
-    let (code, json) = replay_with(&file, &["--profile", "tuned"]);
+    assert_eq!((&summary["replayable"], &summary["config"]["from"]), (&Value::Bool(true), &Value::from("control")));
+    assert!(summary["config"]["profile_file"].as_str().is_some_and(|f| f.ends_with("tuned.toml")), "{summary}");
+    let said = lines_until(&stderr, "holds control's configuration", Duration::from_secs(5));
+    assert!(said.last().is_some_and(|l| l.contains("profile tuned), not the one given")), "{said:?}");
+    let (code, json) = replay(&file);
+    assert_eq!((code, &json["identical"], &json["profile"]), (Some(0), &Value::Bool(true), &Value::from("tuned")));
+
+    // A file holding another profile than control flew (as one from a recorder given it, where
+    // control sent none) does not replay as it is; given control's profile, every cycle does.
+    let paper = dir.join("paper.mcap");
+    copy_holding_profile(&file, &paper, "paper");
+    assert_eq!(replay(&paper).0, Some(1), "the copy holds control's configuration");
+    let (code, json) = replay_with(&paper, &["--profile", "tuned"]);
     assert_eq!(code, Some(0), "{json}");
     assert_eq!((&json["identical"], &json["complete"]), (&Value::Bool(true), &Value::Bool(true)), "{json}");
     assert_eq!((json["profile"].as_str(), json["file_profile"].as_str()), (Some("tuned"), Some("paper")), "{json}");
@@ -404,23 +425,24 @@ fn a_recording_that_joined_a_flight_under_way_replays_from_its_first_keyframe() 
     // Long enough to hold two of control's keyframes (one a second).
     let (mut recorder, stdout, _stderr) = start_recorder(&file, &inst, "2.5");
     assert!(recorder.wait_within(Duration::from_secs(10)).success());
-    // Another recorder joins, given another profile than control's: its keyframes say so.
-    let paper = dir.join("paper.mcap");
-    let (mut other, other_stdout, other_stderr) = start_recorder_with(&paper, &inst, "3", &["--profile", "paper"]);
+    // Another recorder joins, given another profile than control's: control hands it its
+    // configuration all the same, and its keyframes agree.
+    let given_paper = dir.join("given-paper.mcap");
+    let (mut other, other_stdout, _other_stderr) =
+        start_recorder_with(&given_paper, &inst, "3", &["--profile", "paper"]);
     assert!(other.wait_within(Duration::from_secs(10)).success());
     let other_summary = recorder_summary(&other_stdout);
     assert!(other_summary["keyframes"].as_u64() >= Some(1), "no keyframe came to check: {other_summary}");
-    assert_eq!(other_summary["replayable"], false, "{other_summary}");
-    let differs = other_summary["config_differs"].as_str().unwrap_or_default();
-    assert!(differs.contains("another configuration"), "{other_summary}");
-    let warning = lines_until(&other_stderr, "will not replay", Duration::from_secs(5));
-    let warning = warning.last().cloned().unwrap_or_default();
-    assert!(warning.contains("profile paper") && warning.contains("--profile tuned` replays"), "{warning}");
+    assert_eq!(other_summary["config"]["from"], "control", "{other_summary}");
+    assert_eq!(other_summary["replayable"], true, "{other_summary}");
+    // A copy holding another profile: its keyframes say so, and name control's.
+    let paper = dir.join("paper.mcap");
+    copy_holding_profile(&given_paper, &paper, "paper");
     let out = quadpipe(&["replay", &paper.display().to_string()]);
     assert_eq!(out.status.code(), Some(1), "{out:?}");
     let said = String::from_utf8_lossy(&out.stderr);
     assert!(said.contains("built from another configuration") && said.contains("--profile tuned` replays"), "{said}");
-    // Given control's profile, as the messages say, it replays from its first keyframe.
+    // Given control's profile, as the message says, it replays from its first keyframe.
     let (code, json) = replay_with(&paper, &["--profile", "tuned"]);
     assert_eq!(code, Some(0), "{json}");
     assert_eq!((&json["identical"], &json["config_given"]), (&Value::Bool(true), &Value::Bool(true)), "{json}");

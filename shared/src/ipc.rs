@@ -5,6 +5,7 @@
 //! the iceoryx2 file prefix, so two runs on one machine (parallel tests, say) never share a
 //! service, and everything a run leaves in shared memory can be found and checked by name.
 
+use crate::config::ConfigSample;
 use crate::keyframe::Keyframe;
 use crate::msg::{
     FaultCommand, FcOutput, PoseSample, PwmCommand, RcSample, ServoGoal, ServoStatus, SimTruth, Stamped, Telemetry,
@@ -86,6 +87,11 @@ pub const RECORD: Topic<CycleRecord> = Topic::new("control/record", 1024, 0).wit
 /// The flight core's state once a second while recording, so that a recording that starts
 /// later replays from it (8 KiB each; the buffer holds eight seconds of them).
 pub const KEYFRAME: Topic<Keyframe> = Topic::new("control/keyframe", 8, 0).with_ports(1, 1);
+
+/// The configuration control's flight core was built from, as its texts, while recording: sent
+/// once before the first cycle and kept as history, which control hands to a recorder that
+/// subscribes later (it looks for new subscribers each recorded cycle).
+pub const CONFIG: Topic<ConfigSample> = Topic::new("control/config", 1, 1).with_ports(1, 1);
 
 /// Topic names, for listings and the spy tool.
 pub const TOPIC_NAMES: [&str; 10] = [

@@ -13,9 +13,9 @@
 
 use super::flight_view as view;
 use mcap::records::{op, Record};
+pub use quadpipe_shared::config::ConfigTexts;
 use quadpipe_shared::keyframe::{Keyframe, KEYFRAME_BYTES};
 use quadpipe_shared::record::CycleRecord;
-use quadpipe_shared::Config;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Read};
@@ -35,59 +35,23 @@ const KEYFRAME_SCHEMA: &str = "quadpipe Keyframe (shared/src/keyframe.rs): the f
 /// Bytes of a keyframe message before its state.
 const KEYFRAME_HEAD: usize = 8 + 32 + 8;
 
-/// The texts a configuration was loaded from.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ConfigTexts {
-    pub system_file: PathBuf,
-    pub system_toml: String,
-    pub profile_file: PathBuf,
-    pub profile_toml: String,
+/// The configuration's texts as the `quadpipe.config` metadata record holds them.
+fn config_metadata(texts: &ConfigTexts) -> BTreeMap<String, String> {
+    BTreeMap::from([
+        ("system_file".into(), texts.system_file.display().to_string()),
+        ("system_toml".into(), texts.system_toml.clone()),
+        ("profile_file".into(), texts.profile_file.display().to_string()),
+        ("profile_toml".into(), texts.profile_toml.clone()),
+    ])
 }
 
-impl ConfigTexts {
-    /// Reads the two files `cfg` was loaded from (a file edited since then is caught by
-    /// parsing the text back: it must give the same configuration). Their paths are kept
-    /// absolute, so that a replay finds what lies beside them from any directory.
-    pub fn of(cfg: &Config) -> Result<Self, String> {
-        let read = |p: &Path| std::fs::read_to_string(p).map_err(|e| format!("cannot read {}: {e}", p.display()));
-        let absolute = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
-        let texts = Self {
-            system_file: absolute(&cfg.system_file),
-            system_toml: read(&cfg.system_file)?,
-            profile_file: absolute(&cfg.profile_file),
-            profile_toml: read(&cfg.profile_file)?,
-        };
-        match texts.config() {
-            Ok(again) if again.system == cfg.system && again.profile == cfg.profile => Ok(texts),
-            _ => Err(format!(
-                "{} or {} changed since the run loaded them; the recording would not replay",
-                cfg.system_file.display(),
-                cfg.profile_file.display()
-            )),
-        }
-    }
-
-    pub fn config(&self) -> Result<Config, quadpipe_shared::ConfigError> {
-        Config::from_texts(&self.system_file, &self.system_toml, &self.profile_file, &self.profile_toml)
-    }
-
-    fn to_metadata(&self) -> BTreeMap<String, String> {
-        BTreeMap::from([
-            ("system_file".into(), self.system_file.display().to_string()),
-            ("system_toml".into(), self.system_toml.clone()),
-            ("profile_file".into(), self.profile_file.display().to_string()),
-            ("profile_toml".into(), self.profile_toml.clone()),
-        ])
-    }
-
-    fn from_metadata(m: &BTreeMap<String, String>) -> Option<Self> {
-        Some(Self {
-            system_file: PathBuf::from(m.get("system_file")?),
-            system_toml: m.get("system_toml")?.clone(),
-            profile_file: PathBuf::from(m.get("profile_file")?),
-            profile_toml: m.get("profile_toml")?.clone(),
-        })
-    }
+fn config_from_metadata(m: &BTreeMap<String, String>) -> Option<ConfigTexts> {
+    Some(ConfigTexts {
+        system_file: PathBuf::from(m.get("system_file")?),
+        system_toml: m.get("system_toml")?.clone(),
+        profile_file: PathBuf::from(m.get("profile_file")?),
+        profile_toml: m.get("profile_toml")?.clone(),
+    })
 }
 
 pub struct FlightWriter {
@@ -101,8 +65,14 @@ pub struct FlightWriter {
 
 impl FlightWriter {
     pub fn create(path: &Path, config: &ConfigTexts) -> Result<Self, String> {
-        let fail = |e: mcap::McapError| format!("{}: {e}", path.display());
         let file = std::fs::File::create(path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+        Self::on_file(file, path, config)
+    }
+
+    /// Writes the recording into `file`, created at `path` (empty) beforehand: a recorder
+    /// claims its path at once but writes the configuration only once control has sent it.
+    pub fn on_file(file: File, path: &Path, config: &ConfigTexts) -> Result<Self, String> {
+        let fail = |e: mcap::McapError| format!("{}: {e}", path.display());
         let mut writer = mcap::WriteOptions::new()
             .profile("quadpipe")
             .library(concat!("quadpipe ", env!("CARGO_PKG_VERSION")))
@@ -112,7 +82,10 @@ impl FlightWriter {
             .create(BufWriter::new(file))
             .map_err(fail)?;
         writer
-            .write_metadata(&mcap::records::Metadata { name: CONFIG_METADATA.into(), metadata: config.to_metadata() })
+            .write_metadata(&mcap::records::Metadata {
+                name: CONFIG_METADATA.into(),
+                metadata: config_metadata(config),
+            })
             .map_err(fail)?;
         let schema = schema_text();
         let schema = writer.add_schema(SCHEMA_NAME, ENCODING, schema.as_bytes()).map_err(fail)?;
@@ -339,7 +312,7 @@ impl FlightFile {
         let mut found = None;
         self.scan(|record| match record {
             Record::Metadata(m) if m.name == CONFIG_METADATA => {
-                found = Some(ConfigTexts::from_metadata(&m.metadata));
+                found = Some(config_from_metadata(&m.metadata));
                 Ok(false)
             }
             // Written before any message: a message first means there is none.
@@ -480,6 +453,7 @@ pub(crate) fn items_in_order(path: &Path) -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use quadpipe_shared::Config;
 
     fn scratch_dir(test: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!("quadpipe-flight-file-{test}-{}", std::process::id()));

@@ -50,7 +50,7 @@ enum Command {
     /// Watch a running instance's topics: rates, samples, gaps, ports, age; or echo one topic.
     Spy(spy::SpyArgs),
     /// Record every cycle of a running control (started with `--record`) to an MCAP file, as
-    /// `up --record FILE` does.
+    /// `up --record FILE` does, with the configuration control sends.
     Record(record::RecordArgs),
     /// Step the flight core through a recording (`up --record FILE`, `record`, `sim --record`),
     /// from cycle 0 or its first keyframe, and check that every output, and the state at each

@@ -1,15 +1,17 @@
 //! The recorder `up --record FILE` runs beside the flight, and `quadpipe record --out FILE` runs
 //! on its own (on the vehicle, beside control started with `--record`): a thread (on `up`'s
-//! CPUs, never control's) that subscribes to `control/record` and `control/keyframe`, before
-//! control starts so that the file begins at control's first cycle (or while it flies: then a
-//! replay starts from the first keyframe), and writes each record as it comes, each keyframe
-//! after its cycle's record. It drains in batches every few milliseconds
-//! rather than being woken per cycle: a wake-up would cost the control loop a notification each
-//! cycle, and the topic's buffer holds a second of cycles.
+//! CPUs, never control's) that subscribes to `control/config`, `control/record` and
+//! `control/keyframe`, before control starts so that the file begins at control's first cycle
+//! (or while it flies: then a replay starts from the first keyframe). The file holds the
+//! configuration control sends (the one the recorder was given only when control sends none),
+//! then each record as it comes, each keyframe after its cycle's record. It drains in batches
+//! every few milliseconds rather than being woken per cycle: a wake-up would cost the control
+//! loop a notification each cycle, and the topic's buffer holds a second of cycles.
 
-use super::flight_file::{ConfigTexts, FlightFile, FlightWriter};
+use super::flight_file::{FlightFile, FlightWriter};
 use super::replay::{replay_command, shipped_profile_building, SystemConfig};
 use super::{CliError, ConfigArg};
+use quadpipe_shared::config::{ConfigSample, ConfigTexts};
 use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::keyframe::{self, Keyframe};
 use quadpipe_shared::process::{shutdown_flag, stopping};
@@ -44,6 +46,10 @@ pub struct RecordReport {
     /// Failed receives (the first is in `error` when nothing else failed).
     pub receive_errors: u64,
     pub bytes: u64,
+    /// The configuration the file holds, and whose it is.
+    pub config: Option<(ConfigTexts, ConfigSource)>,
+    /// Why the file holds the configuration the recorder was given rather than control's.
+    pub config_not_from_control: Option<String>,
     /// The first failure; a write failure ends the writing (the file is then short).
     pub error: Option<String>,
     write_failed: bool,
@@ -57,9 +63,27 @@ pub struct RecordReport {
     pub config_differs: Option<String>,
 }
 
+/// Whose configuration a recording holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ConfigSource {
+    /// The one control sent on `control/config`: the configuration it flies.
+    Control,
+    /// The one the recorder was given (`--config`, `--profile`), as control sent none.
+    Given,
+}
+
 impl RecordReport {
     pub fn to_json(&self) -> Value {
+        let config = self.config.as_ref().map(|(texts, from)| {
+            json!({
+                "from": match from { ConfigSource::Control => "control", ConfigSource::Given => "given" },
+                "system_file": texts.system_file.display().to_string(),
+                "profile_file": texts.profile_file.display().to_string(),
+            })
+        });
         json!({
+            "config": config,
+            "config_not_from_control": self.config_not_from_control,
             "file": self.path.display().to_string(),
             "records": self.records,
             "first_seq": self.first_seq,
@@ -134,8 +158,9 @@ pub struct RecordArgs {
     out: PathBuf,
     #[command(flatten)]
     config: ConfigArg,
-    /// Controller profile control runs with, if it was given one (the recording holds the
-    /// configuration, for `replay`).
+    /// Controller profile for the configuration recorded when control sends none (a control of
+    /// a build without `control/config`); control's own is recorded when it sends it. `--config`
+    /// also names control's CPU, which the recorder keeps off.
     #[arg(long)]
     profile: Option<String>,
     /// iceoryx2 instance [default: $QUADPIPE_INSTANCE, or main].
@@ -208,7 +233,33 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
         std::thread::sleep(Duration::from_millis(50));
     }
     let mut report = recorder.finish();
-    report.config_differs = config_differs(&report, &cfg, &args.out);
+    // The configuration the file holds: control's, unless it sent none.
+    let held = match &report.config {
+        Some((texts, ConfigSource::Control)) => match texts.config() {
+            Ok(held) => held,
+            Err(e) => {
+                report.error.get_or_insert(format!("control's configuration does not load here: {e}"));
+                cfg.clone()
+            }
+        },
+        _ => cfg.clone(),
+    };
+    if let Some(why) = &report.config_not_from_control {
+        eprintln!(
+            "record: warning: {why}; the recording holds the configuration given ({}, profile {})",
+            cfg.system_file.display(),
+            cfg.profile_name
+        );
+    } else if held.system != cfg.system || held.profile != cfg.profile {
+        eprintln!(
+            "record: the recording holds control's configuration ({}, profile {}), not the one given ({}, profile {})",
+            held.system_file.display(),
+            held.profile_name,
+            cfg.system_file.display(),
+            cfg.profile_name
+        );
+    }
+    report.config_differs = config_differs(&report, &held, &args.out);
     if report.records == 0 {
         // Nothing was recorded: leave no file that looks like a recording.
         let _ = std::fs::remove_file(&args.out);
@@ -219,13 +270,18 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
         eprintln!("record: {}", report.describe());
     }
     if let Some(divergence) = &report.config_differs {
+        let advice = match report.config {
+            Some((_, ConfigSource::Control)) => "run the same build of quadpipe as control",
+            _ => {
+                "give `quadpipe record` control's --config and --profile, and run the same build of quadpipe as control"
+            }
+        };
         eprintln!(
             "record: warning: this recording will not replay with the configuration it holds ({}, profile \
-             {}): {divergence}; give `quadpipe record` control's --config and --profile, and run the same \
-             build of quadpipe as control{}",
-            cfg.system_file.display(),
-            cfg.profile_name,
-            replay_remedy(&report, &cfg, &args.out).map(|r| format!("; {r}")).unwrap_or_default()
+             {}): {divergence}; {advice}{}",
+            held.system_file.display(),
+            held.profile_name,
+            replay_remedy(&report, &held, &args.out).map(|r| format!("; {r}")).unwrap_or_default()
         );
     }
     if let Some(last) = report.control_restarted_after {
@@ -320,9 +376,10 @@ pub struct Recorder {
 
 impl Recorder {
     /// Creates `path`, subscribes to `control/record` on `instance` and returns once subscribed.
+    /// The file holds the configuration control sends; `cfg`'s only when control sends none.
     pub fn start(instance: &str, path: &Path, cfg: &Config) -> Result<Self, String> {
-        let texts = ConfigTexts::of(cfg)?;
-        let writer = FlightWriter::create(path, &texts)?;
+        let file = std::fs::File::create(path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+        let output = Output { file: Some(file), path: path.to_path_buf(), given: ConfigTexts::of(cfg) };
         let stop = Arc::new(AtomicBool::new(false));
         let ended = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = mpsc::channel();
@@ -331,7 +388,7 @@ impl Recorder {
         let thread = std::thread::Builder::new()
             .name("recorder".into())
             .spawn(move || {
-                let report = record(&instance, writer, &thread_stop, ready_tx);
+                let report = record(&instance, output, &thread_stop, ready_tx);
                 thread_ended.store(true, Ordering::Relaxed);
                 report
             })
@@ -366,17 +423,68 @@ impl Recorder {
     }
 }
 
+/// Where a recording goes, before its writer exists: the file, created empty, and the
+/// configuration the recorder was given, for when control sends none.
+struct Output {
+    file: Option<std::fs::File>,
+    path: PathBuf,
+    given: Result<ConfigTexts, String>,
+}
+
+impl Output {
+    /// The recording's writer, holding `texts` (control's), or the configuration given when
+    /// control sent none (`why` says so).
+    fn writer(&mut self, control: Result<ConfigTexts, String>, report: &mut RecordReport) -> Option<FlightWriter> {
+        let (texts, from) = match control {
+            Ok(texts) => (texts, ConfigSource::Control),
+            Err(why) => {
+                report.config_not_from_control = Some(why);
+                match &self.given {
+                    Ok(texts) => (texts.clone(), ConfigSource::Given),
+                    Err(e) => {
+                        report.error.get_or_insert(e.clone());
+                        report.write_failed = true;
+                        return None;
+                    }
+                }
+            }
+        };
+        let file = self.file.take()?;
+        match FlightWriter::on_file(file, &self.path, &texts) {
+            Ok(writer) => {
+                report.config = Some((texts, from));
+                Some(writer)
+            }
+            Err(e) => {
+                report.error.get_or_insert(e);
+                report.write_failed = true;
+                None
+            }
+        }
+    }
+}
+
+/// How long a recorder that has records waits for control's configuration before it holds
+/// the one it was given: control hands it over before the record of the cycle after the
+/// recorder subscribed, so this is only for a control of a build that sends none.
+const CONFIG_WAIT: Duration = Duration::from_millis(200);
+
 fn record(
     instance: &str,
-    mut writer: FlightWriter,
+    mut output: Output,
     stop: &AtomicBool,
     ready: mpsc::Sender<Result<(), String>>,
 ) -> RecordReport {
-    let mut report = RecordReport { path: writer.path.clone(), ..Default::default() };
+    let mut report = RecordReport { path: output.path.clone(), ..Default::default() };
+    // Subscribed to the configuration first: control hands it to a new subscriber before it
+    // sends the next record.
     let opened = Bus::open(instance, "quadpipe-record")
-        .and_then(|bus| Ok((bus.subscriber(&ipc::RECORD)?, bus.subscriber(&ipc::KEYFRAME)?, bus)))
+        .and_then(|bus| {
+            let config = bus.subscriber(&ipc::CONFIG)?;
+            Ok((config, bus.subscriber(&ipc::RECORD)?, bus.subscriber(&ipc::KEYFRAME)?, bus))
+        })
         .map_err(|e| e.to_string());
-    let (subscriber, keyframes, _bus) = match opened {
+    let (config, subscriber, keyframes, _bus) = match opened {
         Ok(ports) => {
             let _ = ready.send(Ok(()));
             ports
@@ -390,11 +498,27 @@ fn record(
     let mut next_seq = None;
     let mut pending = Pending::default();
     let mut last_drain = false;
+    let mut writer = None;
+    let mut records_since = None;
     loop {
         // The stop is looked at before draining, so the last drain comes after it.
         if stop.load(Ordering::Relaxed) {
             last_drain = true;
         }
+        if writer.is_none() {
+            match controls_config(&config, &subscriber, &mut records_since, last_drain) {
+                Some(control) => match output.writer(control, &mut report) {
+                    Some(w) => writer = Some(w),
+                    None => break,
+                },
+                None if last_drain => break,
+                None => {
+                    std::thread::sleep(DRAIN_EVERY);
+                    continue;
+                }
+            }
+        }
+        let Some(writer) = writer.as_mut() else { break };
         loop {
             let sample = match subscriber.receive() {
                 Ok(Some(s)) => s,
@@ -418,7 +542,7 @@ fn record(
             if let Some(expected) = next_seq {
                 report.lost += rec.seq.saturating_sub(expected);
             }
-            pending.write_before(rec.seq, next_seq, &mut writer, &mut report);
+            pending.write_before(rec.seq, next_seq, writer, &mut report);
             next_seq = Some(rec.seq + 1);
             report.records += 1;
             if rec.left_out != [0; 4] {
@@ -434,20 +558,50 @@ fn record(
         // The keyframe of the last record written, if it came (a new run's are dropped as stale).
         pending.receive(&keyframes, &mut report);
         if let Some(next) = next_seq {
-            pending.write_before(next, next_seq, &mut writer, &mut report);
+            pending.write_before(next, next_seq, writer, &mut report);
         }
         if last_drain || report.write_failed || report.control_restarted_after.is_some() {
             break;
         }
         std::thread::sleep(DRAIN_EVERY);
     }
-    let path = writer.path.clone();
-    if let Err(e) = writer.finish() {
-        report.write_failed = true;
-        report.error.get_or_insert(e);
+    // Nothing came: the file still holds a configuration, so that it reads as a recording.
+    if writer.is_none() && !report.write_failed {
+        writer = output.writer(Err("control sent nothing".into()), &mut report);
+        report.config_not_from_control = None;
     }
-    report.bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+    if let Some(writer) = writer {
+        if let Err(e) = writer.finish() {
+            report.write_failed = true;
+            report.error.get_or_insert(e);
+        }
+    }
+    report.bytes = std::fs::metadata(&output.path).map(|m| m.len()).unwrap_or(0);
     report
+}
+
+/// Control's configuration once it has come: its texts, or why the recording holds the
+/// given one instead (control had records out but no configuration for [`CONFIG_WAIT`], or at
+/// the end; or its sample did not read). `None` while there is nothing to decide on yet.
+fn controls_config(
+    config: &ipc::TopicSubscriber<ConfigSample>,
+    records: &ipc::TopicSubscriber<quadpipe_shared::record::CycleRecord>,
+    records_since: &mut Option<Instant>,
+    last_drain: bool,
+) -> Option<Result<ConfigTexts, String>> {
+    // Records first: control's configuration came before them.
+    let has_records = records.has_samples().unwrap_or(false);
+    match config.receive() {
+        Ok(Some(sample)) => return Some(sample.payload().texts()),
+        Ok(None) => {}
+        Err(e) => return Some(Err(format!("receiving from {}: {e:?}", ipc::CONFIG.name))),
+    }
+    if !has_records {
+        return None;
+    }
+    let since = *records_since.get_or_insert_with(Instant::now);
+    (last_drain || since.elapsed() >= CONFIG_WAIT)
+        .then(|| Err(format!("control sent no configuration on {} (a build without it?)", ipc::CONFIG.name)))
 }
 
 /// Keyframes received whose cycle's record is not written yet.
@@ -597,6 +751,57 @@ mod tests {
         let from_0 = RecordReport { first_seq: Some(0), ..joined };
         assert!(replay_remedy(&from_0, &cfg, out).is_some_and(|r| r.starts_with("if control ran another")));
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A recorder on a fresh instance, and a stand-in for control there that sends `config` (if
+    /// any) and then three records, as control does; answers the recorder's report and the
+    /// configuration its file holds.
+    fn record_beside(test: &str, given: &Config, config: Option<&Config>) -> (RecordReport, ConfigTexts) {
+        let instance = format!("rec-{test}-{}", std::process::id());
+        let _residue = ipc::InstanceResidue(instance.clone());
+        let dir = std::env::temp_dir().join(format!("quadpipe-record-{test}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("f.mcap");
+        let _ = std::fs::remove_file(&path);
+        let recorder = Recorder::start(&instance, &path, given).unwrap();
+        let bus = Bus::open(&instance, "stand-in-control").unwrap();
+        let config_publisher = bus.publisher(&ipc::CONFIG).unwrap();
+        if let Some(cfg) = config {
+            ipc::publish(&config_publisher, &ConfigSample::of(&ConfigTexts::of(cfg).unwrap()).unwrap()).unwrap();
+        }
+        let records = bus.publisher(&ipc::RECORD).unwrap();
+        for seq in 0..3 {
+            ipc::publish(&records, &CycleRecord { seq, ..Default::default() }).unwrap();
+        }
+        let report = recorder.finish();
+        let held = FlightFile::open(&path).and_then(|f| f.config()).unwrap();
+        drop((records, config_publisher, bus));
+        std::fs::remove_dir_all(&dir).unwrap();
+        (report, held)
+    }
+
+    #[test]
+    fn a_recording_holds_the_configuration_control_sends_not_the_one_the_recorder_was_given() {
+        let tuned = Config::load_default().unwrap();
+        let paper = Config::load_with_profile(&quadpipe_shared::config::default_config_path(), Some("paper")).unwrap();
+        let (report, held) = record_beside("from-control", &tuned, Some(&paper));
+        assert_eq!((report.records, report.error.as_deref()), (3, None), "{report:?}");
+        assert_eq!(held, ConfigTexts::of(&paper).unwrap());
+        assert_eq!(report.config, Some((held, ConfigSource::Control)));
+        assert_eq!(report.config_not_from_control, None);
+        assert_eq!(report.to_json()["config"]["from"], "control");
+    }
+
+    #[test]
+    fn a_recording_holds_the_configuration_given_when_control_sends_none_and_says_so() {
+        let tuned = Config::load_default().unwrap();
+        let (report, held) = record_beside("given", &tuned, None);
+        assert_eq!((report.records, report.error.as_deref()), (3, None), "{report:?}");
+        assert_eq!(held, ConfigTexts::of(&tuned).unwrap());
+        assert_eq!(report.config, Some((held, ConfigSource::Given)));
+        let why = report.config_not_from_control.clone().unwrap_or_default();
+        assert!(why.starts_with("control sent no configuration on control/config"), "{why}");
+        assert_eq!(report.to_json()["config"]["from"], "given");
     }
 
     /// Writes records of `seqs` as the recorder does, with the keyframes `arrived` before each

@@ -94,6 +94,12 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
     let mut control = ControlLoop::new(&cfg, ports);
     if args.record {
         let recording = recording::Recording::open(&bus, &cfg).map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?;
+        if let Some(why) = &recording.config_not_sent {
+            eprintln!(
+                "quadpipe-control: warning: {why}; a recorder records the configuration it is given (its \
+                 --config and --profile must be control's)"
+            );
+        }
         control.recording = Some(recording);
     }
 
@@ -268,6 +274,10 @@ fn summary_json(control: &ControlLoop, status: &rt::RtStatus, skipped: u64, run_
         services.insert(
             quadpipe_shared::ipc::KEYFRAME.name.to_string(),
             json!({ "published": r.keyframes, "errors": r.keyframe_errors, "bytes": r.keyframe_bytes }),
+        );
+        services.insert(
+            quadpipe_shared::ipc::CONFIG.name.to_string(),
+            json!({ "published": u64::from(r.config_not_sent.is_none()), "not_sent": r.config_not_sent }),
         );
     }
     out.insert("services".into(), Value::Object(services));

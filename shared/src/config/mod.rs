@@ -7,10 +7,12 @@
 
 mod error;
 mod schema;
+mod texts;
 mod validate;
 
 pub use error::ConfigError;
 pub use schema::*;
+pub use texts::{ConfigSample, ConfigTexts, CONFIG_SAMPLE_BYTES};
 
 use std::ops::Deref;
 use std::path::{Path, PathBuf};
