@@ -5,7 +5,8 @@
 //! cycle (the heaviest cycle the loop sees).
 //!
 //! Beside it, taking a keyframe of that pipeline's state (what control does once a second while
-//! recording), and reading one back (what `quadpipe replay` does to start from it).
+//! recording), its checksum alone (part of taking one), and reading one back (what `quadpipe
+//! replay` does to start from it).
 //!
 //! `cargo bench --bench pipeline`
 
@@ -111,6 +112,7 @@ fn bench_keyframes(c: &mut Criterion) {
     });
     keyframe.capture(7, &pipeline).expect("it fits");
     eprintln!("keyframe of move_with_block: {} bytes", keyframe.len);
+    group.bench_function("checksum_move_with_block", |b| b.iter(|| std::hint::black_box(&keyframe).content_checksum()));
     group.bench_function("read_back_move_with_block", |b| b.iter(|| keyframe.pipeline().expect("it reads")));
     group.finish();
 }

@@ -7,7 +7,8 @@
 //! keyframe carries the build it came from (a hash of the core's sources), and one from
 //! another build is refused rather than misread. It carries the configuration the core was
 //! built from too (a hash of that core before its first cycle), so that a replay from it with
-//! a file's configuration knows whether the file holds control's.
+//! a file's configuration knows whether the file holds control's; and a checksum of what it
+//! holds, so that one damaged since it was taken is refused rather than read as a state.
 
 use crate::msg::Stamped;
 use crate::{Config, Pipeline};
@@ -47,6 +48,8 @@ pub struct Keyframe {
     pub core_config: u64,
     /// Bytes of `state` in use.
     pub len: u64,
+    /// CRC-32 of the cycle, fingerprint, configuration and state in use ([`Keyframe::content_checksum`]).
+    pub checksum: u64,
     pub state: [u8; KEYFRAME_BYTES],
 }
 
@@ -80,6 +83,7 @@ impl Keyframe {
         self.fingerprint = build_fingerprint();
         self.len = 0;
         self.len = encode(pipeline, &mut self.state)? as u64;
+        self.checksum = self.content_checksum();
         Ok(())
     }
 
@@ -88,11 +92,38 @@ impl Keyframe {
         usize::try_from(self.len).ok().and_then(|n| self.state.get(..n)).unwrap_or(&[])
     }
 
-    /// The pipeline it holds.
-    pub fn pipeline(&self) -> Result<Pipeline, KeyframeError> {
+    /// The checksum of what the keyframe holds now: CRC-32 (IEEE) of the cycle, fingerprint,
+    /// core configuration, length and state in use. Allocates nothing.
+    pub fn content_checksum(&self) -> u64 {
+        let mut crc = crc32fast::Hasher::new();
+        crc.update(&self.seq.to_le_bytes());
+        crc.update(&self.fingerprint);
+        crc.update(&self.core_config.to_le_bytes());
+        crc.update(&self.len.to_le_bytes());
+        crc.update(self.state_bytes());
+        u64::from(crc.finalize())
+    }
+
+    /// Whether this build can read the keyframe back: its state's length, its build, then its
+    /// checksum.
+    pub fn verify(&self) -> Result<(), KeyframeError> {
         if self.state_bytes().is_empty() {
             return Err(KeyframeError::Damaged(format!("it says it holds {} bytes", self.len)));
         }
+        check_build(&self.fingerprint)?;
+        if self.checksum != self.content_checksum() {
+            return Err(KeyframeError::Damaged(format!(
+                "its checksum {:08x} is not that of what it holds ({:08x}): changed since it was taken",
+                self.checksum,
+                self.content_checksum()
+            )));
+        }
+        Ok(())
+    }
+
+    /// The pipeline it holds.
+    pub fn pipeline(&self) -> Result<Pipeline, KeyframeError> {
+        self.verify()?;
         decode(&self.fingerprint, self.state_bytes())
     }
 }
@@ -164,17 +195,19 @@ pub fn encode(pipeline: &Pipeline, out: &mut [u8]) -> Result<usize, KeyframeErro
 
 /// Reads a pipeline back from the bytes [`encode`] wrote, with the fingerprint they came with.
 pub fn decode(fingerprint: &[u8; 32], bytes: &[u8]) -> Result<Pipeline, KeyframeError> {
-    if *fingerprint != build_fingerprint() {
-        return Err(KeyframeError::OtherBuild(format!(
-            "{}; this is {}",
-            describe(fingerprint),
-            describe(&build_fingerprint())
-        )));
-    }
+    check_build(fingerprint)?;
     match postcard::take_from_bytes::<Pipeline>(bytes) {
         Ok((pipeline, [])) => Ok(pipeline),
         Ok((_, rest)) => Err(KeyframeError::Damaged(format!("{} bytes left over", rest.len()))),
         Err(e) => Err(KeyframeError::Damaged(e.to_string())),
+    }
+}
+
+fn check_build(fingerprint: &[u8; 32]) -> Result<(), KeyframeError> {
+    if *fingerprint == build_fingerprint() {
+        Ok(())
+    } else {
+        Err(KeyframeError::OtherBuild(format!("{}; this is {}", describe(fingerprint), describe(&build_fingerprint()))))
     }
 }
 
@@ -266,6 +299,15 @@ mod tests {
         let mut nonsense = k;
         nonsense.len = u64::MAX;
         assert!(matches!(nonsense.pipeline(), Err(KeyframeError::Damaged(_))));
+        // One byte of the state changed: the checksum says so before the state is read.
+        let mut changed = k;
+        changed.state[7] ^= 0x10;
+        let err = changed.pipeline().err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(err.contains("damaged: its checksum") && err.contains("changed since it was taken"), "{err}");
+        let mut moved = k;
+        moved.seq += 1;
+        assert!(matches!(moved.verify(), Err(KeyframeError::Damaged(_))), "the cycle is covered too");
+        assert_eq!(k.verify(), Ok(()));
         assert_eq!(encode(&flown(1), &mut [0u8; 16]), Err(KeyframeError::TooLarge));
     }
 

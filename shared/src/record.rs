@@ -189,12 +189,10 @@ impl Replay {
     }
 
     /// Compares the replayed state with a keyframe of the cycle just replayed. `Ok(false)`: it
-    /// was not checked (it is of another cycle, or from another build, whose encoding differs).
+    /// was not checked (it is of another cycle, from another build, whose encoding differs, or
+    /// damaged since it was taken: [`Keyframe::verify`]).
     pub fn check_keyframe(&mut self, keyframe: &Keyframe) -> Result<bool, Divergence> {
-        if self.replayed == 0
-            || keyframe.seq.checked_add(1) != Some(self.next_seq)
-            || keyframe.fingerprint != keyframe::build_fingerprint()
-        {
+        if self.replayed == 0 || keyframe.seq.checked_add(1) != Some(self.next_seq) || keyframe.verify().is_err() {
             return Ok(false);
         }
         let same = keyframe::encode(&self.pipeline, &mut self.scratch[..])
@@ -384,12 +382,15 @@ mod tests {
         }
         assert_eq!(replay.keyframes_checked(), 4);
 
-        // One bit of state changed, which no output shows yet: the keyframe check finds it.
+        // One bit of state changed, which no output shows yet, with its checksum (control's state
+        // differed, not the file): the keyframe check finds it.
         let mut replay = Replay::new(&cfg);
         records[..500].iter().for_each(|r| replay.step(r).unwrap());
         let changed = &mut keyframes[0];
         let last = changed.len as usize - 1;
         changed.state[last] ^= 1;
+        assert_eq!(replay.check_keyframe(changed), Ok(false), "damaged since it was taken: not checked");
+        changed.checksum = changed.content_checksum();
         assert_eq!(replay.check_keyframe(changed), Err(Divergence::State { seq: 499 }));
     }
 

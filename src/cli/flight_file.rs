@@ -8,8 +8,8 @@
 //! of the record's 12.5 KiB. Beside them, every 10th cycle as JSON on `control/telemetry`
 //! ([`super::flight_view`]), for tools that know no quadpipe layout, and a keyframe of the
 //! flight core's state once a second on `control/keyframe` (the cycle, the build's fingerprint,
-//! the hash of the core's configuration, then the state in postcard), each after the record of
-//! its cycle (or, where that record was lost, before the next).
+//! the hash of the core's configuration, the keyframe's checksum, then the state in postcard),
+//! each after the record of its cycle (or, where that record was lost, before the next).
 
 use super::flight_view as view;
 use mcap::records::{op, Record};
@@ -27,13 +27,13 @@ const SCHEMA_NAME: &str = "quadpipe.CycleRecord";
 const ENCODING: &str = "x-quadpipe-repr-c";
 const KEYFRAME_SCHEMA_NAME: &str = "quadpipe.Keyframe";
 /// The cycle (u64, little-endian), the 32-byte build fingerprint, the core's configuration
-/// (u64, little-endian), then the postcard state.
+/// (u64, little-endian), the keyframe's checksum (u64, little-endian), then the postcard state.
 const KEYFRAME_ENCODING: &str = "x-quadpipe-keyframe";
 const KEYFRAME_SCHEMA: &str = "quadpipe Keyframe (shared/src/keyframe.rs): the flight core's state after the cycle; \
      u64 little-endian cycle, 32-byte build fingerprint, u64 little-endian hash of the core's configuration, \
-     then the Pipeline in postcard";
+     u64 little-endian CRC-32 of the keyframe, then the Pipeline in postcard";
 /// Bytes of a keyframe message before its state.
-const KEYFRAME_HEAD: usize = 8 + 32 + 8;
+const KEYFRAME_HEAD: usize = 8 + 32 + 8 + 8;
 
 /// The configuration's texts as the `quadpipe.config` metadata record holds them.
 fn config_metadata(texts: &ConfigTexts) -> BTreeMap<String, String> {
@@ -147,6 +147,7 @@ impl FlightWriter {
         self.buffer.extend_from_slice(&keyframe.seq.to_le_bytes());
         self.buffer.extend_from_slice(&keyframe.fingerprint);
         self.buffer.extend_from_slice(&keyframe.core_config.to_le_bytes());
+        self.buffer.extend_from_slice(&keyframe.checksum.to_le_bytes());
         self.buffer.extend_from_slice(keyframe.state_bytes());
         self.writer.write_to_known_channel(&header, &self.buffer).map_err(|e| format!("{}: {e}", self.path.display()))
     }
@@ -219,7 +220,8 @@ fn decode_keyframe(bytes: &[u8]) -> Option<Keyframe> {
     let mut k = Keyframe {
         seq: u64::from_le_bytes(bytes.get(..8)?.try_into().ok()?),
         fingerprint: bytes.get(8..40)?.try_into().ok()?,
-        core_config: u64::from_le_bytes(bytes.get(40..KEYFRAME_HEAD)?.try_into().ok()?),
+        core_config: u64::from_le_bytes(bytes.get(40..48)?.try_into().ok()?),
+        checksum: u64::from_le_bytes(bytes.get(48..KEYFRAME_HEAD)?.try_into().ok()?),
         len: state.len() as u64,
         ..Keyframe::default()
     };

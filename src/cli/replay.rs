@@ -259,12 +259,11 @@ impl Replayer<'_> {
             _ => {}
         }
         if let Some(replay) = self.out.replay.as_mut().filter(|r| !self.waiting && r.cycles() > 0) {
-            if keyframe.fingerprint != keyframe::build_fingerprint() {
-                if let Err(e) = keyframe.pipeline() {
-                    self.out
-                        .keyframe_error
-                        .get_or_insert(format!("keyframe after cycle {} not checked: {e}", keyframe.seq));
-                }
+            // Another build's, or damaged since it was taken: nothing to check the replay by.
+            if let Err(e) = keyframe.verify() {
+                self.out
+                    .keyframe_error
+                    .get_or_insert(format!("keyframe after cycle {} not checked: {e}", keyframe.seq));
                 return true;
             }
             if self.unchecked_config.is_some_and(|given| given != keyframe.core_config) {
@@ -670,6 +669,28 @@ mod tests {
     }
 
     #[test]
+    fn a_keyframe_damaged_since_it_was_taken_is_neither_checked_against_nor_started_from() {
+        let cfg = Config::load_default().unwrap();
+        let (records, mut keyframes) = flight(&cfg, 2500);
+        keyframes[0].state[10] ^= 0x01;
+        // From cycle 0: not a divergence of the core's; the next keyframe is checked.
+        let file = write("damaged", &cfg, &records, &keyframes);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert!(r.divergence.is_none(), "{:?}", r.divergence.map(|d| d.to_string()));
+        assert_eq!((r.cycles, r.keyframes_checked), (2500, 1));
+        let why = r.keyframe_error.unwrap_or_default();
+        assert!(why.starts_with("keyframe after cycle 999 not checked: ") && why.contains("checksum"), "{why}");
+        // Joined before it: the replay starts from the next keyframe instead.
+        let file = write("damaged-joined", &cfg, &records[500..], &keyframes);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert!(r.divergence.is_none(), "{:?}", r.divergence.map(|d| d.to_string()));
+        assert_eq!((r.from_keyframe, r.cycles), (Some(1999), 500));
+        assert!(r
+            .keyframe_error
+            .is_some_and(|e| e.starts_with("keyframe after cycle 999: ") && e.contains("checksum")));
+    }
+
+    #[test]
     fn given_another_configuration_the_outputs_are_checked_and_keyframes_of_the_recorded_one_are_not() {
         let cfg = Config::load_default().unwrap();
         let (records, keyframes) = flight(&cfg, 2500);
@@ -729,7 +750,9 @@ mod tests {
         assert!(r.divergence.is_none() && r.from_keyframe.is_none() && r.gaps.is_empty());
         assert_eq!((r.cycles, r.keyframes_checked), (2500, 2));
 
+        // A state control had that the replay does not reach (its checksum taken with it).
         keyframes[1].state[7] ^= 0x10;
+        keyframes[1].checksum = keyframes[1].content_checksum();
         let file = write("changed-keyframe", &cfg, &records, &keyframes);
         let r = replay_file(&file, &cfg, None).unwrap();
         assert_eq!(r.divergence, Some(Divergence::State { seq: 1999 }));

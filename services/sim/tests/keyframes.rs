@@ -96,9 +96,11 @@ fn pick_place_keyframes() -> &'static (Vec<Keyframe>, Vec<Vec<CycleRecord>>) {
 proptest! {
     #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
 
-    /// A keyframe whose state was damaged or crafted (its build and configuration still this
-    /// one's) either does not read back, or gives a core that steps on without panicking: the
-    /// core's state is not trusted to be one a configuration check passed.
+    /// A keyframe whose state was damaged after it was taken is refused by its checksum. One
+    /// whose state was crafted, or damaged before its checksum was taken (its build and
+    /// configuration still this one's), either does not read back, or gives a core that steps
+    /// on without panicking: the core's state is not trusted to be one a configuration check
+    /// passed.
     #[test]
     fn a_damaged_keyframe_is_refused_or_steps_on_without_panicking(
         which in any::<prop::sample::Index>(),
@@ -111,6 +113,11 @@ proptest! {
         for (at, byte) in damage {
             keyframe.state[at.index(len)] = byte;
         }
+        if keyframe.state != keyframes[which].state {
+            let refused = keyframe.pipeline().err().map(|e| e.to_string()).unwrap_or_default();
+            prop_assert!(refused.contains("its checksum"), "{}", refused);
+        }
+        keyframe.checksum = keyframe.content_checksum();
         if let Ok(mut pipeline) = keyframe.pipeline() {
             for record in &after[which] {
                 let inputs = record.inputs().expect("every sample recorded");
