@@ -4,7 +4,7 @@
 mod common;
 
 use common::{instance, lines_of, lines_until, quadpipe, quadpipe_bin, repo_root, spawn_reading_lines, KillOnDrop};
-use serde_json::Value;
+use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::mpsc::Receiver;
@@ -126,7 +126,7 @@ fn a_live_pick_place_flight_with_injected_faults_replays_bit_for_bit_and_a_chang
     assert_eq!(rec["records"], up["cycles"], "{rec}");
     assert_eq!(up["services"]["control/record"]["published"], up["cycles"]);
     assert_eq!(up["cycle_record"]["count"], up["cycles"]);
-    assert_eq!(up["leftover_resources"], serde_json::json!([]), "the recorder's service outlived the run");
+    assert_eq!(up["leftover_resources"], json!([]), "the recorder's service outlived the run");
     // The injected faults reached the flight core (so the recording holds them too).
     assert!(up["rejected"].as_object().unwrap().values().any(|n| n.as_u64() > Some(0)), "{}", up["rejected"]);
 
@@ -175,7 +175,7 @@ fn a_live_pick_place_flight_with_injected_faults_replays_bit_for_bit_and_a_chang
     assert_eq!(r["identical"], false);
     assert_eq!(r["divergence"]["kind"], "outputs");
     assert_eq!(r["divergence"]["cycle"], 4321);
-    assert_eq!(r["divergence"]["outputs"], serde_json::json!(["pwm"]));
+    assert_eq!(r["divergence"]["outputs"], json!(["pwm"]));
     assert_eq!(r["cycles"], 4321);
 
     // Cut off two thirds in, as when `up` dies: what is there still replays.
@@ -396,8 +396,10 @@ fn a_recorder_given_another_profile_than_control_records_controls_configuration(
     assert!(summary["config"]["profile_file"].as_str().is_some_and(|f| f.ends_with("tuned.toml")), "{summary}");
     let said = lines_until(&stderr, "holds control's configuration", Duration::from_secs(5));
     assert!(said.last().is_some_and(|l| l.contains("profile tuned), not the one given")), "{said:?}");
+    assert!(said.last().is_some_and(|l| l.contains("; they differ in ") && l.contains(" control's, ")), "{said:?}");
     let (code, json) = replay(&file);
     assert_eq!((code, &json["identical"], &json["profile"]), (Some(0), &Value::Bool(true), &Value::from("tuned")));
+    assert_eq!(json["config_differences"], json!([]), "{json}");
 
     // A file holding another profile than control flew (as one from a recorder given it, where
     // control sent none) does not replay as it is; given control's profile, every cycle does.
@@ -408,6 +410,10 @@ fn a_recorder_given_another_profile_than_control_records_controls_configuration(
     assert_eq!(code, Some(0), "{json}");
     assert_eq!((&json["identical"], &json["complete"]), (&Value::Bool(true), &Value::Bool(true)), "{json}");
     assert_eq!((json["profile"].as_str(), json["file_profile"].as_str()), (Some("tuned"), Some("paper")), "{json}");
+    let thrust_kp = json!({ "file": "profile", "key": "pid.thrust.kp", "in_file": "1000.0", "given": "150.0" });
+    let differences = json["config_differences"].as_array().cloned().unwrap_or_default();
+    assert!(differences.contains(&thrust_kp), "{json}");
+    assert!(differences.iter().all(|d| d["file"] == "profile" && d["key"] != "description"), "{json}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -442,6 +448,12 @@ fn a_recording_that_joined_a_flight_under_way_replays_from_its_first_keyframe() 
     assert_eq!(out.status.code(), Some(1), "{out:?}");
     let said = String::from_utf8_lossy(&out.stderr);
     assert!(said.contains("built from another configuration") && said.contains("--profile tuned` replays"), "{said}");
+    // Given another profile than control's, the refusal names the settings it changes.
+    let out = quadpipe(&["replay", &given_paper.display().to_string(), "--profile", "paper"]);
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(said.contains("the one given differs from the one it holds in "), "{said}");
+    assert!(said.contains(" in the file, ") && said.contains(" given; "), "{said}");
     // Given control's profile, as the message says, it replays from its first keyframe.
     let (code, json) = replay_with(&paper, &["--profile", "tuned"]);
     assert_eq!(code, Some(0), "{json}");

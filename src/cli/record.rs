@@ -11,7 +11,7 @@
 use super::flight_file::{FlightFile, FlightWriter};
 use super::replay::{replay_command, shipped_profile_building, SystemConfig};
 use super::{CliError, ConfigArg};
-use quadpipe_shared::config::{ConfigSample, ConfigTexts};
+use quadpipe_shared::config::{self, ConfigSample, ConfigTexts};
 use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::keyframe::{self, Keyframe};
 use quadpipe_shared::process::{shutdown_flag, stopping};
@@ -251,12 +251,22 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
             cfg.profile_name
         );
     } else if held.system != cfg.system || held.profile != cfg.profile {
+        let differences = config::differences(&held, &cfg);
         eprintln!(
-            "record: the recording holds control's configuration ({}, profile {}), not the one given ({}, profile {})",
+            "record: the recording holds control's configuration ({}, profile {}), not the one given ({}, profile \
+             {}){}",
             held.system_file.display(),
             held.profile_name,
             cfg.system_file.display(),
-            cfg.profile_name
+            cfg.profile_name,
+            match differences.is_empty() {
+                true => String::new(),
+                false => format!(
+                    "; they differ in {} settings: {}",
+                    differences.len(),
+                    config::describe_differences(&differences, ("control's", "given"), 6)
+                ),
+            }
         );
     }
     report.config_differs = config_differs(&report, &held, &args.out);

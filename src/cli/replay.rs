@@ -12,7 +12,7 @@
 
 use super::flight_file::{ConfigTexts, Cut, FlightFile, Item};
 use super::{print_json, CliError};
-use quadpipe_shared::config::{default_config_path, SHIPPED_PROFILES};
+use quadpipe_shared::config::{self, default_config_path, SHIPPED_PROFILES};
 use quadpipe_shared::keyframe::{self, Keyframe, KeyframeError};
 use quadpipe_shared::pipeline::mission_state_json;
 use quadpipe_shared::record::{CycleRecord, Divergence, Replay};
@@ -33,7 +33,8 @@ pub struct ReplayArgs {
     /// Replay with this controller profile, not the recording's: the path of a .toml file, or a
     /// name in profiles/ beside the system file (the recording's: beside the path it was
     /// recorded from, else beside the default configuration's), read on this machine. With the
-    /// recording's system configuration unless --config is given.
+    /// recording's system configuration unless --config is given. Either option names the
+    /// settings where what it loads differs from the recording's.
     #[arg(long, value_name = "NAME")]
     profile: Option<String>,
     /// Print the result as one JSON object.
@@ -358,10 +359,15 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
         Some(path) => SystemConfig::File(path),
         None => SystemConfig::Held(&texts),
     };
-    let (cfg, built) = match held {
-        Some(held) if !given => (held, Built::FromFile),
-        _ => (system.with_profile(args.profile.as_deref())?, Built::Given),
+    let (cfg, built, differences) = match held {
+        Some(held) if !given => (held, Built::FromFile, vec![]),
+        held => {
+            let cfg = system.with_profile(args.profile.as_deref())?;
+            let differences = held.map(|held| config::differences(&held, &cfg)).unwrap_or_default();
+            (cfg, Built::Given, differences)
+        }
     };
+    let differ = || config::describe_differences(&differences, ("in the file", "given"), SETTINGS_SHOWN);
     let started = Instant::now();
     let replayed = replay_file_built(&file, &cfg, built, None).map_err(CliError::Usage)?;
     let replay_s = started.elapsed().as_secs_f64();
@@ -381,6 +387,7 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
                 "keyframe_of_other_config": replayed.keyframe_of_other_config.is_some(),
                 "keyframes_match_profile": matching,
                 "config_given": given,
+                "config_differences": differences_json(&differences),
                 "replayed": false,
             }));
         }
@@ -398,9 +405,13 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
                     }
                     None => "give `quadpipe replay` control's --config and --profile".into(),
                 };
+                let settings = match differences.is_empty() {
+                    true => String::new(),
+                    false => format!("; the one given differs from the one it holds in {}", differ()),
+                };
                 format!(
                     "its keyframes are of a flight core built from another configuration than {} ({} with profile \
-                     {}: core configuration {ours:016x}, the keyframes' {theirs:016x}{}); {remedy}",
+                     {}: core configuration {ours:016x}, the keyframes' {theirs:016x}{}{settings}); {remedy}",
                     if given { "the one given" } else { "the one it holds" },
                     cfg.system_file.display(),
                     cfg.profile_name,
@@ -418,12 +429,14 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
     };
     let flown_s = replayed.span_ns.map_or(0.0, |(first, last)| last.saturating_sub(first) as f64 / 1e9);
     let held_profile = given.then_some(held_profile.as_str());
-    let summary = summary(&args.file, &cfg.profile_name, held_profile, &replayed, replay, flown_s, replay_s);
+    let mut summary = summary(&args.file, &cfg.profile_name, held_profile, &replayed, replay, flown_s, replay_s);
+    summary["config_differences"] = differences_json(&differences);
     let divergence = replayed.divergence.as_ref();
     if args.json {
         print_json(&summary);
     } else {
-        print_text(&summary, divergence);
+        let settings = (!differences.is_empty()).then(|| (differences.len(), differ()));
+        print_text(&summary, divergence, settings);
     }
     match (divergence, replayed.cycles) {
         (Some(d), _) => Err(CliError::Failed(format!("replay diverged: {d}"))),
@@ -438,6 +451,17 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
         })),
         (None, _) => Ok(()),
     }
+}
+
+/// Settings a replay's message names where the configuration given differs from the file's.
+const SETTINGS_SHOWN: usize = 6;
+
+/// The settings where the configuration given differs from the file's, for the JSON.
+fn differences_json(differences: &[config::SettingDifference]) -> Value {
+    differences
+        .iter()
+        .map(|d| json!({ "file": d.part.as_str(), "key": d.key, "in_file": d.ours, "given": d.theirs }))
+        .collect()
 }
 
 /// `held_profile`: the profile of the configuration the file holds, when the replay was given
@@ -496,7 +520,8 @@ fn summary(
     })
 }
 
-fn print_text(s: &Value, divergence: Option<&Divergence>) {
+/// `settings`: how many settings the configuration given differs from the file's in, and which.
+fn print_text(s: &Value, divergence: Option<&Divergence>, settings: Option<(usize, String)>) {
     let profile = s["profile"].as_str().unwrap_or_default();
     println!(
         "quadpipe replay: {} (profile {profile}{}): {} cycles, {:.1} s of flight replayed in {:.2} s",
@@ -509,6 +534,9 @@ fn print_text(s: &Value, divergence: Option<&Divergence>) {
         s["flown_seconds"].as_f64().unwrap_or(0.0),
         s["replay_seconds"].as_f64().unwrap_or(0.0),
     );
+    if let Some((count, which)) = settings {
+        println!("  the configuration given differs from the file's in {count} settings: {which}");
+    }
     if let Some(k) = s["from_keyframe"].as_u64() {
         println!(
             "  the file starts at cycle {}: replayed from its keyframe after cycle {k} ({} records before it not checked)",

@@ -5,11 +5,13 @@
 //! (`config/profiles/<name>.toml`) and a simulated world (`config/world/standard.toml`), both
 //! found relative to the system file's directory.
 
+mod differences;
 mod error;
 mod schema;
 mod texts;
 mod validate;
 
+pub use differences::{describe_differences, differences, ConfigPart, SettingDifference};
 pub use error::ConfigError;
 pub use schema::*;
 pub use texts::{ConfigSample, ConfigTexts, CONFIG_SAMPLE_BYTES};

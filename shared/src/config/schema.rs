@@ -4,7 +4,7 @@
 use serde::Deserialize;
 
 /// `config/default.toml`: the vehicle, the devices, the failsafes and the loop.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct SystemFile {
     /// Controller profile: a file name in `profiles/` beside this file, without `.toml`.
@@ -24,7 +24,7 @@ pub struct SystemFile {
     pub supervisor: SupervisorConfig,
 }
 
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct VehicleConfig {
     /// Arm base origin relative to the quad's centre, body frame (FLU), metres.
@@ -35,7 +35,7 @@ pub struct VehicleConfig {
 }
 
 /// Delta-arm geometry (paper Table I) and joint limits.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ArmConfig {
     /// Base reference triangle side, metres.
@@ -52,7 +52,7 @@ pub struct ArmConfig {
     pub home_m: [f64; 3],
 }
 
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ServoConfig {
     /// Dynamixel IDs: joint 1, joint 2, joint 3, gripper.
@@ -72,7 +72,7 @@ pub struct ServoConfig {
     pub retries: u32,
 }
 
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct MocapConfig {
     /// "y" (Motive's default) or "z": the up axis of the stream.
@@ -112,7 +112,7 @@ pub struct RcConfig {
     pub baud: u32,
 }
 
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct FcConfig {
     /// S.BUS channel (0-based) of thrust, roll, pitch, yaw.
@@ -155,7 +155,7 @@ pub struct FailsafeConfig {
     pub max_vertical_speed_mps: f64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct MissionConfig {
     /// TRANSIT's other point, world frame.
@@ -167,7 +167,7 @@ pub struct MissionConfig {
     pub chase_half_range_m: f64,
 }
 
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct LoopConfig {
     pub rate_hz: f64,
@@ -197,7 +197,7 @@ pub struct LoopConfig {
 }
 
 /// Per-stage deadlines, microseconds (SPEC §9 stage names).
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct DeadlineConfig {
     pub wake_lateness_us: f64,
@@ -219,7 +219,7 @@ pub struct TuneBounds {
     pub output_max_us: f64,
 }
 
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct SupervisorConfig {
     /// Restarts allowed within `restart_window_s` before `up` gives up on a driver.
@@ -245,7 +245,7 @@ impl SupervisorConfig {
 }
 
 /// `config/profiles/<name>.toml`: everything that makes one controller.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ProfileConfig {
     pub description: String,
@@ -259,7 +259,7 @@ pub struct ProfileConfig {
 }
 
 /// Position error → desired velocity.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum RampConfig {
     /// The paper's ramp: `sign(e)·min(v_max, s_o + s_l·|e|)` outside a deadband, 0 inside.
@@ -269,7 +269,7 @@ pub enum RampConfig {
     Continuous { gain_per_s: f64, accel_mps2: f64, max_xy_mps: f64, max_z_mps: f64 },
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct PidSet {
     pub thrust: PidConfig,
@@ -380,7 +380,7 @@ pub struct ReleaseConfig {
 }
 
 /// `config/world/standard.toml`: the simulated world (SPEC §7).
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct WorldConfig {
     pub description: String,
@@ -399,7 +399,7 @@ pub struct WorldConfig {
     pub arm_base_offset_m: [f64; 3],
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct FlightControllerModel {
     pub stick_deadband_us: f64,
@@ -413,7 +413,7 @@ pub struct FlightControllerModel {
     pub actuation_delay_s: f64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct GustModel {
     pub sigma_xy_mps2: f64,
@@ -421,7 +421,7 @@ pub struct GustModel {
     pub tau_s: f64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct MocapModel {
     pub rate_hz: f64,
@@ -432,7 +432,7 @@ pub struct MocapModel {
     pub marker_offset_m: [f64; 3],
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ServoModel {
     pub max_speed_dps: f64,
@@ -446,7 +446,7 @@ pub struct ServoModel {
     pub status_latency_s: f64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct GripperModel {
     pub open_width_m: f64,
@@ -456,7 +456,7 @@ pub struct GripperModel {
     pub face_height_m: f64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct BlockModel {
     pub size_m: f64,
@@ -470,7 +470,7 @@ pub struct BlockModel {
     pub respawn_s: f64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct BucketModel {
     pub inner_radius_m: f64,
@@ -483,7 +483,7 @@ pub struct BucketModel {
     pub chase_mean_reverse_s: f64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlacesModel {
     pub quad_start_m: [f64; 3],
@@ -493,7 +493,7 @@ pub struct PlacesModel {
     pub dropoff_m: [f64; 3],
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RcScript {
     /// The RC switches to AUTO this long after the start, seconds.
