@@ -306,10 +306,14 @@ fn recorder_summary(stdout: &Receiver<String>) -> Value {
 }
 
 fn control_recording(inst: &str, duration_s: &str) -> Command {
+    control_recording_with(inst, duration_s, &repo_root().join("config/default.toml"))
+}
+
+fn control_recording_with(inst: &str, duration_s: &str, config: &Path) -> Command {
     let mut control = Command::new(env!("CARGO_BIN_EXE_quadpipe-control"));
     control
         .args(["--instance", inst, "--no-rt", "--quiet", "--record", "--duration", duration_s, "--config"])
-        .arg(repo_root().join("config/default.toml"));
+        .arg(config);
     control
 }
 
@@ -414,6 +418,56 @@ fn a_recorder_given_another_profile_than_control_records_controls_configuration(
     let differences = json["config_differences"].as_array().cloned().unwrap_or_default();
     assert!(differences.contains(&thrust_kp), "{json}");
     assert!(differences.iter().all(|d| d["file"] == "profile" && d["key"] != "description"), "{json}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The shipped system file in `dir`, beside the shipped profiles and world, with a comment
+/// longer than a `control/config` sample holds.
+fn system_file_too_large_to_send(dir: &Path) -> PathBuf {
+    for beside in ["profiles", "world"] {
+        std::os::unix::fs::symlink(repo_root().join("config").join(beside), dir.join(beside)).unwrap();
+    }
+    let mut text = std::fs::read_to_string(repo_root().join("config/default.toml")).unwrap();
+    let line = format!("# {}\n", "x".repeat(97));
+    text.push_str(&line.repeat(quadpipe_shared::config::CONFIG_SAMPLE_BYTES / line.len() + 1));
+    let path = dir.join("large.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn a_recorder_holds_the_configuration_given_when_control_sends_none_and_says_so() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("recnoconfig");
+    let _on_failure = quadpipe_shared::ipc::InstanceResidue(inst.clone());
+    let dir = scratch("noconfig");
+    let config = system_file_too_large_to_send(&dir);
+    let file = dir.join("given.mcap");
+    let config_arg = config.display().to_string();
+    let (mut recorder, stdout, stderr) = start_recorder_with(&file, &inst, "60", &["--config", &config_arg]);
+    subscribed(&stderr, &inst);
+    let control = control_recording_with(&inst, "0.5", &config).output().unwrap();
+    assert!(control.status.success(), "{control:?}");
+    let warned = String::from_utf8_lossy(&control.stderr);
+    assert!(warned.contains("more than the 32768 a control/config sample holds"), "{warned}");
+    let summary: Value =
+        serde_json::from_str(String::from_utf8_lossy(&control.stdout).lines().last().unwrap()).unwrap();
+    assert_eq!(summary["services"]["control/config"]["published"], 0, "{summary}");
+    common::kill(recorder.id(), libc::SIGINT);
+    assert!(recorder.wait_within(Duration::from_secs(10)).success());
+    let summary = recorder_summary(&stdout);
+    assert_eq!((&summary["replayable"], &summary["config"]["from"]), (&Value::Bool(true), &Value::from("given")));
+    assert!(summary["config_not_from_control"].as_str().is_some_and(|why| !why.is_empty()), "{summary}");
+    assert_eq!(summary["config"]["system_file"].as_str(), Some(config_arg.as_str()), "{summary}");
+    let said = lines_until(&stderr, "the recording holds the configuration given", Duration::from_secs(5));
+    assert!(said.last().is_some_and(|l| l.starts_with("record: warning: ")), "{said:?}");
+    // The recorder was given control's configuration, so the file replays as it is.
+    let (code, json) = replay(&file);
+    assert_eq!(
+        (code, &json["identical"], &json["complete"]),
+        (Some(0), &Value::Bool(true), &Value::Bool(true)),
+        "{json}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

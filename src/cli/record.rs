@@ -445,20 +445,28 @@ impl Output {
     /// The recording's writer, holding `texts` (control's), or the configuration given when
     /// control sent none (`why` says so).
     fn writer(&mut self, control: Result<ConfigTexts, String>, report: &mut RecordReport) -> Option<FlightWriter> {
-        let (texts, from) = match control {
-            Ok(texts) => (texts, ConfigSource::Control),
+        match control {
+            Ok(texts) => self.start(texts, ConfigSource::Control, report),
             Err(why) => {
                 report.config_not_from_control = Some(why);
-                match &self.given {
-                    Ok(texts) => (texts.clone(), ConfigSource::Given),
-                    Err(e) => {
-                        report.error.get_or_insert(e.clone());
-                        report.write_failed = true;
-                        return None;
-                    }
-                }
+                self.given_writer(report)
             }
-        };
+        }
+    }
+
+    /// The recording's writer, holding the configuration given.
+    fn given_writer(&mut self, report: &mut RecordReport) -> Option<FlightWriter> {
+        match &self.given {
+            Ok(texts) => self.start(texts.clone(), ConfigSource::Given, report),
+            Err(e) => {
+                report.error.get_or_insert(e.clone());
+                report.write_failed = true;
+                None
+            }
+        }
+    }
+
+    fn start(&mut self, texts: ConfigTexts, from: ConfigSource, report: &mut RecordReport) -> Option<FlightWriter> {
         let file = self.file.take()?;
         match FlightWriter::on_file(file, &self.path, &texts) {
             Ok(writer) => {
@@ -577,8 +585,7 @@ fn record(
     }
     // Nothing came: the file still holds a configuration, so that it reads as a recording.
     if writer.is_none() && !report.write_failed {
-        writer = output.writer(Err("control sent nothing".into()), &mut report);
-        report.config_not_from_control = None;
+        writer = output.given_writer(&mut report);
     }
     if let Some(writer) = writer {
         if let Err(e) = writer.finish() {
