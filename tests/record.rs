@@ -200,6 +200,27 @@ fn record_into_a_directory_that_does_not_exist_is_a_usage_error_and_starts_nothi
 }
 
 #[test]
+fn up_and_sim_never_record_over_an_existing_file() {
+    let inst = instance("recordover");
+    let dir = scratch("over");
+    let file = dir.join("taken.mcap");
+    std::fs::write(&file, b"an earlier recording").unwrap();
+    let path = file.display().to_string();
+    for args in [
+        vec!["up", "--duration", "1", "--instance", &inst, "--record", &path],
+        vec!["sim", "--mission", "hover", "--record", &path],
+    ] {
+        let out = quadpipe(&args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {out:?}");
+        let said = String::from_utf8_lossy(&out.stderr);
+        assert!(said.contains(&format!("--record {path}: already exists")), "{args:?}: {said}");
+        assert_eq!(std::fs::read(&file).unwrap(), b"an earlier recording", "{args:?} wrote over it");
+    }
+    assert!(quadpipe_shared::ipc::residual_files(&inst).is_empty());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn replay_of_a_file_that_is_not_a_recording_exits_2_naming_it() {
     let dir = scratch("bad");
     let file = dir.join("notes.txt");

@@ -104,13 +104,12 @@ impl Keyframe {
         u64::from(crc.finalize())
     }
 
-    /// Whether this build can read the keyframe back: its state's length, its build, then its
-    /// checksum.
-    pub fn verify(&self) -> Result<(), KeyframeError> {
+    /// Whether the keyframe is as it was taken: its state's length, then its checksum (which
+    /// covers its cycle and build too, so neither is to be trusted before this).
+    pub fn intact(&self) -> Result<(), KeyframeError> {
         if self.state_bytes().is_empty() {
             return Err(KeyframeError::Damaged(format!("it says it holds {} bytes", self.len)));
         }
-        check_build(&self.fingerprint)?;
         if self.checksum != self.content_checksum() {
             return Err(KeyframeError::Damaged(format!(
                 "its checksum {:08x} is not that of what it holds ({:08x}): changed since it was taken",
@@ -119,6 +118,12 @@ impl Keyframe {
             )));
         }
         Ok(())
+    }
+
+    /// Whether this build can read the keyframe back: [`Self::intact`], then its build.
+    pub fn verify(&self) -> Result<(), KeyframeError> {
+        self.intact()?;
+        check_build(&self.fingerprint)
     }
 
     /// The pipeline it holds.
@@ -288,6 +293,10 @@ mod tests {
         k.capture(0, &flown(1)).unwrap();
         let mut other = k;
         other.fingerprint[24..].copy_from_slice(&1u64.to_le_bytes());
+        // Damaged in its build's name: the checksum says so, not the name.
+        assert!(matches!(other.pipeline(), Err(KeyframeError::Damaged(_))));
+        // Another build's own keyframe, as that build took it.
+        other.checksum = other.content_checksum();
         let err = other.pipeline().err().map(|e| e.to_string()).unwrap_or_default();
         assert!(err.contains("another build") && err.contains("sources 0000000000000001; this is"), "{err}");
         let mut short = k;

@@ -194,10 +194,7 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
         }
     }
     if args.out.exists() {
-        return Err(CliError::Usage(format!(
-            "--out {}: already exists; a recording is never written over (remove it, or name another)",
-            args.out.display()
-        )));
+        return Err(CliError::Usage(format!("--out {}", super::flight_file::already_exists(&args.out))));
     }
     let cfg = args.config.load(args.profile.as_deref())?;
     let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
@@ -233,43 +230,52 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
         std::thread::sleep(Duration::from_millis(50));
     }
     let mut report = recorder.finish();
-    // The configuration the file holds: control's, unless it sent none.
+    // The configuration the file holds (control's, unless it sent none), where it loads here.
     let held = match &report.config {
         Some((texts, ConfigSource::Control)) => match texts.config() {
-            Ok(held) => held,
+            Ok(held) => Some(held),
             Err(e) => {
-                report.error.get_or_insert(format!("control's configuration does not load here: {e}"));
-                cfg.clone()
+                report.error.get_or_insert(format!(
+                    "the recording holds control's configuration ({}, {}), which does not load in this build of \
+                     quadpipe: {e}; replay it with control's build",
+                    texts.system_file.display(),
+                    texts.profile_file.display()
+                ));
+                None
             }
         },
-        _ => cfg.clone(),
+        Some((_, ConfigSource::Given)) => Some(cfg.clone()),
+        None => None,
     };
-    if let Some(why) = &report.config_not_from_control {
-        eprintln!(
+    match (&report.config_not_from_control, &held) {
+        (Some(why), Some(_)) => eprintln!(
             "record: warning: {why}; the recording holds the configuration given ({}, profile {})",
             cfg.system_file.display(),
             cfg.profile_name
-        );
-    } else if held.system != cfg.system || held.profile != cfg.profile {
-        let differences = config::differences(&held, &cfg);
-        eprintln!(
-            "record: the recording holds control's configuration ({}, profile {}), not the one given ({}, profile \
-             {}){}",
-            held.system_file.display(),
-            held.profile_name,
-            cfg.system_file.display(),
-            cfg.profile_name,
-            match differences.is_empty() {
-                true => String::new(),
-                false => format!(
-                    "; they differ in {} settings: {}",
-                    differences.len(),
-                    config::describe_differences(&differences, ("control's", "given"), 6)
-                ),
-            }
-        );
+        ),
+        (Some(why), None) => eprintln!("record: warning: {why}"),
+        (None, Some(held)) if held.system != cfg.system || held.profile != cfg.profile => {
+            let differences = config::differences(held, &cfg);
+            eprintln!(
+                "record: the recording holds control's configuration ({}, profile {}), not the one given ({}, \
+                 profile {}){}",
+                held.system_file.display(),
+                held.profile_name,
+                cfg.system_file.display(),
+                cfg.profile_name,
+                match differences.is_empty() {
+                    true => String::new(),
+                    false => format!(
+                        "; they differ in {} settings: {}",
+                        differences.len(),
+                        config::describe_differences(&differences, ("control's", "given"), 6)
+                    ),
+                }
+            );
+        }
+        (None, _) => {}
     }
-    report.config_differs = config_differs(&report, &held, &args.out);
+    report.config_differs = held.as_ref().and_then(|held| config_differs(&report, held, &args.out));
     if report.records == 0 {
         // Nothing was recorded: leave no file that looks like a recording.
         let _ = std::fs::remove_file(&args.out);
@@ -279,7 +285,7 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
     } else if report.records > 0 {
         eprintln!("record: {}", report.describe());
     }
-    if let Some(divergence) = &report.config_differs {
+    if let (Some(divergence), Some(held)) = (&report.config_differs, &held) {
         let advice = match report.config {
             Some((_, ConfigSource::Control)) => "run the same build of quadpipe as control",
             _ => {
@@ -291,7 +297,7 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
              {}): {divergence}; {advice}{}",
             held.system_file.display(),
             held.profile_name,
-            replay_remedy(&report, &held, &args.out).map(|r| format!("; {r}")).unwrap_or_default()
+            replay_remedy(&report, held, &args.out).map(|r| format!("; {r}")).unwrap_or_default()
         );
     }
     if let Some(last) = report.control_restarted_after {
@@ -388,7 +394,7 @@ impl Recorder {
     /// Creates `path`, subscribes to `control/record` on `instance` and returns once subscribed.
     /// The file holds the configuration control sends; `cfg`'s only when control sends none.
     pub fn start(instance: &str, path: &Path, cfg: &Config) -> Result<Self, String> {
-        let file = std::fs::File::create(path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+        let file = super::flight_file::create_new(path)?;
         let output = Output { file: Some(file), path: path.to_path_buf(), given: ConfigTexts::of(cfg) };
         let stop = Arc::new(AtomicBool::new(false));
         let ended = Arc::new(AtomicBool::new(false));
@@ -402,7 +408,10 @@ impl Recorder {
                 thread_ended.store(true, Ordering::Relaxed);
                 report
             })
-            .map_err(|e| format!("cannot start the recorder thread: {e}"))?;
+            .map_err(|e| {
+                let _ = std::fs::remove_file(path);
+                format!("cannot start the recorder thread: {e}")
+            })?;
         let failed = match ready_rx.recv_timeout(READY_TIMEOUT) {
             Ok(Ok(())) => return Ok(Self { stop, ended, thread }),
             Ok(Err(e)) => {
@@ -484,8 +493,12 @@ impl Output {
 
 /// How long a recorder that has records waits for control's configuration before it holds
 /// the one it was given: control hands it over before the record of the cycle after the
-/// recorder subscribed, so this is only for a control of a build that sends none.
-const CONFIG_WAIT: Duration = Duration::from_millis(200);
+/// recorder subscribed, so this is only for a control of a build that sends none. No record is
+/// taken meanwhile, so at the fastest loop rate the wait must fill at most half the topic's
+/// buffer.
+const CONFIG_WAIT: Duration = Duration::from_millis(50);
+const _: () =
+    assert!(CONFIG_WAIT.as_millis() as f64 * config::MAX_LOOP_RATE_HZ / 1000.0 <= (ipc::RECORD.buffer / 2) as f64);
 
 fn record(
     instance: &str,
@@ -611,7 +624,9 @@ fn controls_config(
     match config.receive() {
         Ok(Some(sample)) => return Some(sample.payload().texts()),
         Ok(None) => {}
-        Err(e) => return Some(Err(format!("receiving from {}: {e:?}", ipc::CONFIG.name))),
+        // Tried again at the next drain, until the wait is over.
+        Err(e) if last_drain => return Some(Err(format!("receiving from {}: {e:?}", ipc::CONFIG.name))),
+        Err(_) => {}
     }
     if !has_records {
         return None;

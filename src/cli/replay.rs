@@ -249,6 +249,13 @@ impl Replayer<'_> {
 
     /// Takes the next keyframe: checks the state against it, or starts from it.
     fn keyframe(&mut self, keyframe: &Keyframe) -> bool {
+        // Damaged: even its cycle is not to be trusted, so it places nothing.
+        if let Err(e) = keyframe.intact() {
+            self.out
+                .keyframe_error
+                .get_or_insert(format!("keyframe (said to be after cycle {}) not checked: {e}", keyframe.seq));
+            return true;
+        }
         match self.next_record {
             // Written where its cycle's record was lost: the records up to it are missing.
             Some(next) if keyframe.seq >= next => {
@@ -359,15 +366,17 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
         Some(path) => SystemConfig::File(path),
         None => SystemConfig::Held(&texts),
     };
-    let (cfg, built, differences) = match held {
-        Some(held) if !given => (held, Built::FromFile, vec![]),
+    // `None`: given another configuration while the file's does not load, so none to compare.
+    let (cfg, built, compared) = match held {
+        Some(held) if !given => (held, Built::FromFile, Some(vec![])),
         held => {
             let cfg = system.with_profile(args.profile.as_deref())?;
-            let differences = held.map(|held| config::differences(&held, &cfg)).unwrap_or_default();
-            (cfg, Built::Given, differences)
+            let compared = held.map(|held| config::differences(&held, &cfg));
+            (cfg, Built::Given, compared)
         }
     };
-    let differ = || config::describe_differences(&differences, ("in the file", "given"), SETTINGS_SHOWN);
+    let differences = compared.as_deref().unwrap_or_default();
+    let differ = || config::describe_differences(differences, ("in the file", "given"), SETTINGS_SHOWN);
     let started = Instant::now();
     let replayed = replay_file_built(&file, &cfg, built, None).map_err(CliError::Usage)?;
     let replay_s = started.elapsed().as_secs_f64();
@@ -387,7 +396,7 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
                 "keyframe_of_other_config": replayed.keyframe_of_other_config.is_some(),
                 "keyframes_match_profile": matching,
                 "config_given": given,
-                "config_differences": differences_json(&differences),
+                "config_differences": compared.as_deref().map(differences_json),
                 "replayed": false,
             }));
         }
@@ -430,7 +439,7 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
     let flown_s = replayed.span_ns.map_or(0.0, |(first, last)| last.saturating_sub(first) as f64 / 1e9);
     let held_profile = given.then_some(held_profile.as_str());
     let mut summary = summary(&args.file, &cfg.profile_name, held_profile, &replayed, replay, flown_s, replay_s);
-    summary["config_differences"] = differences_json(&differences);
+    summary["config_differences"] = json!(compared.as_deref().map(differences_json));
     let divergence = replayed.divergence.as_ref();
     if args.json {
         print_json(&summary);
@@ -628,6 +637,17 @@ mod tests {
     /// Writes `records` and, each after the record of its cycle (or, where that is not there,
     /// before the next), `keyframes`.
     fn write(test: &str, cfg: &Config, records: &[CycleRecord], keyframes: &[Keyframe]) -> FlightFile {
+        write_placed(test, cfg, records, keyframes, |k| k.seq)
+    }
+
+    /// [`write`], each keyframe after the record of cycle `after(keyframe)` rather than its own.
+    fn write_placed(
+        test: &str,
+        cfg: &Config,
+        records: &[CycleRecord],
+        keyframes: &[Keyframe],
+        after: impl Fn(&Keyframe) -> u64,
+    ) -> FlightFile {
         let dir = std::env::temp_dir().join(format!("quadpipe-replay-{test}-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("flight.mcap");
@@ -636,11 +656,11 @@ mod tests {
         // As the recorder does, but the first record gets every keyframe before it.
         let mut before = 0;
         for r in records {
-            for k in keyframes.iter().filter(|k| (before..r.seq).contains(&k.seq)) {
+            for k in keyframes.iter().filter(|k| (before..r.seq).contains(&after(k))) {
                 w.write_keyframe(k).unwrap();
             }
             w.write(r).unwrap();
-            for k in keyframes.iter().filter(|k| k.seq == r.seq) {
+            for k in keyframes.iter().filter(|k| after(k) == r.seq) {
                 w.write_keyframe(k).unwrap();
             }
             before = r.seq + 1;
@@ -676,6 +696,7 @@ mod tests {
 
         let mut other = keyframes[0];
         other.fingerprint[0] ^= 0xff;
+        other.checksum = other.content_checksum();
         let file = write("other-build", &cfg, &records[500..], &[other]);
         let r = replay_file(&file, &cfg, None).unwrap();
         assert!(r.replay.is_none());
@@ -706,16 +727,24 @@ mod tests {
         let r = replay_file(&file, &cfg, None).unwrap();
         assert!(r.divergence.is_none(), "{:?}", r.divergence.map(|d| d.to_string()));
         assert_eq!((r.cycles, r.keyframes_checked), (2500, 1));
+        let said = "keyframe (said to be after cycle 999) not checked: ";
         let why = r.keyframe_error.unwrap_or_default();
-        assert!(why.starts_with("keyframe after cycle 999 not checked: ") && why.contains("checksum"), "{why}");
+        assert!(why.starts_with(said) && why.contains("checksum"), "{why}");
         // Joined before it: the replay starts from the next keyframe instead.
         let file = write("damaged-joined", &cfg, &records[500..], &keyframes);
         let r = replay_file(&file, &cfg, None).unwrap();
         assert!(r.divergence.is_none(), "{:?}", r.divergence.map(|d| d.to_string()));
         assert_eq!((r.from_keyframe, r.cycles), (Some(1999), 500));
-        assert!(r
-            .keyframe_error
-            .is_some_and(|e| e.starts_with("keyframe after cycle 999: ") && e.contains("checksum")));
+        assert!(r.keyframe_error.is_some_and(|e| e.starts_with(said) && e.contains("checksum")));
+        // Damaged in its cycle: placed nowhere (no gap, no records passed over), only refused.
+        let (_, mut keyframes) = flight(&cfg, 2500);
+        keyframes[0].seq = 1500;
+        let file =
+            write_placed("damaged-cycle", &cfg, &records, &keyframes, |k| if k.seq == 1500 { 999 } else { k.seq });
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert!(r.divergence.is_none(), "{:?}", r.divergence.map(|d| d.to_string()));
+        assert_eq!((r.cycles, r.keyframes_checked, r.gaps.len()), (2500, 1, 0));
+        assert!(r.keyframe_error.is_some_and(|e| e.contains("checksum")));
     }
 
     #[test]

@@ -152,8 +152,12 @@ fn record_one_trial(
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty() && !d.is_dir()) {
         return Err(CliError::Usage(format!("--record: directory {} does not exist", dir.display())));
     }
+    if path.exists() {
+        return Err(CliError::Usage(format!("--record {}", super::flight_file::already_exists(path))));
+    }
     let texts = ConfigTexts::of(cfg).map_err(CliError::Failed)?;
-    let writer = FlightWriter::create(path, &texts).map_err(CliError::Failed)?;
+    let file = super::flight_file::create_new(path).map_err(CliError::Failed)?;
+    let writer = FlightWriter::on_file(file, path, &texts).map_err(CliError::Failed)?;
     let keyframe_every = keyframe::keyframe_every_cycles(cfg.control_loop.rate_hz);
     let mut recorder =
         Recorder { writer, records: 0, error: None, keyframe: Keyframe::of_core_built_from(cfg), keyframe_every };

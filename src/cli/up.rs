@@ -113,6 +113,9 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
             return Err(CliError::Usage(format!("--record: directory {} does not exist", dir.display())));
         }
     }
+    if let Some(path) = args.record.as_deref().filter(|path| path.exists()) {
+        return Err(CliError::Usage(format!("--record {}", super::flight_file::already_exists(path))));
+    }
     let mut schedule = match &args.faults {
         Some(path) => super::fault_schedule::load(path)?,
         None => Vec::new(),

@@ -19,6 +19,9 @@ pub use texts::{ConfigSample, ConfigTexts, CONFIG_SAMPLE_BYTES};
 use std::ops::Deref;
 use std::path::{Path, PathBuf};
 
+/// The fastest `control_loop.rate_hz` a configuration may ask for.
+pub const MAX_LOOP_RATE_HZ: f64 = 10_000.0;
+
 /// Names of the controller profiles that ship in `config/profiles/`.
 pub const SHIPPED_PROFILES: [&str; 2] = ["paper", "tuned"];
 

@@ -150,7 +150,7 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
 
     let c = at(file, "control_loop");
     let l = &s.control_loop;
-    c.range("rate_hz", l.rate_hz, 10.0, 10_000.0)?;
+    c.range("rate_hz", l.rate_hz, 10.0, super::MAX_LOOP_RATE_HZ)?;
     c.range_u64("cpu", l.cpu as u64, 0, 1023)?;
     c.range_u64("priority", l.priority.max(0) as u64, 1, 99)?;
     c.range("spin_us", l.spin_us, 0.0, 0.5e6 / l.rate_hz)?;
