@@ -310,8 +310,10 @@ impl Pipeline {
 
         faults |= self.input_faults(pose_fresh, rc_fresh, servo_fresh);
         let feedback = self.arm_feedback(servo_fresh);
+        // The mission judges the effector by the last read-back, fresh or not.
+        let effector = if servo_fresh { feedback.effector_m } else { self.arm_feedback_effector() };
 
-        let decision = self.decide(now, dt, failsafe, new_pose_dt);
+        let decision = self.decide(now, dt, failsafe, new_pose_dt, effector);
         if let Some(m) = &self.mission {
             if let Some(p) = &self.pose {
                 if !m.geofence.contains(&p.position) {
@@ -444,14 +446,15 @@ impl Pipeline {
     /// gripper is judged on its own (a faulty joint must not make the arm let go).
     fn arm_feedback(&self, servo_fresh: bool) -> ArmFeedback {
         let Some(s) = self.servo.filter(|_| servo_fresh) else {
-            return ArmFeedback { joints_rad: None, gripper_deg: f64::NAN, gripper_load: 0.0 };
+            return ArmFeedback::without_joints(f64::NAN, 0.0);
         };
         let gripper = self.servo_angle(&s, GRIPPER);
-        ArmFeedback {
-            joints_rad: self.joint_angles(&s),
-            gripper_deg: gripper.map_or(f64::NAN, f64::to_degrees),
-            gripper_load: if gripper.is_some() { f64::from(s.servos[GRIPPER].load) } else { 0.0 },
-        }
+        ArmFeedback::new(
+            self.arm.geometry(),
+            self.joint_angles(&s),
+            gripper.map_or(f64::NAN, f64::to_degrees),
+            if gripper.is_some() { f64::from(s.servos[GRIPPER].load) } else { 0.0 },
+        )
     }
 
     /// Angle of servo `i`, or `None` when its read-back cannot be used: not answering, a
@@ -517,7 +520,15 @@ impl Pipeline {
         }
     }
 
-    fn decide(&mut self, now: u64, dt: f64, failsafe: FailsafeState, new_pose_dt: Option<f64>) -> Decision {
+    /// `effector`: where the last servo read-back puts the effector.
+    fn decide(
+        &mut self,
+        now: u64,
+        dt: f64,
+        failsafe: FailsafeState,
+        new_pose_dt: Option<f64>,
+        effector: Option<Vector3<f64>>,
+    ) -> Decision {
         self.outer_was_active = self.outer_active;
         self.outer_active = false;
         if !matches!(failsafe, FailsafeState::RcLostHold | FailsafeState::RcLostLand) {
@@ -540,7 +551,7 @@ impl Pipeline {
             }
             FailsafeState::Nominal => match (self.mission, self.pose) {
                 (Some(mission), Some(pose)) => {
-                    let (sp, ff, arm) = self.mission_step(now, &mission, &pose);
+                    let (sp, ff, arm) = self.mission_step(now, &mission, &pose, effector);
                     let sp = self.safe_setpoint(&mission, sp);
                     let (sticks, desired) = self.fly(&pose, sp, ff, mission.heading, None, new_pose_dt, dt);
                     Decision { sticks, mode: PwmMode::Auto, arm, flown: Some((sp, desired)) }
@@ -628,6 +639,7 @@ impl Pipeline {
         now: u64,
         mission: &ActiveMission,
         pose: &PoseEstimate,
+        effector: Option<Vector3<f64>>,
     ) -> (Vector3<f64>, Vector3<f64>, ArmCommand) {
         let velocity = self.velocity.velocity();
         match mission.event {
@@ -646,7 +658,7 @@ impl Pipeline {
                         dropoff,
                         dropoff_velocity: self.dropoff_velocity.velocity(),
                         arm: self.arm.state(),
-                        effector_measured: self.arm_feedback_effector(),
+                        effector_measured: effector,
                         chasing: mission.event == Event::Chase,
                     });
                     (out.setpoint, out.feedforward_velocity, out.arm)

@@ -4,9 +4,10 @@
 
 use super::gripper::{GripperDetector, GripperStatus};
 use crate::config::{ArmConfig, GripperConfig, PickConfig, ServoConfig};
-use crate::kinematics::DeltaGeometry;
+use crate::kinematics::{DeltaGeometry, KinError};
 use crate::s_to_ns;
 use nalgebra::Vector3;
+use std::cell::Cell;
 
 #[repr(u8)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
@@ -95,6 +96,21 @@ pub struct ArmFeedback {
     /// Gripper jaw angle; NaN when the gripper servo is missing or unhealthy.
     pub gripper_deg: f64,
     pub gripper_load: f64,
+    /// Where the joints put the effector (forward kinematics of `joints_rad`, taken once a
+    /// cycle for everything that needs it); `None` with no joints or no solution.
+    pub effector_m: Option<Vector3<f64>>,
+}
+
+impl ArmFeedback {
+    pub fn new(geometry: &DeltaGeometry, joints_rad: Option<[f64; 3]>, gripper_deg: f64, gripper_load: f64) -> Self {
+        let effector_m = joints_rad.and_then(|j| geometry.fk(j).ok());
+        Self { joints_rad, gripper_deg, gripper_load, effector_m }
+    }
+
+    /// No joints to read.
+    pub const fn without_joints(gripper_deg: f64, gripper_load: f64) -> Self {
+        Self { joints_rad: None, gripper_deg, gripper_load, effector_m: None }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -130,6 +146,8 @@ pub struct ArmFsm {
     geometry: DeltaGeometry,
     home: Vector3<f64>,
     home_joints: [f64; 3],
+    /// Whether `home_joints` is inverse kinematics' answer for `home` (else \[0; 3\]).
+    home_reachable: bool,
     approach_above_m: f64,
     reach_tolerance_m: f64,
     reach_timeout_ns: u64,
@@ -148,15 +166,52 @@ pub struct ArmFsm {
     joint_fault_since: Option<u64>,
 }
 
+type IkAnswer = Result<[f64; 3], KinError>;
+/// A point inverse kinematics was asked for, and its answer.
+type Solution = (Vector3<f64>, IkAnswer);
+
+/// Inverse kinematics solved during one cycle: the last points asked for and their answers.
+#[derive(Default)]
+struct Solved {
+    answers: Cell<[Option<Solution>; 2]>,
+    next: Cell<usize>,
+}
+
+impl Solved {
+    fn get_or_solve(
+        &self,
+        p: Vector3<f64>,
+        solve: impl FnOnce() -> Result<[f64; 3], KinError>,
+    ) -> Result<[f64; 3], KinError> {
+        let mut answers = self.answers.get();
+        if let Some((_, answer)) = answers.iter().flatten().find(|(q, _)| same_point(*q, p)) {
+            return *answer;
+        }
+        let answer = solve();
+        let slot = self.next.get();
+        answers[slot] = Some((p, answer));
+        self.answers.set(answers);
+        self.next.set((slot + 1) % answers.len());
+        answer
+    }
+}
+
+/// Bit for bit: a point another answer is kept for must give the same answer (so -0.0 is not 0.0).
+fn same_point(a: Vector3<f64>, b: Vector3<f64>) -> bool {
+    a.iter().zip(b.iter()).all(|(x, y)| x.to_bits() == y.to_bits())
+}
+
 impl ArmFsm {
     pub fn new(arm: &ArmConfig, servo: &ServoConfig, pick: &PickConfig, gripper: &GripperConfig) -> Self {
         let geometry = DeltaGeometry::from_config(arm);
         let home = Vector3::from(arm.home_m);
-        let home_joints = geometry.ik(home).unwrap_or([0.0; 3]);
+        let home_ik = geometry.ik(home);
+        let home_joints = home_ik.unwrap_or([0.0; 3]);
         Self {
             geometry,
             home,
             home_joints,
+            home_reachable: home_ik.is_ok(),
             approach_above_m: pick.approach_above_m,
             reach_tolerance_m: pick.reach_tolerance_m,
             reach_timeout_ns: s_to_ns(pick.reach_timeout_s),
@@ -198,11 +253,20 @@ impl ArmFsm {
         now.saturating_sub(self.since)
     }
 
+    /// Inverse kinematics of `p`: home's known answer, or one `solved` earlier this cycle
+    /// (a target is checked, then made the goal), or solved now.
+    fn ik(&self, p: Vector3<f64>, solved: &Solved) -> Result<[f64; 3], KinError> {
+        if self.home_reachable && same_point(p, self.home) {
+            return Ok(self.home_joints);
+        }
+        solved.get_or_solve(p, || self.geometry.ik(p))
+    }
+
     /// One cycle: the command from the quad FSM and the servo read-back in, goals out.
     pub fn step(&mut self, now: u64, cmd: &ArmCommand, fb: &ArmFeedback) -> ArmOutput {
-        let measured = fb.joints_rad.and_then(|j| self.geometry.fk(j).ok());
-        let (event, goal, gripper_deg, status) = self.decide(now, cmd, fb, measured);
-        let unreachable = match self.geometry.ik(goal) {
+        let solved = Solved::default();
+        let (event, goal, gripper_deg, status) = self.decide(now, cmd, fb, &solved);
+        let unreachable = match self.ik(goal, &solved) {
             Ok(joints) => {
                 self.joints = joints;
                 self.goal = goal;
@@ -218,7 +282,7 @@ impl ArmFsm {
             joints_rad: self.joints,
             gripper_deg,
             unreachable,
-            effector_measured: measured,
+            effector_measured: fb.effector_m,
         }
     }
 
@@ -227,9 +291,9 @@ impl ArmFsm {
         now: u64,
         cmd: &ArmCommand,
         fb: &ArmFeedback,
-        measured: Option<Vector3<f64>>,
+        solved: &Solved,
     ) -> (ArmEvent, Vector3<f64>, f64, GripperStatus) {
-        let near = |p: Vector3<f64>, tol: f64| measured.is_some_and(|m| (m - p).norm() < tol);
+        let near = |p: Vector3<f64>, tol: f64| fb.effector_m.is_some_and(|m| (m - p).norm() < tol);
         let commanded_gripper = match self.state {
             ArmState::Grasp | ArmState::Retract | ArmState::PickSuccess => self.close_deg,
             _ => self.open_deg,
@@ -242,11 +306,11 @@ impl ArmFsm {
         match self.state {
             ArmState::Idle => {
                 if let ArmCommand::Pick { target } = cmd {
-                    if self.geometry.ik(*target).is_err() {
+                    if self.ik(*target, solved).is_err() {
                         return (ArmEvent::Unreachable, self.home, self.open_deg, status);
                     }
                     self.enter(ArmState::Reach, now);
-                    return (ArmEvent::None, self.approach_point(*target), self.open_deg, status);
+                    return (ArmEvent::None, self.approach_point(*target, solved), self.open_deg, status);
                 }
                 (ArmEvent::None, self.home, self.open_deg, status)
             }
@@ -255,7 +319,7 @@ impl ArmFsm {
                     self.enter(ArmState::Reset, now);
                     return (ArmEvent::None, self.home, self.open_deg, status);
                 };
-                if self.geometry.ik(target).is_err() {
+                if self.ik(target, solved).is_err() {
                     self.enter(ArmState::Reset, now);
                     return (ArmEvent::Unreachable, self.home, self.open_deg, status);
                 }
@@ -263,7 +327,7 @@ impl ArmFsm {
                     self.enter(ArmState::Reset, now);
                     return (ArmEvent::Timeout, self.home, self.open_deg, status);
                 }
-                let approach = self.approach_point(target);
+                let approach = self.approach_point(target, solved);
                 if !self.descending && near(approach, self.reach_tolerance_m * APPROACH_TOLERANCE_FACTOR) {
                     self.descending = true;
                 }
@@ -320,7 +384,7 @@ impl ArmFsm {
                         self.enter(ArmState::Dropping, now);
                         (ArmEvent::None, self.goal, self.open_deg, status)
                     }
-                    ArmCommand::Carry { aim: Some(aim) } if self.geometry.ik(aim).is_ok() => {
+                    ArmCommand::Carry { aim: Some(aim) } if self.ik(aim, solved).is_ok() => {
                         (ArmEvent::None, aim, self.close_deg, status)
                     }
                     _ => (ArmEvent::None, self.home, self.close_deg, status),
@@ -398,9 +462,9 @@ impl ArmFsm {
         None
     }
 
-    fn approach_point(&self, target: Vector3<f64>) -> Vector3<f64> {
+    fn approach_point(&self, target: Vector3<f64>, solved: &Solved) -> Vector3<f64> {
         let above = target + Vector3::new(0.0, 0.0, self.approach_above_m);
-        if self.geometry.ik(above).is_ok() {
+        if self.ik(above, solved).is_ok() {
             above
         } else {
             target
@@ -439,7 +503,7 @@ mod tests {
         }
 
         fn step(&mut self, t_ms: u64, cmd: ArmCommand, gripper_deg: f64, load: f64) -> ArmOutput {
-            let fb = ArmFeedback { joints_rad: Some(self.joints), gripper_deg, gripper_load: load };
+            let fb = ArmFeedback::new(self.fsm.geometry(), Some(self.joints), gripper_deg, load);
             let out = self.fsm.step(t_ms * MS, &cmd, &fb);
             self.joints = out.joints_rad;
             out
@@ -485,8 +549,7 @@ mod tests {
     }
 
     /// Read-back with a joint faulty while the gripper holds the block (stalled in its window).
-    const JOINT_FAULT_BLOCK_HELD: ArmFeedback =
-        ArmFeedback { joints_rad: None, gripper_deg: 37.5, gripper_load: 600.0 };
+    const JOINT_FAULT_BLOCK_HELD: ArmFeedback = ArmFeedback::without_joints(37.5, 600.0);
 
     /// A bench whose arm has grasped a block (load on jaws stalled in the block window) and
     /// carries it.
@@ -583,7 +646,7 @@ mod tests {
     fn a_block_lost_while_a_joint_is_faulty_is_not_held() {
         let mut b = carrying_a_block();
         // The jaws closed all the way, no load: nothing between them.
-        let fb = ArmFeedback { joints_rad: None, gripper_deg: 55.0, gripper_load: 0.0 };
+        let fb = ArmFeedback::without_joints(55.0, 0.0);
         let out = b.fsm.step(300 * MS, &ArmCommand::Carry { aim: None }, &fb);
         assert_eq!(out.state, ArmState::Reset, "{out:?}");
     }
@@ -595,7 +658,7 @@ mod tests {
         let out = b.step(0, far, 0.0, 0.0);
         assert_eq!((out.state, out.event), (ArmState::Idle, ArmEvent::Unreachable));
         grasp(&mut b);
-        let fb = ArmFeedback { joints_rad: None, gripper_deg: f64::NAN, gripper_load: 0.0 };
+        let fb = ArmFeedback::without_joints(f64::NAN, 0.0);
         let out = b.fsm.step(500 * MS, &ArmCommand::Pick { target: Vector3::new(0.0, 0.0, -0.2) }, &fb);
         assert_eq!((out.state, out.event), (ArmState::Reset, ArmEvent::ServoFault));
         // stays in RESET until the servos answer again
