@@ -489,6 +489,34 @@ mod tests {
         ArmFsm::new(&cfg.arm, &cfg.servo, &cfg.profile.pick, &cfg.profile.gripper)
     }
 
+    #[test]
+    fn inverse_kinematics_asked_again_in_a_cycle_is_not_solved_again_and_answers_as_the_geometry() {
+        let fsm = arm();
+        let geometry = *fsm.geometry();
+        let solved = Solved::default();
+        let solves = Cell::new(0);
+        let counted = |p: Vector3<f64>| {
+            solved.get_or_solve(p, || {
+                solves.set(solves.get() + 1);
+                geometry.ik(p)
+            })
+        };
+        let (a, b, out_of_reach) = (fsm.home() + Vector3::new(0.01, 0.0, 0.0), fsm.home(), Vector3::new(0.0, 0.0, 5.0));
+        for p in [a, b, a, b, out_of_reach, out_of_reach] {
+            assert_eq!(counted(p), geometry.ik(p), "{p:?}");
+        }
+        assert_eq!(solves.get(), 3, "each of three points solved once");
+        // -0.0 is another point: its answer is not taken for 0.0's.
+        let zero = Vector3::new(0.0, 0.0, -0.12);
+        let negative_zero = Vector3::new(-0.0, 0.0, -0.12);
+        counted(zero);
+        counted(negative_zero);
+        assert_eq!(solves.get(), 5);
+        // Home is answered from what the arm was built with.
+        assert_eq!(fsm.ik(fsm.home(), &Solved::default()), geometry.ik(fsm.home()));
+        assert!(fsm.home_reachable);
+    }
+
     /// A perfect arm: the joints are where they were commanded last cycle.
     struct Bench {
         fsm: ArmFsm,
