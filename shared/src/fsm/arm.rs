@@ -509,8 +509,8 @@ mod tests {
         // -0.0 is another point: its answer is not taken for 0.0's.
         let zero = Vector3::new(0.0, 0.0, -0.12);
         let negative_zero = Vector3::new(-0.0, 0.0, -0.12);
-        counted(zero);
-        counted(negative_zero);
+        let _ = counted(zero);
+        let _ = counted(negative_zero);
         assert_eq!(solves.get(), 5);
         // Home is answered from what the arm was built with.
         assert_eq!(fsm.ik(fsm.home(), &Solved::default()), geometry.ik(fsm.home()));
