@@ -166,6 +166,7 @@ pub struct ArmFsm {
     joint_fault_since: Option<u64>,
 }
 
+/// Inverse kinematics' answer: the joint angles, or why there are none.
 type IkAnswer = Result<[f64; 3], KinError>;
 /// A point inverse kinematics was asked for, and its answer.
 type Solution = (Vector3<f64>, IkAnswer);
@@ -178,11 +179,7 @@ struct Solved {
 }
 
 impl Solved {
-    fn get_or_solve(
-        &self,
-        p: Vector3<f64>,
-        solve: impl FnOnce() -> Result<[f64; 3], KinError>,
-    ) -> Result<[f64; 3], KinError> {
+    fn get_or_solve(&self, p: Vector3<f64>, solve: impl FnOnce() -> IkAnswer) -> IkAnswer {
         let mut answers = self.answers.get();
         if let Some((_, answer)) = answers.iter().flatten().find(|(q, _)| same_point(*q, p)) {
             return *answer;
@@ -255,7 +252,7 @@ impl ArmFsm {
 
     /// Inverse kinematics of `p`: home's known answer, or one `solved` earlier this cycle
     /// (a target is checked, then made the goal), or solved now.
-    fn ik(&self, p: Vector3<f64>, solved: &Solved) -> Result<[f64; 3], KinError> {
+    fn ik(&self, p: Vector3<f64>, solved: &Solved) -> IkAnswer {
         if self.home_reachable && same_point(p, self.home) {
             return Ok(self.home_joints);
         }
