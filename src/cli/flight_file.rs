@@ -275,12 +275,16 @@ impl FlightFile {
         let f = File::open(&self.path).map_err(|e| format!("cannot read {}: {e}", self.path.display()))?;
         let mut r = BufReader::with_capacity(1 << 16, f);
         let mut magic = [0u8; 8];
-        if read_full(&mut r, &mut magic).map_err(|e| format!("cannot read {}: {e}", self.path.display()))? != 8
-            || magic != mcap::MAGIC
-        {
-            return Err(format!("{}: not an MCAP file (it does not start with the MCAP magic)", self.path.display()));
+        match read_full(&mut r, &mut magic).map_err(|e| format!("cannot read {}: {e}", self.path.display()))? {
+            // A recorder claims its file at once but writes it only once control has sent its
+            // configuration or a record.
+            0 => Err(format!(
+                "{}: empty: its recorder stopped before control sent anything (nothing was recorded)",
+                self.path.display()
+            )),
+            8 if magic == mcap::MAGIC => Ok(r),
+            _ => Err(format!("{}: not an MCAP file (it does not start with the MCAP magic)", self.path.display())),
         }
-        Ok(r)
     }
 
     /// Calls `each` with every record of a [`PARSED`] kind, in file order, until it answers
@@ -696,6 +700,11 @@ mod tests {
         std::fs::write(&path, b"hello").unwrap();
         let err = FlightFile::open(&path).err().unwrap();
         assert!(err.contains("not.mcap") && err.contains("not an MCAP file"), "{err}");
+        // What a recorder killed before control sent anything leaves.
+        let empty = dir.join("empty.mcap");
+        std::fs::write(&empty, b"").unwrap();
+        let err = FlightFile::open(&empty).err().unwrap();
+        assert!(err.contains("empty.mcap: empty: its recorder stopped before control sent anything"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
