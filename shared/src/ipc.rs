@@ -181,19 +181,38 @@ pub fn cleanup_dead_nodes(instance: &str) -> Result<Cleanup, IpcError> {
     Ok(report)
 }
 
-/// Names of the live nodes of the instance.
-pub fn live_nodes(instance: &str) -> Result<Vec<String>, IpcError> {
+/// The nodes of an instance: the names of the live ones, and how many are dead (their process
+/// died and left their resources), may not be read by this user (another user's, perhaps alive),
+/// or are in no state iceoryx2 can tell (being created or removed, or damaged).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct NodeCensus {
+    pub alive: Vec<String>,
+    pub dead: usize,
+    pub inaccessible: usize,
+    pub undefined: usize,
+}
+
+pub fn node_census(instance: &str) -> Result<NodeCensus, IpcError> {
     let config = instance_config(instance)?;
-    let mut names = Vec::new();
+    let mut census = NodeCensus::default();
     Node::<Svc>::list(&config, |state| {
-        if let NodeState::Alive(view) = state {
-            let name = view.details().as_ref().map(|d| d.name().as_str().to_string()).unwrap_or_default();
-            names.push(name);
+        match state {
+            NodeState::Alive(view) => {
+                census.alive.push(view.details().as_ref().map(|d| d.name().as_str().to_string()).unwrap_or_default())
+            }
+            NodeState::Dead(_) => census.dead += 1,
+            NodeState::Inaccessible(_) => census.inaccessible += 1,
+            NodeState::Undefined(_) => census.undefined += 1,
         }
         CallbackProgression::Continue
     })
     .map_err(|e| iox_err("listing nodes")(&e))?;
-    Ok(names)
+    Ok(census)
+}
+
+/// Names of the live nodes of the instance.
+pub fn live_nodes(instance: &str) -> Result<Vec<String>, IpcError> {
+    node_census(instance).map(|census| census.alive)
 }
 
 /// Names of the services of the instance that still exist.
@@ -431,17 +450,20 @@ pub fn drain_tracked<T: Payload + Stamped>(
 }
 
 /// What [`remove_instance_residue`] did.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub enum ResidueRemoval {
     /// No node of the instance was alive, and its global segment is gone (or there was none).
     Removed,
-    /// A node of the instance is alive, or the nodes could not be listed: left in place.
+    /// A node of the instance is alive, or may not be read by this user (another user's,
+    /// perhaps alive), or the nodes could not be listed: left in place.
     InUse,
     /// A node was being created somewhere (the segment lock stayed shared), or the lock file
     /// could not be opened: left in place.
     Busy,
     /// The instance name is not one iceoryx2 accepts.
     BadInstance,
+    /// iceoryx2 could not remove the segment (its error).
+    Failed(String),
 }
 
 /// Removes the instance's global management segment, which iceoryx2 keeps across runs. Only
@@ -455,13 +477,15 @@ pub fn remove_instance_residue(instance: &str) -> ResidueRemoval {
 pub fn remove_instance_residue_within(instance: &str, wait: Duration) -> ResidueRemoval {
     let Ok(config) = instance_config(instance) else { return ResidueRemoval::BadInstance };
     let Some(_removing) = SegmentLock::exclusive_within(wait) else { return ResidueRemoval::Busy };
-    if live_nodes(instance).map(|n| !n.is_empty()).unwrap_or(true) {
+    if node_census(instance).map_or(true, |census| !census.alive.is_empty() || census.inaccessible > 0) {
         return ResidueRemoval::InUse;
     }
     // SAFETY: no process uses the instance's domain any more (no live node, and none being
     // created while the lock is held), which is the documented precondition.
-    let _ = unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Svc>(&config) };
-    ResidueRemoval::Removed
+    match unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Svc>(&config) } {
+        Ok(_) => ResidueRemoval::Removed,
+        Err(e) => ResidueRemoval::Failed(format!("{e:?}")),
+    }
 }
 
 /// Removes what an instance left in shared memory when it drops: the resources of its dead

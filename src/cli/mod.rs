@@ -2,6 +2,7 @@
 //! (an unreachable point, a failed mission), 2 bad arguments or configuration.
 
 mod bench;
+mod check;
 mod fault_schedule;
 mod faults;
 mod flight_file;
@@ -39,6 +40,12 @@ enum Command {
     Up(up::UpArgs),
     /// Measure the realtime machinery: loop wake lateness, IPC hop latency, `Pipeline::step`, machine noise.
     Bench(bench::BenchArgs),
+    /// Whether this machine gives the control loop what its configuration asks for (for the
+    /// user, capabilities and limits this runs with): its CPU, SCHED_FIFO, locked memory, the CPU
+    /// latency request, the machine's settings that bear on wake-ups, and what the instance left
+    /// in shared memory. Beside a flight it costs what any short command does (docs/realtime.md).
+    /// Exit 1 when something asked for is not granted.
+    Check(check::CheckArgs),
     /// Delta-arm kinematics with the configured geometry.
     Kin(kin::KinArgs),
     /// Fault campaigns against the lockstep simulation.
@@ -119,6 +126,7 @@ pub fn run() -> ExitCode {
     let result = match cli.command {
         Some(Command::Kin(args)) => kin::run(&args),
         Some(Command::Bench(args)) => bench::run(&args),
+        Some(Command::Check(args)) => check::run(&args),
         Some(Command::Faults(args)) => faults::run(&args),
         Some(Command::Inject(args)) => inject::run(&args),
         Some(Command::Tune(args)) => tune::run(&args),

@@ -53,20 +53,13 @@ const STACK_PREFAULT_BYTES: usize = 256 * 1024;
 
 pub fn apply(req: &RtRequest) -> RtStatus {
     let mut status = RtStatus::default();
-    if let Some(cpu) = req.cpu {
-        pin(cpu, &mut status);
-    }
-    if let Some(priority) = req.priority {
-        set_fifo(priority, &mut status);
-    }
-    if req.lock_memory {
-        lock_memory(&mut status);
-    }
-    if req.zero_cpu_dma_latency {
-        hold_zero_cpu_dma_latency(&mut status);
-    }
+    let mut granted = |step: Result<(), String>| step.map_err(|warning| status.warnings.push(warning)).is_ok();
+    let pinned_cpu = req.cpu.filter(|&cpu| granted(pin(cpu)));
+    let fifo_priority = req.priority.filter(|&priority| granted(set_fifo(priority)));
+    let memory_locked = req.lock_memory && granted(lock_memory());
+    let cpu_dma_latency_zero = req.zero_cpu_dma_latency && granted(hold_zero_cpu_dma_latency());
     prefault_stack();
-    status
+    RtStatus { pinned_cpu, fifo_priority, memory_locked, cpu_dma_latency_zero, ..status }
 }
 
 /// CPUs online on the machine, whatever this thread is allowed now.
@@ -88,61 +81,65 @@ pub fn current_cpu() -> Option<usize> {
     usize::try_from(unsafe { libc::sched_getcpu() }).ok()
 }
 
-fn pin(cpu: usize, status: &mut RtStatus) {
+/// Pins the calling thread to `cpu`, or says why not (each step here returns the warning
+/// control prints when it is not granted).
+fn pin(cpu: usize) -> Result<(), String> {
     let online = online_cpus();
     if cpu >= online {
-        status.warnings.push(format!(
-            "CPU {cpu} does not exist (this machine has {online}); running unpinned — set control_loop.cpu"
-        ));
+        Err(format!("CPU {cpu} does not exist (this machine has {online}); running unpinned — set control_loop.cpu"))
     } else if pin_current_thread(cpu) {
-        status.pinned_cpu = Some(cpu);
+        Ok(())
     } else {
-        status.warnings.push(format!("could not pin to CPU {cpu}: the scheduler refused; running unpinned"));
+        Err(format!("could not pin to CPU {cpu}: the scheduler refused; running unpinned"))
     }
 }
 
-fn set_fifo(priority: i32, status: &mut RtStatus) {
-    match quadpipe_shared::process::sched_fifo(priority) {
-        Ok(()) => status.fifo_priority = Some(priority),
-        Err(err) => status.warnings.push(format!(
+/// Puts the calling thread under SCHED_FIFO at `priority`.
+fn set_fifo(priority: i32) -> Result<(), String> {
+    quadpipe_shared::process::sched_fifo(priority).map_err(|err| {
+        format!(
             "SCHED_FIFO priority {priority} not permitted ({err}); running SCHED_OTHER — run as root or grant CAP_SYS_NICE / an rtprio limit"
-        )),
-    }
+        )
+    })
 }
 
-fn lock_memory(status: &mut RtStatus) {
+/// Locks every page of the process, now and to come.
+fn lock_memory() -> Result<(), String> {
     // SAFETY: mlockall takes flags only.
-    let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
-    if rc == 0 {
-        status.memory_locked = true;
-    } else {
-        let err = std::io::Error::last_os_error();
-        status.warnings.push(format!(
-            "mlockall not permitted ({err}); pages may fault in the loop — raise RLIMIT_MEMLOCK or run as root"
-        ));
+    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
+        return Ok(());
     }
+    let err = std::io::Error::last_os_error();
+    Err(format!("mlockall not permitted ({err}); pages may fault in the loop — raise RLIMIT_MEMLOCK or run as root"))
 }
 
 /// The open /dev/cpu_dma_latency: the kernel keeps the request while it is open.
 static CPU_DMA_LATENCY: std::sync::Mutex<Option<std::fs::File>> = std::sync::Mutex::new(None);
 
-fn hold_zero_cpu_dma_latency(status: &mut RtStatus) {
+/// Holds the system's CPU latency request at 0 until [`release_cpu_dma_latency`] (or exit).
+pub fn hold_zero_cpu_dma_latency() -> Result<(), String> {
     use std::io::Write;
     const PATH: &str = "/dev/cpu_dma_latency";
     let held = std::fs::OpenOptions::new().write(true).open(PATH).and_then(|mut f| {
         f.write_all(&0i32.to_ne_bytes())?;
         Ok(f)
     });
-    match held {
-        Ok(file) => {
-            if let Ok(mut slot) = CPU_DMA_LATENCY.lock() {
-                *slot = Some(file);
-                status.cpu_dma_latency_zero = true;
-            }
+    match (held, CPU_DMA_LATENCY.lock()) {
+        (Ok(file), Ok(mut slot)) => {
+            *slot = Some(file);
+            Ok(())
         }
-        Err(err) => status.warnings.push(format!(
+        (Ok(_), Err(_)) => Err(format!("cannot keep {PATH} open: its holder was poisoned by a panic")),
+        (Err(err), _) => Err(format!(
             "cannot hold {PATH} at 0 ({err}); idle CPUs may halt and timer wake-ups come later — run as root, or set control_loop.zero_cpu_dma_latency = false"
         )),
+    }
+}
+
+/// Drops the request [`hold_zero_cpu_dma_latency`] holds.
+pub fn release_cpu_dma_latency() {
+    if let Ok(mut slot) = CPU_DMA_LATENCY.lock() {
+        slot.take();
     }
 }
 
@@ -159,9 +156,7 @@ fn prefault_stack() {
 /// Back to SCHED_OTHER and no CPU latency request (used by tools that run a realtime phase
 /// inside a larger program).
 pub fn restore_normal_scheduling() {
-    if let Ok(mut slot) = CPU_DMA_LATENCY.lock() {
-        slot.take();
-    }
+    release_cpu_dma_latency();
     let param = libc::sched_param { sched_priority: 0 };
     // SAFETY: as in set_fifo.
     unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };

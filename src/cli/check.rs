@@ -1,0 +1,890 @@
+//! `quadpipe check`: whether this machine gives the control loop what its configuration asks
+//! for, before a flight or a deployment: its CPU and SCHED_FIFO (tried on a thread of this
+//! process that sleeps throughout, so nothing runs on control's CPU or at a realtime priority;
+//! beside a flight it costs what any short command does, docs/realtime.md), locked memory (from this process's capability and limit), the CPU
+//! latency request (held for a moment, as control holds it); then the machine's settings that
+//! bear on control's wake-ups, shared memory, and what the instance left there. Each finding
+//! that is not ok says what to change.
+//!
+//! Each check reads what it needs, then a pure `judge_*` function gives the finding, so that the
+//! verdicts are tested on any machine.
+
+use super::{print_json, CliError, ConfigArg};
+use quadpipe_control::rt;
+use quadpipe_shared::{cpus, ipc, Config};
+use serde::Serialize;
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+#[derive(clap::Args, Debug)]
+pub struct CheckArgs {
+    #[command(flatten)]
+    config: ConfigArg,
+    /// The iceoryx2 instance to look for in shared memory [default: $QUADPIPE_INSTANCE, else main].
+    #[arg(long, value_name = "NAME")]
+    instance: Option<String>,
+    /// Also remove what dead processes of the instance left in shared memory (as `up` and every
+    /// service do as they start), and the instance's shared segment when nothing of it runs.
+    #[arg(long)]
+    clean: bool,
+    /// Print `{"config", "instance", "checks": [{"check", "verdict", "found", "advice"}],
+    /// "failed", "warned"}`.
+    #[arg(long)]
+    json: bool,
+}
+
+/// How a finding bears on the control loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Verdict {
+    Ok,
+    /// Control runs as configured, but its wake-ups may come later than this machine could give.
+    Warn,
+    /// Control would run without something its configuration asks for, or not at all.
+    Fail,
+    /// Not checked: what it is about does not exist (see the finding that failed).
+    Skip,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Finding {
+    pub check: &'static str,
+    pub verdict: Verdict,
+    pub found: String,
+    /// What to change, for a finding that warns or fails.
+    pub advice: Option<String>,
+}
+
+impl Finding {
+    fn ok(check: &'static str, found: String) -> Self {
+        Finding { check, verdict: Verdict::Ok, found, advice: None }
+    }
+    fn warn(check: &'static str, found: String, advice: String) -> Self {
+        Finding { check, verdict: Verdict::Warn, found, advice: Some(advice) }
+    }
+    fn fail(check: &'static str, found: String, advice: String) -> Self {
+        Finding { check, verdict: Verdict::Fail, found, advice: Some(advice) }
+    }
+    fn skip(check: &'static str, found: String) -> Self {
+        Finding { check, verdict: Verdict::Skip, found, advice: None }
+    }
+}
+
+pub fn run(args: &CheckArgs) -> Result<(), CliError> {
+    let path = args.config.path();
+    let cfg = Config::load(&path)?;
+    let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
+    ipc::validate_instance(&instance).map_err(|e| CliError::Usage(e.to_string()))?;
+    let file = path.display().to_string();
+
+    // Where the other processes would go, from here, before this one moves off control's CPU.
+    let allowed = cpus::cpus_allowed_now();
+    cpus::keep_off_control_cpu_or_warn("check", &cfg);
+    let cpu = cfg.control_loop.cpu;
+    let cpu_exists = cpu < rt::online_cpus();
+    let per_cpu = |check: &'static str, judge: &dyn Fn() -> Finding| match cpu_exists {
+        true => judge(),
+        false => Finding::skip(check, format!("CPU {cpu} does not exist (control_cpu)")),
+    };
+    let findings = vec![
+        control_cpu(&cfg, &file, &allowed),
+        sched_fifo(&cfg, &file),
+        memory_lock(&cfg, &file),
+        cpu_latency(&cfg, &file),
+        rt_throttle(&cfg, &file),
+        per_cpu("isolation", &|| isolation(cpu, &allowed)),
+        per_cpu("frequency", &|| frequency(cpu)),
+        clock(cfg.control_loop.rate_hz),
+        kernel(),
+        shared_memory(),
+        instance_residue(&instance, args.clean),
+    ];
+    let count = |v: Verdict| findings.iter().filter(|f| f.verdict == v).count();
+    let (failed, warned) = (count(Verdict::Fail), count(Verdict::Warn));
+    if args.json {
+        print_json(&serde_json::json!({
+            "config": file,
+            "instance": instance,
+            "checks": findings,
+            "failed": failed,
+            "warned": warned,
+        }));
+    } else {
+        println!("quadpipe check: {file}, instance {instance}");
+        print!("{}", describe(&findings));
+    }
+    match failed {
+        0 => {
+            if !args.json {
+                println!("{warned} warning(s), nothing failed: control gets what its configuration asks for");
+            }
+            Ok(())
+        }
+        n => Err(CliError::Failed(format!(
+            "{n} check(s) failed: control would run without what its configuration asks for (see each one's advice)"
+        ))),
+    }
+}
+
+fn describe(findings: &[Finding]) -> String {
+    let mut out = String::new();
+    for f in findings {
+        let verdict = match f.verdict {
+            Verdict::Ok => "ok",
+            Verdict::Warn => "warn",
+            Verdict::Fail => "FAIL",
+            Verdict::Skip => "skip",
+        };
+        out += &format!("  {verdict:<5} {:<14} {}\n", f.check, f.found);
+        if let Some(advice) = &f.advice {
+            out += &format!("  {:<5} {:<14} → {advice}\n", "", "");
+        }
+    }
+    out
+}
+
+/// A thread of this process that only waits, so that a CPU or a scheduling policy can be tried
+/// on it by its thread id: every change is undone before it wakes, so it never runs on control's
+/// CPU nor at a realtime priority.
+struct Parked {
+    tid: libc::pid_t,
+    wake: Option<mpsc::Sender<()>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Parked {
+    fn start() -> Result<Self, String> {
+        let (tid_tx, tid_rx) = mpsc::channel();
+        let (wake, woken) = mpsc::channel::<()>();
+        let thread = std::thread::Builder::new()
+            .name("check-parked".into())
+            .spawn(move || {
+                // SAFETY: gettid has no preconditions.
+                let _ = tid_tx.send(unsafe { libc::gettid() });
+                let _ = woken.recv();
+            })
+            .map_err(|e| format!("cannot start a thread to try it on: {e}"))?;
+        let tid = tid_rx.recv().map_err(|_| "the thread to try it on ended at once".to_string())?;
+        let parked = Parked { tid, wake: Some(wake), thread: Some(thread) };
+        parked.wait_until_asleep()?;
+        Ok(parked)
+    }
+
+    /// A change to a running thread takes effect at once; one to a sleeping thread only when it
+    /// wakes, by when it is undone.
+    fn wait_until_asleep(&self) -> Result<(), String> {
+        let stat = format!("/proc/self/task/{}/stat", self.tid);
+        let deadline = Instant::now() + Duration::from_secs(1);
+        loop {
+            let state = std::fs::read_to_string(&stat).ok().and_then(|s| s.rsplit_once(')')?.1.trim().chars().next());
+            if state == Some('S') {
+                return Ok(());
+            }
+            if Instant::now() >= deadline {
+                return Err("the thread to try it on did not go to sleep within 1 s".into());
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// Whether the system lets this process's threads onto `cpu`.
+    fn try_cpu(&self, cpu: usize) -> Result<(), std::io::Error> {
+        let size = std::mem::size_of::<libc::cpu_set_t>();
+        // SAFETY: sched_getaffinity/sched_setaffinity on a thread of this process, with a
+        // cpu_set_t we own and its size.
+        unsafe {
+            let mut before: libc::cpu_set_t = std::mem::zeroed();
+            if libc::sched_getaffinity(self.tid, size, &mut before) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            let only = cpus::cpu_set(&[cpu]);
+            if libc::sched_setaffinity(self.tid, size, &only) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            libc::sched_setaffinity(self.tid, size, &before);
+        }
+        Ok(())
+    }
+
+    /// Whether the system lets this process's threads run SCHED_FIFO at `priority`.
+    fn try_fifo(&self, priority: i32) -> Result<(), std::io::Error> {
+        let fifo = libc::sched_param { sched_priority: priority };
+        let normal = libc::sched_param { sched_priority: 0 };
+        // SAFETY: sched_setscheduler on a thread of this process with a valid param.
+        unsafe {
+            if libc::sched_setscheduler(self.tid, libc::SCHED_FIFO, &fifo) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            libc::sched_setscheduler(self.tid, libc::SCHED_OTHER, &normal);
+        }
+        Ok(())
+    }
+}
+
+impl Drop for Parked {
+    fn drop(&mut self) {
+        self.wake.take();
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+fn control_cpu(cfg: &Config, file: &str, allowed: &[usize]) -> Finding {
+    let cpu = cfg.control_loop.cpu;
+    let online = rt::online_cpus();
+    let tried = match cpu < online {
+        true => Some(Parked::start().and_then(|p| p.try_cpu(cpu).map_err(|e| e.to_string()))),
+        false => None,
+    };
+    judge_control_cpu(cpu, online, tried, allowed, file)
+}
+
+fn judge_control_cpu(
+    cpu: usize,
+    online: usize,
+    tried: Option<Result<(), String>>,
+    allowed: &[usize],
+    file: &str,
+) -> Finding {
+    const CHECK: &str = "control_cpu";
+    match tried {
+        None => {
+            return Finding::fail(
+                CHECK,
+                format!("control_loop.cpu = {cpu} in {file}, but this machine has {online} CPUs (0–{})", online - 1),
+                format!("set control_loop.cpu in {file} to one of 0–{}", online - 1),
+            )
+        }
+        Some(Err(why)) => {
+            return Finding::fail(
+                CHECK,
+                format!("control_loop.cpu = {cpu} in {file}: the system refuses it ({why})"),
+                "the CPU is offline or outside this process's cgroup cpuset (systemd's AllowedCPUs=, a container's --cpuset-cpus): allow it there, or pick another in control_loop.cpu".into(),
+            )
+        }
+        Some(Ok(())) => {}
+    }
+    let others: Vec<usize> = allowed.iter().copied().filter(|c| *c != cpu).collect();
+    if others.is_empty() {
+        Finding::warn(
+            CHECK,
+            format!("control can pin itself to CPU {cpu}, but from here the other processes have no other CPU and would share it"),
+            "allow the processes started from here more CPUs (their cgroup's cpuset, `taskset`)".into(),
+        )
+    } else {
+        Finding::ok(
+            CHECK,
+            format!(
+                "control can pin itself to CPU {cpu} of {online}; the other processes keep to {}",
+                cpu_list(&others)
+            ),
+        )
+    }
+}
+
+fn sched_fifo(cfg: &Config, file: &str) -> Finding {
+    let priority = cfg.control_loop.priority;
+    let tried = Parked::start().and_then(|p| p.try_fifo(priority).map_err(|e| e.to_string()));
+    judge_sched_fifo(priority, cfg.mocap.priority, tried, &rtprio_limit(), privileged(CAP_SYS_NICE), file)
+}
+
+fn judge_sched_fifo(
+    priority: i32,
+    mocap_priority: i32,
+    tried: Result<(), String>,
+    rtprio_limit: &str,
+    privileged: bool,
+    file: &str,
+) -> Finding {
+    const CHECK: &str = "sched_fifo";
+    let Err(why) = tried else {
+        let mocap = match mocap_priority {
+            0 => String::new(),
+            p => format!(", and the mocap driver at {p} (mocap.priority)"),
+        };
+        return Finding::ok(
+            CHECK,
+            format!("control can run SCHED_FIFO at priority {priority} (control_loop.priority){mocap}"),
+        );
+    };
+    let found = format!(
+        "SCHED_FIFO at priority {priority} (control_loop.priority) is not permitted ({why}; rtprio limit {rtprio_limit})"
+    );
+    let advice = match privileged {
+        true => "this process may set any priority (CAP_SYS_NICE), so its cgroup has no realtime time \
+                 (cpu.rt_runtime_us = 0 under CONFIG_RT_GROUP_SCHED): give the cgroup realtime runtime, or run control outside it"
+            .to_string(),
+        false => format!(
+            "run control as root, or grant it CAP_SYS_NICE, or an rtprio limit of at least {priority} \
+             (LimitRTPRIO={priority} in its systemd unit; `rtprio` in limits.conf); or lower control_loop.priority in {file}"
+        ),
+    };
+    Finding::fail(CHECK, found, advice)
+}
+
+fn rtprio_limit() -> String {
+    match soft_limit(libc::RLIMIT_RTPRIO) {
+        Some(None) => "unlimited".into(),
+        Some(Some(n)) => n.to_string(),
+        None => "unknown".into(),
+    }
+}
+
+/// The soft limit of `resource`: `Some(None)` when unlimited, `None` when it cannot be read.
+fn soft_limit(resource: libc::__rlimit_resource_t) -> Option<Option<u64>> {
+    let mut limit = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    // SAFETY: getrlimit fills a struct we own.
+    if unsafe { libc::getrlimit(resource, &mut limit) } != 0 {
+        return None;
+    }
+    Some((limit.rlim_cur != libc::RLIM_INFINITY).then_some(limit.rlim_cur))
+}
+
+const CAP_IPC_LOCK: u32 = 14;
+const CAP_SYS_NICE: u32 = 23;
+
+/// Whether this process holds `capability` (its effective set, from /proc).
+fn privileged(capability: u32) -> bool {
+    let Ok(status) = std::fs::read_to_string("/proc/self/status") else { return false };
+    status
+        .lines()
+        .find_map(|line| line.strip_prefix("CapEff:"))
+        .and_then(|hex| u64::from_str_radix(hex.trim(), 16).ok())
+        .is_some_and(|caps| caps & (1 << capability) != 0)
+}
+
+/// mlockall of current pages needs the whole address space within the memlock limit (or
+/// CAP_IPC_LOCK). Control's, with room: 34 MB of VmSize (all of it locked) in /proc during
+/// `quadpipe up --mission pick-place --record F` (2026-12-23), the iceoryx2 segments most of it.
+const CONTROL_ADDRESS_SPACE_BYTES: u64 = 48 << 20;
+
+fn memory_lock(cfg: &Config, file: &str) -> Finding {
+    let limit = soft_limit(libc::RLIMIT_MEMLOCK).unwrap_or(Some(0));
+    judge_memory_lock(cfg.control_loop.lock_memory, privileged(CAP_IPC_LOCK), limit, file)
+}
+
+fn judge_memory_lock(asked: bool, may_lock_any: bool, limit: Option<u64>, file: &str) -> Finding {
+    const CHECK: &str = "memory_lock";
+    if !asked {
+        return Finding::warn(
+            CHECK,
+            format!("not asked for (control_loop.lock_memory = false in {file}): a page can fault in the loop"),
+            format!("set control_loop.lock_memory = true in {file}"),
+        );
+    }
+    let grant = "run control as root, or grant it CAP_IPC_LOCK, or an unlimited memlock limit (LimitMEMLOCK=infinity in its systemd unit)";
+    match (may_lock_any, limit) {
+        (true, _) => Finding::ok(CHECK, "control can lock all its memory (CAP_IPC_LOCK)".into()),
+        (false, None) => Finding::ok(CHECK, "control can lock all its memory (memlock limit unlimited)".into()),
+        (false, Some(limit)) if limit < CONTROL_ADDRESS_SPACE_BYTES => Finding::fail(
+            CHECK,
+            format!(
+                "the memlock limit is {} and there is no CAP_IPC_LOCK: control's mlockall needs its whole address space, about {}, within it",
+                megabytes(limit),
+                megabytes(CONTROL_ADDRESS_SPACE_BYTES)
+            ),
+            grant.into(),
+        ),
+        (false, Some(limit)) => Finding::warn(
+            CHECK,
+            format!(
+                "the memlock limit is {}, without CAP_IPC_LOCK: enough for control's address space today (about {}), and every page it maps later counts too",
+                megabytes(limit),
+                megabytes(CONTROL_ADDRESS_SPACE_BYTES)
+            ),
+            grant.into(),
+        ),
+    }
+}
+
+fn cpu_latency(cfg: &Config, file: &str) -> Finding {
+    const CHECK: &str = "cpu_latency";
+    if !cfg.control_loop.zero_cpu_dma_latency {
+        return Finding::warn(
+            CHECK,
+            format!("not asked for (control_loop.zero_cpu_dma_latency = false in {file}): idle CPUs may halt, and wake later"),
+            format!("set control_loop.zero_cpu_dma_latency = true in {file}"),
+        );
+    }
+    match rt::hold_zero_cpu_dma_latency() {
+        Ok(()) => {
+            rt::release_cpu_dma_latency();
+            Finding::ok(CHECK, "control can hold /dev/cpu_dma_latency at 0 (idle CPUs poll, not halt)".into())
+        }
+        Err(why) => Finding::fail(
+            CHECK,
+            why,
+            "let control open /dev/cpu_dma_latency for writing (root, or a udev rule giving its group write access)"
+                .into(),
+        ),
+    }
+}
+
+fn rt_throttle(cfg: &Config, file: &str) -> Finding {
+    let read = |name: &str| -> Option<i64> {
+        std::fs::read_to_string(format!("/proc/sys/kernel/{name}")).ok()?.trim().parse().ok()
+    };
+    let limit = read("sched_rt_runtime_us").zip(read("sched_rt_period_us"));
+    judge_rt_throttle(limit, cfg.control_loop.spin_us, cfg.control_loop.rate_hz, file)
+}
+
+/// Control spins `spin_us` of each period under SCHED_FIFO: the kernel's limit on realtime
+/// threads, `(runtime, period)` in µs, must leave it at least that much.
+fn judge_rt_throttle(limit: Option<(i64, i64)>, spin_us: f64, rate_hz: f64, file: &str) -> Finding {
+    const CHECK: &str = "rt_throttle";
+    let Some((runtime, period)) = limit else {
+        return Finding::ok(CHECK, "this kernel exposes no realtime throttle (/proc/sys/kernel/sched_rt_*)".into());
+    };
+    if runtime < 0 {
+        return Finding::ok(CHECK, "realtime threads are not throttled (sched_rt_runtime_us = -1)".into());
+    }
+    let share = runtime as f64 / period.max(1) as f64;
+    let cycle_us = 1e6 / rate_hz;
+    let busy = (spin_us / cycle_us).min(1.0);
+    let found = format!(
+        "realtime threads may run {runtime} µs of every {period} µs ({:.0} %); control spins at least {spin_us} µs of each {cycle_us:.0} µs cycle ({:.0} %)",
+        share * 100.0,
+        busy * 100.0
+    );
+    if share > busy {
+        Finding::ok(CHECK, found)
+    } else {
+        Finding::fail(
+            CHECK,
+            found,
+            format!("raise /proc/sys/kernel/sched_rt_runtime_us, or lower control_loop.spin_us in {file}"),
+        )
+    }
+}
+
+fn isolation(cpu: usize, allowed: &[usize]) -> Finding {
+    let listed = |name: &str| {
+        std::fs::read_to_string(format!("/sys/devices/system/cpu/{name}"))
+            .map(|s| parse_cpu_list(&s))
+            .unwrap_or_default()
+    };
+    let others: Vec<usize> = allowed.iter().copied().filter(|c| *c != cpu).collect();
+    judge_isolation(cpu, &listed("isolated"), &listed("nohz_full"), &others)
+}
+
+fn judge_isolation(cpu: usize, isolated: &[usize], nohz_full: &[usize], others: &[usize]) -> Finding {
+    const CHECK: &str = "isolation";
+    let interrupts = match others.is_empty() {
+        true => String::new(),
+        false => format!(" irqaffinity={}", compact_cpu_list(others)),
+    };
+    let advice = format!(
+        "boot with isolcpus={cpu} nohz_full={cpu}{interrupts} (isolcpus does not move interrupts); `quadpipe bench noise` shows what still reaches it"
+    );
+    match (isolated.contains(&cpu), nohz_full.contains(&cpu)) {
+        (true, true) => Finding::ok(CHECK, format!("CPU {cpu} is isolated (isolcpus) and tickless (nohz_full)")),
+        (true, false) => Finding::warn(
+            CHECK,
+            format!("CPU {cpu} is isolated (isolcpus), but its timer tick still runs (no nohz_full)"),
+            advice,
+        ),
+        (false, _) => Finding::warn(
+            CHECK,
+            format!("CPU {cpu} is not isolated: the kernel may run its own threads there (quadpipe's other processes keep off it)"),
+            advice,
+        ),
+    }
+}
+
+fn frequency(cpu: usize) -> Finding {
+    let path = format!("/sys/devices/system/cpu/cpu{cpu}/cpufreq/scaling_governor");
+    let governor = std::fs::read_to_string(&path).ok().map(|s| s.trim().to_string());
+    judge_frequency(cpu, governor.as_deref(), &path)
+}
+
+fn judge_frequency(cpu: usize, governor: Option<&str>, path: &str) -> Finding {
+    const CHECK: &str = "frequency";
+    match governor {
+        None => Finding::ok(CHECK, format!("CPU {cpu} exposes no frequency scaling (no {path})")),
+        Some("performance") => Finding::ok(CHECK, format!("CPU {cpu}'s governor is performance")),
+        Some(governor) => Finding::warn(
+            CHECK,
+            format!("CPU {cpu}'s governor is {governor}: it may slow down between cycles and take time to speed up"),
+            format!("echo performance > {path}"),
+        ),
+    }
+}
+
+/// Clock sources a process reads through the vDSO, without a system call (kvm-clock only when
+/// the host says its TSC is stable, which the kernel checks).
+const VDSO_CLOCKSOURCES: [&str; 4] = ["tsc", "kvm-clock", "arch_sys_counter", "hyperv_clocksource_tsc_page"];
+
+fn clock(rate_hz: f64) -> Finding {
+    let mut resolution = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_getres fills a struct we own.
+    let resolution_ns = match unsafe { libc::clock_getres(libc::CLOCK_MONOTONIC, &mut resolution) } {
+        0 => resolution.tv_sec.saturating_mul(1_000_000_000).saturating_add(resolution.tv_nsec),
+        _ => i64::MAX,
+    };
+    let dir = "/sys/devices/system/clocksource/clocksource0";
+    let read = |name: &str| std::fs::read_to_string(format!("{dir}/{name}")).ok();
+    let current = read("current_clocksource").map(|s| s.trim().to_string());
+    let available = read("available_clocksource").unwrap_or_default();
+    judge_clock(resolution_ns, current.as_deref(), &available.split_whitespace().collect::<Vec<_>>(), rate_hz)
+}
+
+fn judge_clock(resolution_ns: i64, current: Option<&str>, available: &[&str], rate_hz: f64) -> Finding {
+    const CHECK: &str = "clock";
+    if resolution_ns > 1_000 {
+        return Finding::fail(
+            CHECK,
+            format!(
+                "CLOCK_MONOTONIC resolves {resolution_ns} ns: no high-resolution timers, so a {rate_hz} Hz schedule cannot be kept"
+            ),
+            "use a kernel with CONFIG_HIGH_RES_TIMERS".into(),
+        );
+    }
+    match current {
+        None => Finding::ok(CHECK, "high-resolution timers (the clock source is not shown)".into()),
+        Some(source) if VDSO_CLOCKSOURCES.contains(&source) => Finding::ok(
+            CHECK,
+            format!("high-resolution timers; the clock source is {source}, read without a system call"),
+        ),
+        Some(source) => {
+            let better: Vec<&str> = available.iter().copied().filter(|s| VDSO_CLOCKSOURCES.contains(s)).collect();
+            let advice = match better.first() {
+                Some(b) => format!(
+                    "{b} is available: try clocksource={b} at boot (unless the kernel marked it unstable here: see dmesg)"
+                ),
+                None => "no clock source here is known to be read without a system call; clock reads stay dear".into(),
+            };
+            Finding::warn(
+                CHECK,
+                format!(
+                    "the clock source is {source}: each clock read may be a system call, and control reads it several times a cycle"
+                ),
+                advice,
+            )
+        }
+    }
+}
+
+fn kernel() -> Finding {
+    // SAFETY: uname fills a struct we own; its fields are NUL-terminated.
+    let version = unsafe {
+        let mut name: libc::utsname = std::mem::zeroed();
+        match libc::uname(&mut name) {
+            0 => format!(
+                "{} {}",
+                std::ffi::CStr::from_ptr(name.release.as_ptr()).to_string_lossy(),
+                std::ffi::CStr::from_ptr(name.version.as_ptr()).to_string_lossy()
+            ),
+            _ => "unknown".to_string(),
+        }
+    };
+    let realtime = std::fs::read_to_string("/sys/kernel/realtime").is_ok_and(|s| s.trim() == "1");
+    judge_kernel(&version, realtime)
+}
+
+fn judge_kernel(version: &str, realtime: bool) -> Finding {
+    const CHECK: &str = "kernel";
+    if realtime || version.contains("PREEMPT_RT") {
+        Finding::ok(CHECK, format!("{version}: PREEMPT_RT"))
+    } else {
+        Finding::warn(
+            CHECK,
+            format!("{version}: not PREEMPT_RT, so a kernel path that does not preempt can delay control's wake-up"),
+            "a PREEMPT_RT kernel bounds that; `quadpipe bench loop` measures what this one gives".into(),
+        )
+    }
+}
+
+/// What one instance's services take in /dev/shm while `quadpipe up` runs, rounded up (15.7 MB
+/// in 37 files by `du -sb /dev/shm` during `quadpipe up --mission pick-place --record F`,
+/// 2026-12-23; the services' buffers are sized when they are created, so it does not grow).
+const INSTANCE_SHM_BYTES: u64 = 16 << 20;
+
+fn shared_memory() -> Finding {
+    let dir = c"/dev/shm";
+    // SAFETY: statvfs fills a struct we own; access reads a NUL-terminated path.
+    let (free, writable) = unsafe {
+        let mut stat: libc::statvfs = std::mem::zeroed();
+        let found = libc::statvfs(dir.as_ptr(), &mut stat) == 0;
+        (found.then(|| stat.f_bavail.saturating_mul(stat.f_frsize)), libc::access(dir.as_ptr(), libc::W_OK) == 0)
+    };
+    judge_shared_memory(free, writable)
+}
+
+fn judge_shared_memory(free: Option<u64>, writable: bool) -> Finding {
+    const CHECK: &str = "shared_memory";
+    const DIR: &str = "/dev/shm";
+    let Some(free) = free else {
+        return Finding::fail(CHECK, format!("there is no {DIR}"), format!("mount a tmpfs on {DIR}"));
+    };
+    let found = format!("{DIR}: {} free", megabytes(free));
+    if !writable {
+        return Finding::fail(
+            CHECK,
+            format!("{found}, but this process may not create files there"),
+            format!("let it write to {DIR}"),
+        );
+    }
+    if free < INSTANCE_SHM_BYTES {
+        return Finding::fail(
+            CHECK,
+            format!("{found}: an instance takes about {}", megabytes(INSTANCE_SHM_BYTES)),
+            format!("free some of {DIR}, or remount it larger (mount -o remount,size=… {DIR})"),
+        );
+    }
+    Finding::ok(CHECK, format!("{found} (an instance takes about {})", megabytes(INSTANCE_SHM_BYTES)))
+}
+
+fn megabytes(bytes: u64) -> String {
+    format!("{:.0} MiB", bytes as f64 / f64::from(1 << 20))
+}
+
+fn instance_residue(instance: &str, clean: bool) -> Finding {
+    let cleaned = clean.then(|| {
+        let before = ipc::residual_files(instance).len();
+        let nodes = ipc::cleanup_dead_nodes(instance).map_err(|e| e.to_string());
+        let segment = ipc::remove_instance_residue(instance);
+        let after = ipc::residual_files(instance).len();
+        describe_clean(nodes, &segment, before.saturating_sub(after))
+    });
+    let census = ipc::node_census(instance).map_err(|e| e.to_string());
+    judge_instance(instance, census, &ipc::residual_files(instance), cleaned.as_deref())
+}
+
+fn describe_clean(nodes: Result<ipc::Cleanup, String>, segment: &ipc::ResidueRemoval, files_removed: usize) -> String {
+    let nodes = match nodes {
+        Ok(c) if c.failed > 0 => format!("{} dead process(es)' resources, {} not", c.removed, c.failed),
+        Ok(c) => format!("{} dead process(es)' resources", c.removed),
+        Err(e) => format!("no dead process's resources ({e})"),
+    };
+    let segment = match segment {
+        ipc::ResidueRemoval::Removed => String::new(),
+        ipc::ResidueRemoval::InUse => "; the instance's segment stays, in use".into(),
+        ipc::ResidueRemoval::Busy => "; the instance's segment stays: a process was joining it".into(),
+        ipc::ResidueRemoval::BadInstance => String::new(),
+        ipc::ResidueRemoval::Failed(e) => format!("; the instance's segment stays ({e})"),
+    };
+    format!("--clean removed {nodes}, {files_removed} file(s){segment}")
+}
+
+fn judge_instance(
+    instance: &str,
+    census: Result<ipc::NodeCensus, String>,
+    files: &[String],
+    cleaned: Option<&str>,
+) -> Finding {
+    const CHECK: &str = "instance";
+    let cleaned = cleaned.map(|c| format!(" ({c})")).unwrap_or_default();
+    let census = match census {
+        Ok(census) => census,
+        Err(e) => {
+            return Finding::warn(
+                CHECK,
+                format!("cannot list the processes of instance {instance}: {e}{cleaned}"),
+                "run check as the user the flight runs as".into(),
+            )
+        }
+    };
+    if census.inaccessible > 0 {
+        return Finding::warn(
+            CHECK,
+            format!(
+                "{} process(es) of instance {instance} may not be read by this user: it may be flying{cleaned}",
+                census.inaccessible
+            ),
+            "run check as the user the flight runs as (--clean leaves such an instance alone)".into(),
+        );
+    }
+    if census.dead > 0 {
+        return Finding::warn(
+            CHECK,
+            format!("{} process(es) of instance {instance} died and left their resources in shared memory{cleaned}", census.dead),
+            format!(
+                "`quadpipe check --instance {instance} --clean` removes them (as any quadpipe process of the instance does as it starts)"
+            ),
+        );
+    }
+    if census.undefined > 0 {
+        return Finding::warn(
+            CHECK,
+            format!(
+                "{} process(es) of instance {instance} are in no state iceoryx2 can tell (starting, stopping, or damaged){cleaned}",
+                census.undefined
+            ),
+            "run check again; if it stays, stop the instance and `quadpipe check --clean`".into(),
+        );
+    }
+    if !census.alive.is_empty() {
+        return Finding::ok(
+            CHECK,
+            format!(
+                "instance {instance} is running: {} process(es) ({}){cleaned}",
+                census.alive.len(),
+                census.alive.join(", ")
+            ),
+        );
+    }
+    match files.first() {
+        None => Finding::ok(CHECK, format!("nothing of instance {instance} in shared memory{cleaned}")),
+        Some(first) => Finding::warn(
+            CHECK,
+            format!(
+                "nothing of instance {instance} runs, but {} file(s) of it are left ({first}{}){cleaned}",
+                files.len(),
+                if files.len() > 1 { ", …" } else { "" }
+            ),
+            format!("`quadpipe check --instance {instance} --clean` removes them"),
+        ),
+    }
+}
+
+/// A kernel CPU list ("0-3,8,10-11") as its CPUs; what does not parse is left out.
+fn parse_cpu_list(list: &str) -> Vec<usize> {
+    let mut cpus = Vec::new();
+    for part in list.trim().split(',').filter(|p| !p.is_empty()) {
+        match part.split_once('-') {
+            Some((a, b)) => {
+                if let (Ok(a), Ok(b)) = (a.parse::<usize>(), b.parse::<usize>()) {
+                    cpus.extend(a..=b.min(a + 4096));
+                }
+            }
+            None => cpus.extend(part.parse::<usize>().ok()),
+        }
+    }
+    cpus
+}
+
+fn cpu_list(cpus: &[usize]) -> String {
+    match cpus.len() {
+        1 => format!("CPU {}", cpus[0]),
+        _ => format!("CPUs {}", compact_cpu_list(cpus)),
+    }
+}
+
+/// CPUs as the kernel writes a list of them ("0-3,8").
+fn compact_cpu_list(cpus: &[usize]) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    let mut i = 0;
+    while i < cpus.len() {
+        let start = cpus[i];
+        while i + 1 < cpus.len() && cpus[i + 1] == cpus[i] + 1 {
+            i += 1;
+        }
+        parts.push(match cpus[i] == start {
+            true => start.to_string(),
+            false => format!("{start}-{}", cpus[i]),
+        });
+        i += 1;
+    }
+    parts.join(",")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_kernel_cpu_list_reads_as_its_cpus_and_back() {
+        assert_eq!(parse_cpu_list("0-3,8,10-11\n"), vec![0, 1, 2, 3, 8, 10, 11]);
+        assert_eq!(parse_cpu_list("\n"), Vec::<usize>::new());
+        assert_eq!(parse_cpu_list("(null)\n"), Vec::<usize>::new());
+        assert_eq!(compact_cpu_list(&[0, 1, 2, 3, 8, 10, 11]), "0-3,8,10-11");
+        assert_eq!(cpu_list(&[0]), "CPU 0");
+    }
+
+    #[test]
+    fn each_finding_that_is_not_ok_says_what_to_change() {
+        let text = describe(&[
+            Finding::ok("clock", "fine".into()),
+            Finding::warn("isolation", "shared".into(), "isolcpus".into()),
+        ]);
+        assert_eq!(text.lines().count(), 3, "{text}");
+        assert!(text.lines().nth(2).unwrap().contains("→ isolcpus"), "{text}");
+    }
+
+    #[test]
+    fn the_throttle_must_leave_more_than_control_spins() {
+        let judge = |limit| judge_rt_throttle(limit, 500.0, 1000.0, "f.toml").verdict;
+        assert_eq!(judge(Some((950_000, 1_000_000))), Verdict::Ok);
+        assert_eq!(judge(Some((500_000, 1_000_000))), Verdict::Fail, "exactly control's spin is not enough");
+        assert_eq!(judge(Some((-1, 1_000_000))), Verdict::Ok);
+        assert_eq!(judge(None), Verdict::Ok);
+        let fail = judge_rt_throttle(Some((100_000, 1_000_000)), 500.0, 1000.0, "f.toml");
+        assert!(fail.advice.unwrap().contains("control_loop.spin_us in f.toml"));
+    }
+
+    #[test]
+    fn memory_lock_needs_the_capability_or_a_limit_control_fits() {
+        let judge = |cap, limit| judge_memory_lock(true, cap, limit, "f.toml").verdict;
+        assert_eq!(judge(true, Some(0)), Verdict::Ok);
+        assert_eq!(judge(false, None), Verdict::Ok);
+        assert_eq!(judge(false, Some(8 << 20)), Verdict::Fail);
+        assert_eq!(judge(false, Some(CONTROL_ADDRESS_SPACE_BYTES)), Verdict::Warn);
+        assert_eq!(judge_memory_lock(false, true, None, "f.toml").verdict, Verdict::Warn, "not asked for");
+    }
+
+    #[test]
+    fn sched_fifo_advice_depends_on_what_the_process_already_holds() {
+        let refused = || Err("Operation not permitted".to_string());
+        let plain = judge_sched_fifo(80, 60, refused(), "0", false, "f.toml");
+        assert_eq!(plain.verdict, Verdict::Fail);
+        assert!(plain.advice.unwrap().contains("LimitRTPRIO=80"));
+        let capable = judge_sched_fifo(80, 60, refused(), "0", true, "f.toml");
+        assert!(capable.advice.unwrap().contains("cpu.rt_runtime_us"));
+        let granted = judge_sched_fifo(80, 0, Ok(()), "0", false, "f.toml");
+        assert_eq!(granted.verdict, Verdict::Ok);
+        assert!(!granted.found.contains("mocap"), "{}", granted.found);
+    }
+
+    #[test]
+    fn isolation_frequency_clock_and_kernel_verdicts() {
+        assert_eq!(judge_isolation(1, &[1], &[1], &[0]).verdict, Verdict::Ok);
+        assert_eq!(judge_isolation(1, &[1], &[], &[0]).verdict, Verdict::Warn);
+        let shared = judge_isolation(3, &[], &[], &[0, 1, 2]);
+        assert_eq!(shared.verdict, Verdict::Warn);
+        assert!(shared.advice.unwrap().contains("isolcpus=3 nohz_full=3 irqaffinity=0-2"));
+        assert_eq!(judge_frequency(1, None, "p").verdict, Verdict::Ok);
+        assert_eq!(judge_frequency(1, Some("performance"), "p").verdict, Verdict::Ok);
+        assert_eq!(judge_frequency(1, Some("powersave"), "p").verdict, Verdict::Warn);
+        assert_eq!(judge_clock(1, Some("tsc"), &["tsc", "hpet"], 1000.0).verdict, Verdict::Ok);
+        let hpet = judge_clock(1, Some("hpet"), &["hpet", "tsc"], 1000.0);
+        assert_eq!(hpet.verdict, Verdict::Warn);
+        assert!(hpet.advice.unwrap().contains("clocksource=tsc"));
+        let only = judge_clock(1, Some("acpi_pm"), &["acpi_pm"], 1000.0);
+        assert!(only.advice.unwrap().contains("no clock source here"));
+        assert_eq!(judge_clock(4_000_000, Some("tsc"), &[], 1000.0).verdict, Verdict::Fail);
+        assert_eq!(judge_kernel("6.6.0-rt #1 SMP PREEMPT_RT", false).verdict, Verdict::Ok);
+        assert_eq!(judge_kernel("6.6.0 #1 SMP PREEMPT_DYNAMIC", true).verdict, Verdict::Ok);
+        assert_eq!(judge_kernel("6.6.0 #1 SMP PREEMPT_DYNAMIC", false).verdict, Verdict::Warn);
+    }
+
+    #[test]
+    fn shared_memory_must_exist_be_writable_and_hold_an_instance() {
+        assert_eq!(judge_shared_memory(None, false).verdict, Verdict::Fail);
+        assert_eq!(judge_shared_memory(Some(1 << 30), false).verdict, Verdict::Fail);
+        assert_eq!(judge_shared_memory(Some(INSTANCE_SHM_BYTES - 1), true).verdict, Verdict::Fail);
+        assert_eq!(judge_shared_memory(Some(INSTANCE_SHM_BYTES), true).verdict, Verdict::Ok);
+    }
+
+    #[test]
+    fn an_instance_that_cannot_be_read_may_be_flying_and_is_not_offered_clean() {
+        let census = |alive: &[&str], dead, inaccessible| {
+            Ok(ipc::NodeCensus {
+                alive: alive.iter().map(|s| s.to_string()).collect(),
+                dead,
+                inaccessible,
+                undefined: 0,
+            })
+        };
+        let unreadable = judge_instance("main", census(&[], 0, 2), &["/dev/shm/qp_main_x".into()], None);
+        assert_eq!(unreadable.verdict, Verdict::Warn);
+        assert!(!unreadable.advice.unwrap().contains("`quadpipe check"), "no --clean offered");
+        let dead = judge_instance("main", census(&["quadpipe-spy"], 1, 0), &[], None);
+        assert!(dead.found.starts_with("1 process(es)") && dead.advice.unwrap().contains("--clean"));
+        assert_eq!(judge_instance("main", census(&["quadpipe-control"], 0, 0), &[], None).verdict, Verdict::Ok);
+        let left = judge_instance("main", census(&[], 0, 0), &["/dev/shm/qp_main_x".into()], None);
+        assert_eq!(left.verdict, Verdict::Warn);
+        assert_eq!(judge_instance("main", census(&[], 0, 0), &[], None).verdict, Verdict::Ok);
+        assert_eq!(judge_instance("main", Err("denied".into()), &[], None).verdict, Verdict::Warn);
+    }
+}
