@@ -89,7 +89,8 @@ fn memlock_unlimited() -> bool {
 #[test]
 fn check_agrees_with_what_this_process_is_granted() {
     let inst = instance("check");
-    let (code, report) = check(&["--instance", &inst]);
+    let config = repo_root().join("config/default.toml");
+    let (code, report) = check(&["--config", config.to_str().unwrap(), "--instance", &inst]);
     assert_well_formed(code, &report);
     assert_eq!(report["instance"], inst.as_str());
 
@@ -180,7 +181,7 @@ fn without_the_capabilities_check_fails_and_names_what_to_grant() {
     assert!(advice.contains("CAP_SYS_NICE") && advice.contains(&format!("LimitRTPRIO={priority}")), "{advice}");
     let memory = finding(&report, "memory_lock");
     assert_eq!(memory["verdict"], "fail", "{report}");
-    assert!(memory["found"].as_str().unwrap().contains("memlock limit is 0 MiB"), "{memory}");
+    assert!(memory["found"].as_str().unwrap().contains("memlock limit is 0 KiB"), "{memory}");
     assert!(memory["advice"].as_str().unwrap().contains("CAP_IPC_LOCK"), "{memory}");
 }
 

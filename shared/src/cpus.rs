@@ -19,6 +19,50 @@ pub fn cpu_set(cpus: &[usize]) -> libc::cpu_set_t {
     }
 }
 
+/// The CPUs online (`/sys/devices/system/cpu/online`; where that cannot be read, CPU 0 up to
+/// the number online). Not always 0..N: a CPU can be taken offline.
+pub fn online_cpus() -> Vec<usize> {
+    match std::fs::read_to_string("/sys/devices/system/cpu/online") {
+        Ok(list) if !parse_cpu_list(&list).is_empty() => parse_cpu_list(&list),
+        // SAFETY: sysconf has no preconditions.
+        _ => (0..usize::try_from(unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }).unwrap_or(1).max(1)).collect(),
+    }
+}
+
+/// A kernel CPU list ("0-3,8,10-11") as its CPUs; what does not parse is left out.
+pub fn parse_cpu_list(list: &str) -> Vec<usize> {
+    let mut cpus = Vec::new();
+    for part in list.trim().split(',').filter(|p| !p.is_empty()) {
+        match part.split_once('-') {
+            Some((a, b)) => {
+                if let (Ok(a), Ok(b)) = (a.parse::<usize>(), b.parse::<usize>()) {
+                    cpus.extend(a..=b.min(a + 4096));
+                }
+            }
+            None => cpus.extend(part.parse::<usize>().ok()),
+        }
+    }
+    cpus
+}
+
+/// CPUs as the kernel writes a list of them ("0-3,8"), from a sorted list.
+pub fn format_cpu_list(cpus: &[usize]) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    let mut i = 0;
+    while i < cpus.len() {
+        let start = cpus[i];
+        while i + 1 < cpus.len() && cpus[i + 1] == cpus[i] + 1 {
+            i += 1;
+        }
+        parts.push(match cpus[i] == start {
+            true => start.to_string(),
+            false => format!("{start}-{}", cpus[i]),
+        });
+        i += 1;
+    }
+    parts.join(",")
+}
+
 /// The CPUs this thread may run on now (its affinity mask: a cgroup or `taskset` may have
 /// narrowed it, so not simply 0..N).
 pub fn cpus_allowed_now() -> Vec<usize> {
@@ -114,6 +158,15 @@ pub fn keep_tool_off_control_cpu(name: &str, config: Option<&Path>) -> Result<()
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_kernel_cpu_list_reads_as_its_cpus_and_back() {
+        assert_eq!(parse_cpu_list("0-3,8,10-11\n"), vec![0, 1, 2, 3, 8, 10, 11]);
+        assert_eq!(parse_cpu_list("\n"), Vec::<usize>::new());
+        assert_eq!(parse_cpu_list("(null)\n"), Vec::<usize>::new());
+        assert_eq!(format_cpu_list(&[0, 1, 2, 3, 8, 10, 11]), "0-3,8,10-11");
+        assert!(online_cpus().contains(&0) || !online_cpus().is_empty());
+    }
 
     #[test]
     fn a_cpu_this_thread_may_not_use_needs_no_move() {

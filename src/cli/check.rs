@@ -28,7 +28,8 @@ pub struct CheckArgs {
     #[arg(long)]
     clean: bool,
     /// Print `{"config", "instance", "checks": [{"check", "verdict", "found", "advice"}],
-    /// "failed", "warned"}`.
+    /// "failed", "warned"}`; a verdict is ok, warn, fail or skip, and advice is null for ok
+    /// and skip.
     #[arg(long)]
     json: bool,
 }
@@ -81,13 +82,13 @@ pub fn run(args: &CheckArgs) -> Result<(), CliError> {
     let allowed = cpus::cpus_allowed_now();
     cpus::keep_off_control_cpu_or_warn("check", &cfg);
     let cpu = cfg.control_loop.cpu;
-    let cpu_exists = cpu < rt::online_cpus();
-    let per_cpu = |check: &'static str, judge: &dyn Fn() -> Finding| match cpu_exists {
+    let online = cpus::online_cpus();
+    let per_cpu = |check: &'static str, judge: &dyn Fn() -> Finding| match online.contains(&cpu) {
         true => judge(),
-        false => Finding::skip(check, format!("CPU {cpu} does not exist (control_cpu)")),
+        false => Finding::skip(check, format!("CPU {cpu} is not online (control_cpu)")),
     };
     let findings = vec![
-        control_cpu(&cfg, &file, &allowed),
+        control_cpu(&cfg, &file, &online, &allowed),
         sched_fifo(&cfg, &file),
         memory_lock(&cfg, &file),
         cpu_latency(&cfg, &file),
@@ -171,53 +172,62 @@ impl Parked {
     }
 
     /// A change to a running thread takes effect at once; one to a sleeping thread only when it
-    /// wakes, by when it is undone.
+    /// wakes, by when it is undone (unless a signal wakes it in the microseconds between). Asleep
+    /// means sleeping in a futex wait, its channel's, not on the way to it.
     fn wait_until_asleep(&self) -> Result<(), String> {
-        let stat = format!("/proc/self/task/{}/stat", self.tid);
-        let deadline = Instant::now() + Duration::from_secs(1);
-        loop {
-            let state = std::fs::read_to_string(&stat).ok().and_then(|s| s.rsplit_once(')')?.1.trim().chars().next());
-            if state == Some('S') {
-                return Ok(());
-            }
+        let task = format!("/proc/self/task/{}", self.tid);
+        let asleep = || {
+            let stat = std::fs::read_to_string(format!("{task}/stat")).ok();
+            let state = stat.and_then(|s| s.rsplit_once(')')?.1.trim().chars().next());
+            let syscall = std::fs::read_to_string(format!("{task}/syscall")).ok();
+            let number = syscall.and_then(|s| s.split_whitespace().next()?.parse::<libc::c_long>().ok());
+            state == Some('S') && number == Some(libc::SYS_futex)
+        };
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while !asleep() {
             if Instant::now() >= deadline {
-                return Err("the thread to try it on did not go to sleep within 1 s".into());
+                return Err("the thread to try it on did not go to sleep within 5 s".into());
             }
             std::thread::sleep(Duration::from_millis(1));
         }
+        Ok(())
     }
 
     /// Whether the system lets this process's threads onto `cpu`.
-    fn try_cpu(&self, cpu: usize) -> Result<(), std::io::Error> {
+    fn try_cpu(&self, cpu: usize) -> Tried {
         let size = std::mem::size_of::<libc::cpu_set_t>();
         // SAFETY: sched_getaffinity/sched_setaffinity on a thread of this process, with a
         // cpu_set_t we own and its size.
         unsafe {
             let mut before: libc::cpu_set_t = std::mem::zeroed();
             if libc::sched_getaffinity(self.tid, size, &mut before) != 0 {
-                return Err(std::io::Error::last_os_error());
+                return Tried::Untried(format!("cannot read its CPUs: {}", std::io::Error::last_os_error()));
             }
             let only = cpus::cpu_set(&[cpu]);
             if libc::sched_setaffinity(self.tid, size, &only) != 0 {
-                return Err(std::io::Error::last_os_error());
+                return Tried::Refused(std::io::Error::last_os_error().to_string());
             }
-            libc::sched_setaffinity(self.tid, size, &before);
+            if libc::sched_setaffinity(self.tid, size, &before) != 0 {
+                return Tried::Untried(format!("granted, but not undone: {}", std::io::Error::last_os_error()));
+            }
         }
-        Ok(())
+        Tried::Granted
     }
 
     /// Whether the system lets this process's threads run SCHED_FIFO at `priority`.
-    fn try_fifo(&self, priority: i32) -> Result<(), std::io::Error> {
+    fn try_fifo(&self, priority: i32) -> Tried {
         let fifo = libc::sched_param { sched_priority: priority };
         let normal = libc::sched_param { sched_priority: 0 };
         // SAFETY: sched_setscheduler on a thread of this process with a valid param.
         unsafe {
             if libc::sched_setscheduler(self.tid, libc::SCHED_FIFO, &fifo) != 0 {
-                return Err(std::io::Error::last_os_error());
+                return Tried::Refused(std::io::Error::last_os_error().to_string());
             }
-            libc::sched_setscheduler(self.tid, libc::SCHED_OTHER, &normal);
+            if libc::sched_setscheduler(self.tid, libc::SCHED_OTHER, &normal) != 0 {
+                return Tried::Untried(format!("granted, but not undone: {}", std::io::Error::last_os_error()));
+            }
         }
-        Ok(())
+        Tried::Granted
     }
 }
 
@@ -230,40 +240,56 @@ impl Drop for Parked {
     }
 }
 
-fn control_cpu(cfg: &Config, file: &str, allowed: &[usize]) -> Finding {
+/// What trying a CPU or a priority on a parked thread gave.
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum Tried {
+    Granted,
+    /// The kernel refused it (its error).
+    Refused(String),
+    /// It could not be tried (the thread to try it on, or undoing it, failed).
+    Untried(String),
+}
+
+impl Tried {
+    fn on_parked(attempt: impl FnOnce(&Parked) -> Tried) -> Tried {
+        match Parked::start() {
+            Ok(parked) => attempt(&parked),
+            Err(e) => Tried::Untried(e),
+        }
+    }
+}
+
+/// A check whose probe could not run: no verdict on the machine.
+fn untried(check: &'static str, why: String) -> Finding {
+    Finding::warn(check, format!("could not be tried: {why}"), "run check again".into())
+}
+
+fn control_cpu(cfg: &Config, file: &str, online: &[usize], allowed: &[usize]) -> Finding {
     let cpu = cfg.control_loop.cpu;
-    let online = rt::online_cpus();
-    let tried = match cpu < online {
-        true => Some(Parked::start().and_then(|p| p.try_cpu(cpu).map_err(|e| e.to_string()))),
-        false => None,
-    };
+    let tried = online.contains(&cpu).then(|| Tried::on_parked(|parked| parked.try_cpu(cpu)));
     judge_control_cpu(cpu, online, tried, allowed, file)
 }
 
-fn judge_control_cpu(
-    cpu: usize,
-    online: usize,
-    tried: Option<Result<(), String>>,
-    allowed: &[usize],
-    file: &str,
-) -> Finding {
+fn judge_control_cpu(cpu: usize, online: &[usize], tried: Option<Tried>, allowed: &[usize], file: &str) -> Finding {
     const CHECK: &str = "control_cpu";
+    let online_list = cpus::format_cpu_list(online);
     match tried {
         None => {
             return Finding::fail(
                 CHECK,
-                format!("control_loop.cpu = {cpu} in {file}, but this machine has {online} CPUs (0–{})", online - 1),
-                format!("set control_loop.cpu in {file} to one of 0–{}", online - 1),
+                format!("control_loop.cpu = {cpu} in {file}, but CPU {cpu} is not online here (online: {online_list})"),
+                format!("set control_loop.cpu in {file} to one of {online_list}"),
             )
         }
-        Some(Err(why)) => {
+        Some(Tried::Refused(why)) => {
             return Finding::fail(
                 CHECK,
                 format!("control_loop.cpu = {cpu} in {file}: the system refuses it ({why})"),
-                "the CPU is offline or outside this process's cgroup cpuset (systemd's AllowedCPUs=, a container's --cpuset-cpus): allow it there, or pick another in control_loop.cpu".into(),
+                "the CPU is outside this process's cgroup cpuset (systemd's AllowedCPUs=, a container's --cpuset-cpus): allow it there, or pick another in control_loop.cpu".into(),
             )
         }
-        Some(Ok(())) => {}
+        Some(Tried::Untried(why)) => return untried(CHECK, why),
+        Some(Tried::Granted) => {}
     }
     let others: Vec<usize> = allowed.iter().copied().filter(|c| *c != cpu).collect();
     if others.is_empty() {
@@ -276,7 +302,7 @@ fn judge_control_cpu(
         Finding::ok(
             CHECK,
             format!(
-                "control can pin itself to CPU {cpu} of {online}; the other processes keep to {}",
+                "control can pin itself to CPU {cpu} (online: {online_list}); the other processes keep to {}",
                 cpu_list(&others)
             ),
         )
@@ -285,28 +311,32 @@ fn judge_control_cpu(
 
 fn sched_fifo(cfg: &Config, file: &str) -> Finding {
     let priority = cfg.control_loop.priority;
-    let tried = Parked::start().and_then(|p| p.try_fifo(priority).map_err(|e| e.to_string()));
+    let tried = Tried::on_parked(|parked| parked.try_fifo(priority));
     judge_sched_fifo(priority, cfg.mocap.priority, tried, &rtprio_limit(), privileged(CAP_SYS_NICE), file)
 }
 
 fn judge_sched_fifo(
     priority: i32,
     mocap_priority: i32,
-    tried: Result<(), String>,
+    tried: Tried,
     rtprio_limit: &str,
     privileged: bool,
     file: &str,
 ) -> Finding {
     const CHECK: &str = "sched_fifo";
-    let Err(why) = tried else {
-        let mocap = match mocap_priority {
-            0 => String::new(),
-            p => format!(", and the mocap driver at {p} (mocap.priority)"),
-        };
-        return Finding::ok(
-            CHECK,
-            format!("control can run SCHED_FIFO at priority {priority} (control_loop.priority){mocap}"),
-        );
+    let why = match tried {
+        Tried::Granted => {
+            let mocap = match mocap_priority {
+                0 => String::new(),
+                p => format!(", and the mocap driver at {p} (mocap.priority)"),
+            };
+            return Finding::ok(
+                CHECK,
+                format!("control can run SCHED_FIFO at priority {priority} (control_loop.priority){mocap}"),
+            );
+        }
+        Tried::Untried(why) => return untried(CHECK, why),
+        Tried::Refused(why) => why,
     };
     let found = format!(
         "SCHED_FIFO at priority {priority} (control_loop.priority) is not permitted ({why}; rtprio limit {rtprio_limit})"
@@ -317,7 +347,8 @@ fn judge_sched_fifo(
             .to_string(),
         false => format!(
             "run control as root, or grant it CAP_SYS_NICE, or an rtprio limit of at least {priority} \
-             (LimitRTPRIO={priority} in its systemd unit; `rtprio` in limits.conf); or lower control_loop.priority in {file}"
+             (LimitRTPRIO={priority} in its systemd unit; `rtprio` in limits.conf); or lower control_loop.priority in {file} \
+             (file capabilities given to quadpipe-control are not seen from here)"
         ),
     };
     Finding::fail(CHECK, found, advice)
@@ -344,9 +375,16 @@ fn soft_limit(resource: libc::__rlimit_resource_t) -> Option<Option<u64>> {
 const CAP_IPC_LOCK: u32 = 14;
 const CAP_SYS_NICE: u32 = 23;
 
-/// Whether this process holds `capability` (its effective set, from /proc).
+/// Whether this process holds `capability` (its effective set, from /proc) where the kernel
+/// checks it: in the first user namespace. A container's own namespace grants capabilities that
+/// mlockall and SCHED_FIFO do not honour, so there this says no.
 fn privileged(capability: u32) -> bool {
+    let first_namespace = std::fs::read_to_string("/proc/self/uid_map")
+        .is_ok_and(|map| map.split_whitespace().collect::<Vec<_>>() == ["0", "0", "4294967295"]);
     let Ok(status) = std::fs::read_to_string("/proc/self/status") else { return false };
+    if !first_namespace {
+        return false;
+    }
     status
         .lines()
         .find_map(|line| line.strip_prefix("CapEff:"))
@@ -381,8 +419,8 @@ fn judge_memory_lock(asked: bool, may_lock_any: bool, limit: Option<u64>, file: 
             CHECK,
             format!(
                 "the memlock limit is {} and there is no CAP_IPC_LOCK: control's mlockall needs its whole address space, about {}, within it",
-                megabytes(limit),
-                megabytes(CONTROL_ADDRESS_SPACE_BYTES)
+                size_text(limit),
+                size_text(CONTROL_ADDRESS_SPACE_BYTES)
             ),
             grant.into(),
         ),
@@ -390,8 +428,8 @@ fn judge_memory_lock(asked: bool, may_lock_any: bool, limit: Option<u64>, file: 
             CHECK,
             format!(
                 "the memlock limit is {}, without CAP_IPC_LOCK: enough for control's address space today (about {}), and every page it maps later counts too",
-                megabytes(limit),
-                megabytes(CONTROL_ADDRESS_SPACE_BYTES)
+                size_text(limit),
+                size_text(CONTROL_ADDRESS_SPACE_BYTES)
             ),
             grant.into(),
         ),
@@ -461,7 +499,7 @@ fn judge_rt_throttle(limit: Option<(i64, i64)>, spin_us: f64, rate_hz: f64, file
 fn isolation(cpu: usize, allowed: &[usize]) -> Finding {
     let listed = |name: &str| {
         std::fs::read_to_string(format!("/sys/devices/system/cpu/{name}"))
-            .map(|s| parse_cpu_list(&s))
+            .map(|s| cpus::parse_cpu_list(&s))
             .unwrap_or_default()
     };
     let others: Vec<usize> = allowed.iter().copied().filter(|c| *c != cpu).collect();
@@ -472,7 +510,7 @@ fn judge_isolation(cpu: usize, isolated: &[usize], nohz_full: &[usize], others: 
     const CHECK: &str = "isolation";
     let interrupts = match others.is_empty() {
         true => String::new(),
-        false => format!(" irqaffinity={}", compact_cpu_list(others)),
+        false => format!(" irqaffinity={}", cpus::format_cpu_list(others)),
     };
     let advice = format!(
         "boot with isolcpus={cpu} nohz_full={cpu}{interrupts} (isolcpus does not move interrupts); `quadpipe bench noise` shows what still reaches it"
@@ -544,7 +582,10 @@ fn judge_clock(resolution_ns: i64, current: Option<&str>, available: &[&str], ra
         None => Finding::ok(CHECK, "high-resolution timers (the clock source is not shown)".into()),
         Some(source) if VDSO_CLOCKSOURCES.contains(&source) => Finding::ok(
             CHECK,
-            format!("high-resolution timers; the clock source is {source}, read without a system call"),
+            format!(
+                "high-resolution timers; the clock source is {source}, read without a system call{}",
+                if source == "kvm-clock" { " when the host's TSC is stable" } else { "" }
+            ),
         ),
         Some(source) => {
             let better: Vec<&str> = available.iter().copied().filter(|s| VDSO_CLOCKSOURCES.contains(s)).collect();
@@ -617,7 +658,7 @@ fn judge_shared_memory(free: Option<u64>, writable: bool) -> Finding {
     let Some(free) = free else {
         return Finding::fail(CHECK, format!("there is no {DIR}"), format!("mount a tmpfs on {DIR}"));
     };
-    let found = format!("{DIR}: {} free", megabytes(free));
+    let found = format!("{DIR}: {} free", size_text(free));
     if !writable {
         return Finding::fail(
             CHECK,
@@ -628,15 +669,18 @@ fn judge_shared_memory(free: Option<u64>, writable: bool) -> Finding {
     if free < INSTANCE_SHM_BYTES {
         return Finding::fail(
             CHECK,
-            format!("{found}: an instance takes about {}", megabytes(INSTANCE_SHM_BYTES)),
+            format!("{found}: an instance takes about {}", size_text(INSTANCE_SHM_BYTES)),
             format!("free some of {DIR}, or remount it larger (mount -o remount,size=… {DIR})"),
         );
     }
-    Finding::ok(CHECK, format!("{found} (an instance takes about {})", megabytes(INSTANCE_SHM_BYTES)))
+    Finding::ok(CHECK, format!("{found} (an instance takes about {})", size_text(INSTANCE_SHM_BYTES)))
 }
 
-fn megabytes(bytes: u64) -> String {
-    format!("{:.0} MiB", bytes as f64 / f64::from(1 << 20))
+fn size_text(bytes: u64) -> String {
+    match bytes < 1 << 20 {
+        true => format!("{} KiB", bytes >> 10),
+        false => format!("{:.0} MiB", bytes as f64 / f64::from(1 << 20)),
+    }
 }
 
 fn instance_residue(instance: &str, clean: bool) -> Finding {
@@ -696,12 +740,21 @@ fn judge_instance(
         );
     }
     if census.dead > 0 {
-        return Finding::warn(
-            CHECK,
-            format!("{} process(es) of instance {instance} died and left their resources in shared memory{cleaned}", census.dead),
-            format!(
+        let advice = match cleaned.is_empty() {
+            true => format!(
                 "`quadpipe check --instance {instance} --clean` removes them (as any quadpipe process of the instance does as it starts)"
             ),
+            false => format!(
+                "--clean could not remove them: stop the instance, run check as the user that ran it, or remove its files (qp_{instance}_…) under /dev/shm and /tmp/iceoryx2"
+            ),
+        };
+        return Finding::warn(
+            CHECK,
+            format!(
+                "{} process(es) of instance {instance} died and left their resources in shared memory{cleaned}",
+                census.dead
+            ),
+            advice,
         );
     }
     if census.undefined > 0 {
@@ -711,7 +764,9 @@ fn judge_instance(
                 "{} process(es) of instance {instance} are in no state iceoryx2 can tell (starting, stopping, or damaged){cleaned}",
                 census.undefined
             ),
-            "run check again; if it stays, stop the instance and `quadpipe check --clean`".into(),
+            format!(
+                "run check again; if it stays once the instance is stopped, remove its files (qp_{instance}_…) under /dev/shm and /tmp/iceoryx2"
+            ),
         );
     }
     if !census.alive.is_empty() {
@@ -738,45 +793,11 @@ fn judge_instance(
     }
 }
 
-/// A kernel CPU list ("0-3,8,10-11") as its CPUs; what does not parse is left out.
-fn parse_cpu_list(list: &str) -> Vec<usize> {
-    let mut cpus = Vec::new();
-    for part in list.trim().split(',').filter(|p| !p.is_empty()) {
-        match part.split_once('-') {
-            Some((a, b)) => {
-                if let (Ok(a), Ok(b)) = (a.parse::<usize>(), b.parse::<usize>()) {
-                    cpus.extend(a..=b.min(a + 4096));
-                }
-            }
-            None => cpus.extend(part.parse::<usize>().ok()),
-        }
-    }
-    cpus
-}
-
 fn cpu_list(cpus: &[usize]) -> String {
     match cpus.len() {
         1 => format!("CPU {}", cpus[0]),
-        _ => format!("CPUs {}", compact_cpu_list(cpus)),
+        _ => format!("CPUs {}", cpus::format_cpu_list(cpus)),
     }
-}
-
-/// CPUs as the kernel writes a list of them ("0-3,8").
-fn compact_cpu_list(cpus: &[usize]) -> String {
-    let mut parts: Vec<String> = Vec::new();
-    let mut i = 0;
-    while i < cpus.len() {
-        let start = cpus[i];
-        while i + 1 < cpus.len() && cpus[i + 1] == cpus[i] + 1 {
-            i += 1;
-        }
-        parts.push(match cpus[i] == start {
-            true => start.to_string(),
-            false => format!("{start}-{}", cpus[i]),
-        });
-        i += 1;
-    }
-    parts.join(",")
 }
 
 #[cfg(test)]
@@ -784,12 +805,37 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_kernel_cpu_list_reads_as_its_cpus_and_back() {
-        assert_eq!(parse_cpu_list("0-3,8,10-11\n"), vec![0, 1, 2, 3, 8, 10, 11]);
-        assert_eq!(parse_cpu_list("\n"), Vec::<usize>::new());
-        assert_eq!(parse_cpu_list("(null)\n"), Vec::<usize>::new());
-        assert_eq!(compact_cpu_list(&[0, 1, 2, 3, 8, 10, 11]), "0-3,8,10-11");
+    fn control_cpu_verdicts_name_the_key_and_what_is_online() {
+        let judge = |tried, allowed: &[usize]| judge_control_cpu(3, &[0, 1, 3], tried, allowed, "f.toml");
+        let offline = judge_control_cpu(2, &[0, 1, 3], None, &[0, 1, 3], "f.toml");
+        assert_eq!(offline.verdict, Verdict::Fail);
+        assert!(offline.found.contains("control_loop.cpu = 2 in f.toml"), "{}", offline.found);
+        assert!(offline.found.contains("online: 0-1,3"), "{}", offline.found);
+        let refused = judge(Some(Tried::Refused("Invalid argument".into())), &[0, 1]);
+        assert_eq!(refused.verdict, Verdict::Fail);
+        assert!(refused.advice.unwrap().contains("AllowedCPUs="));
+        assert_eq!(judge(Some(Tried::Untried("no thread".into())), &[0, 1]).verdict, Verdict::Warn);
+        assert_eq!(judge(Some(Tried::Granted), &[3]).verdict, Verdict::Warn, "the others would share control's CPU");
+        let granted = judge(Some(Tried::Granted), &[0, 1, 3]);
+        assert_eq!(granted.verdict, Verdict::Ok);
+        assert!(granted.found.ends_with("keep to CPUs 0-1"), "{}", granted.found);
         assert_eq!(cpu_list(&[0]), "CPU 0");
+    }
+
+    #[test]
+    fn a_clean_says_what_it_removed_and_what_stays() {
+        let cleanup = ipc::Cleanup { alive: 1, removed: 2, failed: 1 };
+        let text = describe_clean(Ok(cleanup), &ipc::ResidueRemoval::InUse, 5);
+        assert_eq!(
+            text,
+            "--clean removed 2 dead process(es)' resources, 1 not, 5 file(s); the instance's segment stays, in use"
+        );
+        let gone = describe_clean(Ok(ipc::Cleanup::default()), &ipc::ResidueRemoval::Removed, 3);
+        assert_eq!(gone, "--clean removed 0 dead process(es)' resources, 3 file(s)");
+        let dead = Ok(ipc::NodeCensus { dead: 1, ..Default::default() });
+        let after_clean = judge_instance("main", dead, &[], Some(&text));
+        assert!(after_clean.advice.unwrap().contains("could not remove them"), "no second --clean offered");
+        assert_eq!(size_text(64 << 10), "64 KiB");
     }
 
     #[test]
@@ -825,13 +871,13 @@ mod tests {
 
     #[test]
     fn sched_fifo_advice_depends_on_what_the_process_already_holds() {
-        let refused = || Err("Operation not permitted".to_string());
+        let refused = || Tried::Refused("Operation not permitted".to_string());
         let plain = judge_sched_fifo(80, 60, refused(), "0", false, "f.toml");
         assert_eq!(plain.verdict, Verdict::Fail);
         assert!(plain.advice.unwrap().contains("LimitRTPRIO=80"));
         let capable = judge_sched_fifo(80, 60, refused(), "0", true, "f.toml");
         assert!(capable.advice.unwrap().contains("cpu.rt_runtime_us"));
-        let granted = judge_sched_fifo(80, 0, Ok(()), "0", false, "f.toml");
+        let granted = judge_sched_fifo(80, 0, Tried::Granted, "0", false, "f.toml");
         assert_eq!(granted.verdict, Verdict::Ok);
         assert!(!granted.found.contains("mocap"), "{}", granted.found);
     }

@@ -127,11 +127,17 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
     let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
     ipc::validate_instance(&instance).map_err(|e| CliError::Usage(e.to_string()))?;
     let cleanup = ipc::cleanup_dead_nodes(&instance).map_err(|e| CliError::Failed(e.to_string()))?;
-    let alive = ipc::live_nodes(&instance).map_err(|e| CliError::Failed(e.to_string()))?;
-    if !alive.is_empty() {
+    let census = ipc::node_census(&instance).map_err(|e| CliError::Failed(e.to_string()))?;
+    if !census.alive.is_empty() {
         return Err(CliError::Failed(format!(
             "instance {instance:?} is in use by live processes ({}); stop them or pass --instance NAME",
-            alive.join(", ")
+            census.alive.join(", ")
+        )));
+    }
+    if census.inaccessible > 0 {
+        return Err(CliError::Failed(format!(
+            "instance {instance:?} has {} process(es) this user may not read (another user's flight, perhaps);              pass --instance NAME, or run as that user",
+            census.inaccessible
         )));
     }
     let run_dir = args.run_dir.clone().unwrap_or_else(|| default_run_dir(&instance));

@@ -72,7 +72,8 @@ pub fn online_cpus() -> usize {
 /// only the CPUs this thread may use now, so a thread spawned by one already pinned (which
 /// inherits its mask) could never move to another CPU.
 pub fn pin_current_thread(cpu: usize) -> bool {
-    cpu < online_cpus() && core_affinity::set_for_current(core_affinity::CoreId { id: cpu })
+    quadpipe_shared::cpus::online_cpus().contains(&cpu)
+        && core_affinity::set_for_current(core_affinity::CoreId { id: cpu })
 }
 
 /// The CPU the calling thread is running on.
@@ -84,9 +85,12 @@ pub fn current_cpu() -> Option<usize> {
 /// Pins the calling thread to `cpu`, or says why not (each step here returns the warning
 /// control prints when it is not granted).
 fn pin(cpu: usize) -> Result<(), String> {
-    let online = online_cpus();
-    if cpu >= online {
-        Err(format!("CPU {cpu} does not exist (this machine has {online}); running unpinned — set control_loop.cpu"))
+    let online = quadpipe_shared::cpus::online_cpus();
+    if !online.contains(&cpu) {
+        Err(format!(
+            "CPU {cpu} is not online (online: {}); running unpinned — set control_loop.cpu",
+            quadpipe_shared::cpus::format_cpu_list(&online)
+        ))
     } else if pin_current_thread(cpu) {
         Ok(())
     } else {
