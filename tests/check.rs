@@ -228,3 +228,30 @@ fn check_finds_what_a_killed_process_left_and_clean_removes_it() {
     assert!(found["found"].as_str().unwrap().contains("--clean removed 1 dead process(es)' resources"), "{found}");
     assert_eq!(ipc::residual_files(&inst), Vec::<String>::new());
 }
+
+#[test]
+fn control_run_without_what_it_asks_for_points_at_check() {
+    let dir = temp_config_dir("check-control");
+    let file = dir.join("default.toml");
+    let text = std::fs::read_to_string(&file).unwrap();
+    std::fs::write(&file, text.replace("\ncpu = 1\n", "\ncpu = 1000\n")).unwrap();
+    let inst = instance("checkctl");
+    let _on_failure = ipc::InstanceResidue(inst.clone());
+    let run_dir = dir.join("run");
+    let mut control = KillOnDrop::new(
+        Command::new(quadpipe_bin())
+            .args(["service", "control", "--config", file.to_str().unwrap(), "--instance", &inst, "--quiet"])
+            .args(["--duration", "0.2", "--run-dir", run_dir.to_str().unwrap()])
+            .current_dir(repo_root())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let stderr = control.0.as_mut().unwrap().stderr.take().unwrap();
+    let status = control.wait_within(Duration::from_secs(20));
+    let stderr = std::io::read_to_string(stderr).unwrap();
+    assert!(status.success(), "control still runs, unpinned: {status} {stderr}");
+    assert!(stderr.contains("CPU 1000 is not online"), "{stderr}");
+    assert!(stderr.contains(&format!("`quadpipe check --config {}`", file.display())), "{stderr}");
+}

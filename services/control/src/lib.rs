@@ -111,6 +111,12 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
     for w in &status.warnings {
         eprintln!("quadpipe-control: warning: {w}");
     }
+    if !status.warnings.is_empty() {
+        eprintln!(
+            "quadpipe-control: `quadpipe check --config {}` says what this machine lacks, and what to change",
+            cfg.system_file.display()
+        );
+    }
     eprintln!(
         "quadpipe-control: {} Hz, profile {}, instance {instance}, cpu {:?}, SCHED_FIFO {:?}, memory locked {}",
         lc.rate_hz, cfg.profile_name, status.pinned_cpu, status.fifo_priority, status.memory_locked
