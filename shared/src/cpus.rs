@@ -165,7 +165,7 @@ mod tests {
         assert_eq!(parse_cpu_list("\n"), Vec::<usize>::new());
         assert_eq!(parse_cpu_list("(null)\n"), Vec::<usize>::new());
         assert_eq!(format_cpu_list(&[0, 1, 2, 3, 8, 10, 11]), "0-3,8,10-11");
-        assert!(online_cpus().contains(&0) || !online_cpus().is_empty());
+        assert!(!online_cpus().is_empty());
     }
 
     #[test]

@@ -136,7 +136,7 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
     }
     if census.inaccessible > 0 {
         return Err(CliError::Failed(format!(
-            "instance {instance:?} has {} process(es) this user may not read (another user's flight, perhaps);              pass --instance NAME, or run as that user",
+            "instance {instance:?} has {} process(es) this user may not read (another user's flight, perhaps); pass --instance NAME, or run as that user",
             census.inaccessible
         )));
     }
