@@ -1,7 +1,7 @@
 //! `quadpipe check`: whether this machine gives the control loop what its configuration asks
 //! for, before a flight or a deployment: its CPU and SCHED_FIFO (tried on a thread of this
 //! process that sleeps throughout, so nothing runs on control's CPU or at a realtime priority;
-//! beside a flight it costs what any short command does, docs/realtime.md), locked memory (from this process's capability and limit), the CPU
+//! what it costs a flight it runs beside is in docs/realtime.md), locked memory (from this process's capability and limit), the CPU
 //! latency request (held for a moment, as control holds it); then the machine's settings that
 //! bear on control's wake-ups, shared memory, and what the instance left there. Each finding
 //! that is not ok says what to change.

@@ -43,7 +43,7 @@ enum Command {
     /// Whether this machine gives the control loop what its configuration asks for (for the
     /// user, capabilities and limits this runs with): its CPU, SCHED_FIFO, locked memory, the CPU
     /// latency request, the machine's settings that bear on wake-ups, and what the instance left
-    /// in shared memory. Beside a flight it costs what any short command does (docs/realtime.md).
+    /// in shared memory. Best run before a flight: what it costs beside one is in docs/realtime.md.
     /// Exit 1 when something asked for is not granted.
     Check(check::CheckArgs),
     /// Delta-arm kinematics with the configured geometry.
