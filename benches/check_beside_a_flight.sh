@@ -2,7 +2,8 @@
 # What `quadpipe check` costs a flight it runs beside (docs/realtime.md, "A check beside a
 # flight"): alternating 20 s hover flights of `quadpipe up`, with nothing beside them, with
 # `quadpipe kin` (the same binary, no probes) 80 times beside them, and with `quadpipe check`
-# 80 times beside them, one every 0.2 s from 3 s in. One line per flight.
+# 80 times beside them, one every 0.2 s from 3 s in. One line per flight: its deadline misses
+# over all stages, and of them compute's (over 2 µs, on control's CPU).
 #
 #   cargo build --release && benches/check_beside_a_flight.sh [ROUNDS]   # default 3
 set -euo pipefail
@@ -30,7 +31,9 @@ import json, sys
 beside, n, path = sys.argv[1:]
 d = json.load(open(path))
 us = lambda stage: d[stage]["p99_ns"] / 1000
-print(f"round {n} {beside:7} misses {d['deadline_misses']:5}  wake p99 {us('wake_lateness'):6.2f} µs  "
+misses = lambda stage: d[stage]["deadline_misses"]
+print(f"round {n} {beside:7} misses {d['deadline_misses']:5} (compute {misses('compute'):5})  "
+      f"wake p99 {us('wake_lateness'):6.2f} µs  "
       f"compute p99 {us('compute'):5.2f} µs  cycle p99 {us('cycle'):5.2f} µs")
 PY
   done
