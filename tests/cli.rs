@@ -267,7 +267,9 @@ fn tune_and_inject_keep_off_the_control_loops_cpu() {
         common::kill(child.id(), libc::SIGKILL);
         let _ = child.wait_within(std::time::Duration::from_secs(5));
     }
-    quadpipe_shared::ipc::remove_instance_residue(&instance);
+    // Killed as they started, perhaps while creating their node or a service: nothing stays.
+    assert_eq!(quadpipe_shared::ipc::remove_instance_residue(&instance), quadpipe_shared::ipc::ResidueRemoval::Removed);
+    assert_eq!(quadpipe_shared::ipc::residual_files(&instance), Vec::<String>::new());
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -19,6 +19,9 @@ use iceoryx2::node::{Node, NodeBuilder, NodeState, NodeView};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeCreateError, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
 use std::fmt::Debug;
 use std::time::Duration;
 
@@ -105,6 +108,23 @@ pub const TOPIC_NAMES: [&str; 10] = [
     FC_OUTPUT.name,
     SIM_TRUTH.name,
     SIM_FAULT.name,
+];
+
+/// Every service an instance's processes open.
+const SERVICE_NAMES: [&str; 13] = [
+    POSE.name,
+    RC.name,
+    SERVO_STATUS.name,
+    PWM.name,
+    SERVO_GOAL.name,
+    TELEMETRY.name,
+    TUNE.name,
+    FC_OUTPUT.name,
+    SIM_TRUTH.name,
+    SIM_FAULT.name,
+    RECORD.name,
+    KEYFRAME.name,
+    CONFIG.name,
 ];
 
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -240,6 +260,7 @@ impl Bus {
         let config = instance_config(instance)?;
         let _creating = SegmentLock::shared_within(LOCK_WAIT);
         cleanup_dead_nodes(instance)?;
+        remove_empty_segments(instance, config.global.creation_timeout);
         let name = NodeName::new(node_name).map_err(|e| iox_err(format!("node name {node_name:?}"))(&e))?;
         let node = NodeBuilder::new()
             .name(&name)
@@ -256,17 +277,36 @@ impl Bus {
         topic: &Topic<T>,
     ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>, IpcError> {
         let name = ServiceName::new(topic.name).map_err(|e| iox_err(format!("service name {}", topic.name))(&e))?;
-        self.node
-            .service_builder(&name)
-            .publish_subscribe::<T>()
-            .enable_safe_overflow(true)
-            .subscriber_max_buffer_size(topic.buffer)
-            .history_size(topic.history)
-            .subscriber_max_borrowed_samples(2)
-            .max_publishers(topic.max_publishers)
-            .max_subscribers(topic.max_subscribers)
-            .open_or_create()
-            .map_err(|e| iox_err(format!("opening service {}", topic.name))(&e))
+        let open = || {
+            self.node
+                .service_builder(&name)
+                .publish_subscribe::<T>()
+                .enable_safe_overflow(true)
+                .subscriber_max_buffer_size(topic.buffer)
+                .history_size(topic.history)
+                .subscriber_max_borrowed_samples(2)
+                .max_publishers(topic.max_publishers)
+                .max_subscribers(topic.max_subscribers)
+                .open_or_create()
+        };
+        match open() {
+            Err(e) if left_half_made(&e) => {
+                eprintln!(
+                    "warning: iceoryx2 service {} of instance {} was left half made (by a process killed while it \
+                     created it: {e:?}); removing it and making it again",
+                    topic.name, self.instance
+                );
+                // SAFETY: nothing can use a service in this state: it has no dynamic part to
+                // connect to, and iceoryx2 has waited its creation timeout (1 s) for the one.
+                unsafe { force_remove_service(&self.node, &name) }.map_err(|detail| IpcError::Iceoryx {
+                    what: format!("removing the half-made service {}", topic.name),
+                    detail,
+                })?;
+                open()
+            }
+            opened => opened,
+        }
+        .map_err(|e| iox_err(format!("opening service {}", topic.name))(&e))
     }
 
     pub fn publisher<T: Payload>(&self, topic: &Topic<T>) -> Result<Publisher<Svc, T, ()>, IpcError> {
@@ -284,6 +324,23 @@ impl Bus {
             .create()
             .map_err(|e| iox_err(format!("subscriber on {}", topic.name))(&e))
     }
+}
+
+/// Whether opening a service failed because a process was killed while it created it: its
+/// static part was left unfinished, or without the dynamic part made after it, and iceoryx2 waits
+/// for the creator to finish for ever after (no dead node points at it if the creator died before
+/// it tagged the service as its own).
+fn left_half_made(error: &PublishSubscribeOpenOrCreateError) -> bool {
+    use PublishSubscribeCreateError as Create;
+    use PublishSubscribeOpenError as Open;
+    matches!(
+        error,
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+            Open::HangsInCreation | Open::ServiceInCorruptedState
+        ) | PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(
+            Create::HangsInCreation | Create::ServiceInCorruptedState
+        )
+    )
 }
 
 /// A subscription to a topic that already exists, for a tool that only watches: opening one
@@ -452,7 +509,8 @@ pub fn drain_tracked<T: Payload + Stamped>(
 /// What [`remove_instance_residue`] did.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum ResidueRemoval {
-    /// No node of the instance was alive, and its global segment is gone (or there was none).
+    /// No node of the instance was alive, and its global segment is gone (or there was none),
+    /// with any service a killed process left half made.
     Removed,
     /// A node of the instance is alive, or may not be read by this user (another user's,
     /// perhaps alive), or the nodes could not be listed: left in place.
@@ -466,7 +524,8 @@ pub enum ResidueRemoval {
     Failed(String),
 }
 
-/// Removes the instance's global management segment, which iceoryx2 keeps across runs. Only
+/// Removes the instance's global management segment, which iceoryx2 keeps across runs, and the
+/// services processes killed while creating them left half made. Only
 /// when no node of the instance is alive (the segment is shared by all of them), and never
 /// while another process is creating its node (see [`SegmentLock`]).
 pub fn remove_instance_residue(instance: &str) -> ResidueRemoval {
@@ -480,11 +539,142 @@ pub fn remove_instance_residue_within(instance: &str, wait: Duration) -> Residue
     if node_census(instance).map_or(true, |census| !census.alive.is_empty() || census.inaccessible > 0) {
         return ResidueRemoval::InUse;
     }
+    let _ = cleanup_dead_nodes(instance);
+    remove_empty_segments(instance, Duration::ZERO);
+    match remove_orphaned_services(&config) {
+        Ok(0) => {}
+        // The dead nodes whose removal stopped at one of them.
+        Ok(_) => drop(cleanup_dead_nodes(instance)),
+        Err(e) => return ResidueRemoval::Failed(e),
+    }
+    if let Err(e) = remove_stale_node_files(&config, instance) {
+        return ResidueRemoval::Failed(e);
+    }
     // SAFETY: no process uses the instance's domain any more (no live node, and none being
     // created while the lock is held), which is the documented precondition.
     match unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Svc>(&config) } {
         Ok(_) => ResidueRemoval::Removed,
         Err(e) => ResidueRemoval::Failed(format!("{e:?}")),
+    }
+}
+
+/// Removes the instance's services that are there with no node alive: what a process killed
+/// while it created one left half made (iceoryx2 removes the others with the last node to leave
+/// them). Only with no node alive and the segment lock held; returns how many it removed.
+fn remove_orphaned_services(config: &IoxConfig) -> Result<usize, String> {
+    let left: Vec<ServiceName> = SERVICE_NAMES
+        .iter()
+        .filter_map(|name| ServiceName::new(name).ok())
+        .filter(|name| static_part(config, name).exists())
+        .collect();
+    if left.is_empty() {
+        return Ok(0);
+    }
+    let node = NodeBuilder::new()
+        .config(config)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Svc>()
+        .map_err(|e| format!("creating a node to remove the services left: {e:?}"))?;
+    for name in &left {
+        // SAFETY: no process uses the instance (no node alive, none being created while the
+        // segment lock is held).
+        unsafe { force_remove_service(&node, name) }
+            .map_err(|e| format!("removing service {name} that was left: {e}"))?;
+    }
+    Ok(left.len())
+}
+
+/// Removes the instance's shared-memory segments that are empty and older than `age`: made by a
+/// process killed before it gave them their size, which every segment gets at once. iceoryx2
+/// 0.10 opening one waits for its size for ever (its open loop's empty-mapping case checks no
+/// timeout), so a service whose dynamic part was left so hangs whoever opens it, and whoever
+/// removes it, until the segment goes.
+fn remove_empty_segments(instance: &str, age: Duration) {
+    let prefix = file_prefix(instance);
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else { return };
+    for entry in entries.flatten() {
+        let Ok(meta) = entry.metadata() else { continue };
+        let old_enough = meta.modified().ok().and_then(|m| m.elapsed().ok()).is_some_and(|elapsed| elapsed >= age);
+        if meta.is_file()
+            && meta.len() == 0
+            && old_enough
+            && is_instance_file(&entry.file_name().to_string_lossy(), &prefix)
+        {
+            let _ = std::fs::remove_file(entry.path());
+        }
+    }
+}
+
+/// Removes the files of the instance's nodes that iceoryx2 has not removed by now, with no node
+/// alive: those of a node killed between writing its details and its monitor (iceoryx2 lists
+/// nodes by their monitors, so never sees it), or while it cleaned up after another (iceoryx2
+/// takes that node as being cleaned up for ever after). Only with no node alive and the segment
+/// lock held (which every node creation of every instance takes); a node's directory goes only
+/// if it held this instance's files and nothing else.
+fn remove_stale_node_files(config: &IoxConfig, instance: &str) -> Result<(), String> {
+    let prefix = file_prefix(instance);
+    let remove = |path: &std::path::Path| match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(format!("{}: {e}", path.display())),
+        _ => Ok(()),
+    };
+    let nodes = std::path::PathBuf::from(config.global.node_dir().to_string());
+    let Ok(entries) = std::fs::read_dir(&nodes) else { return Ok(()) };
+    for entry in entries.flatten() {
+        let path = entry.path();
+        if is_instance_file(&entry.file_name().to_string_lossy(), &prefix) {
+            remove(&path)?;
+        } else if path.is_dir() {
+            let Ok(inner) = std::fs::read_dir(&path) else { continue };
+            let ours: Vec<_> = inner
+                .flatten()
+                .filter(|file| is_instance_file(&file.file_name().to_string_lossy(), &prefix))
+                .map(|file| file.path())
+                .collect();
+            for file in &ours {
+                remove(file)?;
+            }
+            if !ours.is_empty() {
+                let _ = std::fs::remove_dir(&path); // fails, as it should, if it holds anything else
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Whether `file` is one of the instance's, by its iceoryx2 prefix (`qp_<instance>_`), and not
+/// another instance's whose name begins the same way (`a` and `a_b`): iceoryx2's names after the
+/// prefix begin with a hash or an id, 20 hex digits or more, or are `node.` and a suffix. (So an instance
+/// named `a_` and 20 hex digits would pass for one of `a`'s.)
+fn is_instance_file(file: &str, prefix: &str) -> bool {
+    let Some(rest) = file.strip_prefix(prefix) else { return false };
+    let first = rest.split(['_', '.']).next().unwrap_or(rest);
+    rest.starts_with("node.") || (first.len() >= 20 && first.bytes().all(|b| b.is_ascii_hexdigit()))
+}
+
+/// The file of a publish-subscribe service's static part, which every other part of the service
+/// hangs from: iceoryx2's name for it (its prefix, the service's hash, its suffix) in its
+/// service directory.
+fn static_part(config: &IoxConfig, name: &ServiceName) -> std::path::PathBuf {
+    let hash = iceoryx2::testing::generate_service_hash::<Svc>(name, MessagingPattern::PublishSubscribe);
+    let file =
+        format!("{}{}{}", config.global.prefix, hash.as_str(), config.global.service.static_config_storage_suffix);
+    std::path::Path::new(&config.global.service_dir().to_string()).join(file)
+}
+
+/// Removes a publish-subscribe service by force, with iceoryx2's own removal, and then its
+/// static part by its path if iceoryx2 left it: one whose writing never finished, which
+/// iceoryx2 takes for a service still being created and so neither opens nor removes.
+///
+/// # Safety
+/// No process may use the service, nor be creating it.
+unsafe fn force_remove_service(node: &Node<Svc>, name: &ServiceName) -> Result<(), String> {
+    // SAFETY: the caller's.
+    unsafe { node.force_remove_service(name, MessagingPattern::PublishSubscribe) }.map_err(|e| format!("{e:?}"))?;
+    let path = static_part(node.config(), name);
+    match std::fs::remove_file(&path) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(format!("{}: {e}", path.display())),
     }
 }
 
@@ -511,11 +701,52 @@ pub fn residual_files(instance: &str) -> Vec<String> {
             let path = entry.path();
             if path.is_dir() {
                 stack.push(path);
-            } else if entry.file_name().to_string_lossy().starts_with(&prefix) {
+            } else if is_instance_file(&entry.file_name().to_string_lossy(), &prefix) {
                 found.push(path.display().to_string());
             }
         }
     }
     found.sort();
     found
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_instance_s_files_are_told_from_those_of_an_instance_whose_name_begins_the_same() {
+        let a = file_prefix("a");
+        for ours in [
+            "qp_a_9204dd183d1c4d8e1ff592a30766ffa6765aa8b5_node.0_10_0.global_mgmt",
+            "qp_a_112437a14a36c452eeea7e2aefc2af954fc5a3f2_237684535378529450963576575935.dynamic",
+            "qp_a_30ce10ff48c0c66a2b2f78b9558c361a9461dca1.service",
+            "qp_a_30ce10ff48c0c66a2b2f78b9558c361a9461dca1.service_tag",
+            "qp_a_47613870765295854966719.node_monitor_owner_lock",
+            "qp_a_158456374634076906419858200512.port_tag",
+            "qp_a_node.details",
+        ] {
+            assert!(is_instance_file(ours, &a), "{ours} is a's");
+        }
+        for theirs in [
+            "qp_a_b_30ce10ff48c0c66a2b2f78b9558c361a9461dca1.service",
+            "qp_a_b_node.details",
+            "qp_a_node_node.details",
+            "qp_ab_node.details",
+            "qp_a-b_47613870765295854966719.node_monitor",
+            "iox2_30ce10ff48c0c66a2b2f78b9558c361a9461dca1.service",
+        ] {
+            assert!(!is_instance_file(theirs, &a), "{theirs} is not a's");
+        }
+    }
+
+    #[test]
+    fn a_service_s_static_part_is_where_iceoryx2_writes_it() {
+        let config = instance_config("a").unwrap();
+        let path = static_part(&config, &ServiceName::new(RC.name).unwrap());
+        assert_eq!(
+            path,
+            std::path::Path::new("/tmp/iceoryx2/services/qp_a_c05a1109af1fbb3026d1ce7cd5d48e1a6a98f273.service")
+        );
+    }
 }

@@ -47,3 +47,105 @@ fn a_node_is_not_created_while_a_segment_is_being_removed() {
     assert_eq!(opened.recv_timeout(LOCK_WAIT), Ok(true), "the node was not created once the removal ended");
     drop(opener.join().expect("the opener did not panic"));
 }
+
+/// What a process killed while it created the instance's `rc/input` service leaves: the static
+/// part of the service, finished (`Killed::AfterStatic`, the dynamic part made after it never
+/// made) or not (`Killed::InStatic`, empty and still writable), and no node that owns it.
+#[derive(Clone, Copy, Debug)]
+enum Killed {
+    AfterStatic,
+    InStatic,
+    /// The static part finished, the dynamic part's segment made but never given its size.
+    InDynamic,
+}
+
+fn leave_half_made(instance: &str, killed: Killed) -> String {
+    use std::os::unix::fs::PermissionsExt;
+    let bus = Bus::open(instance, "made-it").expect("the bus opens");
+    let publisher = bus.publisher(&ipc::RC).expect("the service is made");
+    let static_parts: Vec<String> =
+        ipc::residual_files(instance).into_iter().filter(|f| f.starts_with("/tmp/iceoryx2/services/")).collect();
+    assert_eq!(static_parts.len(), 1, "one service, one static part: {static_parts:?}");
+    let path = static_parts[0].clone();
+    let finished = std::fs::read(&path).expect("the static part reads");
+    let dynamic_parts: Vec<String> =
+        ipc::residual_files(instance).into_iter().filter(|f| f.ends_with(".dynamic")).collect();
+    assert_eq!(dynamic_parts.len(), 1, "one service, one dynamic part: {dynamic_parts:?}");
+    drop(publisher);
+    drop(bus);
+    assert!(!std::path::Path::new(&path).exists(), "the service went with its last node");
+    let (content, mode) = match killed {
+        Killed::AfterStatic | Killed::InDynamic => (finished, 0o400),
+        Killed::InStatic => (Vec::new(), 0o600),
+    };
+    if let Killed::InDynamic = killed {
+        std::fs::write(&dynamic_parts[0], []).expect("the empty dynamic part is made");
+        std::fs::set_permissions(&dynamic_parts[0], std::fs::Permissions::from_mode(0o200)).expect("its mode is set");
+    }
+    std::fs::write(&path, content).expect("the static part is put back");
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode)).expect("its mode is set");
+    assert!(ipc::node_census(instance).expect("the nodes list").alive.is_empty());
+    path
+}
+
+/// A process that opens a service left half made (once iceoryx2 has waited its creation
+/// timeout for it) removes it, makes it again, and samples flow through it.
+fn opened_again(instance: &str, killed: Killed) {
+    let _on_failure = InstanceResidue(instance.to_string());
+    let path = leave_half_made(instance, killed);
+    // A segment left empty counts as the dead creator's only once older than a creation takes.
+    std::thread::sleep(Duration::from_millis(1100));
+    let bus = Bus::open(instance, "opens-it").expect("the bus opens");
+    let publisher = within_20_s(killed, {
+        let bus_instance = instance.to_string();
+        move || Bus::open(&bus_instance, "tries-it").and_then(|bus| bus.publisher(&ipc::RC).map(drop))
+    });
+    assert!(publisher.is_ok(), "{killed:?}: not made again: {publisher:?}");
+    let publisher = bus.publisher(&ipc::RC).unwrap_or_else(|e| panic!("{killed:?}: not made again: {e}"));
+    let subscriber = bus.subscriber(&ipc::RC).expect("a subscriber opens the service made again");
+    let sent = quadpipe_shared::msg::RcSample { seq: 7, ..Default::default() };
+    ipc::publish(&publisher, &sent).expect("a sample is sent");
+    let received = subscriber.receive().expect("the subscriber reads").expect("the sample arrived");
+    assert_eq!(received.seq, 7);
+    drop((received, subscriber, publisher, bus));
+    assert!(!std::path::Path::new(&path).exists(), "{killed:?}: the service made again stayed");
+    assert_eq!(ipc::remove_instance_residue(instance), ResidueRemoval::Removed);
+    assert_eq!(ipc::residual_files(instance), Vec::<String>::new());
+}
+
+#[test]
+fn a_service_left_finished_without_its_dynamic_part_is_made_again_by_the_next_to_open_it() {
+    opened_again(&format!("a{}", std::process::id() % 100_000), Killed::AfterStatic);
+}
+
+#[test]
+fn a_service_left_unfinished_is_made_again_by_the_next_to_open_it() {
+    opened_again(&format!("u{}", std::process::id() % 100_000), Killed::InStatic);
+}
+
+/// `open` run on a thread of its own: iceoryx2 can hang for ever in what it does.
+fn within_20_s<T: Send + 'static>(killed: Killed, open: impl FnOnce() -> T + Send + 'static) -> T {
+    let (done, result) = std::sync::mpsc::channel();
+    std::thread::spawn(move || drop(done.send(open())));
+    result.recv_timeout(Duration::from_secs(20)).unwrap_or_else(|_| panic!("{killed:?}: hung for 20 s"))
+}
+
+#[test]
+fn a_service_whose_dynamic_part_was_left_empty_is_made_again_by_the_next_to_open_it() {
+    opened_again(&format!("d{}", std::process::id() % 100_000), Killed::InDynamic);
+}
+
+#[test]
+fn with_no_node_alive_a_service_left_half_made_goes_with_the_instance_s_residue() {
+    for (n, killed) in [Killed::AfterStatic, Killed::InStatic, Killed::InDynamic].into_iter().enumerate() {
+        let instance = format!("g{n}{}", std::process::id() % 100_000);
+        let _on_failure = InstanceResidue(instance.clone());
+        let path = leave_half_made(&instance, killed);
+        let removal = within_20_s(killed, {
+            let instance = instance.clone();
+            move || ipc::remove_instance_residue(&instance)
+        });
+        assert_eq!(removal, ResidueRemoval::Removed, "{killed:?}");
+        assert_eq!(ipc::residual_files(&instance), Vec::<String>::new(), "{killed:?}: {path} or more stayed");
+    }
+}

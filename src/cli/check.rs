@@ -697,6 +697,11 @@ fn instance_residue(instance: &str, clean: bool) -> Finding {
 
 fn describe_clean(nodes: Result<ipc::Cleanup, String>, segment: &ipc::ResidueRemoval, files_removed: usize) -> String {
     let nodes = match nodes {
+        // With nothing of the instance running, the rest of what they left went by name.
+        Ok(c) if c.failed > 0 && *segment == ipc::ResidueRemoval::Removed => format!(
+            "{} dead process(es)' resources, and what {} more left that iceoryx2 could not remove",
+            c.removed, c.failed
+        ),
         Ok(c) if c.failed > 0 => format!("{} dead process(es)' resources, {} not", c.removed, c.failed),
         Ok(c) => format!("{} dead process(es)' resources", c.removed),
         Err(e) => format!("no dead process's resources ({e})"),
@@ -832,6 +837,11 @@ mod tests {
         );
         let gone = describe_clean(Ok(ipc::Cleanup::default()), &ipc::ResidueRemoval::Removed, 3);
         assert_eq!(gone, "--clean removed 0 dead process(es)' resources, 3 file(s)");
+        let swept = describe_clean(Ok(ipc::Cleanup { failed: 2, ..cleanup }), &ipc::ResidueRemoval::Removed, 9);
+        assert_eq!(
+            swept,
+            "--clean removed 2 dead process(es)' resources, and what 2 more left that iceoryx2 could not remove, 9 file(s)"
+        );
         let dead = Ok(ipc::NodeCensus { dead: 1, ..Default::default() });
         let after_clean = judge_instance("main", dead, &[], Some(&text));
         assert!(after_clean.advice.unwrap().contains("could not remove them"), "no second --clean offered");

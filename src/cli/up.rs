@@ -140,6 +140,9 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
             census.inaccessible
         )));
     }
+    // Nothing of the instance runs: what is left of it (a service a killed process left half
+    // made among it) goes now, before a child waits a second for that service to be finished.
+    let residue = ipc::remove_instance_residue(&instance);
     let run_dir = args.run_dir.clone().unwrap_or_else(|| default_run_dir(&instance));
     std::fs::create_dir_all(&run_dir).map_err(|e| match args.run_dir {
         Some(_) => CliError::Usage(format!("--run-dir {}: cannot create it: {e}", run_dir.display())),
@@ -149,16 +152,27 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
     if cleanup.removed > 0 {
         note(&log, &format!("removed the resources of {} dead node(s) of instance {instance}", cleanup.removed));
     }
-    if cleanup.failed > 0 {
-        note(
+    match (&residue, cleanup.failed) {
+        (ipc::ResidueRemoval::Removed, 0) => {}
+        (ipc::ResidueRemoval::Removed, failed) => note(
             &log,
             &format!(
-                "warning: {} node(s) of instance {instance} could not be cleaned up (iceoryx2 could not tell whether \
-                 they live, or not remove what they left: another user's, or a process killed while it set up); \
-                 if a service then fails to open, pass --instance NAME",
-                cleanup.failed
+                "removed what {failed} node(s) of instance {instance} left that iceoryx2 could not remove (processes \
+                 killed while they set up, or while they cleaned up after another)"
             ),
-        );
+        ),
+        (ipc::ResidueRemoval::Failed(e), _) => {
+            note(&log, &format!("warning: what instance {instance} left could not all be removed: {e}"))
+        }
+        (_, 0) => {}
+        (_, failed) => note(
+            &log,
+            &format!(
+                "warning: {failed} node(s) of instance {instance} could not be cleaned up, and what they left stays \
+                 ({residue:?}: a process was creating its node meanwhile, or one of the instance started); if a service \
+                 then fails to open, pass --instance NAME"
+            ),
+        ),
     }
     let stop = process::shutdown_flag();
     if let Some(cpus) = non_control_cpus(&cfg, args.no_rt) {
