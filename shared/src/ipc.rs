@@ -510,7 +510,7 @@ pub fn drain_tracked<T: Payload + Stamped>(
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum ResidueRemoval {
     /// No node of the instance was alive, and its global segment is gone (or there was none),
-    /// with any service a killed process left half made.
+    /// with whatever processes killed during their set-up left (see [`remove_instance_residue`]).
     Removed,
     /// A node of the instance is alive, or may not be read by this user (another user's,
     /// perhaps alive), or the nodes could not be listed: left in place.
@@ -524,10 +524,11 @@ pub enum ResidueRemoval {
     Failed(String),
 }
 
-/// Removes the instance's global management segment, which iceoryx2 keeps across runs, and the
-/// services processes killed while creating them left half made. Only
-/// when no node of the instance is alive (the segment is shared by all of them), and never
-/// while another process is creating its node (see [`SegmentLock`]).
+/// Removes the instance's global management segment, which iceoryx2 keeps across runs, and what
+/// processes killed during their set-up left that iceoryx2 does not remove itself: services half
+/// made, segments never given their size, the files of nodes it cannot clean up. Only when no
+/// node of the instance is alive (the segment is shared by all of them), and never while another
+/// process is creating its node (see [`SegmentLock`]).
 pub fn remove_instance_residue(instance: &str) -> ResidueRemoval {
     remove_instance_residue_within(instance, LOCK_WAIT)
 }
@@ -643,8 +644,8 @@ fn remove_stale_node_files(config: &IoxConfig, instance: &str) -> Result<(), Str
 
 /// Whether `file` is one of the instance's, by its iceoryx2 prefix (`qp_<instance>_`), and not
 /// another instance's whose name begins the same way (`a` and `a_b`): iceoryx2's names after the
-/// prefix begin with a hash or an id, 20 hex digits or more, or are `node.` and a suffix. (So an instance
-/// named `a_` and 20 hex digits would pass for one of `a`'s.)
+/// prefix begin with a hash or an id, 20 hex digits or more, or are `node.` and a suffix. (So
+/// the files of an instance named `a_` and 20 hex digits would pass for `a`'s.)
 fn is_instance_file(file: &str, prefix: &str) -> bool {
     let Some(rest) = file.strip_prefix(prefix) else { return false };
     let first = rest.split(['_', '.']).next().unwrap_or(rest);
