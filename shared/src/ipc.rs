@@ -110,23 +110,6 @@ pub const TOPIC_NAMES: [&str; 10] = [
     SIM_FAULT.name,
 ];
 
-/// Every service an instance's processes open.
-const SERVICE_NAMES: [&str; 13] = [
-    POSE.name,
-    RC.name,
-    SERVO_STATUS.name,
-    PWM.name,
-    SERVO_GOAL.name,
-    TELEMETRY.name,
-    TUNE.name,
-    FC_OUTPUT.name,
-    SIM_TRUTH.name,
-    SIM_FAULT.name,
-    RECORD.name,
-    KEYFRAME.name,
-    CONFIG.name,
-];
-
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum IpcError {
     #[error("instance name {0:?}: use 1 to 32 characters from A-Z a-z 0-9 _ -")]
@@ -181,6 +164,8 @@ pub struct Cleanup {
 /// does before it starts anything.
 pub fn cleanup_dead_nodes(instance: &str) -> Result<Cleanup, IpcError> {
     let config = instance_config(instance)?;
+    // Removing a dead node opens its services, which hangs on a segment it left empty.
+    remove_empty_segments(instance, None, config.global.creation_timeout);
     let mut report = Cleanup::default();
     let mut dead = Vec::new();
     Node::<Svc>::list(&config, |state| {
@@ -260,7 +245,6 @@ impl Bus {
         let config = instance_config(instance)?;
         let _creating = SegmentLock::shared_within(LOCK_WAIT);
         cleanup_dead_nodes(instance)?;
-        remove_empty_segments(instance, config.global.creation_timeout);
         let name = NodeName::new(node_name).map_err(|e| iox_err(format!("node name {node_name:?}"))(&e))?;
         let node = NodeBuilder::new()
             .name(&name)
@@ -277,6 +261,8 @@ impl Bus {
         topic: &Topic<T>,
     ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>, IpcError> {
         let name = ServiceName::new(topic.name).map_err(|e| iox_err(format!("service name {}", topic.name))(&e))?;
+        let hash = iceoryx2::testing::generate_service_hash::<Svc>(&name, MessagingPattern::PublishSubscribe);
+        remove_empty_segments(&self.instance, Some(hash.as_str()), self.config.global.creation_timeout);
         let open = || {
             self.node
                 .service_builder(&name)
@@ -540,8 +526,8 @@ pub fn remove_instance_residue_within(instance: &str, wait: Duration) -> Residue
     if node_census(instance).map_or(true, |census| !census.alive.is_empty() || census.inaccessible > 0) {
         return ResidueRemoval::InUse;
     }
+    remove_empty_segments(instance, None, Duration::ZERO);
     let _ = cleanup_dead_nodes(instance);
-    remove_empty_segments(instance, Duration::ZERO);
     match remove_orphaned_services(&config) {
         Ok(0) => {}
         // The dead nodes whose removal stopped at one of them.
@@ -563,8 +549,9 @@ pub fn remove_instance_residue_within(instance: &str, wait: Duration) -> Residue
 /// while it created one left half made (iceoryx2 removes the others with the last node to leave
 /// them). Only with no node alive and the segment lock held; returns how many it removed.
 fn remove_orphaned_services(config: &IoxConfig) -> Result<usize, String> {
-    let left: Vec<ServiceName> = SERVICE_NAMES
-        .iter()
+    // Every service an instance's processes open.
+    let every = TOPIC_NAMES.iter().chain(&[RECORD.name, KEYFRAME.name, CONFIG.name]);
+    let left: Vec<ServiceName> = every
         .filter_map(|name| ServiceName::new(name).ok())
         .filter(|name| static_part(config, name).exists())
         .collect();
@@ -585,24 +572,37 @@ fn remove_orphaned_services(config: &IoxConfig) -> Result<usize, String> {
     Ok(left.len())
 }
 
-/// Removes the instance's shared-memory segments that are empty and older than `age`: made by a
-/// process killed before it gave them their size, which every segment gets at once. iceoryx2
-/// 0.10 opening one waits for its size for ever (its open loop's empty-mapping case checks no
-/// timeout), so a service whose dynamic part was left so hangs whoever opens it, and whoever
-/// removes it, until the segment goes.
-fn remove_empty_segments(instance: &str, age: Duration) {
+/// Removes the instance's shared-memory segments (of the service with hash `service`, or all)
+/// that are still empty after `wait`: made by a process killed before it gave them their size,
+/// which a live one does at once. iceoryx2 0.10 opening one waits for its size for ever (its open
+/// loop's empty-mapping case checks no timeout), so a service whose dynamic part was left so
+/// hangs whoever opens it, and whoever removes a dead node that used it, until the segment goes.
+/// Waits only when there is an empty segment.
+fn remove_empty_segments(instance: &str, service: Option<&str>, wait: Duration) {
     let prefix = file_prefix(instance);
-    let Ok(entries) = std::fs::read_dir("/dev/shm") else { return };
-    for entry in entries.flatten() {
-        let Ok(meta) = entry.metadata() else { continue };
-        let old_enough = meta.modified().ok().and_then(|m| m.elapsed().ok()).is_some_and(|elapsed| elapsed >= age);
-        if meta.is_file()
-            && meta.len() == 0
-            && old_enough
-            && is_instance_file(&entry.file_name().to_string_lossy(), &prefix)
-        {
-            let _ = std::fs::remove_file(entry.path());
-        }
+    let empty = || -> Vec<std::path::PathBuf> {
+        let Ok(entries) = std::fs::read_dir("/dev/shm") else { return Vec::new() };
+        entries
+            .flatten()
+            .filter(|entry| {
+                let name = entry.file_name().to_string_lossy().into_owned();
+                is_instance_file(&name, &prefix)
+                    && service.is_none_or(|hash| name[prefix.len()..].starts_with(hash))
+                    && entry.metadata().is_ok_and(|meta| meta.is_file() && meta.len() == 0)
+            })
+            .map(|entry| entry.path())
+            .collect()
+    };
+    let deadline = std::time::Instant::now() + wait;
+    let first = empty();
+    // Only those empty throughout: one made meanwhile is a live process's, about to be sized.
+    let mut left = first.clone();
+    while !left.is_empty() && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(1));
+        left = empty().into_iter().filter(|path| first.contains(path)).collect();
+    }
+    for path in left {
+        let _ = std::fs::remove_file(path);
     }
 }
 

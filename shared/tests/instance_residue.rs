@@ -93,8 +93,6 @@ fn leave_half_made(instance: &str, killed: Killed) -> String {
 fn opened_again(instance: &str, killed: Killed) {
     let _on_failure = InstanceResidue(instance.to_string());
     let path = leave_half_made(instance, killed);
-    // A segment left empty counts as the dead creator's only once older than a creation takes.
-    std::thread::sleep(Duration::from_millis(1100));
     let bus = Bus::open(instance, "opens-it").expect("the bus opens");
     let publisher = within_20_s(killed, {
         let bus_instance = instance.to_string();
@@ -148,4 +146,42 @@ fn with_no_node_alive_a_service_left_half_made_goes_with_the_instance_s_residue(
         assert_eq!(removal, ResidueRemoval::Removed, "{killed:?}");
         assert_eq!(ipc::residual_files(&instance), Vec::<String>::new(), "{killed:?}: {path} or more stayed");
     }
+}
+
+/// Run as a child by the test below (`INSTANCE_RESIDUE_CHILD` names its instance): makes the
+/// `rc/input` service, empties its dynamic part's segment and dies at once, as a process killed
+/// while it made that segment leaves it, but with its node tagged on the service.
+#[test]
+fn child_that_dies_with_an_empty_dynamic_part() {
+    let Ok(instance) = std::env::var("INSTANCE_RESIDUE_CHILD") else { return };
+    let bus = Bus::open(&instance, "dies").expect("the bus opens");
+    let _publisher = bus.publisher(&ipc::RC).expect("the service is made");
+    for dynamic in ipc::residual_files(&instance).into_iter().filter(|f| f.ends_with(".dynamic")) {
+        std::fs::OpenOptions::new().write(true).open(&dynamic).and_then(|f| f.set_len(0)).expect("it empties");
+    }
+    std::process::abort();
+}
+
+#[test]
+fn a_dead_node_whose_service_was_left_with_an_empty_dynamic_part_is_cleaned_up_without_hanging() {
+    let instance = format!("e{}", std::process::id() % 100_000);
+    let _on_failure = InstanceResidue(instance.clone());
+    let status = std::process::Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "child_that_dies_with_an_empty_dynamic_part", "--nocapture"])
+        .env("INSTANCE_RESIDUE_CHILD", &instance)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .expect("the child runs");
+    assert!(!status.success(), "the child died");
+    let cleanup = within_20_s(Killed::InDynamic, {
+        let instance = instance.clone();
+        move || ipc::cleanup_dead_nodes(&instance)
+    });
+    assert_eq!(cleanup.map(|c| c.removed), Ok(1), "the dead node is removed");
+    let bus = Bus::open(&instance, "after").expect("the bus opens");
+    drop(bus.publisher(&ipc::RC).expect("the service opens again"));
+    drop(bus);
+    assert_eq!(ipc::remove_instance_residue(&instance), ResidueRemoval::Removed);
+    assert_eq!(ipc::residual_files(&instance), Vec::<String>::new());
 }
