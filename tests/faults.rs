@@ -212,3 +212,23 @@ fn killed_drivers_are_restarted_and_their_streams_resume() {
     }
     assert_safe_and_recovered(&s);
 }
+
+#[test]
+fn processes_frozen_for_less_than_the_stall_timeout_go_on_and_the_flight_rides_the_gaps_out() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("ffreeze");
+    let (code, s, stderr) = up_with_faults(&inst, "hover", "12", "freezes.toml");
+    assert_eq!(code, Some(0), "{stderr}");
+    for process in ["mocap", "rc", "servo", "fc", "control"] {
+        let r = report(&s, &format!("freeze {process}"));
+        assert!(r["frozen_pids"].as_array().is_some_and(|p| p.len() == 1), "{r}");
+        assert_eq!(r["gone_when_resumed"], serde_json::json!([]), "{process} was still there to go on: {r}");
+        assert_eq!(s["processes"][process]["starts"], 1, "{process} neither restarted nor killed: {}", s["processes"]);
+    }
+    assert!(s.get("control_died").is_none(), "control, frozen 0.2 s, is not a stalled control: {}", s["control_died"]);
+    let faults = faults_seen(&s);
+    for f in ["pose_missing", "rc_missing", "servo_missing"] {
+        assert!(faults.iter().any(|x| x == f), "{f} never reported: {}", s["failsafe_events"]);
+    }
+    assert_safe_and_recovered(&s);
+}

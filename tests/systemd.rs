@@ -1,6 +1,7 @@
 //! The systemd units of config/systemd/ name real binaries and options and keep `quadpipe up`'s
 //! restart policy, and a process started as a `Type=notify` service tells systemd when it is
-//! ready, how it is doing and when it stops, and leaves nothing in shared memory.
+//! ready, how it is doing (control feeds its watchdog while its loop goes on) and when it
+//! stops, and leaves nothing in shared memory.
 
 mod common;
 
@@ -118,6 +119,9 @@ fn every_unit_starts_a_service_binary_with_options_it_has_and_up_s_restart_polic
         if binary == "quadpipe-control" {
             // When control dies, the flight controller's watchdog hands over to the pilot.
             assert_eq!(restart, "no", "{file}");
+            // Alive but silent is dead too, as under `up` (its pings come every 200 ms).
+            let watchdog: f64 = one(unit, "Service.WatchdogSec", file).parse().unwrap();
+            assert!((1.0..=10.0).contains(&watchdog), "{file}: WatchdogSec {watchdog}");
         } else {
             assert_eq!(restart, "on-failure", "{file}");
             // A window opened by the first start after the last one ended: a driver that ran a
@@ -221,6 +225,53 @@ fn notifies_systemd(binary: &str, args: &[&str], status_starts: Option<&str>) ->
 #[test]
 fn control_started_by_systemd_says_ready_then_its_status_then_stopping() {
     notifies_systemd("quadpipe-control", &["--no-rt", "--duration", "30"], Some("cycles "));
+}
+
+#[test]
+fn control_under_systemds_watchdog_beats_while_its_loop_goes_on_and_not_while_it_is_stopped() {
+    let (socket, socket_path) = notify_socket("watchdog");
+    let inst = instance("sdwatchdog");
+    let _on_failure = ipc::InstanceResidue(inst.clone());
+    let mut child = KillOnDrop(Some(
+        Command::new(built_binary("quadpipe-control"))
+            .args(["--no-rt", "--quiet", "--duration", "30", "--instance", &inst, "--config"])
+            .arg(repo_root().join("config/default.toml"))
+            .env("NOTIFY_SOCKET", &socket_path)
+            .env("WATCHDOG_USEC", "1000000")
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    ));
+    let pid = child.0.as_ref().unwrap().id();
+    let to_ready = messages_until(&socket, "READY=1", Duration::from_secs(10));
+    assert_eq!(to_ready.last().map(String::as_str), Some("READY=1\n"), "{to_ready:?}");
+    // --quiet prints no status line, but the watchdog is still fed.
+    for _ in 0..3 {
+        let beat = messages_until(&socket, "WATCHDOG=1", Duration::from_secs(2));
+        assert_eq!(beat.last().map(String::as_str), Some("WATCHDOG=1\n"), "{beat:?}");
+    }
+    common::kill(pid, libc::SIGSTOP);
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while quadpipe_shared::process::process_state(pid) != Some('T') {
+        assert!(Instant::now() < deadline, "control did not stop");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    // What it sent before it stopped is in the socket already.
+    socket.set_nonblocking(true).unwrap();
+    let mut buf = [0u8; 4096];
+    while socket.recv(&mut buf).is_ok() {}
+    socket.set_nonblocking(false).unwrap();
+    let while_stopped = messages_until(&socket, "WATCHDOG=1", Duration::from_millis(1500));
+    assert!(while_stopped.is_empty(), "a stopped control fed the watchdog: {while_stopped:?}");
+    common::kill(pid, libc::SIGCONT);
+    let beat = messages_until(&socket, "WATCHDOG=1", Duration::from_secs(2));
+    assert_eq!(beat.last().map(String::as_str), Some("WATCHDOG=1\n"), "after SIGCONT: {beat:?}");
+    common::kill(pid, libc::SIGTERM);
+    let to_stopping = messages_until(&socket, "STOPPING=1", Duration::from_secs(10));
+    assert_eq!(to_stopping.last().map(String::as_str), Some("STOPPING=1\n"), "{to_stopping:?}");
+    assert!(child.0.take().unwrap().wait().unwrap().success());
+    let _ = std::fs::remove_file(&socket_path);
 }
 
 #[test]

@@ -206,6 +206,32 @@ else
     fail "quadpipe-control did not start again: $(prop quadpipe-control SubState)"
 fi
 
+fc_handovers() { inside journalctl -u quadpipe-fc --no-pager -o cat | grep 'control -> rc_passthrough' || true; }
+handed_over_again() { [ "$(fc_handovers | wc -l)" -gt "$handovers_before" ]; }
+
+# Control stopped (SIGSTOP): alive but silent. systemd's watchdog (WatchdogSec=) kills it, it
+# is not restarted, and the flight controller hands the sticks to the pilot; then it is
+# started again, for the checks below.
+handovers_before=$(fc_handovers | wc -l)
+inside systemctl kill -s STOP quadpipe-control || fail "systemctl kill -s STOP quadpipe-control"
+until_true 10 prop_is quadpipe-control ActiveState failed || true
+if [ "$(prop quadpipe-control Result)" = watchdog ] && [ "$(prop quadpipe-control NRestarts)" = 0 ]; then
+    pass "quadpipe-control stopped with SIGSTOP: killed by systemd's watchdog ($(prop quadpipe-control WatchdogUSec)), not restarted"
+else
+    fail "quadpipe-control stopped: $(prop quadpipe-control ActiveState), result $(prop quadpipe-control Result), NRestarts $(prop quadpipe-control NRestarts)"
+fi
+if until_true 2 handed_over_again; then
+    pass "quadpipe-fc: $(fc_handovers | tail -1)"
+else
+    fail "quadpipe-fc never switched to RC passthrough after control stopped"
+fi
+inside systemctl reset-failed quadpipe-control || true
+if inside timeout 15 systemctl start quadpipe-control && prop_is quadpipe-control SubState running; then
+    pass "quadpipe-control started again after its watchdog"
+else
+    fail "quadpipe-control did not start again after its watchdog: $(prop quadpipe-control SubState)"
+fi
+
 # A driver killed is restarted a second later, and its stream resumes.
 inside systemctl kill -s KILL quadpipe-mocap || fail "systemctl kill quadpipe-mocap"
 mocap_back() { prop_is quadpipe-mocap NRestarts 1 && prop_is quadpipe-mocap SubState running; }
@@ -224,8 +250,6 @@ fi
 
 # Control killed: not restarted; the flight controller hands the sticks to the pilot; the
 # drivers keep running.
-fc_handovers() { inside journalctl -u quadpipe-fc --no-pager -o cat | grep 'control -> rc_passthrough' || true; }
-handed_over_again() { [ "$(fc_handovers | wc -l)" -gt "$handovers_before" ]; }
 handovers_before=$(fc_handovers | wc -l)
 inside systemctl kill -s KILL quadpipe-control || fail "systemctl kill quadpipe-control"
 until_true 5 prop_is quadpipe-control ActiveState failed || true

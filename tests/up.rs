@@ -226,6 +226,21 @@ fn hover_runs_every_stage_counts_every_event_and_leaves_nothing_behind() {
     assert_clean(&inst, &s);
 }
 
+/// The flight controller passed the RC through once control's newest PWM was 50 ms old: its
+/// watchdog checks every millisecond, later when the host stalled the driver's loop (it reports
+/// its longest gap between ticks). Returns the PWM's age at the switch, in ms.
+fn assert_passed_through_on_the_watchdog(s: &Value) -> f64 {
+    let switch = &s["control_died"]["passthrough"];
+    let age = switch["pwm_age_at_switch_ms"].as_f64().unwrap_or_else(|| panic!("no passthrough switch: {s}"));
+    let fc_gap_ms = s["drivers"]["fc"]["fc"]["longest_tick_gap_ns"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no fc tick gap: {}", s["drivers"]))
+        / 1e6;
+    let latest_ms = 53.0_f64.max(50.0 + fc_gap_ms + 1.0);
+    assert!((50.0..=latest_ms).contains(&age), "switched with PWM {age} ms old (fc's longest tick gap {fc_gap_ms} ms)");
+    age
+}
+
 /// Starts a 20 s hover, waits until it flies on control's PWM, then SIGKILLs its control
 /// process.
 fn up_with_control_killed(inst: &str) -> Child {
@@ -245,20 +260,46 @@ fn control_killed_hands_over_to_rc_passthrough_then_up_stops_and_the_next_up_is_
     assert_ne!(code, Some(0), "up must fail when control dies: {stderr}");
     let died = &s["control_died"];
     assert!(died["status"].as_str().unwrap().contains("SIGKILL"), "{died}");
-    let switch = &died["passthrough"];
-    let age = switch["pwm_age_at_switch_ms"].as_f64().unwrap_or_else(|| panic!("no passthrough switch: {s}"));
-    // The watchdog fires when the newest PWM is older than 50 ms; it checks every millisecond,
-    // later when the host stalled the driver's loop (it reports its longest gap between ticks).
-    let fc_gap_ms = s["drivers"]["fc"]["fc"]["longest_tick_gap_ns"]
-        .as_f64()
-        .unwrap_or_else(|| panic!("no fc tick gap: {}", s["drivers"]))
-        / 1e6;
-    let latest_ms = 53.0_f64.max(50.0 + fc_gap_ms + 1.0);
-    assert!((50.0..=latest_ms).contains(&age), "switched with PWM {age} ms old (fc's longest tick gap {fc_gap_ms} ms)");
+    assert_passed_through_on_the_watchdog(&s);
     assert_clean(&inst, &s);
 
     let (code, s, stderr) = finish(spawn_up(&up_args(&inst, "hover", "2")));
     assert_eq!(code, Some(0), "the next up: {stderr}");
+    assert_clean(&inst, &s);
+}
+
+#[test]
+fn a_stalled_control_is_killed_and_counts_as_dead_but_a_stop_shorter_than_the_stall_timeout_is_ridden_out() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("stall");
+    let child = spawn_up(&up_args(&inst, "hover", "20"));
+    wait_for_log(&inst, "all services ready", Duration::from_secs(20));
+    let control = wait_for_process(&inst, "control", Duration::from_secs(5));
+    wait_until_flying(&inst, Duration::from_secs(10));
+    // Stopped for 0.15 s: the flight controller passes the RC through, then takes control's
+    // PWM again; `up` (supervisor.control_stall_s 0.5) leaves it be.
+    common::kill(control, libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(150));
+    common::kill(control, libc::SIGCONT);
+    wait_until_flying(&inst, Duration::from_secs(10));
+    // Stopped for good.
+    common::kill(control, libc::SIGSTOP);
+    let (code, s, stderr) = finish(child);
+    assert_ne!(code, Some(0), "up must fail when control stalls: {stderr}");
+    let log = std::fs::read_to_string(run_dir(&inst).join("up.log")).expect("up.log");
+    assert_eq!(log.matches("control stalled").count(), 1, "the short stop is not a stall:\n{log}");
+    assert!(s["result"].as_str().is_some_and(|r| r.contains("stalled")), "{}", s["result"]);
+    let died = &s["control_died"];
+    assert!(died["status"].as_str().unwrap().contains("SIGKILL"), "{died}");
+    let stalled = &died["stalled"];
+    assert!(stalled["process_state"].as_str().is_some_and(|p| p.contains("stopped by a signal")), "{stalled}");
+    let silent_s = stalled["silent_s"].as_f64().unwrap_or_else(|| panic!("{stalled}"));
+    assert!((0.5..2.0).contains(&silent_s), "killed after {silent_s} s of silence");
+    let age = assert_passed_through_on_the_watchdog(&s);
+    // Counted from control's last telemetry, stamped in the same cycle as its last PWM.
+    let after_ms = died["passthrough"]["after_death_ms"].as_f64().unwrap_or_else(|| panic!("{died}"));
+    assert!((after_ms - age).abs() < 2.0, "switched {after_ms} ms after the last telemetry, PWM {age} ms old");
+    assert!(s["run_seconds"].as_f64().unwrap() < 20.0, "ended by the stall, not --duration: {}", s["run_seconds"]);
     assert_clean(&inst, &s);
 }
 

@@ -61,6 +61,16 @@ pub fn notify_status(line: &str) {
     notify_service_manager(&[NotifyState::Status(line)]);
 }
 
+/// systemd's watchdog interval for this process (`WatchdogSec=` of its unit), if it has one.
+pub fn systemd_watchdog() -> Option<std::time::Duration> {
+    sd_notify::watchdog_enabled()
+}
+
+/// `WATCHDOG=1`: this process is alive and doing its work (nothing when systemd did not start it).
+pub fn notify_watchdog() {
+    notify_service_manager(&[NotifyState::Watchdog]);
+}
+
 /// Tells systemd this process is shutting down (nothing when systemd did not start it).
 pub fn notify_stopping() {
     notify_service_manager(&[NotifyState::Stopping]);
@@ -229,9 +239,48 @@ pub fn sched_fifo(priority: i32) -> std::io::Result<()> {
     }
 }
 
+/// The state letter of process `pid` from /proc/PID/stat (`R`, `S`, `D`, `T`, `t`, `Z`, ...);
+/// `None` once it is gone.
+pub fn process_state(pid: u32) -> Option<char> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // The command name is in parentheses and may hold spaces: the state follows the last ')'.
+    stat.rsplit_once(')').and_then(|(_, rest)| rest.trim_start().chars().next())
+}
+
+/// What a state letter of [`process_state`] means, for messages.
+pub fn describe_process_state(state: Option<char>) -> &'static str {
+    match state {
+        None => "gone",
+        Some('R') => "running",
+        Some('S') => "sleeping",
+        Some('D') => "in uninterruptible sleep (waiting on a device or the disk)",
+        Some('T') => "stopped by a signal (SIGSTOP or SIGTSTP)",
+        Some('t') => "stopped by a debugger",
+        Some('Z') | Some('X') => "dead",
+        Some(_) => "in an unusual state",
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_stopped_child_reads_as_stopped_and_a_reaped_one_as_gone() {
+        let mut child = std::process::Command::new("sleep").arg("10").spawn().expect("sleep starts");
+        // SAFETY: kill(2) on the child just spawned.
+        unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGSTOP) };
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+        while process_state(child.id()) != Some('T') && std::time::Instant::now() < deadline {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        let state = process_state(child.id());
+        let _ = child.kill();
+        let _ = child.wait();
+        assert_eq!(describe_process_state(state), "stopped by a signal (SIGSTOP or SIGTSTP)");
+        assert_eq!(process_state(child.id()), None, "reaped");
+        assert_eq!(describe_process_state(None), "gone");
+    }
 
     #[test]
     fn monotonic_clock_advances_and_sleep_until_reaches_the_deadline() {

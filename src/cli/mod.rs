@@ -50,7 +50,7 @@ enum Command {
     Kin(kin::KinArgs),
     /// Fault campaigns against the lockstep simulation.
     Faults(faults::FaultsArgs),
-    /// Publish bad samples, switch device faults or kill a process on purpose, to prove the failsafes.
+    /// Publish bad samples, switch device faults, or kill or freeze a process on purpose, to prove the failsafes.
     Inject(inject::InjectArgs),
     /// Change one PID's gains in the running control loop, and show the answer.
     Tune(tune::TuneArgs),

@@ -141,10 +141,11 @@ impl Supervised {
         status
     }
 
-    /// SIGTERM, then SIGKILL after `timeout`.
+    /// SIGTERM (and SIGCONT, so that a stopped child handles it), then SIGKILL after `timeout`.
     pub fn stop(&mut self, timeout: Duration) -> Option<ExitStatus> {
         let child = self.child.as_mut()?;
         signal(child.id(), libc::SIGTERM);
+        signal(child.id(), libc::SIGCONT);
         let deadline = Instant::now() + timeout;
         loop {
             if let Ok(Some(status)) = child.try_wait() {

@@ -1,7 +1,8 @@
 //! `quadpipe up`: the main job. Starts the simulated world and every driver and the control
 //! loop, waits until each is ready, flies the mission in real time, supervises the children
 //! (restarts drivers by policy; on control's death lets the flight controller's watchdog take
-//! over for the grace period, then stops), and ends with the latency summary.
+//! over for the grace period, then stops; a control alive but silent on the bus is killed and
+//! counts as dead), and ends with the latency summary.
 
 use super::supervise::{describe_status, wait_ready, ChildEvent, Log, Supervised, INTERRUPTED};
 use super::{print_json, CliError, ConfigArg};
@@ -273,6 +274,22 @@ struct Run<'a> {
     /// The flight recorder, with `--record`.
     recorder: Option<super::record::Recorder>,
     record_report: Option<super::record::RecordReport>,
+    /// Control found stalled, and killed for it.
+    control_stall: Option<ControlStall>,
+}
+
+/// Control alive but silent: no telemetry for `silent_s`.
+struct ControlStall {
+    silent_s: f64,
+    process_state: &'static str,
+    /// The stamp of its last telemetry (when it was last heard of), else when `up` saw the stall.
+    last_heard_ns: u64,
+}
+
+impl ControlStall {
+    fn describe(&self) -> String {
+        format!("stalled: alive but no telemetry for {:.2} s, its process {}", self.silent_s, self.process_state)
+    }
 }
 
 /// One driver's restart after a crash, until it says READY.
@@ -297,7 +314,12 @@ struct Watch {
     truth: Option<SimTruth>,
     last_control_fc: Option<FcOutput>,
     first_passthrough: Option<FcOutput>,
+    /// The first passthrough frame since the flight controller last sent control's PWM.
+    passthrough_since_control: Option<FcOutput>,
     fc_frames: u64,
+    /// When `up` last took a telemetry sample off the bus (after a drain, so a stall of `up`
+    /// itself does not look like control's), and that sample's stamp.
+    telemetry_heard: Option<(Instant, u64)>,
 }
 
 impl Watch {
@@ -355,22 +377,29 @@ impl Taps {
             for t in &self.telemetry_buf[..n] {
                 watch.note_telemetry(t, started.elapsed().as_secs_f64());
             }
+            if n > 0 {
+                watch.telemetry_heard = Some((Instant::now(), self.telemetry_buf[n - 1].stamp_ns));
+            }
         }
         if let Some(sub) = &self.fc {
             let (n, _) = ipc::drain(sub, &mut self.fc_buf, 128);
             for f in &self.fc_buf[..n] {
                 watch.fc_frames += 1;
                 match FcSource::from_u8(f.source) {
-                    Some(FcSource::Control) => watch.last_control_fc = Some(*f),
-                    Some(FcSource::RcPassthrough) if control_dead && watch.first_passthrough.is_none() => {
-                        watch.first_passthrough = Some(*f);
-                        note(
-                            log,
-                            &format!(
-                                "flight controller switched to RC passthrough (PWM {:.1} ms old)",
-                                f.pwm_age_ns as f64 / 1e6
-                            ),
-                        );
+                    Some(FcSource::Control) => {
+                        watch.last_control_fc = Some(*f);
+                        watch.passthrough_since_control = None;
+                    }
+                    Some(FcSource::RcPassthrough) => {
+                        watch.passthrough_since_control.get_or_insert(*f);
+                        if control_dead && watch.first_passthrough.is_none() {
+                            watch.first_passthrough = Some(*f);
+                            let age_ms = f.pwm_age_ns as f64 / 1e6;
+                            note(
+                                log,
+                                &format!("flight controller switched to RC passthrough (PWM {age_ms:.1} ms old)"),
+                            );
+                        }
                     }
                     _ => {}
                 }
@@ -430,6 +459,7 @@ impl<'a> Run<'a> {
             stop,
             recorder: None,
             record_report: None,
+            control_stall: None,
         }
     }
 
@@ -565,7 +595,10 @@ impl<'a> Run<'a> {
         note(&self.log, &format!("{name} exited: {desc}"));
         match name {
             "control" => {
-                *control_death = Some((at, at_ns, desc));
+                *control_death = Some(match &self.control_stall {
+                    Some(stall) => (at, stall.last_heard_ns, format!("{}; then {desc}, by up", stall.describe())),
+                    None => (at, at_ns, desc),
+                });
                 note(
                     &self.log,
                     &format!("control is dead: the rest keep running {grace:?} for the flight controller's watchdog"),
@@ -630,6 +663,12 @@ impl<'a> Run<'a> {
         };
         let end = self.args.duration.map(|d| started + Duration::from_secs_f64(d));
         let grace = Duration::from_secs_f64(self.cfg.supervisor.control_grace_s);
+        let stall_after = Duration::from_secs_f64(self.cfg.supervisor.control_stall_s);
+        // Control's telemetry is its heartbeat, from the moment every service is ready.
+        let heartbeat_since = (failure.is_none() && !interrupted && taps.telemetry.is_some()).then(Instant::now);
+        if taps.telemetry.is_none() {
+            note(&self.log, "warning: cannot read control's telemetry: a control that stalls would not be noticed");
+        }
         let mut last_status = Instant::now();
         while failure.is_none() && !interrupted {
             if process::stopping(stop) {
@@ -639,13 +678,19 @@ impl<'a> Run<'a> {
             if end.is_some_and(|e| Instant::now() >= e) {
                 break;
             }
-            if let Some((at, _, _)) = &control_death {
+            if let Some((at, _, desc)) = &control_death {
                 if at.elapsed() >= grace {
-                    failure = Some("control died".into());
+                    failure = Some(format!("control died ({desc})"));
                     break;
                 }
             }
             taps.take_into(&mut watch, started, control_death.is_some(), &self.log);
+            if let Some(since) = heartbeat_since.filter(|_| control_death.is_none() && self.control_stall.is_none()) {
+                let silent = watch.telemetry_heard.map_or(since, |(at, _)| at).elapsed();
+                if silent >= stall_after {
+                    self.kill_stalled_control(silent, &mut watch);
+                }
+            }
             if last_status.elapsed() >= Duration::from_secs(1) {
                 last_status = Instant::now();
                 if let Some(t) = &watch.truth {
@@ -701,6 +746,36 @@ impl<'a> Run<'a> {
             summary["faults"] = Value::Array(fault_reports);
         }
         Outcome { summary, failure }
+    }
+
+    /// Control is alive but has said nothing for `silent`: stopped, deadlocked or starved. The
+    /// flight controller passed the RC through long ago (its PWM watchdog); a control that woke
+    /// up again would take the sticks back from the pilot with its state of seconds ago, so it
+    /// is killed, and its exit then counts as its death.
+    fn kill_stalled_control(&mut self, silent: Duration, watch: &mut Watch) {
+        let Some(child) = self.children.get_mut("control").and_then(|c| c.child.as_mut()) else { return };
+        let stall = ControlStall {
+            silent_s: silent.as_secs_f64(),
+            process_state: process::describe_process_state(process::process_state(child.id())),
+            last_heard_ns: watch.telemetry_heard.map_or_else(process::monotonic_ns, |(_, stamp)| stamp),
+        };
+        note(&self.log, &format!("control {}: killing it, so that it cannot take the sticks back", stall.describe()));
+        let _ = child.kill();
+        if watch.first_passthrough.is_none() {
+            watch.first_passthrough = watch.passthrough_since_control;
+            if let Some(f) = &watch.first_passthrough {
+                let after_ms = (f.stamp_ns as f64 - stall.last_heard_ns as f64) / 1e6;
+                note(
+                    &self.log,
+                    &format!(
+                        "the flight controller had switched to RC passthrough {after_ms:.1} ms after control's last \
+                         telemetry (PWM {:.1} ms old)",
+                        f.pwm_age_ns as f64 / 1e6
+                    ),
+                );
+            }
+        }
+        self.control_stall = Some(stall);
     }
 
     /// Starts attempt `attempt` at bringing back a driver that died, as the policy allows;
@@ -844,7 +919,11 @@ impl<'a> Run<'a> {
                     "after_last_pwm_frame_ms": watch.last_control_fc.map(|l| (f.stamp_ns as f64 - l.stamp_ns as f64) / 1e6),
                 })
             });
-            out.insert("control_died".into(), json!({ "status": status, "passthrough": switch }));
+            let stalled = self
+                .control_stall
+                .as_ref()
+                .map(|s| json!({ "silent_s": s.silent_s, "process_state": s.process_state }));
+            out.insert("control_died".into(), json!({ "status": status, "stalled": stalled, "passthrough": switch }));
         }
         if let Some(r) = &self.record_report {
             let mut record = r.to_json();
@@ -871,26 +950,11 @@ fn print_table(s: &Value) {
         s["run_seconds"].as_f64().unwrap_or(0.0),
         s["result"].as_str().unwrap_or("?")
     );
-    println!(
-        "  {:<14} {:>8} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7}",
-        "stage", "count", "p50 us", "p99 us", "p99.9 us", "max us", "deadline", "misses"
-    );
-    for stage in ["wake_lateness", "compute", "cycle", "pose_age", "end_to_end"] {
-        let h = &s[stage];
-        let us = |k: &str| h[k].as_f64().unwrap_or(0.0) / 1000.0;
-        println!(
-            "  {:<14} {:>8} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>7}",
-            stage,
-            h["count"],
-            us("p50_ns"),
-            us("p99_ns"),
-            us("p999_ns"),
-            us("max_ns"),
-            us("deadline_ns"),
-            h["deadline_misses"]
-        );
+    if s["cycles"].is_null() {
+        println!("  control printed no summary (it was killed): its latency histograms are lost");
+    } else {
+        print_latency_table(s);
     }
-    println!("  cycles {}, cycles with a missed deadline {}", s["cycles"], s["deadline_misses"]);
     if let Some(services) = s["services"].as_object() {
         for (name, v) in services {
             println!("  {name:<20} {v}");
@@ -913,4 +977,27 @@ fn print_table(s: &Value) {
         }
     }
     println!("  logs, histograms and summaries: {}", s["run_dir"].as_str().unwrap_or("?"));
+}
+
+fn print_latency_table(s: &Value) {
+    println!(
+        "  {:<14} {:>8} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7}",
+        "stage", "count", "p50 us", "p99 us", "p99.9 us", "max us", "deadline", "misses"
+    );
+    for stage in ["wake_lateness", "compute", "cycle", "pose_age", "end_to_end"] {
+        let h = &s[stage];
+        let us = |k: &str| h[k].as_f64().unwrap_or(0.0) / 1000.0;
+        println!(
+            "  {:<14} {:>8} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>7}",
+            stage,
+            h["count"],
+            us("p50_ns"),
+            us("p99_ns"),
+            us("p999_ns"),
+            us("max_ns"),
+            us("deadline_ns"),
+            h["deadline_misses"]
+        );
+    }
+    println!("  cycles {}, cycles with a missed deadline {}", s["cycles"], s["deadline_misses"]);
 }

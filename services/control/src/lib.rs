@@ -3,7 +3,9 @@
 //! and telemetry, timing every stage against its deadline (SPEC §9, §10).
 //!
 //! The loop thread owns everything it touches; once a second it leaves a snapshot for a
-//! reporter thread (`try_lock`, never blocking), which prints the live status line.
+//! reporter thread (`try_lock`, never blocking), which prints the live status line, and every
+//! cycle it stores its cycle count, the heartbeat that thread passes on to systemd's watchdog
+//! (`WatchdogSec=` in the unit) while the loop goes on.
 
 pub mod bench;
 pub mod cycle;
@@ -26,8 +28,9 @@ use serde_json::{json, Value};
 use std::ffi::OsString;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 #[derive(Parser, Debug)]
 #[command(name = "quadpipe-control", version, about = "The pinned fixed-rate control loop of quadpipe")]
@@ -104,7 +107,13 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
     }
 
     let snapshot = Arc::new(Mutex::new(Snapshot::default()));
-    let reporter = (!args.quiet).then(|| spawn_reporter(Arc::clone(&snapshot)));
+    let heartbeat = Arc::new(AtomicU64::new(0));
+    let watchdog = process::systemd_watchdog();
+    let reporter = (!args.quiet || watchdog.is_some()).then(|| {
+        let report =
+            Report { snapshot: Arc::clone(&snapshot), heartbeat: Arc::clone(&heartbeat), print: !args.quiet, watchdog };
+        spawn_reporter(report)
+    });
 
     let lc = &cfg.control_loop;
     let status = rt::apply(&rt::RtRequest::from_config(lc, args.no_rt));
@@ -138,6 +147,7 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
     while !stopping(&stop) && end.is_none_or(|e| next < e) {
         let wake = process::wait_until_ns(next, spin_ns, warm_ns, || control.warm_up(next));
         control.run_cycle(next, wake);
+        heartbeat.store(control.cycles, Ordering::Relaxed);
         if let (Some(a), Some(stamp)) = (aligner.as_mut(), control.new_pose_stamp) {
             next = next.wrapping_add_signed(-a.observe(next, stamp));
         }
@@ -198,22 +208,46 @@ fn leave_snapshot(snapshot: &Mutex<Snapshot>, control: &ControlLoop, done: bool)
     }
 }
 
-fn spawn_reporter(snapshot: Arc<Mutex<Snapshot>>) -> std::thread::JoinHandle<()> {
+/// What the reporter thread reads, and what it does with it.
+struct Report {
+    snapshot: Arc<Mutex<Snapshot>>,
+    heartbeat: Arc<AtomicU64>,
+    /// Print the live status line (and send it to systemd) once a second.
+    print: bool,
+    /// systemd's watchdog interval: WATCHDOG=1 goes out while the heartbeat advances.
+    watchdog: Option<Duration>,
+}
+
+fn spawn_reporter(report: Report) -> std::thread::JoinHandle<()> {
+    // Four looks per watchdog interval, so that one late look does not miss it.
+    let tick = report
+        .watchdog
+        .map_or(Duration::from_millis(200), |w| (w / 4).clamp(Duration::from_millis(10), Duration::from_millis(200)));
     std::thread::spawn(move || {
-        let mut last_cycles = u64::MAX;
+        let (mut last_printed, mut last_beat) = (u64::MAX, 0);
+        let mut printed_at = Instant::now();
         loop {
-            std::thread::sleep(Duration::from_millis(200));
-            let s = match snapshot.lock() {
+            std::thread::sleep(tick);
+            let beat = report.heartbeat.load(Ordering::Relaxed);
+            if report.watchdog.is_some() && beat != last_beat {
+                last_beat = beat;
+                process::notify_watchdog();
+            }
+            let s = match report.snapshot.lock() {
                 Ok(s) => *s,
                 Err(_) => return,
             };
             if s.done {
                 return;
             }
-            if s.cycles == last_cycles || s.cycles == 0 {
+            if !report.print
+                || s.cycles == last_printed
+                || s.cycles == 0
+                || printed_at.elapsed() < Duration::from_millis(900)
+            {
                 continue;
             }
-            last_cycles = s.cycles;
+            (last_printed, printed_at) = (s.cycles, Instant::now());
             let us = |ns: u64| ns as f64 / 1000.0;
             let line = format!(
                 "cycles {} missed {} | p99 us: wake {:.1} compute {:.2} cycle {:.1} pose_age {:.0} e2e {:.0} | quad {} arm {} failsafe {}",

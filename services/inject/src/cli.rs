@@ -13,14 +13,14 @@ use std::ffi::OsString;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-/// Publish bad samples, switch device faults or kill a process on purpose, to prove the
-/// failsafes (`--list` names the faults).
+/// Publish bad samples, switch device faults, or kill or freeze a process on purpose, to prove
+/// the failsafes (`--list` names the faults).
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct InjectOptions {
-    /// The fault (see --list); `kill` takes the process as a second word: `kill servo`.
+    /// The fault (see --list); `kill` and `freeze` take the process as a second word: `kill servo`.
     #[arg(value_name = "FAULT", required_unless_present = "list")]
     pub fault: Option<String>,
-    /// For `kill`: servo, rc, fc, mocap, sim or control.
+    /// For `kill` and `freeze`: servo, rc, fc, mocap, sim or control.
     #[arg(value_name = "TARGET")]
     pub target: Option<String>,
     /// Seconds to wait before injecting.

@@ -15,10 +15,10 @@ pub enum InjectError {
         "no real sample on {service} within {waited_s} s to copy (is its publisher running on instance {instance:?}?)"
     )]
     NoSample { service: String, instance: String, waited_s: f64 },
-    #[error("kill {name}: no live process of it on instance {instance:?} (searched /proc/*/cmdline for {searched})")]
-    ProcessNotFound { name: String, instance: String, searched: String },
-    #[error("kill {name}: SIGKILL to pid {pid} failed: {detail}")]
-    KillFailed { name: String, pid: u32, detail: String },
+    #[error("{fault}: no live process of it on instance {instance:?} (searched /proc/*/cmdline for {searched})")]
+    ProcessNotFound { fault: String, instance: String, searched: String },
+    #[error("{fault}: {signal} to pid {pid} failed: {detail}")]
+    SignalFailed { fault: String, signal: &'static str, pid: u32, detail: String },
     #[error("reading /proc: {0}")]
     Proc(String),
 }

@@ -3,8 +3,9 @@
 use quadpipe_shared::ipc;
 use quadpipe_shared::msg::DeviceFault;
 
-/// Processes `kill NAME` can target: the drivers `up` restarts, and control.
-pub const KILL_TARGETS: [&str; 6] = ["servo", "rc", "fc", "mocap", "sim", "control"];
+/// Processes `kill NAME` and `freeze NAME` can target: the drivers `up` restarts, the
+/// simulator and control.
+pub const PROCESS_TARGETS: [&str; 6] = ["servo", "rc", "fc", "mocap", "sim", "control"];
 
 /// One fault to inject.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
@@ -27,8 +28,11 @@ pub enum Fault {
     TuneBad,
     /// A device fault the simulated world shows, switched through `sim/fault`.
     Device(DeviceFault),
-    /// SIGKILL the process of a service (one of [`KILL_TARGETS`]).
+    /// SIGKILL the process of a service (one of [`PROCESS_TARGETS`]).
     Kill(String),
+    /// SIGSTOP the process of a service for `--for`, then SIGCONT (a process that hangs: a
+    /// deadlock, a debugger, a starved CPU).
+    Freeze(String),
 }
 
 /// The faults published as samples beside the real publisher, in listing order.
@@ -60,7 +64,8 @@ impl Fault {
     pub fn parse(name: &str) -> Option<Fault> {
         let words: Vec<&str> = name.split_whitespace().collect();
         match words.as_slice() {
-            ["kill", target] => KILL_TARGETS.contains(target).then(|| Fault::Kill((*target).to_string())),
+            ["kill", target] => PROCESS_TARGETS.contains(target).then(|| Fault::Kill((*target).to_string())),
+            ["freeze", target] => PROCESS_TARGETS.contains(target).then(|| Fault::Freeze((*target).to_string())),
             [one] => SAMPLE_FAULTS
                 .iter()
                 .find(|f| f.name() == *one)
@@ -82,6 +87,7 @@ impl Fault {
             Fault::TuneBad => "tune-bad".into(),
             Fault::Device(d) => d.name().into(),
             Fault::Kill(target) => format!("kill {target}"),
+            Fault::Freeze(target) => format!("freeze {target}"),
         }
     }
 
@@ -89,7 +95,8 @@ impl Fault {
     pub fn all() -> Vec<Fault> {
         let mut all = SAMPLE_FAULTS.to_vec();
         all.extend(DeviceFault::ALL.into_iter().map(Fault::Device));
-        all.extend(KILL_TARGETS.iter().map(|t| Fault::Kill((*t).to_string())));
+        all.extend(PROCESS_TARGETS.iter().map(|t| Fault::Kill((*t).to_string())));
+        all.extend(PROCESS_TARGETS.iter().map(|t| Fault::Freeze((*t).to_string())));
         all
     }
 
@@ -117,6 +124,7 @@ impl Fault {
             Fault::Device(DeviceFault::RcLoss) => "the simulated RC receiver sends no frames (sim/fault)",
             Fault::Device(DeviceFault::BlockSlip) => "the held block slips out of the gripper (sim/fault, one-shot)",
             Fault::Kill(_) => "SIGKILL the service's process on this instance",
+            Fault::Freeze(_) => "SIGSTOP the service's process on this instance for --for (1 s), then SIGCONT",
         }
     }
 
@@ -127,11 +135,11 @@ impl Fault {
             Fault::ServoError => Channel::Servo,
             Fault::TuneBad => Channel::Tune,
             Fault::Device(_) => Channel::SimFault,
-            Fault::Kill(_) => Channel::Process,
+            Fault::Kill(_) | Fault::Freeze(_) => Channel::Process,
         }
     }
 
-    /// The service the fault is published on ("process" for a kill).
+    /// The service the fault is published on ("process" for a kill or a freeze).
     pub fn service(&self) -> &'static str {
         match self.channel() {
             Channel::Pose => ipc::POSE.name,
@@ -144,7 +152,7 @@ impl Fault {
     }
 
     /// The publishing rate when `--rate` is not given; `None` for faults that do not publish
-    /// at a rate (device faults, kills).
+    /// at a rate (device faults, kills, freezes).
     pub fn default_rate_hz(&self) -> Option<f64> {
         match self {
             Fault::PoseNan | Fault::PoseJump | Fault::PoseStale | Fault::PoseFrozen => Some(120.0),
@@ -152,7 +160,7 @@ impl Fault {
             Fault::RcGlitch => Some(50.0),
             Fault::ServoError => Some(100.0),
             Fault::TuneBad => Some(10.0),
-            Fault::Device(_) | Fault::Kill(_) => None,
+            Fault::Device(_) | Fault::Kill(_) | Fault::Freeze(_) => None,
         }
     }
 
@@ -187,13 +195,18 @@ mod tests {
         for fault in Fault::all() {
             assert_eq!(Fault::parse(&fault.name()), Some(fault.clone()), "{fault}");
         }
-        assert_eq!(Fault::all_names().len(), 8 + 6 + 6);
+        assert_eq!(Fault::all_names().len(), 8 + 6 + 6 + 6);
         assert_eq!(Fault::parse("  kill   control "), Some(Fault::Kill("control".into())));
+        assert_eq!(Fault::parse("freeze control"), Some(Fault::Freeze("control".into())));
+        assert_eq!(Fault::Freeze("mocap".into()).default_for_s(), 1.0);
+        assert!(!Fault::Freeze("mocap".into()).is_one_shot());
     }
 
     #[test]
     fn unknown_names_do_not_parse() {
-        for bad in ["", "pose", "kill", "kill nothing", "kill servo rc", "pose-nan extra", "POSE-NAN"] {
+        for bad in
+            ["", "pose", "kill", "kill nothing", "kill servo rc", "freeze", "freeze up", "pose-nan extra", "POSE-NAN"]
+        {
             assert_eq!(Fault::parse(bad), None, "{bad:?}");
         }
     }

@@ -1,7 +1,7 @@
 //! One scheduled injection: which fault, when, for how long, how fast.
 
 use crate::error::InjectError;
-use crate::fault::{Fault, KILL_TARGETS};
+use crate::fault::{Fault, PROCESS_TARGETS};
 use quadpipe_shared::config::FailsafeConfig;
 use quadpipe_shared::msg::{DeviceFault, SERVO_COUNT};
 use quadpipe_shared::Config;
@@ -105,9 +105,10 @@ impl Injection {
         if uses_servo && self.param as usize >= SERVO_COUNT {
             return bad(format!("--param (param) {}: servo index must be from 0 to {}", self.param, SERVO_COUNT - 1));
         }
-        if let Fault::Kill(target) = &self.fault {
-            if !KILL_TARGETS.contains(&target.as_str()) {
-                return bad(format!("cannot kill {target:?}; one of: {}", KILL_TARGETS.join(", ")));
+        if let Fault::Kill(target) | Fault::Freeze(target) = &self.fault {
+            if !PROCESS_TARGETS.contains(&target.as_str()) {
+                let verb = if matches!(self.fault, Fault::Kill(_)) { "kill" } else { "freeze" };
+                return bad(format!("cannot {verb} {target:?}; one of: {}", PROCESS_TARGETS.join(", ")));
             }
         }
         Ok(())

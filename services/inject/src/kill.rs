@@ -1,10 +1,11 @@
-//! `kill NAME`: SIGKILL the process of a service on this instance, found by its command line.
+//! `kill NAME`: SIGKILL the process of a service on this instance, found by its command line
+//! (the search and the signal serve `freeze NAME` too).
 
 use crate::context::RunContext;
 use crate::error::InjectError;
 use crate::report::InjectReport;
 use crate::schedule::wait_until;
-use quadpipe_shared::process::monotonic_ns;
+use quadpipe_shared::process::{monotonic_ns, process_state};
 use std::path::Path;
 
 /// How long the injector waits for a killed process to be gone (or a zombie).
@@ -40,13 +41,6 @@ fn read_cmdline(pid: u32) -> Option<Vec<String>> {
     (!argv.is_empty()).then_some(argv)
 }
 
-/// The process state letter from /proc/PID/stat (`Z` for a zombie); `None` once it is gone.
-fn process_state(pid: u32) -> Option<char> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    // The command name is in parentheses and may hold spaces: the state follows the last ')'.
-    stat.rsplit_once(')').and_then(|(_, rest)| rest.trim_start().chars().next())
-}
-
 fn is_dead(pid: u32) -> bool {
     matches!(process_state(pid), None | Some('Z') | Some('X'))
 }
@@ -66,31 +60,50 @@ pub fn find_service_processes(name: &str, instance: &str) -> Result<Vec<u32>, In
     Ok(pids)
 }
 
+/// The live processes of service `name` on the instance, or the error that names what was
+/// searched for.
+pub(crate) fn find_targets(ctx: &RunContext, name: &str) -> Result<Vec<u32>, InjectError> {
+    let pids = find_service_processes(name, ctx.instance)?;
+    if pids.is_empty() {
+        return Err(InjectError::ProcessNotFound {
+            fault: ctx.injection.fault.name(),
+            instance: ctx.instance.to_string(),
+            searched: search_pattern(name, ctx.instance),
+        });
+    }
+    Ok(pids)
+}
+
+/// Sends `signal` to `pid`: `Ok(false)` when the process was already gone.
+pub(crate) fn send_signal(pid: u32, signal: libc::c_int) -> std::io::Result<bool> {
+    let raw = libc::pid_t::try_from(pid).map_err(|_| std::io::Error::from_raw_os_error(libc::ESRCH))?;
+    // SAFETY: kill(2) with a pid read from /proc and a valid signal number.
+    if unsafe { libc::kill(raw, signal) } == 0 {
+        return Ok(true);
+    }
+    let err = std::io::Error::last_os_error();
+    if err.raw_os_error() == Some(libc::ESRCH) {
+        Ok(false)
+    } else {
+        Err(err)
+    }
+}
+
 pub(crate) fn run(ctx: &RunContext, name: &str) -> Result<InjectReport, InjectError> {
     let mut report = ctx.report();
     if !wait_until(ctx.start_ns, ctx.stop, &mut || {}) {
         report.stopped = true;
         return Ok(report);
     }
-    let pids = find_service_processes(name, ctx.instance)?;
-    if pids.is_empty() {
-        return Err(InjectError::ProcessNotFound {
-            name: name.to_string(),
-            instance: ctx.instance.to_string(),
-            searched: search_pattern(name, ctx.instance),
-        });
-    }
+    let pids = find_targets(ctx, name)?;
     for &pid in &pids {
-        let Ok(raw) = libc::pid_t::try_from(pid) else { continue };
-        // SAFETY: kill(2) with a pid read from /proc and a valid signal number.
-        let rc = unsafe { libc::kill(raw, libc::SIGKILL) };
-        if rc != 0 {
-            let err = std::io::Error::last_os_error();
-            // Gone between the search and the signal: it is dead, as wanted.
-            if err.raw_os_error() != Some(libc::ESRCH) {
-                return Err(InjectError::KillFailed { name: name.to_string(), pid, detail: err.to_string() });
-            }
-        }
+        // Gone between the search and the signal: it is dead, as wanted.
+        send_signal(pid, libc::SIGKILL).map_err(|e| InjectError::SignalFailed {
+            fault: ctx.injection.fault.name(),
+            signal: "SIGKILL",
+            pid,
+            detail: e.to_string(),
+        })?;
         report.note_action(monotonic_ns());
         report.killed_pids.push(pid);
     }

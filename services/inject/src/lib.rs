@@ -6,7 +6,8 @@
 //!   injector subscribes to the service and skips injected samples), or bad tune commands.
 //!   Injected samples carry seq numbers from [`INJECTED_SEQ_FLOOR`] up, never a real one's.
 //! - Device faults switch a fault of the simulated world on and off through `sim/fault`.
-//! - `kill NAME` sends SIGKILL to the service's process on the instance.
+//! - `kill NAME` sends SIGKILL to the service's process on the instance; `freeze NAME` stops it
+//!   (SIGSTOP) for `--for`, then lets it go on (SIGCONT).
 //!
 //! In-process use (what `quadpipe up --faults` and the tests do): [`inject`], or
 //! [`Injector::open`] then [`Injector::run`] to separate opening the ports from the run.
@@ -17,6 +18,7 @@ mod context;
 mod device;
 pub mod error;
 pub mod fault;
+mod freeze;
 pub mod injection;
 pub mod kill;
 mod latest;
@@ -28,7 +30,7 @@ pub mod tune;
 
 pub use cli::{run, InjectOptions};
 pub use error::InjectError;
-pub use fault::{Fault, KILL_TARGETS};
+pub use fault::{Fault, PROCESS_TARGETS};
 pub use injection::Injection;
 pub use latest::FIRST_SAMPLE_TIMEOUT_NS;
 pub use report::{InjectReport, TuneAck};
@@ -72,12 +74,12 @@ pub struct Injector {
 }
 
 impl Injector {
-    /// Validates the injection and opens what it publishes on (nothing for a kill).
+    /// Validates the injection and opens what it publishes on (nothing for a kill or a freeze).
     pub fn open(instance: &str, injection: &Injection) -> Result<Self, InjectError> {
         injection.validate()?;
         ipc::validate_instance(instance)?;
         let (ports, bus, residue) = match &injection.fault {
-            Fault::Kill(_) => (Ports::Process, None, None),
+            Fault::Kill(_) | Fault::Freeze(_) => (Ports::Process, None, None),
             fault => {
                 let residue = ipc::InstanceResidue(instance.to_string());
                 let b = Bus::open(instance, NODE_NAME)?;
@@ -86,7 +88,7 @@ impl Injector {
                     Fault::ServoError => Ports::Servo(Box::new(CopyPorts::open(&b, &ipc::SERVO_STATUS)?)),
                     Fault::TuneBad => Ports::Tune(TunePorts::open(&b)?),
                     Fault::Device(_) => Ports::Device(DevicePorts::open(&b)?),
-                    Fault::Kill(_) => Ports::Process,
+                    Fault::Kill(_) | Fault::Freeze(_) => Ports::Process,
                     Fault::PoseNan | Fault::PoseJump | Fault::PoseStale | Fault::PoseFrozen | Fault::PoseFlood => {
                         Ports::Pose(Box::new(CopyPorts::open(&b, &ipc::POSE)?))
                     }
@@ -113,6 +115,7 @@ impl Injector {
             (Ports::Tune(p), _) => tune::run(p, &ctx),
             (Ports::Device(p), Fault::Device(d)) => device::run(p, &ctx, *d),
             (_, Fault::Kill(name)) => kill::run(&ctx, name),
+            (_, Fault::Freeze(name)) => freeze::run(&ctx, name),
             (_, fault) => Err(InjectError::Invalid(format!("{fault}: no port open for it"))),
         };
         if !matches!(self.ports, Ports::Process) {

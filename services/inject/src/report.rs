@@ -20,9 +20,9 @@ pub struct TuneAck {
 pub struct InjectReport {
     pub fault: String,
     pub instance: String,
-    /// Service published on (`process` for a kill).
+    /// Service published on (`process` for a kill or a freeze).
     pub service: String,
-    /// Samples or commands sent (processes signalled, for a kill).
+    /// Samples or commands sent (processes signalled, for a kill or a freeze).
     pub published: u64,
     /// Schedule slots dropped because the injector fell behind by more than its lag budget.
     pub skipped: u64,
@@ -41,6 +41,10 @@ pub struct InjectReport {
     pub tune_unacknowledged: u64,
     /// `kill`: the processes signalled.
     pub killed_pids: Vec<u32>,
+    /// `freeze`: the processes stopped, and those of them gone (killed, by `up` perhaps) by
+    /// the time they were to go on.
+    pub frozen_pids: Vec<u32>,
+    pub gone_when_resumed: Vec<u32>,
     /// Things that went wrong without stopping the injection (a bad tune applied, a fault
     /// command nobody received, a killed process still alive). Empty when all is well.
     pub problems: Vec<String>,
@@ -82,10 +86,12 @@ impl InjectReport {
     /// One line for people.
     pub fn summary_line(&self) -> String {
         let seconds = self.ended_ns.saturating_sub(self.started_ns) as f64 * 1e-9;
-        let mut line = format!(
-            "{}: {} published on {} (instance {}) over {seconds:.3} s",
-            self.fault, self.published, self.service, self.instance
-        );
+        let what = if self.service == "process" {
+            format!("{} process(es) signalled", self.published)
+        } else {
+            format!("{} published on {}", self.published, self.service)
+        };
+        let mut line = format!("{}: {what} (instance {}) over {seconds:.3} s", self.fault, self.instance);
         if self.skipped > 0 {
             line.push_str(&format!(", {} slots skipped (fell behind)", self.skipped));
         }
@@ -100,6 +106,14 @@ impl InjectReport {
         if !self.killed_pids.is_empty() {
             let pids: Vec<String> = self.killed_pids.iter().map(u32::to_string).collect();
             line.push_str(&format!(", killed pid {}", pids.join(", ")));
+        }
+        if !self.frozen_pids.is_empty() {
+            let pids: Vec<String> = self.frozen_pids.iter().map(u32::to_string).collect();
+            line.push_str(&format!(", froze pid {}", pids.join(", ")));
+        }
+        if !self.gone_when_resumed.is_empty() {
+            let pids: Vec<String> = self.gone_when_resumed.iter().map(u32::to_string).collect();
+            line.push_str(&format!(" (pid {} gone before it was resumed)", pids.join(", ")));
         }
         if self.stopped {
             line.push_str(", stopped early");

@@ -227,6 +227,10 @@ pub struct SupervisorConfig {
     pub restart_window_s: f64,
     /// After control dies, how long the rest keep running (flight-controller watchdog).
     pub control_grace_s: f64,
+    /// Control stalled (alive, but no telemetry for this long): `up` kills it, and it counts as
+    /// dead from then on. Well above the flight controller's PWM watchdog, which has handed the
+    /// sticks to the pilot by then, and above the host's own stalls (tens of ms).
+    pub control_stall_s: f64,
     /// How long a child may take to report ready: at start-up `up` then gives up; a driver's
     /// restart not ready in time is killed and counts as one more failure.
     pub ready_timeout_s: f64,

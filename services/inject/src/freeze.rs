@@ -1,0 +1,69 @@
+//! `freeze NAME`: SIGSTOP the process of a service on this instance for `--for`, then SIGCONT:
+//! a process alive but doing nothing, as a deadlock, a debugger or a starved CPU leaves it.
+
+use crate::context::RunContext;
+use crate::error::InjectError;
+use crate::kill::{find_targets, send_signal};
+use crate::report::InjectReport;
+use crate::schedule::wait_until;
+use quadpipe_shared::process::monotonic_ns;
+
+/// The processes stopped so far: they go on when this drops, however the injection ends (its
+/// time is up, the stop flag, an error while stopping the next one, a panic).
+struct Frozen {
+    pids: Vec<u32>,
+    gone_when_resumed: Vec<u32>,
+    problems: Vec<String>,
+}
+
+impl Frozen {
+    fn resume(&mut self) {
+        for pid in std::mem::take(&mut self.pids) {
+            match send_signal(pid, libc::SIGCONT) {
+                Ok(true) => {}
+                Ok(false) => self.gone_when_resumed.push(pid),
+                Err(e) => self.problems.push(format!("SIGCONT to pid {pid} failed: {e}; it is still stopped")),
+            }
+        }
+    }
+}
+
+impl Drop for Frozen {
+    fn drop(&mut self) {
+        self.resume();
+    }
+}
+
+pub(crate) fn run(ctx: &RunContext, name: &str) -> Result<InjectReport, InjectError> {
+    let mut report = ctx.report();
+    if !wait_until(ctx.start_ns, ctx.stop, &mut || {}) {
+        report.stopped = true;
+        return Ok(report);
+    }
+    let pids = find_targets(ctx, name)?;
+    let mut frozen = Frozen { pids: Vec::new(), gone_when_resumed: Vec::new(), problems: Vec::new() };
+    for &pid in &pids {
+        let delivered = send_signal(pid, libc::SIGSTOP).map_err(|e| InjectError::SignalFailed {
+            fault: ctx.injection.fault.name(),
+            signal: "SIGSTOP",
+            pid,
+            detail: e.to_string(),
+        })?;
+        if delivered {
+            frozen.pids.push(pid);
+            report.frozen_pids.push(pid);
+            report.note_action(monotonic_ns());
+        }
+    }
+    if !wait_until(monotonic_ns() + ctx.duration_ns(), ctx.stop, &mut || {}) {
+        report.stopped = true;
+    }
+    frozen.resume();
+    if !report.frozen_pids.is_empty() {
+        // It acted until the processes went on.
+        report.ended_ns = monotonic_ns();
+    }
+    report.gone_when_resumed = std::mem::take(&mut frozen.gone_when_resumed);
+    report.problems.append(&mut frozen.problems);
+    Ok(report)
+}
