@@ -115,13 +115,13 @@ fn every_unit_starts_a_service_binary_with_options_it_has_and_up_s_restart_polic
         for variable in exec.iter().filter_map(|a| a.strip_prefix("${").and_then(|a| a.strip_suffix('}'))) {
             assert!(env.contains_key(variable), "{file}: ${{{variable}}} is not set in quadpipe.env");
         }
+        // Alive but stalled is dead too, as under `up` (pings come every quarter of it).
+        let watchdog: f64 = one(unit, "Service.WatchdogSec", file).parse().unwrap();
+        assert!((1.0..=10.0).contains(&watchdog), "{file}: WatchdogSec {watchdog}");
         let restart = one(unit, "Service.Restart", file);
         if binary == "quadpipe-control" {
             // When control dies, the flight controller's watchdog hands over to the pilot.
             assert_eq!(restart, "no", "{file}");
-            // Alive but silent is dead too, as under `up` (its pings come every 200 ms).
-            let watchdog: f64 = one(unit, "Service.WatchdogSec", file).parse().unwrap();
-            assert!((1.0..=10.0).contains(&watchdog), "{file}: WatchdogSec {watchdog}");
         } else {
             assert_eq!(restart, "on-failure", "{file}");
             // A window opened by the first start after the last one ended: a driver that ran a
@@ -229,12 +229,28 @@ fn control_started_by_systemd_says_ready_then_its_status_then_stopping() {
 
 #[test]
 fn control_under_systemds_watchdog_beats_while_its_loop_goes_on_and_not_while_it_is_stopped() {
-    let (socket, socket_path) = notify_socket("watchdog");
-    let inst = instance("sdwatchdog");
+    // --quiet prints no status line, but the watchdog is still fed.
+    feeds_the_watchdog_while_it_runs_and_not_while_it_is_stopped(
+        "quadpipe-control",
+        &["--no-rt", "--quiet", "--duration", "30"],
+    );
+}
+
+#[test]
+fn a_driver_under_systemds_watchdog_feeds_it_from_its_loop_and_not_while_it_is_stopped() {
+    feeds_the_watchdog_while_it_runs_and_not_while_it_is_stopped("quadpipe-mocap", &["--listen", "127.0.0.1:0"]);
+}
+
+/// Started with `$WATCHDOG_USEC` (1 s, as systemd's `WatchdogSec=1` would), `binary` sends
+/// `WATCHDOG=1` from READY on, none while it is stopped (SIGSTOP), and again once continued.
+fn feeds_the_watchdog_while_it_runs_and_not_while_it_is_stopped(binary: &str, args: &[&str]) {
+    let (socket, socket_path) = notify_socket(&format!("watchdog-{binary}"));
+    let inst = instance(&format!("wd{}", &binary["quadpipe-".len()..]));
     let _on_failure = ipc::InstanceResidue(inst.clone());
     let mut child = KillOnDrop(Some(
-        Command::new(built_binary("quadpipe-control"))
-            .args(["--no-rt", "--quiet", "--duration", "30", "--instance", &inst, "--config"])
+        Command::new(built_binary(binary))
+            .args(args)
+            .args(["--instance", &inst, "--config"])
             .arg(repo_root().join("config/default.toml"))
             .env("NOTIFY_SOCKET", &socket_path)
             .env("WATCHDOG_USEC", "1000000")
@@ -245,16 +261,15 @@ fn control_under_systemds_watchdog_beats_while_its_loop_goes_on_and_not_while_it
     ));
     let pid = child.0.as_ref().unwrap().id();
     let to_ready = messages_until(&socket, "READY=1", Duration::from_secs(10));
-    assert_eq!(to_ready.last().map(String::as_str), Some("READY=1\n"), "{to_ready:?}");
-    // --quiet prints no status line, but the watchdog is still fed.
+    assert_eq!(to_ready.last().map(String::as_str), Some("READY=1\n"), "{binary}: {to_ready:?}");
     for _ in 0..3 {
         let beat = messages_until(&socket, "WATCHDOG=1", Duration::from_secs(2));
-        assert_eq!(beat.last().map(String::as_str), Some("WATCHDOG=1\n"), "{beat:?}");
+        assert_eq!(beat.last().map(String::as_str), Some("WATCHDOG=1\n"), "{binary}: {beat:?}");
     }
     common::kill(pid, libc::SIGSTOP);
     let deadline = Instant::now() + Duration::from_secs(5);
     while quadpipe_shared::process::process_state(pid) != Some('T') {
-        assert!(Instant::now() < deadline, "control did not stop");
+        assert!(Instant::now() < deadline, "{binary} did not stop");
         std::thread::sleep(Duration::from_millis(2));
     }
     // What it sent before it stopped is in the socket already.
@@ -263,14 +278,14 @@ fn control_under_systemds_watchdog_beats_while_its_loop_goes_on_and_not_while_it
     while socket.recv(&mut buf).is_ok() {}
     socket.set_nonblocking(false).unwrap();
     let while_stopped = messages_until(&socket, "WATCHDOG=1", Duration::from_millis(1500));
-    assert!(while_stopped.is_empty(), "a stopped control fed the watchdog: {while_stopped:?}");
+    assert!(while_stopped.is_empty(), "a stopped {binary} fed the watchdog: {while_stopped:?}");
     common::kill(pid, libc::SIGCONT);
     let beat = messages_until(&socket, "WATCHDOG=1", Duration::from_secs(2));
-    assert_eq!(beat.last().map(String::as_str), Some("WATCHDOG=1\n"), "after SIGCONT: {beat:?}");
+    assert_eq!(beat.last().map(String::as_str), Some("WATCHDOG=1\n"), "{binary} after SIGCONT: {beat:?}");
     common::kill(pid, libc::SIGTERM);
     let to_stopping = messages_until(&socket, "STOPPING=1", Duration::from_secs(10));
-    assert_eq!(to_stopping.last().map(String::as_str), Some("STOPPING=1\n"), "{to_stopping:?}");
-    assert!(child.0.take().unwrap().wait().unwrap().success());
+    assert_eq!(to_stopping.last().map(String::as_str), Some("STOPPING=1\n"), "{binary}: {to_stopping:?}");
+    assert!(child.0.take().unwrap().wait().unwrap().success(), "{binary} exited");
     let _ = std::fs::remove_file(&socket_path);
 }
 

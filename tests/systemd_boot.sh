@@ -232,6 +232,17 @@ else
     fail "quadpipe-control did not start again after its watchdog: $(prop quadpipe-control SubState)"
 fi
 
+# A driver stopped (SIGSTOP) no longer feeds its watchdog: systemd kills it and, as on a
+# failure, restarts it.
+inside systemctl kill -s STOP quadpipe-servo || fail "systemctl kill -s STOP quadpipe-servo"
+servo_back() { prop_is quadpipe-servo NRestarts 1 && prop_is quadpipe-servo SubState running; }
+servo_watchdog() { inside journalctl -u quadpipe-servo --no-pager -o cat | grep -m1 -i 'watchdog timeout' || true; }
+if until_true 15 servo_back && [ -n "$(servo_watchdog)" ]; then
+    pass "quadpipe-servo stopped with SIGSTOP: '$(servo_watchdog)', restarted (NRestarts 1), running"
+else
+    fail "quadpipe-servo stopped: NRestarts $(prop quadpipe-servo NRestarts), $(prop quadpipe-servo SubState), journal: '$(servo_watchdog)'"
+fi
+
 # A driver killed is restarted a second later, and its stream resumes.
 inside systemctl kill -s KILL quadpipe-mocap || fail "systemctl kill quadpipe-mocap"
 mocap_back() { prop_is quadpipe-mocap NRestarts 1 && prop_is quadpipe-mocap SubState running; }

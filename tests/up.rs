@@ -342,6 +342,35 @@ fn a_killed_mocap_driver_is_restarted_and_the_pose_stream_resumes() {
 }
 
 #[test]
+fn a_stopped_mocap_driver_is_killed_for_its_stall_and_restarted_and_the_pose_stream_resumes() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("mocapstall");
+    let child = spawn_up(&up_args(&inst, "hover", "8"));
+    wait_for_log(&inst, "all services ready", Duration::from_secs(20));
+    let mocap = wait_for_process(&inst, "mocap", Duration::from_secs(5));
+    wait_until_flying(&inst, Duration::from_secs(10));
+    // Alive, but its loop no longer feeds the watchdog `up` gave it (supervisor.driver_stall_s 1 s).
+    common::kill(mocap, libc::SIGSTOP);
+    wait_for_log(&inst, "mocap is back", Duration::from_secs(10));
+    let (code, s, stderr) = finish(child);
+    assert_eq!(code, Some(0), "{stderr}");
+    let log = std::fs::read_to_string(run_dir(&inst).join("up.log")).expect("up.log");
+    let stalled = log.lines().find(|l| l.contains("mocap stalled")).unwrap_or_else(|| panic!("{log}"));
+    assert!(stalled.contains("stopped by a signal"), "{stalled}");
+    let mocap_s = &s["processes"]["mocap"];
+    assert_eq!(mocap_s["starts"], 2, "{mocap_s}");
+    assert_eq!(mocap_s["killed_for_stalls"], 1, "{mocap_s}");
+    assert!(mocap_s["exits"][0].as_str().is_some_and(|e| e.contains("SIGKILL") && e.contains("stall")), "{mocap_s}");
+    for other in ["rc", "servo", "fc"] {
+        assert_eq!(s["processes"][other]["killed_for_stalls"], 0, "{other} fed its watchdog: {}", s["processes"]);
+    }
+    assert_eq!(s["services"]["mocap/pose"]["publishers"], 2, "{}", s["services"]["mocap/pose"]);
+    let back_s = mocap_s["back_s"].as_array().and_then(|b| b.last()).and_then(Value::as_f64);
+    common::assert_recovered_by(&s, back_s.unwrap_or_else(|| panic!("{mocap_s}")) + 1.0);
+    assert_clean(&inst, &s);
+}
+
+#[test]
 fn a_driver_that_cannot_start_again_is_retried_as_the_policy_allows_then_up_gives_up() {
     let _one = common::one_up_at_a_time();
     // Every mocap driver started from now on finds its configuration broken and exits at once.

@@ -61,14 +61,65 @@ pub fn notify_status(line: &str) {
     notify_service_manager(&[NotifyState::Status(line)]);
 }
 
-/// systemd's watchdog interval for this process (`WatchdogSec=` of its unit), if it has one.
-pub fn systemd_watchdog() -> Option<std::time::Duration> {
-    sd_notify::watchdog_enabled()
+/// Feeds the watchdog of whoever started this process: systemd (`WatchdogSec=` of its unit) or
+/// `quadpipe up`, which both set `$WATCHDOG_USEC` and `$NOTIFY_SOCKET`. A service calls
+/// [`WatchdogFeeder::feed`] from its main loop; `WATCHDOG=1` goes out at most every quarter of
+/// the interval, on a socket connected once, so feeding allocates nothing. Without a watchdog
+/// it does nothing.
+#[derive(Debug)]
+pub struct WatchdogFeeder {
+    socket: Option<std::os::unix::net::UnixDatagram>,
+    every_ns: u64,
+    next_ns: u64,
+    warned: bool,
 }
 
-/// `WATCHDOG=1`: this process is alive and doing its work (nothing when systemd did not start it).
-pub fn notify_watchdog() {
-    notify_service_manager(&[NotifyState::Watchdog]);
+impl WatchdogFeeder {
+    pub fn from_env() -> Self {
+        let every_ns = sd_notify::watchdog_enabled().map_or(0, |d| (d.as_nanos() / 4) as u64);
+        let socket = std::env::var_os("NOTIFY_SOCKET").filter(|_| every_ns > 0).and_then(|path| {
+            // Non-blocking: a manager slow to read must not hold a driver's loop up.
+            let connected = std::os::unix::net::UnixDatagram::unbound()
+                .and_then(|s| connect_notify_socket(&s, &path).and_then(|()| s.set_nonblocking(true)).map(|()| s));
+            connected
+                .map_err(|e| {
+                    eprintln!("warning: cannot feed the watchdog at $NOTIFY_SOCKET = {}: {e}", path.to_string_lossy())
+                })
+                .ok()
+        });
+        Self { socket, every_ns, next_ns: 0, warned: false }
+    }
+
+    /// The interval between two pings, when there is a watchdog to feed.
+    pub fn every(&self) -> Option<std::time::Duration> {
+        self.socket.as_ref().map(|_| std::time::Duration::from_nanos(self.every_ns))
+    }
+
+    /// `WATCHDOG=1`, when a quarter of the interval has passed since the last one.
+    pub fn feed(&mut self, now_ns: u64) {
+        let Some(socket) = &self.socket else { return };
+        if now_ns < self.next_ns {
+            return;
+        }
+        self.next_ns = now_ns.saturating_add(self.every_ns);
+        if let Err(e) = socket.send(b"WATCHDOG=1\n") {
+            if !std::mem::replace(&mut self.warned, true) {
+                eprintln!("warning: cannot feed the watchdog: {e}");
+            }
+        }
+    }
+}
+
+/// `$NOTIFY_SOCKET` is a path, or with a leading `@` a name in Linux's abstract namespace.
+fn connect_notify_socket(socket: &std::os::unix::net::UnixDatagram, path: &std::ffi::OsStr) -> std::io::Result<()> {
+    use std::os::unix::ffi::OsStrExt;
+    match path.as_bytes().strip_prefix(b"@") {
+        Some(name) => {
+            use std::os::linux::net::SocketAddrExt;
+            socket.connect_addr(&std::os::unix::net::SocketAddr::from_abstract_name(name)?)
+        }
+        None => socket.connect(path),
+    }
 }
 
 /// Tells systemd this process is shutting down (nothing when systemd did not start it).
@@ -264,6 +315,48 @@ pub fn describe_process_state(state: Option<char>) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_watchdog_is_fed_a_quarter_interval_apart_and_not_at_all_without_one() {
+        let dir = std::env::temp_dir().join(format!("qp-feeder-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("notify.sock");
+        let socket = std::os::unix::net::UnixDatagram::bind(&path).unwrap();
+        socket.set_nonblocking(true).unwrap();
+        let socket_of = |interval_ns: u64| WatchdogFeeder {
+            socket: Some(
+                std::os::unix::net::UnixDatagram::unbound().and_then(|s| s.connect(&path).map(|()| s)).unwrap(),
+            ),
+            every_ns: interval_ns / 4,
+            next_ns: 0,
+            warned: false,
+        };
+        let mut feeder = socket_of(1_000_000_000);
+        for now in [1_000, 200_000_000, 250_001_000, 400_000_000, 500_001_000] {
+            feeder.feed(now);
+        }
+        let mut buf = [0u8; 64];
+        let mut got = Vec::new();
+        while let Ok(n) = socket.recv(&mut buf) {
+            got.push(String::from_utf8_lossy(&buf[..n]).into_owned());
+        }
+        assert_eq!(got, ["WATCHDOG=1\n"; 3], "at 1 µs, 250 ms and 500 ms");
+        // systemd in a container may name an abstract socket instead.
+        use std::os::linux::net::SocketAddrExt;
+        let name = format!("qp-feeder-{}", std::process::id());
+        let addr = std::os::unix::net::SocketAddr::from_abstract_name(name.as_bytes()).unwrap();
+        let abstract_socket = std::os::unix::net::UnixDatagram::bind_addr(&addr).unwrap();
+        let sender = std::os::unix::net::UnixDatagram::unbound().unwrap();
+        connect_notify_socket(&sender, std::ffi::OsStr::new(&format!("@{name}"))).unwrap();
+        sender.send(b"WATCHDOG=1\n").unwrap();
+        let n = abstract_socket.recv(&mut buf).unwrap();
+        assert_eq!(&buf[..n], b"WATCHDOG=1\n");
+        let mut none = WatchdogFeeder { socket: None, every_ns: 0, next_ns: 0, warned: false };
+        none.feed(1_000_000_000);
+        assert_eq!(none.every(), None);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn a_stopped_child_reads_as_stopped_and_a_reaped_one_as_gone() {

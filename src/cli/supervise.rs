@@ -5,6 +5,7 @@
 //! stdout, so the supervisor reacts to events rather than polling.
 
 use std::io::{BufRead, BufReader, Write};
+use std::os::unix::net::UnixDatagram;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -56,6 +57,66 @@ pub fn service_command(name: &str) -> Command {
     c
 }
 
+/// A child's watchdog: a socket of its own that `up` gives it as `$NOTIFY_SOCKET`, with
+/// `$WATCHDOG_USEC`, as systemd would; its main loop sends `WATCHDOG=1` there
+/// (`process::WatchdogFeeder`, every quarter of the interval) while it goes on.
+pub struct ChildWatchdog {
+    socket: UnixDatagram,
+    path: PathBuf,
+    last_fed: Instant,
+}
+
+impl ChildWatchdog {
+    fn bind(path: PathBuf) -> std::io::Result<Self> {
+        let _ = std::fs::remove_file(&path);
+        let socket = UnixDatagram::bind(&path)?;
+        socket.set_nonblocking(true)?;
+        Ok(Self { socket, path, last_fed: Instant::now() })
+    }
+
+    /// Takes what the child sent; how long it is since it last fed the watchdog.
+    pub fn hungry_for(&mut self, now: Instant) -> Duration {
+        let mut buf = [0u8; 512];
+        while let Ok(n) = self.socket.recv(&mut buf) {
+            if buf[..n].split(|b| *b == b'\n').any(|line| line == b"WATCHDOG=1") {
+                self.last_fed = now;
+            }
+        }
+        now.saturating_duration_since(self.last_fed)
+    }
+
+    /// Counts from now (it has just said READY, which comes before its loop's first feed).
+    pub fn restart_count(&mut self) {
+        let _ = self.hungry_for(Instant::now());
+        self.last_fed = Instant::now();
+    }
+}
+
+impl Drop for ChildWatchdog {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// Where `up` keeps its children's watchdog sockets: a directory of its own under the temporary
+/// directory (a socket's path must be short), removed as `up` ends.
+pub struct WatchdogDir(pub PathBuf);
+
+impl WatchdogDir {
+    pub fn create() -> std::io::Result<Self> {
+        let dir = std::env::temp_dir().join(format!("quadpipe-up-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir)?;
+        Ok(Self(dir))
+    }
+}
+
+impl Drop for WatchdogDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
 pub struct Supervised {
     pub name: String,
     pub args: Vec<String>,
@@ -64,11 +125,24 @@ pub struct Supervised {
     pub restarts: Vec<Instant>,
     pub exits: Vec<String>,
     pub cpus: Option<Vec<usize>>,
+    /// With a watchdog: where its sockets go, and the interval it is given.
+    pub watchdog_every: Option<(PathBuf, Duration)>,
+    pub watchdog: Option<ChildWatchdog>,
 }
 
 impl Supervised {
     pub fn new(name: &str, args: Vec<String>, cpus: Option<Vec<usize>>) -> Self {
-        Self { name: name.to_string(), args, child: None, generation: 0, restarts: Vec::new(), exits: Vec::new(), cpus }
+        Self {
+            name: name.to_string(),
+            args,
+            child: None,
+            generation: 0,
+            restarts: Vec::new(),
+            exits: Vec::new(),
+            cpus,
+            watchdog_every: None,
+            watchdog: None,
+        }
     }
 
     /// Starts (or restarts) the process; its stdout and stderr are read by threads that send
@@ -77,6 +151,13 @@ impl Supervised {
         self.generation += 1;
         let mut cmd = service_command(&self.name);
         cmd.args(&self.args).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
+        self.watchdog = None;
+        if let Some((dir, every)) = &self.watchdog_every {
+            let watchdog = ChildWatchdog::bind(dir.join(format!("{}.{}.sock", self.name, self.generation)))?;
+            cmd.env("NOTIFY_SOCKET", &watchdog.path).env("WATCHDOG_USEC", every.as_micros().to_string());
+            cmd.env_remove("WATCHDOG_PID");
+            self.watchdog = Some(watchdog);
+        }
         // Its own process group, so a terminal's Ctrl-C reaches only `up`, which then stops the
         // children in order; and SIGTERM if `up` itself dies, so none is orphaned.
         cmd.process_group(0);

@@ -4,7 +4,7 @@
 //! over for the grace period, then stops; a control alive but silent on the bus is killed and
 //! counts as dead), and ends with the latency summary.
 
-use super::supervise::{describe_status, wait_ready, ChildEvent, Log, Supervised, INTERRUPTED};
+use super::supervise::{describe_status, wait_ready, ChildEvent, Log, Supervised, WatchdogDir, INTERRUPTED};
 use super::{print_json, CliError, ConfigArg};
 use quadpipe_shared::config::Config;
 use quadpipe_shared::cpus::{confine_this_process, cpus_allowed_now_except};
@@ -276,6 +276,12 @@ struct Run<'a> {
     record_report: Option<super::record::RecordReport>,
     /// Control found stalled, and killed for it.
     control_stall: Option<ControlStall>,
+    /// Where the drivers' watchdog sockets are (none when it could not be made).
+    watchdog_dir: Option<WatchdogDir>,
+    /// Drivers killed for a stall whose exit has not come yet.
+    stalled_drivers: std::collections::BTreeSet<String>,
+    /// How many times each driver was killed for a stall.
+    stall_kills: BTreeMap<String, u32>,
 }
 
 /// Control alive but silent: no telemetry for `silent_s`.
@@ -460,6 +466,16 @@ impl<'a> Run<'a> {
             recorder: None,
             record_report: None,
             control_stall: None,
+            watchdog_dir: WatchdogDir::create()
+                .map_err(|e| {
+                    note(
+                        log,
+                        &format!("warning: no watchdog for the drivers (a driver that hangs will not be noticed): {e}"),
+                    )
+                })
+                .ok(),
+            stalled_drivers: Default::default(),
+            stall_kills: BTreeMap::new(),
         }
     }
 
@@ -473,6 +489,9 @@ impl<'a> Run<'a> {
 
     fn start(&mut self, name: &str, args: Vec<String>, cpus: Option<Vec<usize>>) -> Result<(), String> {
         let mut child = Supervised::new(name, args, cpus);
+        if let Some(dir) = self.watchdog_dir.as_ref().filter(|_| DRIVERS.contains(&name)) {
+            child.watchdog_every = Some((dir.0.clone(), Duration::from_secs_f64(self.cfg.supervisor.driver_stall_s)));
+        }
         child.spawn(&self.events.0, &self.log).map_err(|e| format!("cannot start {name}: {e}"))?;
         let generation = child.generation;
         self.children.insert(name.to_string(), child);
@@ -591,7 +610,13 @@ impl<'a> Run<'a> {
             return None;
         }
         let status = self.children.get_mut(name).and_then(|c| c.reap());
-        let desc = status.as_ref().map(describe_status).unwrap_or_else(|| "unknown".into());
+        let mut desc = status.as_ref().map(describe_status).unwrap_or_else(|| "unknown".into());
+        if self.stalled_drivers.remove(name) {
+            desc.push_str(", by up for its stall");
+            if let Some(exit) = self.children.get_mut(name).and_then(|c| c.exits.last_mut()) {
+                exit.clone_from(&desc);
+            }
+        }
         note(&self.log, &format!("{name} exited: {desc}"));
         match name {
             "control" => {
@@ -666,6 +691,11 @@ impl<'a> Run<'a> {
         let stall_after = Duration::from_secs_f64(self.cfg.supervisor.control_stall_s);
         // Control's telemetry is its heartbeat, from the moment every service is ready.
         let heartbeat_since = (failure.is_none() && !interrupted && taps.telemetry.is_some()).then(Instant::now);
+        for child in self.children.values_mut() {
+            if let Some(watchdog) = child.watchdog.as_mut() {
+                watchdog.restart_count();
+            }
+        }
         if taps.telemetry.is_none() {
             note(&self.log, "warning: cannot read control's telemetry: a control that stalls would not be noticed");
         }
@@ -700,6 +730,7 @@ impl<'a> Run<'a> {
                 }
             }
             self.kill_hung_restarts();
+            self.kill_stalled_drivers();
             let event = match self.backlog.pop_front() {
                 Some(e) => Ok(e),
                 None => self.events.1.recv_timeout(Duration::from_millis(20)),
@@ -805,6 +836,39 @@ impl<'a> Run<'a> {
                 self.back_s.entry(name.to_string()).or_default().push(since.elapsed().as_secs_f64());
             }
             note(&self.log, &format!("{name} is back"));
+            if let Some(watchdog) = self.children.get_mut(name).and_then(|c| c.watchdog.as_mut()) {
+                watchdog.restart_count();
+            }
+        }
+    }
+
+    /// A driver alive but not feeding its watchdog for `driver_stall_s` (stopped, deadlocked,
+    /// blocked on its device) is killed; its exit then restarts it as the policy allows. One
+    /// being restarted is the ready timeout's business.
+    fn kill_stalled_drivers(&mut self) {
+        let stall = Duration::from_secs_f64(self.cfg.supervisor.driver_stall_s);
+        let now = Instant::now();
+        for name in DRIVERS {
+            if self.restarting.contains_key(name) || self.stalled_drivers.contains(name) {
+                continue;
+            }
+            let Some(c) = self.children.get_mut(name) else { continue };
+            let (Some(child), Some(watchdog)) = (c.child.as_mut(), c.watchdog.as_mut()) else { continue };
+            let hungry = watchdog.hungry_for(now);
+            if hungry < stall {
+                continue;
+            }
+            let state = process::describe_process_state(process::process_state(child.id()));
+            note(
+                &self.log,
+                &format!(
+                    "{name} stalled: its loop has not fed its watchdog for {:.2} s, its process {state}: killing it",
+                    hungry.as_secs_f64()
+                ),
+            );
+            let _ = child.kill();
+            self.stalled_drivers.insert(name.to_string());
+            *self.stall_kills.entry(name.to_string()).or_default() += 1;
         }
     }
 
@@ -889,10 +953,10 @@ impl<'a> Run<'a> {
             .map(|(n, c)| {
                 let restarting = self.restarting.contains_key(n);
                 let back_s = self.back_s.get(n).cloned().unwrap_or_default();
-                (
-                    n.clone(),
-                    json!({ "starts": c.generation, "exits": c.exits, "restarting": restarting, "back_s": back_s }),
-                )
+                let stalled = self.stall_kills.get(n).copied().unwrap_or(0);
+                let p = json!({ "starts": c.generation, "exits": c.exits, "restarting": restarting, "back_s": back_s,
+                                "killed_for_stalls": stalled });
+                (n.clone(), p)
             })
             .collect();
         out.insert("processes".into(), Value::Object(processes));

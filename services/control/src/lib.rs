@@ -108,8 +108,8 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
 
     let snapshot = Arc::new(Mutex::new(Snapshot::default()));
     let heartbeat = Arc::new(AtomicU64::new(0));
-    let watchdog = process::systemd_watchdog();
-    let reporter = (!args.quiet || watchdog.is_some()).then(|| {
+    let watchdog = process::WatchdogFeeder::from_env();
+    let reporter = (!args.quiet || watchdog.every().is_some()).then(|| {
         let report =
             Report { snapshot: Arc::clone(&snapshot), heartbeat: Arc::clone(&heartbeat), print: !args.quiet, watchdog };
         spawn_reporter(report)
@@ -214,24 +214,25 @@ struct Report {
     heartbeat: Arc<AtomicU64>,
     /// Print the live status line (and send it to systemd) once a second.
     print: bool,
-    /// systemd's watchdog interval: WATCHDOG=1 goes out while the heartbeat advances.
-    watchdog: Option<Duration>,
+    /// Fed while the heartbeat advances.
+    watchdog: process::WatchdogFeeder,
 }
 
-fn spawn_reporter(report: Report) -> std::thread::JoinHandle<()> {
-    // Four looks per watchdog interval, so that one late look does not miss it.
+fn spawn_reporter(mut report: Report) -> std::thread::JoinHandle<()> {
+    // A look for every ping the watchdog wants (a quarter of its interval).
     let tick = report
         .watchdog
-        .map_or(Duration::from_millis(200), |w| (w / 4).clamp(Duration::from_millis(10), Duration::from_millis(200)));
+        .every()
+        .map_or(Duration::from_millis(200), |every| every.clamp(Duration::from_millis(10), Duration::from_millis(200)));
     std::thread::spawn(move || {
         let (mut last_printed, mut last_beat) = (u64::MAX, 0);
         let mut printed_at = Instant::now();
         loop {
             std::thread::sleep(tick);
             let beat = report.heartbeat.load(Ordering::Relaxed);
-            if report.watchdog.is_some() && beat != last_beat {
+            if beat != last_beat {
                 last_beat = beat;
-                process::notify_watchdog();
+                report.watchdog.feed(monotonic_ns());
             }
             let s = match report.snapshot.lock() {
                 Ok(s) => *s,

@@ -163,10 +163,12 @@ impl FcDriver {
             }
         }
         let mut next = monotonic_ns();
+        let mut watchdog = quadpipe_shared::process::WatchdogFeeder::from_env();
         while !stopping(stop) {
             self.tick();
             next += TICK_NS;
             let now = monotonic_ns();
+            watchdog.feed(now);
             if now > next + MAX_LAG_NS {
                 self.stats.late_ticks += 1;
                 next = now;

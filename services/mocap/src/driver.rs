@@ -167,8 +167,10 @@ impl MocapDriver {
                 );
             }
         }
+        let mut watchdog = quadpipe_shared::process::WatchdogFeeder::from_env();
         while !stopping(stop) {
             self.poll_once();
+            watchdog.feed(monotonic_ns());
         }
         self.stats
     }

@@ -157,8 +157,10 @@ impl RcDriver {
 
     /// Serves until `stop` is set; returns the counts.
     pub fn run(&mut self, stop: &AtomicBool) -> Stats {
+        let mut watchdog = quadpipe_shared::process::WatchdogFeeder::from_env();
         while !stopping(stop) {
             self.poll_once();
+            watchdog.feed(monotonic_ns());
         }
         self.stats()
     }

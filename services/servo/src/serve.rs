@@ -80,7 +80,9 @@ pub fn serve<P: Port>(
     let mut summary = ServeSummary::default();
     let mut status = ServoStatus::default();
     let mut next_ns = monotonic_ns();
+    let mut watchdog = quadpipe_shared::process::WatchdogFeeder::from_env();
     while !stopping(stop) {
+        watchdog.feed(monotonic_ns());
         let goal = newest(&goals);
         status.servos = driver.cycle(bus, goal.as_ref(), next_ns + bus_ns, &mut |e| log.event(&e));
         if !driver.line_up() {

@@ -187,6 +187,7 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
     c.range("restart_window_s", sp.restart_window_s, 0.1, 3600.0)?;
     c.range("control_grace_s", sp.control_grace_s, 0.0, 600.0)?;
     c.range("control_stall_s", sp.control_stall_s, 0.1, 600.0)?;
+    c.range("driver_stall_s", sp.driver_stall_s, 0.1, 600.0)?;
     c.range("ready_timeout_s", sp.ready_timeout_s, 0.1, 600.0)?;
     c.range("device_wait_s", sp.device_wait_s, 0.0, 600.0)?;
     // The wait comes before the port and the IPC are opened, within the same ready timeout.
