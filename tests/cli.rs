@@ -58,6 +58,23 @@ fn a_bad_config_value_names_file_key_value_and_range_and_exits_2() {
 }
 
 #[test]
+fn a_driver_stall_timeout_the_servo_drivers_own_cycle_could_reach_is_refused() {
+    let dir = temp_config_dir("servostall");
+    let file = dir.join("default.toml");
+    let text = std::fs::read_to_string(&file).unwrap();
+    assert!(text.contains("reply_timeout_ms = 3.0") && text.contains("driver_stall_s = 1.0"), "mend this test");
+    let text = text.replace("reply_timeout_ms = 3.0", "reply_timeout_ms = 100.0");
+    std::fs::write(&file, text.replace("driver_stall_s = 1.0", "driver_stall_s = 0.3")).unwrap();
+    let out = quadpipe(&["kin", "ik", "0", "0", "-0.1", "--config", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    // 1/100 Hz + (1 retry + 1) × 100 ms.
+    for needle in ["supervisor.driver_stall_s", "0.3", "servo.reply_timeout_ms", "0.210 s"] {
+        assert!(err.contains(needle), "missing {needle:?} in {err}");
+    }
+}
+
+#[test]
 fn malformed_toml_names_the_file_and_exits_2() {
     let dir = temp_config_dir("malformed");
     let file = dir.join("profiles/tuned.toml");

@@ -371,6 +371,25 @@ fn a_stopped_mocap_driver_is_killed_for_its_stall_and_restarted_and_the_pose_str
 }
 
 #[test]
+fn a_stopped_simulator_is_killed_for_its_stall_and_fails_the_run() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("simstall");
+    let child = spawn_up(&up_args(&inst, "hover", "20"));
+    wait_for_log(&inst, "all services ready", Duration::from_secs(20));
+    let sim = wait_for_process(&inst, "sim", Duration::from_secs(5));
+    wait_until_flying(&inst, Duration::from_secs(10));
+    // A world that stands still would otherwise fly on, its drivers' inputs silent, to --duration.
+    common::kill(sim, libc::SIGSTOP);
+    let (code, s, stderr) = finish(child);
+    assert_ne!(code, Some(0), "{stderr}");
+    let result = s["result"].as_str().unwrap_or_default();
+    assert!(result.contains("simulator died") && result.contains("(SIGKILL), by up for its stall"), "{result}");
+    assert_eq!(s["processes"]["sim"]["killed_for_stalls"], 1, "{}", s["processes"]);
+    assert!(s["run_seconds"].as_f64().unwrap() < 20.0, "ended by the stall, not --duration: {}", s["run_seconds"]);
+    assert_clean(&inst, &s);
+}
+
+#[test]
 fn a_driver_that_cannot_start_again_is_retried_as_the_policy_allows_then_up_gives_up() {
     let _one = common::one_up_at_a_time();
     // Every mocap driver started from now on finds its configuration broken and exits at once.

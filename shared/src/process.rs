@@ -78,10 +78,7 @@ impl WatchdogFeeder {
     pub fn from_env() -> Self {
         let every_ns = sd_notify::watchdog_enabled().map_or(0, |d| (d.as_nanos() / 4) as u64);
         let socket = std::env::var_os("NOTIFY_SOCKET").filter(|_| every_ns > 0).and_then(|path| {
-            // Non-blocking: a manager slow to read must not hold a driver's loop up.
-            let connected = std::os::unix::net::UnixDatagram::unbound()
-                .and_then(|s| connect_notify_socket(&s, &path).and_then(|()| s.set_nonblocking(true)).map(|()| s));
-            connected
+            notify_socket(&path)
                 .map_err(|e| {
                     eprintln!("warning: cannot feed the watchdog at $NOTIFY_SOCKET = {}: {e}", path.to_string_lossy())
                 })
@@ -110,16 +107,21 @@ impl WatchdogFeeder {
     }
 }
 
-/// `$NOTIFY_SOCKET` is a path, or with a leading `@` a name in Linux's abstract namespace.
-fn connect_notify_socket(socket: &std::os::unix::net::UnixDatagram, path: &std::ffi::OsStr) -> std::io::Result<()> {
+/// A socket connected to `$NOTIFY_SOCKET`: a path, or with a leading `@` a name in Linux's
+/// abstract namespace (systemd in a container, `quadpipe up`). Non-blocking, so that a manager
+/// slow to read cannot hold a service's loop, or its shutdown, up.
+fn notify_socket(path: &std::ffi::OsStr) -> std::io::Result<std::os::unix::net::UnixDatagram> {
     use std::os::unix::ffi::OsStrExt;
+    let socket = std::os::unix::net::UnixDatagram::unbound()?;
     match path.as_bytes().strip_prefix(b"@") {
         Some(name) => {
             use std::os::linux::net::SocketAddrExt;
-            socket.connect_addr(&std::os::unix::net::SocketAddr::from_abstract_name(name)?)
+            socket.connect_addr(&std::os::unix::net::SocketAddr::from_abstract_name(name)?)?
         }
-        None => socket.connect(path),
+        None => socket.connect(path)?,
     }
+    socket.set_nonblocking(true)?;
+    Ok(socket)
 }
 
 /// Tells systemd this process is shutting down (nothing when systemd did not start it).
@@ -131,10 +133,11 @@ pub fn notify_stopping() {
 /// on (systemd then times the start out, which says more than a process that died here).
 fn notify_service_manager(states: &[NotifyState]) {
     static WARNED: AtomicBool = AtomicBool::new(false);
-    if let Err(e) = sd_notify::notify(states) {
+    let Some(path) = std::env::var_os("NOTIFY_SOCKET") else { return };
+    let message: String = states.iter().map(|state| format!("{state}\n")).collect();
+    if let Err(e) = notify_socket(&path).and_then(|socket| socket.send(message.as_bytes())) {
         if !WARNED.swap(true, Ordering::Relaxed) {
-            let socket = std::env::var_os("NOTIFY_SOCKET").unwrap_or_default();
-            eprintln!("warning: cannot notify systemd at $NOTIFY_SOCKET = {}: {e}", socket.to_string_lossy());
+            eprintln!("warning: cannot notify systemd at $NOTIFY_SOCKET = {}: {e}", path.to_string_lossy());
         }
     }
 }
@@ -347,8 +350,7 @@ mod tests {
         let name = format!("qp-feeder-{}", std::process::id());
         let addr = std::os::unix::net::SocketAddr::from_abstract_name(name.as_bytes()).unwrap();
         let abstract_socket = std::os::unix::net::UnixDatagram::bind_addr(&addr).unwrap();
-        let sender = std::os::unix::net::UnixDatagram::unbound().unwrap();
-        connect_notify_socket(&sender, std::ffi::OsStr::new(&format!("@{name}"))).unwrap();
+        let sender = notify_socket(std::ffi::OsStr::new(&format!("@{name}"))).unwrap();
         sender.send(b"WATCHDOG=1\n").unwrap();
         let n = abstract_socket.recv(&mut buf).unwrap();
         assert_eq!(&buf[..n], b"WATCHDOG=1\n");

@@ -9,9 +9,12 @@ use std::os::unix::net::UnixDatagram;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, Sender};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+
+use quadpipe_shared::process::monotonic_ns;
 
 use super::terminal::Terminal;
 
@@ -57,63 +60,59 @@ pub fn service_command(name: &str) -> Command {
     c
 }
 
-/// A child's watchdog: a socket of its own that `up` gives it as `$NOTIFY_SOCKET`, with
-/// `$WATCHDOG_USEC`, as systemd would; its main loop sends `WATCHDOG=1` there
-/// (`process::WatchdogFeeder`, every quarter of the interval) while it goes on.
+/// A child's watchdog: a datagram socket of its own, named in Linux's abstract namespace (so
+/// no file is left behind however `up` ends, and no path is too long), that `up` gives it as
+/// `$NOTIFY_SOCKET`, with `$WATCHDOG_USEC`, as systemd would; its main loop sends `WATCHDOG=1`
+/// there (`process::WatchdogFeeder`, every quarter of the interval) while it goes on. A thread
+/// reads the socket for as long as the child may send, so that its queue never fills (the
+/// child's READY, STATUS and STOPPING go there too), and notes when it was last fed.
 pub struct ChildWatchdog {
-    socket: UnixDatagram,
-    path: PathBuf,
-    last_fed: Instant,
+    /// `@` and the name, as `$NOTIFY_SOCKET` gives it.
+    address: String,
+    fed_ns: Arc<AtomicU64>,
+    closing: Arc<AtomicBool>,
 }
 
 impl ChildWatchdog {
-    fn bind(path: PathBuf) -> std::io::Result<Self> {
-        let _ = std::fs::remove_file(&path);
-        let socket = UnixDatagram::bind(&path)?;
-        socket.set_nonblocking(true)?;
-        Ok(Self { socket, path, last_fed: Instant::now() })
+    fn bind(name: &str) -> std::io::Result<Self> {
+        use std::os::linux::net::SocketAddrExt;
+        let socket = UnixDatagram::bind_addr(&std::os::unix::net::SocketAddr::from_abstract_name(name.as_bytes())?)?;
+        // How soon the reader sees `closing`.
+        socket.set_read_timeout(Some(Duration::from_millis(100)))?;
+        let fed_ns = Arc::new(AtomicU64::new(monotonic_ns()));
+        let closing = Arc::new(AtomicBool::new(false));
+        let (fed, closed) = (Arc::clone(&fed_ns), Arc::clone(&closing));
+        std::thread::Builder::new().name("watchdog".into()).spawn(move || {
+            let mut buf = [0u8; 512];
+            while !closed.load(Ordering::Relaxed) {
+                match socket.recv(&mut buf) {
+                    Ok(n) if buf[..n].split(|b| *b == b'\n').any(|line| line == b"WATCHDOG=1") => {
+                        fed.store(monotonic_ns(), Ordering::Relaxed);
+                    }
+                    Ok(_) => {}
+                    Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
+                    Err(_) => std::thread::sleep(Duration::from_millis(100)),
+                }
+            }
+        })?;
+        Ok(Self { address: format!("@{name}"), fed_ns, closing })
     }
 
-    /// Takes what the child sent; how long it is since it last fed the watchdog.
-    pub fn hungry_for(&mut self, now: Instant) -> Duration {
-        let mut buf = [0u8; 512];
-        while let Ok(n) = self.socket.recv(&mut buf) {
-            if buf[..n].split(|b| *b == b'\n').any(|line| line == b"WATCHDOG=1") {
-                self.last_fed = now;
-            }
-        }
-        now.saturating_duration_since(self.last_fed)
+    /// How long it is since the child last fed the watchdog.
+    pub fn hungry_for(&self, now_ns: u64) -> Duration {
+        Duration::from_nanos(now_ns.saturating_sub(self.fed_ns.load(Ordering::Relaxed)))
     }
 
     /// Counts from now (it has just said READY, which comes before its loop's first feed).
-    pub fn restart_count(&mut self) {
-        let _ = self.hungry_for(Instant::now());
-        self.last_fed = Instant::now();
+    pub fn restart_count(&self) {
+        self.fed_ns.store(monotonic_ns(), Ordering::Relaxed);
     }
 }
 
 impl Drop for ChildWatchdog {
     fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.path);
-    }
-}
-
-/// Where `up` keeps its children's watchdog sockets: a directory of its own under the temporary
-/// directory (a socket's path must be short), removed as `up` ends.
-pub struct WatchdogDir(pub PathBuf);
-
-impl WatchdogDir {
-    pub fn create() -> std::io::Result<Self> {
-        let dir = std::env::temp_dir().join(format!("quadpipe-up-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir)?;
-        Ok(Self(dir))
-    }
-}
-
-impl Drop for WatchdogDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
+        // The reader ends within its read timeout, and the name is free again with its socket.
+        self.closing.store(true, Ordering::Relaxed);
     }
 }
 
@@ -125,8 +124,8 @@ pub struct Supervised {
     pub restarts: Vec<Instant>,
     pub exits: Vec<String>,
     pub cpus: Option<Vec<usize>>,
-    /// With a watchdog: where its sockets go, and the interval it is given.
-    pub watchdog_every: Option<(PathBuf, Duration)>,
+    /// With a watchdog: what its sockets' names begin with, and the interval it is given.
+    pub watchdog_every: Option<(String, Duration)>,
     pub watchdog: Option<ChildWatchdog>,
 }
 
@@ -152,11 +151,19 @@ impl Supervised {
         let mut cmd = service_command(&self.name);
         cmd.args(&self.args).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
         self.watchdog = None;
-        if let Some((dir, every)) = &self.watchdog_every {
-            let watchdog = ChildWatchdog::bind(dir.join(format!("{}.{}.sock", self.name, self.generation)))?;
-            cmd.env("NOTIFY_SOCKET", &watchdog.path).env("WATCHDOG_USEC", every.as_micros().to_string());
-            cmd.env_remove("WATCHDOG_PID");
-            self.watchdog = Some(watchdog);
+        if let Some((prefix, every)) = &self.watchdog_every {
+            match ChildWatchdog::bind(&format!("{prefix}/{}.{}", self.name, self.generation)) {
+                Ok(watchdog) => {
+                    cmd.env("NOTIFY_SOCKET", &watchdog.address).env("WATCHDOG_USEC", every.as_micros().to_string());
+                    cmd.env_remove("WATCHDOG_PID");
+                    self.watchdog = Some(watchdog);
+                }
+                Err(e) => {
+                    if let Ok(mut l) = log.lock() {
+                        l.note(&format!("warning: no watchdog for {} (a stall will not be noticed): {e}", self.name));
+                    }
+                }
+            }
         }
         // Its own process group, so a terminal's Ctrl-C reaches only `up`, which then stops the
         // children in order; and SIGTERM if `up` itself dies, so none is orphaned.

@@ -4,7 +4,7 @@
 //! over for the grace period, then stops; a control alive but silent on the bus is killed and
 //! counts as dead), and ends with the latency summary.
 
-use super::supervise::{describe_status, wait_ready, ChildEvent, Log, Supervised, WatchdogDir, INTERRUPTED};
+use super::supervise::{describe_status, wait_ready, ChildEvent, Log, Supervised, INTERRUPTED};
 use super::{print_json, CliError, ConfigArg};
 use quadpipe_shared::config::Config;
 use quadpipe_shared::cpus::{confine_this_process, cpus_allowed_now_except};
@@ -82,6 +82,8 @@ impl Default for UpArgs {
 }
 
 const DRIVERS: [&str; 4] = ["servo", "rc", "fc", "mocap"];
+/// The children that feed a watchdog `up` gives them: the drivers and the simulator.
+const WATCHED: [&str; 5] = ["servo", "rc", "fc", "mocap", "sim"];
 
 /// Adds to an injection's report when it acted first and last (`started_s`, `ended_s`) in
 /// seconds since the flight started, the clock of `failsafe_events`' `t_s`, so that a reader can
@@ -276,11 +278,11 @@ struct Run<'a> {
     record_report: Option<super::record::RecordReport>,
     /// Control found stalled, and killed for it.
     control_stall: Option<ControlStall>,
-    /// Where the drivers' watchdog sockets are (none when it could not be made).
-    watchdog_dir: Option<WatchdogDir>,
-    /// Drivers killed for a stall whose exit has not come yet.
-    stalled_drivers: std::collections::BTreeSet<String>,
-    /// How many times each driver was killed for a stall.
+    /// What the watched children's socket names begin with (this run's own).
+    watchdog_prefix: String,
+    /// Children killed for a stall whose exit has not come yet.
+    stalled_children: std::collections::BTreeSet<String>,
+    /// How many times each child was killed for a stall.
     stall_kills: BTreeMap<String, u32>,
 }
 
@@ -466,15 +468,8 @@ impl<'a> Run<'a> {
             recorder: None,
             record_report: None,
             control_stall: None,
-            watchdog_dir: WatchdogDir::create()
-                .map_err(|e| {
-                    note(
-                        log,
-                        &format!("warning: no watchdog for the drivers (a driver that hangs will not be noticed): {e}"),
-                    )
-                })
-                .ok(),
-            stalled_drivers: Default::default(),
+            watchdog_prefix: format!("quadpipe-up-{}-{}", std::process::id(), process::monotonic_ns()),
+            stalled_children: Default::default(),
             stall_kills: BTreeMap::new(),
         }
     }
@@ -489,8 +484,9 @@ impl<'a> Run<'a> {
 
     fn start(&mut self, name: &str, args: Vec<String>, cpus: Option<Vec<usize>>) -> Result<(), String> {
         let mut child = Supervised::new(name, args, cpus);
-        if let Some(dir) = self.watchdog_dir.as_ref().filter(|_| DRIVERS.contains(&name)) {
-            child.watchdog_every = Some((dir.0.clone(), Duration::from_secs_f64(self.cfg.supervisor.driver_stall_s)));
+        if WATCHED.contains(&name) {
+            let every = Duration::from_secs_f64(self.cfg.supervisor.driver_stall_s);
+            child.watchdog_every = Some((self.watchdog_prefix.clone(), every));
         }
         child.spawn(&self.events.0, &self.log).map_err(|e| format!("cannot start {name}: {e}"))?;
         let generation = child.generation;
@@ -611,7 +607,7 @@ impl<'a> Run<'a> {
         }
         let status = self.children.get_mut(name).and_then(|c| c.reap());
         let mut desc = status.as_ref().map(describe_status).unwrap_or_else(|| "unknown".into());
-        if self.stalled_drivers.remove(name) {
+        if self.stalled_children.remove(name) {
             desc.push_str(", by up for its stall");
             if let Some(exit) = self.children.get_mut(name).and_then(|c| c.exits.last_mut()) {
                 exit.clone_from(&desc);
@@ -691,8 +687,8 @@ impl<'a> Run<'a> {
         let stall_after = Duration::from_secs_f64(self.cfg.supervisor.control_stall_s);
         // Control's telemetry is its heartbeat, from the moment every service is ready.
         let heartbeat_since = (failure.is_none() && !interrupted && taps.telemetry.is_some()).then(Instant::now);
-        for child in self.children.values_mut() {
-            if let Some(watchdog) = child.watchdog.as_mut() {
+        for child in self.children.values() {
+            if let Some(watchdog) = child.watchdog.as_ref() {
                 watchdog.restart_count();
             }
         }
@@ -730,7 +726,7 @@ impl<'a> Run<'a> {
                 }
             }
             self.kill_hung_restarts();
-            self.kill_stalled_drivers();
+            self.kill_stalled_children();
             let event = match self.backlog.pop_front() {
                 Some(e) => Ok(e),
                 None => self.events.1.recv_timeout(Duration::from_millis(20)),
@@ -836,26 +832,28 @@ impl<'a> Run<'a> {
                 self.back_s.entry(name.to_string()).or_default().push(since.elapsed().as_secs_f64());
             }
             note(&self.log, &format!("{name} is back"));
-            if let Some(watchdog) = self.children.get_mut(name).and_then(|c| c.watchdog.as_mut()) {
+            if let Some(watchdog) = self.children.get(name).and_then(|c| c.watchdog.as_ref()) {
                 watchdog.restart_count();
             }
         }
     }
 
-    /// A driver alive but not feeding its watchdog for `driver_stall_s` (stopped, deadlocked,
-    /// blocked on its device) is killed; its exit then restarts it as the policy allows. One
-    /// being restarted is the ready timeout's business.
-    fn kill_stalled_drivers(&mut self) {
+    /// A driver or the simulator alive but not feeding its watchdog for `driver_stall_s`
+    /// (stopped, deadlocked, blocked on its device) is killed; its exit then restarts a driver
+    /// as the policy allows, and fails the run for the simulator. One being restarted is the
+    /// ready timeout's business.
+    fn kill_stalled_children(&mut self) {
         let stall = Duration::from_secs_f64(self.cfg.supervisor.driver_stall_s);
-        let now = Instant::now();
-        for name in DRIVERS {
-            if self.restarting.contains_key(name) || self.stalled_drivers.contains(name) {
+        let now = process::monotonic_ns();
+        for name in WATCHED {
+            if self.restarting.contains_key(name) || self.stalled_children.contains(name) {
                 continue;
             }
             let Some(c) = self.children.get_mut(name) else { continue };
-            let (Some(child), Some(watchdog)) = (c.child.as_mut(), c.watchdog.as_mut()) else { continue };
+            let (Some(child), Some(watchdog)) = (c.child.as_mut(), c.watchdog.as_ref()) else { continue };
             let hungry = watchdog.hungry_for(now);
-            if hungry < stall {
+            // One that has exited meanwhile died of something else (its exit is on its way).
+            if hungry < stall || !matches!(child.try_wait(), Ok(None)) {
                 continue;
             }
             let state = process::describe_process_state(process::process_state(child.id()));
@@ -867,7 +865,7 @@ impl<'a> Run<'a> {
                 ),
             );
             let _ = child.kill();
-            self.stalled_drivers.insert(name.to_string());
+            self.stalled_children.insert(name.to_string());
             *self.stall_kills.entry(name.to_string()).or_default() += 1;
         }
     }

@@ -227,6 +227,7 @@ fn run_world(
     let end = args.duration.map(|d| started + quadpipe_shared::s_to_ns(d));
     let (mut next_tick, mut next_rc, mut next_truth) = (started, started, started);
     let mut late_ticks = 0u64;
+    let mut watchdog = quadpipe_shared::process::WatchdogFeeder::from_env();
 
     while !stopping(stop) && end.is_none_or(|e| next_tick < e) {
         sleep_until_ns(next_tick);
@@ -244,6 +245,7 @@ fn run_world(
             next_tick = monotonic_ns() + tick;
         }
         let now = monotonic_ns();
+        watchdog.feed(now);
 
         let (n, _) = ipc::drain(&ports.faults, &mut fault_buf, 64);
         for cmd in &fault_buf[..n] {

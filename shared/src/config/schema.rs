@@ -231,8 +231,9 @@ pub struct SupervisorConfig {
     /// dead from then on. Well above the flight controller's PWM watchdog, which has handed the
     /// sticks to the pilot by then, and above the host's own stalls (tens of ms).
     pub control_stall_s: f64,
-    /// A driver alive but not feeding its watchdog (`process::WatchdogFeeder`, from its main
-    /// loop) for this long is killed, and restarted as if it had died.
+    /// A driver (or, under `up`, the simulator) alive but not feeding its watchdog
+    /// (`process::WatchdogFeeder`, from its main loop) for this long is killed, and restarted as
+    /// if it had died (the simulator's death ends the run).
     pub driver_stall_s: f64,
     /// How long a child may take to report ready: at start-up `up` then gives up; a driver's
     /// restart not ready in time is killed and counts as one more failure.

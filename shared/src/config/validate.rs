@@ -188,6 +188,17 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
     c.range("control_grace_s", sp.control_grace_s, 0.0, 600.0)?;
     c.range("control_stall_s", sp.control_stall_s, 0.1, 600.0)?;
     c.range("driver_stall_s", sp.driver_stall_s, 0.1, 600.0)?;
+    // The servo driver feeds its watchdog once a cycle, and a cycle may wait out a silent
+    // servo's tries: a stall must be well above the longest cycle.
+    let sv = &s.servo;
+    let servo_cycle_s = 1.0 / sv.rate_hz + (f64::from(sv.retries) + 1.0) * sv.reply_timeout_ms / 1000.0;
+    if sp.driver_stall_s < 2.0 * servo_cycle_s {
+        let allowed = format!(
+            "must be at least twice the servo driver's longest cycle, 1/servo.rate_hz + (servo.retries + 1) × \
+             servo.reply_timeout_ms = {servo_cycle_s:.3} s"
+        );
+        return Err(c.invalid("driver_stall_s", sp.driver_stall_s, allowed));
+    }
     c.range("ready_timeout_s", sp.ready_timeout_s, 0.1, 600.0)?;
     c.range("device_wait_s", sp.device_wait_s, 0.0, 600.0)?;
     // The wait comes before the port and the IPC are opened, within the same ready timeout.
