@@ -487,6 +487,32 @@ fn a_restart_not_ready_in_time_is_killed_and_retried_as_the_policy_allows() {
 }
 
 #[test]
+fn up_on_an_instance_held_by_a_stopped_process_refuses_and_names_it() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("heldstopped");
+    let _on_failure = ipc::InstanceResidue(inst.clone());
+    let (mut mocap, stdout, _stderr) = common::spawn_reading_lines(
+        Command::new(quadpipe_bin())
+            .args(["service", "mocap", "--listen", "127.0.0.1:0", "--instance", &inst, "--config"])
+            .arg(repo_root().join("config/default.toml")),
+    );
+    let ready = common::lines_until(&stdout, "READY", Duration::from_secs(10));
+    assert_eq!(ready.last().map(String::as_str), Some("READY"), "{ready:?}");
+    let pid = mocap.id();
+    // As a freeze whose injector was killed leaves it: SIGTERM alone would not end it.
+    common::kill(pid, libc::SIGSTOP);
+    let out = quadpipe(&["up", "--instance", &inst, "--duration", "1", "--json"]);
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    for needle in ["is in use by live processes", "stopped by a signal", &format!("mocap pid {pid}"), "kill -CONT"] {
+        assert!(err.contains(needle), "missing {needle:?} in {err}");
+    }
+    common::kill(pid, libc::SIGCONT);
+    common::kill(pid, libc::SIGTERM);
+    assert!(mocap.wait_within(Duration::from_secs(10)).success(), "mocap, continued, stops on SIGTERM");
+}
+
+#[test]
 fn bad_config_stops_up_before_anything_starts() {
     let _one = common::one_up_at_a_time();
     let dir = common::temp_config_dir("upbad");

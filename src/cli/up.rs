@@ -133,8 +133,9 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
     let census = ipc::node_census(&instance).map_err(|e| CliError::Failed(e.to_string()))?;
     if !census.alive.is_empty() {
         return Err(CliError::Failed(format!(
-            "instance {instance:?} is in use by live processes ({}); stop them or pass --instance NAME",
-            census.alive.join(", ")
+            "instance {instance:?} is in use by live processes ({}){}; stop them or pass --instance NAME",
+            census.alive.join(", "),
+            stopped_services_of(&instance)
         )));
     }
     if census.inaccessible > 0 {
@@ -781,6 +782,10 @@ impl<'a> Run<'a> {
     /// is killed, and its exit then counts as its death.
     fn kill_stalled_control(&mut self, silent: Duration, watch: &mut Watch) {
         let Some(child) = self.children.get_mut("control").and_then(|c| c.child.as_mut()) else { return };
+        // One that has exited meanwhile died of something else (its exit is on its way).
+        if !matches!(child.try_wait(), Ok(None)) {
+            return;
+        }
         let stall = ControlStall {
             silent_s: silent.as_secs_f64(),
             process_state: process::describe_process_state(process::process_state(child.id())),
@@ -1004,6 +1009,27 @@ impl<'a> Run<'a> {
     }
 }
 
+/// The instance's service processes stopped by a signal (a freeze whose injector was killed,
+/// a debugger): they do not end by themselves, so a refusal names them.
+fn stopped_services_of(instance: &str) -> String {
+    let stopped: Vec<String> = quadpipe_inject::PROCESS_TARGETS
+        .iter()
+        .flat_map(|name| {
+            let pids = quadpipe_inject::kill::find_service_processes(name, instance).unwrap_or_default();
+            pids.into_iter()
+                .filter(|pid| process::process_state(*pid) == Some('T'))
+                .map(move |pid| format!("{name} pid {pid}"))
+        })
+        .collect();
+    if stopped.is_empty() {
+        return String::new();
+    }
+    format!(
+        ", some stopped by a signal, which will not end on SIGTERM until continued: {} (`kill -CONT PID`, or `kill -KILL PID`)",
+        stopped.join(", ")
+    )
+}
+
 fn print_table(s: &Value) {
     println!(
         "quadpipe up: {} ({}), {:.1} s, result: {}",
@@ -1013,7 +1039,11 @@ fn print_table(s: &Value) {
         s["result"].as_str().unwrap_or("?")
     );
     if s["cycles"].is_null() {
-        println!("  control printed no summary (it was killed): its latency histograms are lost");
+        let why = match s["control_died"]["status"].as_str() {
+            Some(status) => format!("it ended: {status}"),
+            None => "it did not start, or did not get to its end".to_string(),
+        };
+        println!("  control printed no summary ({why}): its latency histograms are lost");
     } else {
         print_latency_table(s);
     }

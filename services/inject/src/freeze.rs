@@ -3,23 +3,27 @@
 
 use crate::context::RunContext;
 use crate::error::InjectError;
-use crate::kill::{find_targets, send_signal};
+use crate::kill::{find_targets, HeldProcess};
 use crate::report::InjectReport;
 use crate::schedule::wait_until;
 use quadpipe_shared::process::monotonic_ns;
 
-/// The processes stopped so far: they go on when this drops, however the injection ends (its
-/// time is up, the stop flag, an error while stopping the next one, a panic).
+/// The processes stopped so far: they go on when this drops, whenever the injection's own code
+/// ends (its time is up, the stop flag, an error while stopping the next one, a panic that
+/// unwinds). A process that ends without unwinding (inject SIGKILLed, `up` dying with its
+/// injection threads) leaves them stopped: `up` and systemd then kill each for its stall
+/// (its watchdog), and `quadpipe up` on that instance names any left so.
 struct Frozen {
-    pids: Vec<u32>,
+    held: Vec<HeldProcess>,
     gone_when_resumed: Vec<u32>,
     problems: Vec<String>,
 }
 
 impl Frozen {
     fn resume(&mut self) {
-        for pid in std::mem::take(&mut self.pids) {
-            match send_signal(pid, libc::SIGCONT) {
+        for process in std::mem::take(&mut self.held) {
+            let pid = process.pid;
+            match process.signal(libc::SIGCONT) {
                 Ok(true) => {}
                 Ok(false) => self.gone_when_resumed.push(pid),
                 Err(e) => self.problems.push(format!("SIGCONT to pid {pid} failed: {e}; it is still stopped")),
@@ -41,16 +45,18 @@ pub(crate) fn run(ctx: &RunContext, name: &str) -> Result<InjectReport, InjectEr
         return Ok(report);
     }
     let pids = find_targets(ctx, name)?;
-    let mut frozen = Frozen { pids: Vec::new(), gone_when_resumed: Vec::new(), problems: Vec::new() };
+    let mut frozen = Frozen { held: Vec::new(), gone_when_resumed: Vec::new(), problems: Vec::new() };
     for &pid in &pids {
-        let delivered = send_signal(pid, libc::SIGSTOP).map_err(|e| InjectError::SignalFailed {
+        let failed = |e: std::io::Error| InjectError::SignalFailed {
             fault: ctx.injection.fault.name(),
             signal: "SIGSTOP",
             pid,
             detail: e.to_string(),
-        })?;
-        if delivered {
-            frozen.pids.push(pid);
+        };
+        // Gone between the search and the signal: nothing to freeze.
+        let Some(process) = HeldProcess::open(pid).map_err(failed)? else { continue };
+        if process.signal(libc::SIGSTOP).map_err(failed)? {
+            frozen.held.push(process);
             report.frozen_pids.push(pid);
             report.note_action(monotonic_ns());
         }

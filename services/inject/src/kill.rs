@@ -89,6 +89,60 @@ pub(crate) fn send_signal(pid: u32, signal: libc::c_int) -> std::io::Result<bool
     }
 }
 
+/// A process held by a pidfd, so that a signal sent later (a frozen process's SIGCONT, a long
+/// `--for` after its SIGSTOP) reaches that process or none, never one that was given its pid
+/// after it died. Kernels before 5.3 have no pidfd: it falls back to the pid then.
+pub(crate) struct HeldProcess {
+    pub pid: u32,
+    pidfd: Option<std::os::fd::OwnedFd>,
+}
+
+impl HeldProcess {
+    /// `Ok(None)` when the process is already gone.
+    pub(crate) fn open(pid: u32) -> std::io::Result<Option<Self>> {
+        let raw = libc::pid_t::try_from(pid).map_err(|_| std::io::Error::from_raw_os_error(libc::ESRCH))?;
+        // SAFETY: pidfd_open(2) takes a pid and flags and returns a new descriptor or -1.
+        let fd = unsafe { libc::syscall(libc::SYS_pidfd_open, raw, 0) };
+        if fd >= 0 {
+            use std::os::fd::FromRawFd;
+            // SAFETY: the descriptor was just made for us, and nothing else owns it.
+            let pidfd = unsafe { std::os::fd::OwnedFd::from_raw_fd(fd as std::os::fd::RawFd) };
+            return Ok(Some(Self { pid, pidfd: Some(pidfd) }));
+        }
+        let err = std::io::Error::last_os_error();
+        match err.raw_os_error() {
+            Some(libc::ESRCH) => Ok(None),
+            Some(libc::ENOSYS) => Ok(Some(Self { pid, pidfd: None })),
+            _ => Err(err),
+        }
+    }
+
+    /// `Ok(false)` when the process is gone (a zombie included: it cannot go on).
+    pub(crate) fn signal(&self, signal: libc::c_int) -> std::io::Result<bool> {
+        let Some(pidfd) = &self.pidfd else { return send_signal(self.pid, signal) };
+        use std::os::fd::AsRawFd;
+        // SAFETY: pidfd_send_signal(2) on our descriptor, a valid signal, no siginfo, no flags.
+        let sent = unsafe {
+            libc::syscall(
+                libc::SYS_pidfd_send_signal,
+                pidfd.as_raw_fd(),
+                signal,
+                std::ptr::null::<libc::siginfo_t>(),
+                0,
+            )
+        };
+        if sent == 0 {
+            return Ok(process_state(self.pid) != Some('Z'));
+        }
+        let err = std::io::Error::last_os_error();
+        if err.raw_os_error() == Some(libc::ESRCH) {
+            Ok(false)
+        } else {
+            Err(err)
+        }
+    }
+}
+
 pub(crate) fn run(ctx: &RunContext, name: &str) -> Result<InjectReport, InjectError> {
     let mut report = ctx.report();
     if !wait_until(ctx.start_ns, ctx.stop, &mut || {}) {
@@ -150,6 +204,24 @@ mod tests {
             assert!(!cmdline_matches(&argv(s), "servo", "t1"), "{s}");
         }
         assert!(!cmdline_matches(&[], "servo", "t1"));
+    }
+
+    #[test]
+    fn a_held_process_is_signalled_while_it_lives_and_reads_as_gone_once_dead_or_reaped() {
+        let mut child = std::process::Command::new("sleep").arg("10").spawn().expect("sleep starts");
+        let held = HeldProcess::open(child.id()).unwrap().expect("it is alive");
+        assert!(held.signal(libc::SIGSTOP).unwrap());
+        assert!(held.signal(libc::SIGCONT).unwrap());
+        child.kill().unwrap();
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+        while process_state(child.id()) != Some('Z') {
+            assert!(std::time::Instant::now() < deadline, "sleep did not die");
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+        assert!(!held.signal(libc::SIGCONT).unwrap(), "a zombie cannot go on");
+        child.wait().unwrap();
+        assert!(!held.signal(libc::SIGCONT).unwrap(), "reaped: its pid may be another's now");
+        assert!(HeldProcess::open(child.id()).unwrap().is_none());
     }
 
     #[test]
