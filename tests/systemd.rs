@@ -268,7 +268,7 @@ fn feeds_the_watchdog_while_it_runs_and_not_while_it_is_stopped(binary: &str, ar
     }
     common::kill(pid, libc::SIGSTOP);
     let deadline = Instant::now() + Duration::from_secs(5);
-    while quadpipe_shared::process::process_state(pid) != Some('T') {
+    while !common::every_thread_stopped(pid) {
         assert!(Instant::now() < deadline, "{binary} did not stop");
         std::thread::sleep(Duration::from_millis(2));
     }

@@ -196,6 +196,17 @@ pub fn threads(pid: u32) -> Vec<u32> {
         .collect()
 }
 
+/// Whether every thread of process `pid` is stopped by a signal (a group stop reaches the
+/// threads one by one: the process's own state can say stopped while another thread runs on).
+pub fn every_thread_stopped(pid: u32) -> bool {
+    let tids = threads(pid);
+    !tids.is_empty()
+        && tids.iter().all(|tid| {
+            let stat = std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/stat")).unwrap_or_default();
+            stat.rsplit_once(')').and_then(|(_, rest)| rest.trim_start().chars().next()) == Some('T')
+        })
+}
+
 /// The CPUs each thread of process `pid` may run on (a thread that ended meanwhile is left out).
 pub fn cpus_of_each_thread(pid: u32) -> Vec<(u32, Vec<usize>)> {
     threads(pid).into_iter().filter_map(|tid| Some((tid, allowed_cpus(pid, tid)?))).collect()
