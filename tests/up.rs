@@ -507,6 +507,12 @@ fn up_on_an_instance_held_by_a_stopped_process_refuses_and_names_it() {
     for needle in ["is in use by live processes", "stopped by a signal", &format!("mocap pid {pid}"), "kill -CONT"] {
         assert!(err.contains(needle), "missing {needle:?} in {err}");
     }
+    // `check` says so too, before a flight.
+    let out = quadpipe(&["check", "--instance", &inst, "--json"]);
+    let checks: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{e}: {out:?}"));
+    let finding = checks["checks"].as_array().unwrap().iter().find(|c| c["check"] == "instance").unwrap().clone();
+    assert_eq!(finding["verdict"], "warn", "{finding}");
+    assert!(finding["found"].as_str().unwrap().contains(&format!("mocap pid {pid}")), "{finding}");
     common::kill(pid, libc::SIGCONT);
     common::kill(pid, libc::SIGTERM);
     assert!(mocap.wait_within(Duration::from_secs(10)).success(), "mocap, continued, stops on SIGTERM");

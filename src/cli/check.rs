@@ -692,7 +692,8 @@ fn instance_residue(instance: &str, clean: bool) -> Finding {
         describe_clean(nodes, &segment, before.saturating_sub(after))
     });
     let census = ipc::node_census(instance).map_err(|e| e.to_string());
-    judge_instance(instance, census, &ipc::residual_files(instance), cleaned.as_deref())
+    let stopped = quadpipe_inject::kill::stopped_service_processes(instance);
+    judge_instance(instance, census, &stopped, &ipc::residual_files(instance), cleaned.as_deref())
 }
 
 fn describe_clean(nodes: Result<ipc::Cleanup, String>, segment: &ipc::ResidueRemoval, files_removed: usize) -> String {
@@ -719,6 +720,7 @@ fn describe_clean(nodes: Result<ipc::Cleanup, String>, segment: &ipc::ResidueRem
 fn judge_instance(
     instance: &str,
     census: Result<ipc::NodeCensus, String>,
+    stopped: &[String],
     files: &[String],
     cleaned: Option<&str>,
 ) -> Finding {
@@ -772,6 +774,18 @@ fn judge_instance(
             format!(
                 "run check again; if it stays once the instance is stopped, remove its files (qp_{instance}_…) under /dev/shm and /tmp/iceoryx2"
             ),
+        );
+    }
+    if !census.alive.is_empty() && !stopped.is_empty() {
+        return Finding::warn(
+            CHECK,
+            format!(
+                "instance {instance} is running: {} process(es) ({}), but stopped by a signal: {}{cleaned}",
+                census.alive.len(),
+                census.alive.join(", "),
+                stopped.join(", ")
+            ),
+            format!("a stopped process does not end on SIGTERM until continued: {}", super::up::CONTINUE_OR_KILL),
         );
     }
     if !census.alive.is_empty() {
@@ -843,7 +857,7 @@ mod tests {
             "--clean removed 2 dead process(es)' resources, and what 2 more left that iceoryx2 could not remove, 9 file(s)"
         );
         let dead = Ok(ipc::NodeCensus { dead: 1, ..Default::default() });
-        let after_clean = judge_instance("main", dead, &[], Some(&text));
+        let after_clean = judge_instance("main", dead, &[], &[], Some(&text));
         assert!(after_clean.advice.unwrap().contains("could not remove them"), "no second --clean offered");
         assert_eq!(size_text(64 << 10), "64 KiB");
     }
@@ -932,15 +946,18 @@ mod tests {
                 undefined: 0,
             })
         };
-        let unreadable = judge_instance("main", census(&[], 0, 2), &["/dev/shm/qp_main_x".into()], None);
+        let unreadable = judge_instance("main", census(&[], 0, 2), &[], &["/dev/shm/qp_main_x".into()], None);
         assert_eq!(unreadable.verdict, Verdict::Warn);
         assert!(!unreadable.advice.unwrap().contains("`quadpipe check"), "no --clean offered");
-        let dead = judge_instance("main", census(&["quadpipe-spy"], 1, 0), &[], None);
+        let dead = judge_instance("main", census(&["quadpipe-spy"], 1, 0), &[], &[], None);
         assert!(dead.found.starts_with("1 process(es)") && dead.advice.unwrap().contains("--clean"));
-        assert_eq!(judge_instance("main", census(&["quadpipe-control"], 0, 0), &[], None).verdict, Verdict::Ok);
-        let left = judge_instance("main", census(&[], 0, 0), &["/dev/shm/qp_main_x".into()], None);
+        assert_eq!(judge_instance("main", census(&["quadpipe-control"], 0, 0), &[], &[], None).verdict, Verdict::Ok);
+        let stopped = judge_instance("main", census(&["quadpipe-mocap"], 0, 0), &["mocap pid 7".into()], &[], None);
+        assert_eq!(stopped.verdict, Verdict::Warn);
+        assert!(stopped.found.contains("mocap pid 7") && stopped.advice.unwrap().contains("kill -CONT"));
+        let left = judge_instance("main", census(&[], 0, 0), &[], &["/dev/shm/qp_main_x".into()], None);
         assert_eq!(left.verdict, Verdict::Warn);
-        assert_eq!(judge_instance("main", census(&[], 0, 0), &[], None).verdict, Verdict::Ok);
-        assert_eq!(judge_instance("main", Err("denied".into()), &[], None).verdict, Verdict::Warn);
+        assert_eq!(judge_instance("main", census(&[], 0, 0), &[], &[], None).verdict, Verdict::Ok);
+        assert_eq!(judge_instance("main", Err("denied".into()), &[], &[], None).verdict, Verdict::Warn);
     }
 }

@@ -42,8 +42,8 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Whether this machine gives the control loop what its configuration asks for (for the
     /// user, capabilities and limits this runs with): its CPU, SCHED_FIFO, locked memory, the CPU
-    /// latency request, the machine's settings that bear on wake-ups, and what the instance left
-    /// in shared memory. Best run before a flight: what it costs beside one is in docs/realtime.md.
+    /// latency request, the machine's settings that bear on wake-ups, what the instance left in
+    /// shared memory, and which of its processes a signal has stopped. Best run before a flight: what it costs beside one is in docs/realtime.md.
     /// Exit 1 when something asked for is not granted.
     Check(check::CheckArgs),
     /// Delta-arm kinematics with the configured geometry.

@@ -1009,26 +1009,20 @@ impl<'a> Run<'a> {
     }
 }
 
-/// The instance's service processes stopped by a signal (a freeze whose injector was killed,
-/// a debugger): they do not end by themselves, so a refusal names them.
+/// Names the instance's service processes stopped by a signal, for a refusal.
 fn stopped_services_of(instance: &str) -> String {
-    let stopped: Vec<String> = quadpipe_inject::PROCESS_TARGETS
-        .iter()
-        .flat_map(|name| {
-            let pids = quadpipe_inject::kill::find_service_processes(name, instance).unwrap_or_default();
-            pids.into_iter()
-                .filter(|pid| process::process_state(*pid) == Some('T'))
-                .map(move |pid| format!("{name} pid {pid}"))
-        })
-        .collect();
+    let stopped = quadpipe_inject::kill::stopped_service_processes(instance);
     if stopped.is_empty() {
         return String::new();
     }
     format!(
-        ", some stopped by a signal, which will not end on SIGTERM until continued: {} (`kill -CONT PID`, or `kill -KILL PID`)",
+        ", some stopped by a signal, which will not end on SIGTERM until continued: {} ({CONTINUE_OR_KILL})",
         stopped.join(", ")
     )
 }
+
+/// What to do with a stopped process.
+pub(super) const CONTINUE_OR_KILL: &str = "`kill -CONT PID` lets it go on, `kill -KILL PID` ends it";
 
 fn print_table(s: &Value) {
     println!(

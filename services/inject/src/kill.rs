@@ -60,6 +60,18 @@ pub fn find_service_processes(name: &str, instance: &str) -> Result<Vec<u32>, In
     Ok(pids)
 }
 
+/// The instance's service processes stopped by a signal, as `NAME pid N` (a freeze whose
+/// injector was killed, a debugger): they do not end on SIGTERM until they are continued.
+pub fn stopped_service_processes(instance: &str) -> Vec<String> {
+    crate::PROCESS_TARGETS
+        .iter()
+        .flat_map(|name| {
+            let pids = find_service_processes(name, instance).unwrap_or_default();
+            pids.into_iter().filter(|pid| process_state(*pid) == Some('T')).map(move |pid| format!("{name} pid {pid}"))
+        })
+        .collect()
+}
+
 /// The live processes of service `name` on the instance, or the error that names what was
 /// searched for.
 pub(crate) fn find_targets(ctx: &RunContext, name: &str) -> Result<Vec<u32>, InjectError> {
