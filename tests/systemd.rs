@@ -182,6 +182,19 @@ fn assert_keeps_off_control_cpu(binary: &str, pid: u32) {
     }
 }
 
+/// `binary ARGS` on `inst` with the shipped config and `$NOTIFY_SOCKET`, its output dropped.
+fn started_as_by_systemd(binary: &str, args: &[&str], inst: &str, socket_path: &Path) -> Command {
+    let mut command = Command::new(built_binary(binary));
+    command
+        .args(args)
+        .args(["--instance", inst, "--config"])
+        .arg(repo_root().join("config/default.toml"))
+        .env("NOTIFY_SOCKET", socket_path)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null());
+    command
+}
+
 /// Starts `binary ARGS` as systemd starts a `Type=notify` unit, checks that it says `READY=1`,
 /// then (if `status_starts`) a `STATUS=` line starting so, and `STOPPING=1` on SIGTERM, exits 0
 /// and, the only process of its instance, leaves nothing in shared memory. Returns what it sent
@@ -190,17 +203,7 @@ fn notifies_systemd(binary: &str, args: &[&str], status_starts: Option<&str>) ->
     let (socket, socket_path) = notify_socket(binary);
     let inst = instance(&format!("sd{}", &binary["quadpipe-".len()..]));
     let _on_failure = ipc::InstanceResidue(inst.clone());
-    let mut child = KillOnDrop(Some(
-        Command::new(built_binary(binary))
-            .args(args)
-            .args(["--instance", &inst, "--config"])
-            .arg(repo_root().join("config/default.toml"))
-            .env("NOTIFY_SOCKET", &socket_path)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    ));
+    let mut child = KillOnDrop(Some(started_as_by_systemd(binary, args, &inst, &socket_path).spawn().unwrap()));
     let to_ready = messages_until(&socket, "READY=1", Duration::from_secs(10));
     assert_eq!(to_ready.last().map(String::as_str), Some("READY=1\n"), "{binary} before READY: {to_ready:?}");
     if binary != "quadpipe-control" {
@@ -248,16 +251,7 @@ fn feeds_the_watchdog_while_it_runs_and_not_while_it_is_stopped(binary: &str, ar
     let inst = instance(&format!("wd{}", &binary["quadpipe-".len()..]));
     let _on_failure = ipc::InstanceResidue(inst.clone());
     let mut child = KillOnDrop(Some(
-        Command::new(built_binary(binary))
-            .args(args)
-            .args(["--instance", &inst, "--config"])
-            .arg(repo_root().join("config/default.toml"))
-            .env("NOTIFY_SOCKET", &socket_path)
-            .env("WATCHDOG_USEC", "1000000")
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
+        started_as_by_systemd(binary, args, &inst, &socket_path).env("WATCHDOG_USEC", "1000000").spawn().unwrap(),
     ));
     let pid = child.0.as_ref().unwrap().id();
     let to_ready = messages_until(&socket, "READY=1", Duration::from_secs(10));

@@ -3,7 +3,7 @@
 
 use crate::context::RunContext;
 use crate::error::InjectError;
-use crate::kill::{find_targets, HeldProcess};
+use crate::kill::{targets_at_start, HeldProcess};
 use crate::report::InjectReport;
 use crate::schedule::wait_until;
 use quadpipe_shared::process::monotonic_ns;
@@ -40,11 +40,7 @@ impl Drop for Frozen {
 
 pub(crate) fn run(ctx: &RunContext, name: &str) -> Result<InjectReport, InjectError> {
     let mut report = ctx.report();
-    if !wait_until(ctx.start_ns, ctx.stop, &mut || {}) {
-        report.stopped = true;
-        return Ok(report);
-    }
-    let pids = find_targets(ctx, name)?;
+    let Some(pids) = targets_at_start(ctx, name, &mut report)? else { return Ok(report) };
     let mut frozen = Frozen { held: Vec::new(), gone_when_resumed: Vec::new(), problems: Vec::new() };
     for &pid in &pids {
         let failed = |e: std::io::Error| InjectError::SignalFailed {

@@ -155,13 +155,23 @@ impl HeldProcess {
     }
 }
 
-pub(crate) fn run(ctx: &RunContext, name: &str) -> Result<InjectReport, InjectError> {
-    let mut report = ctx.report();
+/// Waits for the injection's start, then finds its targets: `Ok(None)` when it was stopped
+/// before (the report says so).
+pub(crate) fn targets_at_start(
+    ctx: &RunContext,
+    name: &str,
+    report: &mut InjectReport,
+) -> Result<Option<Vec<u32>>, InjectError> {
     if !wait_until(ctx.start_ns, ctx.stop, &mut || {}) {
         report.stopped = true;
-        return Ok(report);
+        return Ok(None);
     }
-    let pids = find_targets(ctx, name)?;
+    find_targets(ctx, name).map(Some)
+}
+
+pub(crate) fn run(ctx: &RunContext, name: &str) -> Result<InjectReport, InjectError> {
+    let mut report = ctx.report();
+    let Some(pids) = targets_at_start(ctx, name, &mut report)? else { return Ok(report) };
     for &pid in &pids {
         // Gone between the search and the signal: it is dead, as wanted.
         send_signal(pid, libc::SIGKILL).map_err(|e| InjectError::SignalFailed {
