@@ -6,6 +6,13 @@ mod common;
 use common::{quadpipe, temp_config_dir};
 use serde_json::Value;
 
+/// What a command given the configuration `file` says as it refuses it (exit 2).
+fn refused_config(file: &std::path::Path) -> String {
+    let out = quadpipe(&["kin", "ik", "0", "0", "-0.1", "--config", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
 #[test]
 fn kin_ik_of_the_home_point_is_minus_0_2666_rad_on_every_leg() {
     let out = quadpipe(&["kin", "ik", "0", "0", "-0.1", "--json"]);
@@ -49,9 +56,7 @@ fn a_bad_config_value_names_file_key_value_and_range_and_exits_2() {
     let file = dir.join("default.toml");
     let text = std::fs::read_to_string(&file).unwrap().replace("pose_timeout_s = 0.05", "pose_timeout_s = -3.0");
     std::fs::write(&file, text).unwrap();
-    let out = quadpipe(&["kin", "ik", "0", "0", "-0.1", "--config", file.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(2), "{out:?}");
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = refused_config(&file);
     for needle in ["default.toml", "failsafe.pose_timeout_s", "-3", "from 0.001 to 10"] {
         assert!(err.contains(needle), "missing {needle:?} in {err}");
     }
@@ -65,9 +70,7 @@ fn a_driver_stall_timeout_the_servo_drivers_own_cycle_could_reach_is_refused() {
     assert!(text.contains("reply_timeout_ms = 3.0") && text.contains("driver_stall_s = 1.0"), "mend this test");
     let text = text.replace("reply_timeout_ms = 3.0", "reply_timeout_ms = 100.0");
     std::fs::write(&file, text.replace("driver_stall_s = 1.0", "driver_stall_s = 0.3")).unwrap();
-    let out = quadpipe(&["kin", "ik", "0", "0", "-0.1", "--config", file.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(2), "{out:?}");
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = refused_config(&file);
     // 1/100 Hz + (1 retry + 1) × 100 ms.
     for needle in ["supervisor.driver_stall_s", "0.3", "servo.reply_timeout_ms", "0.210 s"] {
         assert!(err.contains(needle), "missing {needle:?} in {err}");
@@ -109,9 +112,7 @@ fn a_misspelt_key_or_a_wrong_type_names_the_dotted_key_and_exits_2() {
     ] {
         assert!(shipped.contains(from), "the shipped config has {from:?}");
         std::fs::write(&file, shipped.replace(from, to)).unwrap();
-        let out = quadpipe(&["kin", "ik", "0", "0", "-0.1", "--config", file.to_str().unwrap()]);
-        assert_eq!(out.status.code(), Some(2), "{out:?}");
-        let err = String::from_utf8_lossy(&out.stderr);
+        let err = refused_config(&file);
         assert!(!err.contains("malformed"), "the file is TOML: {err}");
         for needle in needles {
             assert!(err.contains(needle), "missing {needle:?} in {err}");
@@ -201,9 +202,7 @@ fn the_mocap_drivers_priority_must_stay_below_controls() {
     let text = std::fs::read_to_string(&file).unwrap();
     assert!(text.contains("\npriority = 60\n"), "the shipped mocap.priority");
     std::fs::write(&file, text.replace("\npriority = 60\n", "\npriority = 80\n")).unwrap();
-    let out = quadpipe(&["kin", "ik", "0", "0", "-0.1", "--config", file.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(2), "{out:?}");
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = refused_config(&file);
     for needle in ["default.toml", "mocap.priority", "80", "below control_loop.priority (80)"] {
         assert!(err.contains(needle), "missing {needle:?} in {err}");
     }

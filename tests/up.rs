@@ -241,13 +241,20 @@ fn assert_passed_through_on_the_watchdog(s: &Value) -> f64 {
     age
 }
 
+/// Starts `up` hovering for `duration` s and returns it once it flies on control's PWM, with
+/// the pid of its `service` process.
+fn flying_up(inst: &str, duration: &str, service: &str) -> (Child, u32) {
+    let child = spawn_up(&up_args(inst, "hover", duration));
+    wait_for_log(inst, "all services ready", Duration::from_secs(20));
+    let pid = wait_for_process(inst, service, Duration::from_secs(5));
+    wait_until_flying(inst, Duration::from_secs(10));
+    (child, pid)
+}
+
 /// Starts a 20 s hover, waits until it flies on control's PWM, then SIGKILLs its control
 /// process.
 fn up_with_control_killed(inst: &str) -> Child {
-    let child = spawn_up(&up_args(inst, "hover", "20"));
-    wait_for_log(inst, "all services ready", Duration::from_secs(20));
-    let control = wait_for_process(inst, "control", Duration::from_secs(5));
-    wait_until_flying(inst, Duration::from_secs(10));
+    let (child, control) = flying_up(inst, "20", "control");
     common::kill(control, libc::SIGKILL);
     child
 }
@@ -272,10 +279,7 @@ fn control_killed_hands_over_to_rc_passthrough_then_up_stops_and_the_next_up_is_
 fn a_stalled_control_is_killed_and_counts_as_dead_but_a_stop_shorter_than_the_stall_timeout_is_ridden_out() {
     let _one = common::one_up_at_a_time();
     let inst = instance("stall");
-    let child = spawn_up(&up_args(&inst, "hover", "20"));
-    wait_for_log(&inst, "all services ready", Duration::from_secs(20));
-    let control = wait_for_process(&inst, "control", Duration::from_secs(5));
-    wait_until_flying(&inst, Duration::from_secs(10));
+    let (child, control) = flying_up(&inst, "20", "control");
     // Stopped for 0.15 s: the flight controller passes the RC through, then takes control's
     // PWM again; `up` (supervisor.control_stall_s 0.5) leaves it be.
     common::kill(control, libc::SIGSTOP);
@@ -321,11 +325,8 @@ fn ctrl_c_during_controls_grace_period_still_ends_the_run_as_failed() {
 fn a_killed_mocap_driver_is_restarted_and_the_pose_stream_resumes() {
     let _one = common::one_up_at_a_time();
     let inst = instance("mocap");
-    let child = spawn_up(&up_args(&inst, "hover", "8"));
-    wait_for_log(&inst, "all services ready", Duration::from_secs(20));
-    let mocap = wait_for_process(&inst, "mocap", Duration::from_secs(5));
     // Control flies on the first driver's poses before it goes.
-    wait_until_flying(&inst, Duration::from_secs(10));
+    let (child, mocap) = flying_up(&inst, "8", "mocap");
     common::kill(mocap, libc::SIGKILL);
     wait_for_log(&inst, "mocap is back", Duration::from_secs(5));
     let (code, s, stderr) = finish(child);
@@ -345,10 +346,7 @@ fn a_killed_mocap_driver_is_restarted_and_the_pose_stream_resumes() {
 fn a_stopped_mocap_driver_is_killed_for_its_stall_and_restarted_and_the_pose_stream_resumes() {
     let _one = common::one_up_at_a_time();
     let inst = instance("mocapstall");
-    let child = spawn_up(&up_args(&inst, "hover", "8"));
-    wait_for_log(&inst, "all services ready", Duration::from_secs(20));
-    let mocap = wait_for_process(&inst, "mocap", Duration::from_secs(5));
-    wait_until_flying(&inst, Duration::from_secs(10));
+    let (child, mocap) = flying_up(&inst, "8", "mocap");
     // Alive, but its loop no longer feeds the watchdog `up` gave it (supervisor.driver_stall_s 1 s).
     common::kill(mocap, libc::SIGSTOP);
     wait_for_log(&inst, "mocap is back", Duration::from_secs(10));
@@ -374,10 +372,7 @@ fn a_stopped_mocap_driver_is_killed_for_its_stall_and_restarted_and_the_pose_str
 fn a_stopped_simulator_is_killed_for_its_stall_and_fails_the_run() {
     let _one = common::one_up_at_a_time();
     let inst = instance("simstall");
-    let child = spawn_up(&up_args(&inst, "hover", "20"));
-    wait_for_log(&inst, "all services ready", Duration::from_secs(20));
-    let sim = wait_for_process(&inst, "sim", Duration::from_secs(5));
-    wait_until_flying(&inst, Duration::from_secs(10));
+    let (child, sim) = flying_up(&inst, "20", "sim");
     // A world that stands still would otherwise fly on, its drivers' inputs silent, to --duration.
     common::kill(sim, libc::SIGSTOP);
     let (code, s, stderr) = finish(child);
