@@ -72,6 +72,24 @@ fn longest_gap_between_cycles_ns(s: &Value) -> f64 {
     period_ns * (1.0 + skipped) + max("wake_lateness") + max("cycle")
 }
 
+/// How many real poses may be rejected as stale beside the injected ones: none, unless the host
+/// held control up for longer than the pose timeout (seen: ~100 ms stalls of control's CPU on
+/// 2026-12-24), when the poses that waited in its queue past the timeout are stale on arrival.
+/// At most the stream's poses in all the cycles skipped after late wake-ups, and one more per
+/// stall at the edges.
+fn real_poses_gone_stale_at_most(s: &Value) -> u64 {
+    let cfg = quadpipe_shared::config::Config::load_default().expect("default config");
+    let timeout_ns = quadpipe_shared::s_to_ns(cfg.failsafe.pose_timeout_s) as f64;
+    if longest_gap_between_cycles_ns(s) <= timeout_ns {
+        return 0;
+    }
+    let pose_rate_hz = cfg.load_world().expect("standard world").mocap.rate_hz;
+    let skipped = s["skipped_cycles"].as_f64().unwrap_or_else(|| panic!("no skipped_cycles: {s}"));
+    let stalled_s = skipped * cfg.period_ns() as f64 * 1e-9;
+    let stalls_at_most = 1.0 + skipped * cfg.period_ns() as f64 / timeout_ns;
+    (stalled_s * pose_rate_hz + stalls_at_most).ceil() as u64
+}
+
 /// How long after an injection ends its effects may still show: a returning pose is trusted
 /// after 0.5 s (`pose_resuming`), a servo answering again is seen within ~0.1 s.
 const INJECTION_SETTLE_S: f64 = 1.0;
@@ -119,12 +137,18 @@ fn bad_samples_are_all_dropped_and_counted_and_the_flight_never_notices() {
     let not_finite = rejected(&s, "pose_not_finite");
     assert!(not_finite <= nan && not_finite + count("overflowed") >= nan, "{nan} NaN: {pose} {}", s["rejected"]);
     assert!(count("overflowed") * 10 < published(&s, "pose-flood"), "a flood is mostly checked, not dropped: {pose}");
-    for (reason, fault) in [
-        ("pose_jump", "pose-jump"),
-        ("pose_stale", "pose-stale"),
-        ("pose_frozen", "pose-frozen"),
-        ("tune_invalid", "tune-bad"),
-    ] {
+    let stale = rejected(&s, "pose_stale");
+    let stale_injected = published(&s, "pose-stale");
+    let stale_allowed = stale_injected + real_poses_gone_stale_at_most(&s);
+    assert!(
+        (stale_injected..=stale_allowed).contains(&stale),
+        "pose_stale {stale} against pose-stale {stale_injected} (at most {stale_allowed} with the real poses a stall \
+         of control left waiting; longest gap between cycles {} ms): rejected {}, failsafe events {}",
+        longest_gap_between_cycles_ns(&s) * 1e-6,
+        s["rejected"],
+        s["failsafe_events"]
+    );
+    for (reason, fault) in [("pose_jump", "pose-jump"), ("pose_frozen", "pose-frozen"), ("tune_invalid", "tune-bad")] {
         assert_eq!(
             rejected(&s, reason),
             published(&s, fault),
