@@ -634,12 +634,22 @@ fn remove_stale_node_files(config: &IoxConfig, instance: &str) -> Result<(), Str
             for file in &ours {
                 remove(file)?;
             }
-            if !ours.is_empty() {
+            if !ours.is_empty() || abandoned_empty(&path, config.global.creation_timeout) {
                 let _ = std::fs::remove_dir(&path); // fails, as it should, if it holds anything else
             }
         }
     }
     Ok(())
+}
+
+/// Whether `dir` is a node directory with nothing in it for `older_than`: its creator was killed
+/// between making it and writing its first file, which it does at once. No node creation of
+/// quadpipe's is under way while the segment lock is held; the age covers any other user of
+/// iceoryx2's directories, whose directory cannot be told from ours by its name.
+fn abandoned_empty(dir: &std::path::Path, older_than: Duration) -> bool {
+    let empty = std::fs::read_dir(dir).is_ok_and(|mut entries| entries.next().is_none());
+    let age = std::fs::metadata(dir).and_then(|m| m.modified()).ok().and_then(|t| t.elapsed().ok());
+    empty && age.is_some_and(|age| age >= older_than)
 }
 
 /// Whether `file` is one of the instance's, by its iceoryx2 prefix (`qp_<instance>_`), and not
@@ -739,6 +749,22 @@ mod tests {
         ] {
             assert!(!is_instance_file(theirs, &a), "{theirs} is not a's");
         }
+    }
+
+    #[test]
+    fn only_a_node_directory_left_empty_for_the_creation_timeout_is_abandoned() {
+        let dir = std::env::temp_dir().join(format!("quadpipe-abandoned-node-dir-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        assert!(abandoned_empty(&dir, Duration::ZERO), "empty for long enough");
+        assert!(
+            !abandoned_empty(&dir, Duration::from_secs(3600)),
+            "empty, but just made: its node may be being created"
+        );
+        std::fs::write(dir.join("qp_a_node.details"), b"").unwrap();
+        assert!(!abandoned_empty(&dir, Duration::ZERO), "it holds a file");
+        assert!(!abandoned_empty(&dir.join("missing"), Duration::ZERO), "not there");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
