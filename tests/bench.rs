@@ -22,6 +22,14 @@ fn json_and_stderr(args: &[&str]) -> (Value, String) {
     (v, String::from_utf8_lossy(&out.stderr).into_owned())
 }
 
+/// The CPUs whose steal (time the hypervisor did not run them) over a benchmark's run reached
+/// 20 ms, each of which gets a warning; every CPU online is listed.
+fn cpus_the_host_stalled(v: &Value) -> usize {
+    let by_cpu = v["host_steal_ms_by_cpu"].as_object().unwrap_or_else(|| panic!("host_steal_ms_by_cpu: {v}"));
+    assert_eq!(by_cpu.len(), quadpipe_shared::cpus::online_cpus().len(), "{v}");
+    by_cpu.values().filter(|ms| ms.as_f64().is_some_and(|ms| ms >= 20.0)).count()
+}
+
 fn assert_histogram(v: &Value, name: &str, count: u64) {
     let h = &v[name];
     assert_eq!(h["count"].as_u64(), Some(count), "{name}: {h}");
@@ -61,6 +69,7 @@ fn bench_loop_times_every_cycle_of_both_loops_and_control_flies_on_live_inputs()
     assert!((target["allowed_excess"].as_f64().unwrap() - 0.04).abs() < 1e-9, "0.01 % of 400 cycles: {v}");
     assert_eq!(target["met"].as_bool(), Some(v["miss_pairs"]["excess"].as_i64().unwrap() <= 0), "{v}");
     assert_eq!(v["stopped_early"].as_bool(), Some(false), "{v}");
+    cpus_the_host_stalled(&v);
     let stages = &v["control_stages"];
     assert_eq!(stages["cycle"]["count"].as_u64(), Some(400), "{stages}");
     assert_eq!(stages["compute"]["count"].as_u64(), Some(400), "{stages}");
@@ -137,7 +146,7 @@ fn bench_ipc_delivers_every_message_on_each_transport() {
     assert_eq!(v["payload_bytes"].as_u64(), Some(std::mem::size_of::<quadpipe_shared::msg::PoseSample>() as u64));
     assert!(v["udp_over_iceoryx2_p50"].as_f64().is_some_and(|r| r.is_finite() && r > 0.0), "{v}");
     assert!(v["udp_over_floor_p50"].as_f64().is_some_and(|r| r.is_finite() && r > 0.0) || floor_taken < 300, "{v}");
-    assert!(v["warnings"].as_array().is_some_and(|w| w.len() == slots_short), "{v}");
+    assert!(v["warnings"].as_array().is_some_and(|w| w.len() == slots_short + cpus_the_host_stalled(&v)), "{v}");
     assert_eq!(v["cpu_dma_latency_zero"].as_bool(), Some(false), "not asked for: {v}");
     // The run read against SPEC §10, from its own figures.
     let t = &v["targets"];
@@ -248,7 +257,8 @@ fn ctrl_c_stops_bench_ipc_early_and_leaves_no_shared_memory_behind() {
     let v: Value = serde_json::from_str(&out).unwrap_or_else(|e| panic!("not JSON ({e}): {out}"));
     assert_eq!(v["stopped_early"].as_bool(), Some(true), "{v}");
     assert!(v["iceoryx2"]["count"].as_u64().is_some_and(|n| n < 100_000), "{v}");
-    assert!(v["warnings"].as_array().is_some_and(Vec::is_empty), "samples not sent are not lost: {v}");
+    let host_stalls = cpus_the_host_stalled(&v);
+    assert!(v["warnings"].as_array().is_some_and(|w| w.len() == host_stalls), "samples not sent are not lost: {v}");
     assert_eq!(quadpipe_shared::ipc::residual_files(&instance), Vec::<String>::new());
 }
 

@@ -223,6 +223,18 @@ fn hover_runs_every_stage_counts_every_event_and_leaves_nothing_behind() {
     }
     assert_eq!(s["final_state"]["quad"], "hover");
     assert_eq!(s["mission_result"]["flyaway"], false);
+    // What the host took from each CPU over the run, for every CPU online; each burst within it.
+    let steal = &s["host_steal"];
+    let by_cpu = steal["ms_by_cpu"].as_object().unwrap_or_else(|| panic!("host_steal: {steal}"));
+    let online: std::collections::BTreeSet<String> =
+        quadpipe_shared::cpus::online_cpus().iter().map(usize::to_string).collect();
+    assert_eq!(by_cpu.keys().cloned().collect::<std::collections::BTreeSet<_>>(), online, "{steal}");
+    for burst in steal["bursts"].as_array().unwrap() {
+        let cpu_total = by_cpu[&burst["cpu"].to_string()].as_f64().unwrap();
+        assert!(burst["ms"].as_f64().unwrap() <= cpu_total, "{steal}");
+        assert!(burst["t_s"].as_f64().unwrap() <= s["run_seconds"].as_f64().unwrap() + 1.0, "{steal}");
+    }
+    assert_eq!(steal["summary"].is_null(), by_cpu.values().all(|ms| ms == 0.0), "{steal}");
     assert_clean(&inst, &s);
 }
 

@@ -14,6 +14,7 @@ pub mod devices;
 pub mod failsafe;
 pub mod fault_samples;
 pub mod fsm;
+pub mod host_steal;
 pub mod ipc;
 pub mod keyframe;
 pub mod kinematics;

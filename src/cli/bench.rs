@@ -5,6 +5,7 @@ use super::{print_json, CliError, ConfigArg};
 use indicatif::{ProgressBar, ProgressStyle};
 use quadpipe_control::bench;
 use quadpipe_shared::cpus::{confine_this_thread, cpus_allowed_now_except};
+use quadpipe_shared::host_steal::StealMeter;
 use serde_json::Value;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
@@ -110,6 +111,7 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
                 2.0 * seconds
             );
             let pairs = bench::loop_pairs(*seconds, *rate);
+            let steal = StealMeter::start();
             let result = with_progress(pairs, cfg.control_loop.cpu, |done| {
                 bench::bench_loop(&cfg, *seconds, *rate, *no_rt, done, &stop)
             })
@@ -117,7 +119,9 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             if result.stopped_early {
                 eprintln!("bench loop: stopped early; the figures are of the {} cycles run", result.cycles);
             }
-            report("bench loop", &result.rt.warnings, &result.to_json(), *json, print_loop);
+            let (mut v, mut warnings) = (result.to_json(), result.rt.warnings.clone());
+            note_host_steal(steal, &mut v, &mut warnings);
+            report("bench loop", &warnings, &v, *json, print_loop);
         }
         BenchKind::Step { mission, seconds, json, config } => {
             check_seconds(*seconds, 600.0)?;
@@ -141,8 +145,11 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             let cfg = config.load(None)?;
             let place = if *no_rt { "unpinned".to_string() } else { format!("on CPU {}", cfg.control_loop.cpu) };
             eprintln!("bench noise: spinning {seconds} s {place} ...");
+            let steal = StealMeter::start();
             let result = quadpipe_control::noise::bench_noise(&cfg, *seconds, *threshold_ns, *no_rt);
-            report("bench noise", &result.rt.warnings, &result.to_json(), *json, print_noise);
+            let (mut v, mut warnings) = (result.to_json(), result.rt.warnings.clone());
+            note_host_steal(steal, &mut v, &mut warnings);
+            report("bench noise", &warnings, &v, *json, print_noise);
         }
         BenchKind::Ipc { messages, gap_us, cpu_latency_zero, json, config } => {
             if let Some(bad) = gap_us.iter().find(|g| !(g.is_finite() && **g >= 1.0 && **g <= 1e6)) {
@@ -161,11 +168,13 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
                 lock_memory: false,
                 zero_cpu_dma_latency: *cpu_latency_zero,
             });
+            let steal = StealMeter::start();
             let runs = ipc_runs(*messages, gap_us, loan_ahead_ns, &stop);
             quadpipe_control::rt::restore_normal_scheduling();
             let (runs, run_warnings) = runs.map_err(CliError::Failed)?;
             let mut warnings = latency.warnings;
             warnings.extend(run_warnings);
+
             let stopped_early = stop.load(Ordering::Relaxed);
             if stopped_early {
                 eprintln!("bench ipc: stopped early; the figures are of the samples sent");
@@ -175,6 +184,7 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
                 _ => serde_json::json!({ "gaps": runs }),
             };
             v["cpu_dma_latency_zero"] = latency.cpu_dma_latency_zero.into();
+            note_host_steal(steal, &mut v, &mut warnings);
             v["stopped_early"] = stopped_early.into();
             v["warnings"] = warnings.clone().into();
             let table: fn(&Value) = if v.get("gaps").is_some() { print_ipc_sweep } else { print_ipc };
@@ -248,6 +258,21 @@ fn check_seconds(seconds: f64, max: f64) -> Result<(), CliError> {
         Ok(())
     } else {
         Err(CliError::Usage(format!("--seconds {seconds}: must be more than 0 and at most {max}")))
+    }
+}
+
+/// The host's steal over a benchmark's run into its JSON (`host_steal_ms_by_cpu`), and a
+/// warning for each CPU that lost a burst's worth of it: that run's tail is partly the host's.
+fn note_host_steal(meter: Option<StealMeter>, v: &mut Value, warnings: &mut Vec<String>) {
+    let Some(mut meter) = meter else { return };
+    meter.look(0.0);
+    v["host_steal_ms_by_cpu"] = meter.to_json()["ms_by_cpu"].take();
+    for (cpu, ns) in meter.totals().into_iter().filter(|(_, ns)| *ns >= StealMeter::BURST_NS) {
+        warnings.push(format!(
+            "the host did not run CPU {cpu} for {:.0} ms of the run (steal, /proc/stat): the tail figures \
+             (p99.9, max, misses) include that; a run without it shows the machine alone",
+            ns as f64 / 1e6
+        ));
     }
 }
 

@@ -8,6 +8,7 @@ use super::supervise::{describe_status, wait_ready, ChildEvent, Log, Supervised,
 use super::{print_json, CliError, ConfigArg};
 use quadpipe_shared::config::Config;
 use quadpipe_shared::cpus::{confine_this_process, cpus_allowed_now_except};
+use quadpipe_shared::host_steal::{self, StealMeter};
 use quadpipe_shared::ipc::{self, Bus, TopicSubscriber};
 use quadpipe_shared::msg::{Event, FcOutput, FcSource, SimTruth, Telemetry};
 use quadpipe_shared::process;
@@ -697,6 +698,7 @@ impl<'a> Run<'a> {
             note(&self.log, "warning: cannot read control's telemetry: a control that stalls would not be noticed");
         }
         let mut last_status = Instant::now();
+        let mut host_steal = StealMeter::start();
         while failure.is_none() && !interrupted {
             if process::stopping(stop) {
                 note(&self.log, "interrupted: stopping");
@@ -724,6 +726,10 @@ impl<'a> Run<'a> {
                     let line = status_line(started.elapsed(), t);
                     note(&self.log, &line);
                     process::notify_status(&line);
+                }
+                let bursts = host_steal.as_mut().map(|m| m.look(started.elapsed().as_secs_f64())).unwrap_or_default();
+                if let Some(line) = host_steal::burst_note(&bursts) {
+                    note(&self.log, &line);
                 }
             }
             self.kill_hung_restarts();
@@ -767,6 +773,11 @@ impl<'a> Run<'a> {
         }
         drop(taps);
         let mut summary = self.summary(started.elapsed(), &watch, control_death.as_ref(), failure.as_deref());
+        if let Some(mut meter) = host_steal {
+            meter.look(started.elapsed().as_secs_f64());
+            summary["host_steal"] = meter.to_json();
+            summary["host_steal"]["summary"] = json!(meter.describe());
+        }
         if scheduled > 0 {
             for report in &mut fault_reports {
                 with_times_of_the_flight(report, started_ns);
@@ -1061,6 +1072,9 @@ fn print_table(s: &Value) {
             let end = if p["restarting"] == true { ", still restarting at the end" } else { "" };
             println!("  {name}: started {starts} times{end}; exits {}", p["exits"]);
         }
+    }
+    if let Some(line) = s["host_steal"]["summary"].as_str() {
+        println!("  {line}");
     }
     println!("  logs, histograms and summaries: {}", s["run_dir"].as_str().unwrap_or("?"));
 }
