@@ -275,12 +275,28 @@ fn up_with_control_killed(inst: &str) -> Child {
 fn control_killed_hands_over_to_rc_passthrough_then_up_stops_and_the_next_up_is_clean() {
     let _one = common::one_up_at_a_time();
     let inst = instance("kill");
-    let (code, s, stderr) = finish(up_with_control_killed(&inst));
+    // Control keeps its CPU out of idle states, a setting that outlives it: `up` puts it back.
+    let cpu = quadpipe_shared::config::Config::load_default().expect("default config").control_loop.cpu;
+    let idle_limit = || {
+        std::fs::read_to_string(format!("/sys/devices/system/cpu/cpu{cpu}/power/pm_qos_resume_latency_us"))
+            .ok()
+            .map(|v| v.trim().to_string())
+    };
+    let before = idle_limit();
+    let (child, control) = flying_up(&inst, "20", "control");
+    let while_flying = idle_limit();
+    common::kill(control, libc::SIGKILL);
+    let (code, s, stderr) = finish(child);
     assert_ne!(code, Some(0), "up must fail when control dies: {stderr}");
     let died = &s["control_died"];
     assert!(died["status"].as_str().unwrap().contains("SIGKILL"), "{died}");
     assert_passed_through_on_the_watchdog(&s);
     assert_clean(&inst, &s);
+    // SAFETY: geteuid has no preconditions.
+    if before.is_some() && unsafe { libc::geteuid() } == 0 {
+        assert_eq!(while_flying.as_deref(), Some("n/a"), "CPU {cpu} while control flew");
+    }
+    assert_eq!(idle_limit(), before, "CPU {cpu}'s idle-state limit after control was killed: {stderr}");
 
     let (code, s, stderr) = finish(spawn_up(&up_args(&inst, "hover", "2")));
     assert_eq!(code, Some(0), "the next up: {stderr}");

@@ -167,6 +167,7 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
                 priority: None,
                 lock_memory: false,
                 zero_cpu_dma_latency: *cpu_latency_zero,
+                poll_cpu: None,
             });
             let steal = StealMeter::start();
             let runs = ipc_runs(*messages, gap_us, loan_ahead_ns, &stop);

@@ -438,25 +438,53 @@ fn judge_memory_lock(asked: bool, may_lock_any: bool, limit: Option<u64>, file: 
 
 fn cpu_latency(cfg: &Config, file: &str) -> Finding {
     const CHECK: &str = "cpu_latency";
-    if !cfg.control_loop.zero_cpu_dma_latency {
+    let lc = &cfg.control_loop;
+    if !lc.poll_control_cpu && !lc.zero_cpu_dma_latency {
         return Finding::warn(
             CHECK,
-            format!("not asked for (control_loop.zero_cpu_dma_latency = false in {file}): idle CPUs may halt, and wake later"),
-            format!("set control_loop.zero_cpu_dma_latency = true in {file}"),
+            format!(
+                "not asked for (control_loop.poll_control_cpu and zero_cpu_dma_latency = false in {file}): control's CPU may halt between cycles, and wake later"
+            ),
+            format!("set control_loop.poll_control_cpu = true in {file}"),
         );
     }
-    match rt::hold_zero_cpu_dma_latency() {
-        Ok(()) => {
-            rt::release_cpu_dma_latency();
-            Finding::ok(CHECK, "control can hold /dev/cpu_dma_latency at 0 (idle CPUs poll, not halt)".into())
+    let mut held = Vec::new();
+    if lc.poll_control_cpu {
+        // Held and put back at once (a flight beside it already holds it: nothing changes).
+        match rt::hold_cpu_polling(lc.cpu) {
+            Ok(()) => {
+                rt::release_polled_cpu();
+                held.push(format!("keep CPU {} out of idle states", lc.cpu));
+            }
+            Err(why) => {
+                return Finding::fail(
+                    CHECK,
+                    why,
+                    format!(
+                        "let control write {} (root, or a udev rule giving its group write access)",
+                        rt::resume_latency_path(lc.cpu).display()
+                    ),
+                )
+            }
         }
-        Err(why) => Finding::fail(
-            CHECK,
-            why,
-            "let control open /dev/cpu_dma_latency for writing (root, or a udev rule giving its group write access)"
-                .into(),
-        ),
     }
+    if lc.zero_cpu_dma_latency {
+        match rt::hold_zero_cpu_dma_latency() {
+            Ok(()) => {
+                rt::release_cpu_dma_latency();
+                held.push("hold /dev/cpu_dma_latency at 0 (every CPU polls)".into());
+            }
+            Err(why) => {
+                return Finding::fail(
+                    CHECK,
+                    why,
+                    "let control open /dev/cpu_dma_latency for writing (root, or a udev rule giving its group write access)"
+                        .into(),
+                )
+            }
+        }
+    }
+    Finding::ok(CHECK, format!("control can {}", held.join(" and ")))
 }
 
 fn rt_throttle(cfg: &Config, file: &str) -> Finding {

@@ -188,7 +188,17 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
             );
         }
     }
+    let control_cpu = cfg.control_loop.cpu;
+    let idle_limit_before = (cfg.control_loop.poll_control_cpu && !args.no_rt)
+        .then(|| quadpipe_control::rt::idle_limit(control_cpu))
+        .flatten();
     let outcome = Run::new(&cfg, args, mission, &instance, &run_dir, &log, Arc::clone(&stop)).fly(&stop, schedule);
+    // Control puts its CPU's idle-state limit back as it stops; one killed cannot.
+    match idle_limit_before.map(|before| quadpipe_control::rt::put_back_idle_limit(control_cpu, &before)) {
+        Some(Ok(true)) => note(&log, &format!("put CPU {control_cpu}'s idle-state limit back, as control could not")),
+        Some(Err(e)) => note(&log, &format!("warning: {e}")),
+        _ => {}
+    }
     // The children's last lines before the summary; a terminal that stopped reading gets 1 s.
     let terminal_dropped = log.lock().map(|l| {
         l.flush_terminal(Duration::from_secs(1));

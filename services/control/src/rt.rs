@@ -12,6 +12,8 @@ pub struct RtRequest {
     pub lock_memory: bool,
     /// Hold /dev/cpu_dma_latency at 0 (until `restore_normal_scheduling` or exit).
     pub zero_cpu_dma_latency: bool,
+    /// Keep this CPU out of idle states (until `restore_normal_scheduling`).
+    pub poll_cpu: Option<usize>,
 }
 
 impl RtRequest {
@@ -22,6 +24,7 @@ impl RtRequest {
             priority: (!no_rt).then_some(lc.priority),
             lock_memory: lc.lock_memory && !no_rt,
             zero_cpu_dma_latency: lc.zero_cpu_dma_latency && !no_rt,
+            poll_cpu: (lc.poll_control_cpu && !no_rt).then_some(lc.cpu),
         }
     }
 }
@@ -33,6 +36,8 @@ pub struct RtStatus {
     pub fifo_priority: Option<i32>,
     pub memory_locked: bool,
     pub cpu_dma_latency_zero: bool,
+    /// The CPU held out of idle states.
+    pub polling_cpu: Option<usize>,
     pub warnings: Vec<String>,
 }
 
@@ -43,6 +48,7 @@ impl RtStatus {
             "sched_fifo_priority": self.fifo_priority,
             "memory_locked": self.memory_locked,
             "cpu_dma_latency_zero": self.cpu_dma_latency_zero,
+            "polling_cpu": self.polling_cpu,
             "warnings": self.warnings,
         })
     }
@@ -58,8 +64,9 @@ pub fn apply(req: &RtRequest) -> RtStatus {
     let fifo_priority = req.priority.filter(|&priority| granted(set_fifo(priority)));
     let memory_locked = req.lock_memory && granted(lock_memory());
     let cpu_dma_latency_zero = req.zero_cpu_dma_latency && granted(hold_zero_cpu_dma_latency());
+    let polling_cpu = req.poll_cpu.filter(|&cpu| granted(hold_cpu_polling(cpu)));
     prefault_stack();
-    RtStatus { pinned_cpu, fifo_priority, memory_locked, cpu_dma_latency_zero, ..status }
+    RtStatus { pinned_cpu, fifo_priority, memory_locked, cpu_dma_latency_zero, polling_cpu, ..status }
 }
 
 /// CPUs online on the machine, whatever this thread is allowed now.
@@ -147,6 +154,69 @@ pub fn release_cpu_dma_latency() {
     }
 }
 
+/// A CPU's limit on the latency of leaving an idle state; "n/a" accepts none, so the CPU
+/// polls when it has nothing to run.
+pub fn resume_latency_path(cpu: usize) -> std::path::PathBuf {
+    format!("/sys/devices/system/cpu/cpu{cpu}/power/pm_qos_resume_latency_us").into()
+}
+
+/// The value of [`resume_latency_path`] that keeps a CPU out of idle states.
+pub const NO_IDLE: &str = "n/a";
+
+/// The CPU [`hold_cpu_polling`] holds, and the limit it had before.
+static POLLED_CPU: std::sync::Mutex<Option<(usize, String)>> = std::sync::Mutex::new(None);
+
+/// Keeps `cpu` out of idle states until [`release_polled_cpu`]: it polls instead of halting, so
+/// a timer wakes the loop there without an idle-state exit, and its caches stay warm. Only that
+/// CPU, unlike /dev/cpu_dma_latency at 0: on a VM every CPU polling looks to the host like every
+/// CPU busy, and this one's host then took CPU time back in bursts (docs/realtime.md). Unlike that
+/// request, this setting outlives a killed process; `quadpipe up` puts it back after control.
+pub fn hold_cpu_polling(cpu: usize) -> Result<(), String> {
+    let path = resume_latency_path(cpu);
+    let refused = |e: std::io::Error| {
+        format!(
+            "cannot keep CPU {cpu} out of idle states ({}: {e}); it may halt between cycles and wake later — run as root, or set control_loop.poll_control_cpu = false",
+            path.display()
+        )
+    };
+    let before = std::fs::read_to_string(&path).map_err(refused)?.trim().to_string();
+    std::fs::write(&path, NO_IDLE).map_err(refused)?;
+    match POLLED_CPU.lock() {
+        Ok(mut slot) => {
+            // Held already (by this process, or left so): nothing to put back but the first.
+            slot.get_or_insert((cpu, before));
+            Ok(())
+        }
+        Err(_) => Err("cannot remember the CPU held out of idle states: its holder was poisoned by a panic".into()),
+    }
+}
+
+/// Puts back the idle-state limit [`hold_cpu_polling`] found.
+pub fn release_polled_cpu() {
+    let held = POLLED_CPU.lock().ok().and_then(|mut slot| slot.take());
+    if let Some((cpu, before)) = held {
+        if let Err(e) = std::fs::write(resume_latency_path(cpu), &before) {
+            eprintln!("warning: could not put CPU {cpu}'s idle-state limit back to {before:?}: {e}");
+        }
+    }
+}
+
+/// `cpu`'s idle-state limit now (None where it cannot be read).
+pub fn idle_limit(cpu: usize) -> Option<String> {
+    std::fs::read_to_string(resume_latency_path(cpu)).ok().map(|v| v.trim().to_string())
+}
+
+/// After control has exited: puts `cpu`'s idle-state limit back to `before` (read before control
+/// started) when control left it held (it was killed). True when it did.
+pub fn put_back_idle_limit(cpu: usize, before: &str) -> Result<bool, String> {
+    if before == NO_IDLE || idle_limit(cpu).as_deref() != Some(NO_IDLE) {
+        return Ok(false);
+    }
+    std::fs::write(resume_latency_path(cpu), before)
+        .map(|()| true)
+        .map_err(|e| format!("could not put CPU {cpu}'s idle-state limit back to {before:?}: {e}"))
+}
+
 #[inline(never)]
 fn prefault_stack() {
     let mut buf = [0u8; STACK_PREFAULT_BYTES];
@@ -161,6 +231,7 @@ fn prefault_stack() {
 /// inside a larger program).
 pub fn restore_normal_scheduling() {
     release_cpu_dma_latency();
+    release_polled_cpu();
     let param = libc::sched_param { sched_priority: 0 };
     // SAFETY: as in set_fifo.
     unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
@@ -169,6 +240,9 @@ pub fn restore_normal_scheduling() {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The tests that hold and release the process's requests (each release drops them all).
+    static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
     fn current_cpu_dma_latency() -> Option<i32> {
         let bytes = std::fs::read("/dev/cpu_dma_latency").ok()?;
@@ -189,7 +263,9 @@ mod tests {
 
     #[test]
     fn zero_cpu_dma_latency_is_held_until_released_or_explained() {
-        let request = RtRequest { cpu: None, priority: None, lock_memory: false, zero_cpu_dma_latency: true };
+        let _one = ONE_AT_A_TIME.lock();
+        let request =
+            RtRequest { cpu: None, priority: None, lock_memory: false, zero_cpu_dma_latency: true, poll_cpu: None };
         let status = apply(&request);
         if !status.cpu_dma_latency_zero {
             assert!(status.warnings.iter().any(|w| w.contains("/dev/cpu_dma_latency")), "{:?}", status.warnings);
@@ -199,5 +275,29 @@ mod tests {
         assert!(CPU_DMA_LATENCY.lock().unwrap().is_some());
         restore_normal_scheduling();
         assert!(CPU_DMA_LATENCY.lock().unwrap().is_none(), "the request outlived restore_normal_scheduling");
+    }
+
+    #[test]
+    fn a_cpu_held_out_of_idle_states_gets_its_limit_back_or_the_refusal_is_explained() {
+        let _one = ONE_AT_A_TIME.lock();
+        let cpu = *quadpipe_shared::cpus::online_cpus().last().unwrap();
+        let read = || std::fs::read_to_string(resume_latency_path(cpu)).ok().map(|v| v.trim().to_string());
+        let before = read();
+        let request = RtRequest {
+            cpu: None,
+            priority: None,
+            lock_memory: false,
+            zero_cpu_dma_latency: false,
+            poll_cpu: Some(cpu),
+        };
+        let status = apply(&request);
+        if status.polling_cpu.is_none() {
+            assert!(status.warnings.iter().any(|w| w.contains("poll_control_cpu")), "{:?}", status.warnings);
+            return;
+        }
+        assert_eq!(status.polling_cpu, Some(cpu));
+        assert_eq!(read().as_deref(), Some(NO_IDLE), "CPU {cpu} while held");
+        restore_normal_scheduling();
+        assert_eq!(read(), before, "CPU {cpu} after the release");
     }
 }

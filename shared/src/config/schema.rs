@@ -180,6 +180,9 @@ pub struct LoopConfig {
     /// halting and a timer wakes the loop without an idle-state exit (the kernel drops the
     /// request when the process ends, however it ends).
     pub zero_cpu_dma_latency: bool,
+    /// Keep `cpu` alone out of idle states while the loop runs (its sysfs resume-latency limit
+    /// at "n/a"): it polls instead of halting; the other CPUs still halt.
+    pub poll_control_cpu: bool,
     /// Wake this long before each cycle, warm the caches with a rehearsal step, and spin to
     /// the deadline; 0: just sleep to the deadline.
     pub spin_us: f64,
