@@ -169,7 +169,7 @@ static POLLED_CPU: std::sync::Mutex<Option<(usize, String)>> = std::sync::Mutex:
 /// Keeps `cpu` out of idle states until [`release_polled_cpu`]: it polls instead of halting, so
 /// a timer wakes the loop there without an idle-state exit, and its caches stay warm. Only that
 /// CPU, unlike /dev/cpu_dma_latency at 0: on a VM every CPU polling looks to the host like every
-/// CPU busy, and this one's host then took CPU time back in bursts (docs/realtime.md). Unlike that
+/// CPU busy, and this VM's host then took CPU time back in bursts (docs/realtime.md). Unlike that
 /// request, this setting outlives a killed process; `quadpipe up` puts it back after control.
 pub fn hold_cpu_polling(cpu: usize) -> Result<(), String> {
     let path = resume_latency_path(cpu);
@@ -179,22 +179,27 @@ pub fn hold_cpu_polling(cpu: usize) -> Result<(), String> {
             path.display()
         )
     };
+    let Ok(mut slot) = POLLED_CPU.lock() else {
+        return Err("cannot remember the CPU held out of idle states: its holder was poisoned by a panic".into());
+    };
+    if slot.as_ref().is_some_and(|(held, _)| *held != cpu) {
+        drop(slot);
+        release_polled_cpu();
+        return hold_cpu_polling(cpu);
+    }
     let before = std::fs::read_to_string(&path).map_err(refused)?.trim().to_string();
     std::fs::write(&path, NO_IDLE).map_err(refused)?;
-    match POLLED_CPU.lock() {
-        Ok(mut slot) => {
-            // Held already (by this process, or left so): nothing to put back but the first.
-            slot.get_or_insert((cpu, before));
-            Ok(())
-        }
-        Err(_) => Err("cannot remember the CPU held out of idle states: its holder was poisoned by a panic".into()),
-    }
+    // Held by this process already: what goes back is what the first hold found.
+    slot.get_or_insert((cpu, before));
+    Ok(())
 }
 
-/// Puts back the idle-state limit [`hold_cpu_polling`] found.
+/// Puts back the idle-state limit [`hold_cpu_polling`] found, unless it found the CPU held
+/// already (by another control on the same CPU, or by hand): then it is left so, for whoever
+/// holds it to put back.
 pub fn release_polled_cpu() {
     let held = POLLED_CPU.lock().ok().and_then(|mut slot| slot.take());
-    if let Some((cpu, before)) = held {
+    if let Some((cpu, before)) = held.filter(|(_, before)| before != NO_IDLE) {
         if let Err(e) = std::fs::write(resume_latency_path(cpu), &before) {
             eprintln!("warning: could not put CPU {cpu}'s idle-state limit back to {before:?}: {e}");
         }
@@ -299,5 +304,38 @@ mod tests {
         assert_eq!(read().as_deref(), Some(NO_IDLE), "CPU {cpu} while held");
         restore_normal_scheduling();
         assert_eq!(read(), before, "CPU {cpu} after the release");
+    }
+
+    #[test]
+    fn holding_another_cpu_puts_the_first_back() {
+        let _one = ONE_AT_A_TIME.lock();
+        let online = quadpipe_shared::cpus::online_cpus();
+        let (Some(&first), Some(&second)) = (online.first(), online.last()) else { return };
+        if first == second {
+            return;
+        }
+        let before = (idle_limit(first), idle_limit(second));
+        if hold_cpu_polling(first).is_err() {
+            return;
+        }
+        hold_cpu_polling(second).unwrap();
+        assert_eq!(idle_limit(first), before.0, "CPU {first} once CPU {second} is held");
+        assert_eq!(idle_limit(second).as_deref(), Some(NO_IDLE));
+        release_polled_cpu();
+        assert_eq!((idle_limit(first), idle_limit(second)), before);
+    }
+
+    #[test]
+    fn a_cpu_found_held_already_is_left_held() {
+        let _one = ONE_AT_A_TIME.lock();
+        let cpu = *quadpipe_shared::cpus::online_cpus().last().unwrap();
+        let Some(before) = idle_limit(cpu) else { return };
+        if std::fs::write(resume_latency_path(cpu), NO_IDLE).is_err() {
+            return;
+        }
+        hold_cpu_polling(cpu).unwrap();
+        release_polled_cpu();
+        assert_eq!(idle_limit(cpu).as_deref(), Some(NO_IDLE), "held by someone else before");
+        std::fs::write(resume_latency_path(cpu), &before).unwrap();
     }
 }
