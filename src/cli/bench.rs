@@ -175,7 +175,6 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             let (runs, run_warnings) = runs.map_err(CliError::Failed)?;
             let mut warnings = latency.warnings;
             warnings.extend(run_warnings);
-
             let stopped_early = stop.load(Ordering::Relaxed);
             if stopped_early {
                 eprintln!("bench ipc: stopped early; the figures are of the samples sent");
