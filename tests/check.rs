@@ -105,7 +105,7 @@ fn check_agrees_with_what_this_process_is_granted() {
     }
     // The default config keeps control's CPU alone out of idle states.
     assert!(cfg.control_loop.poll_control_cpu && !cfg.control_loop.zero_cpu_dma_latency);
-    let idle_limit = quadpipe_control::rt::resume_latency_path(cfg.control_loop.cpu);
+    let idle_limit = quadpipe_control::idle_hold::resume_latency_path(cfg.control_loop.cpu);
     let may_hold = std::fs::OpenOptions::new().write(true).open(idle_limit).is_ok();
     assert_eq!(finding(&report, "cpu_latency")["verdict"] == "ok", may_hold, "{report}");
     let allowed = quadpipe_shared::cpus::cpus_allowed_now();

@@ -323,3 +323,48 @@ fn up_as_a_systemd_service_is_ready_once_every_child_is_and_its_children_say_not
     assert_eq!(to_stopping.last().map(String::as_str), Some("STOPPING=1\n"), "{to_stopping:?}");
     let _ = std::fs::remove_file(&socket_path);
 }
+
+/// Control holds its CPU out of idle states, a setting of the kernel's that outlives it. Killed
+/// (as its unit's watchdog kills it), it cannot put it back; its unit's `ExecStopPost=`, which
+/// systemd runs however the service ended, does.
+#[test]
+fn a_control_killed_under_systemd_leaves_its_cpu_polling_until_the_unit_s_exec_stop_post() {
+    let _one = common::one_up_at_a_time();
+    let control_unit = unit(&repo_root().join("config/systemd/quadpipe-control.service"));
+    let post: Vec<&str> =
+        one(&control_unit, "Service.ExecStopPost", "quadpipe-control.service").split_whitespace().collect();
+    assert_eq!(post, ["/usr/local/bin/quadpipe-control", "--put-back-idle-limits"]);
+    let help = Command::new(built_binary("quadpipe-control")).arg("--help").output().unwrap();
+    assert!(String::from_utf8_lossy(&help.stdout).contains("--put-back-idle-limits "), "not in control's --help");
+
+    use quadpipe_control::idle_hold::{idle_limit, resume_latency_path, NO_IDLE};
+    let cpu = Config::load(&repo_root().join("config/default.toml")).unwrap().control_loop.cpu;
+    let Some(before) = idle_limit(cpu).filter(|limit| limit != NO_IDLE) else { return };
+    if std::fs::OpenOptions::new().write(true).open(resume_latency_path(cpu)).is_err() {
+        return; // Control may not hold it: nothing is left to put back.
+    }
+    let (socket, socket_path) = notify_socket("idle-hold");
+    let inst = instance("sdidle");
+    let _residue = ipc::InstanceResidue(inst.clone());
+    let mut child = KillOnDrop(Some(
+        started_as_by_systemd("quadpipe-control", &["--quiet", "--duration", "30"], &inst, &socket_path)
+            .spawn()
+            .unwrap(),
+    ));
+    let to_ready = messages_until(&socket, "READY=1", Duration::from_secs(10));
+    assert_eq!(to_ready.last().map(String::as_str), Some("READY=1\n"), "{to_ready:?}");
+    assert_eq!(idle_limit(cpu).as_deref(), Some(NO_IDLE), "CPU {cpu} while control runs");
+    let pid = child.0.as_ref().unwrap().id();
+    common::kill(pid, libc::SIGKILL);
+    child.0.take().unwrap().wait().unwrap();
+    assert_eq!(idle_limit(cpu).as_deref(), Some(NO_IDLE), "CPU {cpu} once control was killed");
+
+    let stop_post = Command::new(built_binary("quadpipe-control")).args(&post[1..]).output().unwrap();
+    let said = String::from_utf8_lossy(&stop_post.stderr);
+    assert!(stop_post.status.success(), "ExecStopPost exited {}: {said}", stop_post.status);
+    assert!(said.contains(&format!("put CPU {cpu}'s idle-state limit back to {before:?}: process {pid}")), "{said}");
+    assert_eq!(idle_limit(cpu), Some(before), "CPU {cpu} after ExecStopPost");
+    let again = Command::new(built_binary("quadpipe-control")).args(&post[1..]).output().unwrap();
+    assert!(again.status.success() && again.stderr.is_empty(), "a second ExecStopPost: {again:?}");
+    let _ = std::fs::remove_file(&socket_path);
+}

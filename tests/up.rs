@@ -277,7 +277,7 @@ fn control_killed_hands_over_to_rc_passthrough_then_up_stops_and_the_next_up_is_
     let inst = instance("kill");
     // Control keeps its CPU out of idle states, a setting that outlives it: `up` puts it back.
     let cpu = quadpipe_shared::config::Config::load_default().expect("default config").control_loop.cpu;
-    let idle_limit = || quadpipe_control::rt::idle_limit(cpu);
+    let idle_limit = || quadpipe_control::idle_hold::idle_limit(cpu);
     let before = idle_limit();
     let (child, control) = flying_up(&inst, "20", "control");
     let while_flying = idle_limit();
@@ -290,7 +290,7 @@ fn control_killed_hands_over_to_rc_passthrough_then_up_stops_and_the_next_up_is_
     assert_clean(&inst, &s);
     // SAFETY: geteuid has no preconditions.
     if before.is_some() && unsafe { libc::geteuid() } == 0 {
-        assert_eq!(while_flying.as_deref(), Some(quadpipe_control::rt::NO_IDLE), "CPU {cpu} while control flew");
+        assert_eq!(while_flying.as_deref(), Some(quadpipe_control::idle_hold::NO_IDLE), "CPU {cpu} while control flew");
     }
     assert_eq!(idle_limit(), before, "CPU {cpu}'s idle-state limit after control was killed: {stderr}");
 

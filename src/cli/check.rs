@@ -10,7 +10,7 @@
 //! verdicts are tested on any machine.
 
 use super::{print_json, CliError, ConfigArg};
-use quadpipe_control::rt;
+use quadpipe_control::{idle_hold, rt};
 use quadpipe_shared::{cpus, ipc, Config};
 use serde::Serialize;
 use std::sync::mpsc;
@@ -451,9 +451,9 @@ fn cpu_latency(cfg: &Config, file: &str) -> Finding {
     let mut held = Vec::new();
     if lc.poll_control_cpu {
         // Held and put back at once (a flight beside it already holds it: nothing changes).
-        match rt::hold_cpu_polling(lc.cpu) {
+        match idle_hold::hold_cpu_polling(lc.cpu) {
             Ok(()) => {
-                rt::release_polled_cpu();
+                idle_hold::release_polled_cpu();
                 held.push(format!("keep CPU {} out of idle states", lc.cpu));
             }
             Err(why) => {
@@ -462,7 +462,7 @@ fn cpu_latency(cfg: &Config, file: &str) -> Finding {
                     why,
                     format!(
                         "let control write {} (root, or a udev rule giving its group write access)",
-                        rt::resume_latency_path(lc.cpu).display()
+                        idle_hold::resume_latency_path(lc.cpu).display()
                     ),
                 )
             }

@@ -188,17 +188,10 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
             );
         }
     }
-    let control_cpu = cfg.control_loop.cpu;
-    let idle_limit_before = (cfg.control_loop.poll_control_cpu && !args.no_rt)
-        .then(|| quadpipe_control::rt::idle_limit(control_cpu))
-        .flatten();
+    put_back_idle_limits(&log);
     let outcome = Run::new(&cfg, args, mission, &instance, &run_dir, &log, Arc::clone(&stop)).fly(&stop, schedule);
     // Control puts its CPU's idle-state limit back as it stops; one killed cannot.
-    match idle_limit_before.map(|before| quadpipe_control::rt::put_back_idle_limit(control_cpu, &before)) {
-        Some(Ok(true)) => note(&log, &format!("put CPU {control_cpu}'s idle-state limit back, as control could not")),
-        Some(Err(e)) => note(&log, &format!("warning: {e}")),
-        _ => {}
-    }
+    put_back_idle_limits(&log);
     // The children's last lines before the summary; a terminal that stopped reading gets 1 s.
     let terminal_dropped = log.lock().map(|l| {
         l.flush_terminal(Duration::from_secs(1));
@@ -225,6 +218,17 @@ fn non_control_cpus(cfg: &Config, no_rt: bool) -> Option<Vec<usize>> {
     let control = cfg.control_loop.cpu;
     let others = cpus_allowed_now_except(control);
     (!no_rt && !others.is_empty()).then_some(others)
+}
+
+/// Puts back what a dead control left of its CPU held out of idle states (before a flight, a
+/// control of another run; after it, this run's, when it was killed).
+fn put_back_idle_limits(log: &Arc<Mutex<Log>>) {
+    for done in quadpipe_control::idle_hold::put_back_after_dead_holders() {
+        match done {
+            Ok(put_back) => note(log, &put_back.to_string()),
+            Err(e) => note(log, &format!("warning: {e}")),
+        }
+    }
 }
 
 fn note(log: &Arc<Mutex<Log>>, line: &str) {

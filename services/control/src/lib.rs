@@ -9,6 +9,7 @@
 
 pub mod bench;
 pub mod cycle;
+pub mod idle_hold;
 pub mod latency;
 pub mod noise;
 pub mod phase;
@@ -59,6 +60,10 @@ pub struct Args {
     /// from it).
     #[arg(long)]
     pub record: bool,
+    /// Only put back the idle-state limit of each CPU a control that died left held out of idle
+    /// states (control_loop.poll_control_cpu), then exit; the unit's ExecStopPost= runs this.
+    #[arg(long)]
+    pub put_back_idle_limits: bool,
 }
 
 pub fn run(args: Vec<OsString>) -> ExitCode {
@@ -66,12 +71,34 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
         Ok(a) => a,
         Err(code) => return code,
     };
+    if args.put_back_idle_limits {
+        return put_back_idle_limits();
+    }
     match serve(&args) {
         Ok(()) => ExitCode::SUCCESS,
         Err((code, msg)) => {
             eprintln!("quadpipe-control: {msg}");
             ExitCode::from(code)
         }
+    }
+}
+
+/// `--put-back-idle-limits`: exits 1 when a limit could not be put back.
+fn put_back_idle_limits() -> ExitCode {
+    let mut failed = false;
+    for done in idle_hold::put_back_after_dead_holders() {
+        match done {
+            Ok(put_back) => eprintln!("quadpipe-control: {put_back}"),
+            Err(e) => {
+                failed = true;
+                eprintln!("quadpipe-control: warning: {e}");
+            }
+        }
+    }
+    if failed {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
     }
 }
 

@@ -2,6 +2,7 @@
 //! latency request at 0, prefault the stack. Each step that is not permitted is reported with
 //! a warning and the loop still runs.
 
+use crate::idle_hold::{hold_cpu_polling, release_polled_cpu};
 use serde_json::{json, Value};
 
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -154,74 +155,6 @@ pub fn release_cpu_dma_latency() {
     }
 }
 
-/// A CPU's limit on the latency of leaving an idle state; "n/a" accepts none, so the CPU
-/// polls when it has nothing to run.
-pub fn resume_latency_path(cpu: usize) -> std::path::PathBuf {
-    format!("/sys/devices/system/cpu/cpu{cpu}/power/pm_qos_resume_latency_us").into()
-}
-
-/// The value of [`resume_latency_path`] that keeps a CPU out of idle states.
-pub const NO_IDLE: &str = "n/a";
-
-/// The CPU [`hold_cpu_polling`] holds, and the limit it had before.
-static POLLED_CPU: std::sync::Mutex<Option<(usize, String)>> = std::sync::Mutex::new(None);
-
-/// Keeps `cpu` out of idle states until [`release_polled_cpu`]: it polls instead of halting, so
-/// a timer wakes the loop there without an idle-state exit, and its caches stay warm. Only that
-/// CPU, unlike /dev/cpu_dma_latency at 0: on a VM every CPU polling looks to the host like every
-/// CPU busy, and this VM's host then took CPU time back in bursts (docs/realtime.md). Unlike that
-/// request, this setting outlives a killed process; `quadpipe up` puts it back after control.
-pub fn hold_cpu_polling(cpu: usize) -> Result<(), String> {
-    let path = resume_latency_path(cpu);
-    let refused = |e: std::io::Error| {
-        format!(
-            "cannot keep CPU {cpu} out of idle states ({}: {e}); it may halt between cycles and wake later — run as root, or set control_loop.poll_control_cpu = false",
-            path.display()
-        )
-    };
-    let Ok(mut slot) = POLLED_CPU.lock() else {
-        return Err("cannot remember the CPU held out of idle states: its holder was poisoned by a panic".into());
-    };
-    if slot.as_ref().is_some_and(|(held, _)| *held != cpu) {
-        drop(slot);
-        release_polled_cpu();
-        return hold_cpu_polling(cpu);
-    }
-    let before = std::fs::read_to_string(&path).map_err(refused)?.trim().to_string();
-    std::fs::write(&path, NO_IDLE).map_err(refused)?;
-    // Held by this process already: what goes back is what the first hold found.
-    slot.get_or_insert((cpu, before));
-    Ok(())
-}
-
-/// Puts back the idle-state limit [`hold_cpu_polling`] found, unless it found the CPU held
-/// already (by another control on the same CPU, or by hand): then it is left so, for whoever
-/// holds it to put back.
-pub fn release_polled_cpu() {
-    let held = POLLED_CPU.lock().ok().and_then(|mut slot| slot.take());
-    if let Some((cpu, before)) = held.filter(|(_, before)| before != NO_IDLE) {
-        if let Err(e) = std::fs::write(resume_latency_path(cpu), &before) {
-            eprintln!("warning: could not put CPU {cpu}'s idle-state limit back to {before:?}: {e}");
-        }
-    }
-}
-
-/// `cpu`'s idle-state limit now (None where it cannot be read).
-pub fn idle_limit(cpu: usize) -> Option<String> {
-    std::fs::read_to_string(resume_latency_path(cpu)).ok().map(|v| v.trim().to_string())
-}
-
-/// After control has exited: puts `cpu`'s idle-state limit back to `before` (read before control
-/// started) when control left it held (it was killed). True when it did.
-pub fn put_back_idle_limit(cpu: usize, before: &str) -> Result<bool, String> {
-    if before == NO_IDLE || idle_limit(cpu).as_deref() != Some(NO_IDLE) {
-        return Ok(false);
-    }
-    std::fs::write(resume_latency_path(cpu), before)
-        .map(|()| true)
-        .map_err(|e| format!("could not put CPU {cpu}'s idle-state limit back to {before:?}: {e}"))
-}
-
 #[inline(never)]
 fn prefault_stack() {
     let mut buf = [0u8; STACK_PREFAULT_BYTES];
@@ -246,8 +179,8 @@ pub fn restore_normal_scheduling() {
 mod tests {
     use super::*;
 
-    /// The tests that hold and release the process's requests (each release drops them all).
-    static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    /// Each release drops every request of the process, the CPU held out of idle states too.
+    use crate::idle_hold::ONE_HOLDER_AT_A_TIME as ONE_AT_A_TIME;
 
     fn current_cpu_dma_latency() -> Option<i32> {
         let bytes = std::fs::read("/dev/cpu_dma_latency").ok()?;
@@ -286,7 +219,7 @@ mod tests {
     fn a_cpu_held_out_of_idle_states_gets_its_limit_back_or_the_refusal_is_explained() {
         let _one = ONE_AT_A_TIME.lock();
         let cpu = *quadpipe_shared::cpus::online_cpus().last().unwrap();
-        let read = || std::fs::read_to_string(resume_latency_path(cpu)).ok().map(|v| v.trim().to_string());
+        let read = || crate::idle_hold::idle_limit(cpu);
         let before = read();
         let request = RtRequest {
             cpu: None,
@@ -301,41 +234,8 @@ mod tests {
             return;
         }
         assert_eq!(status.polling_cpu, Some(cpu));
-        assert_eq!(read().as_deref(), Some(NO_IDLE), "CPU {cpu} while held");
+        assert_eq!(read().as_deref(), Some(crate::idle_hold::NO_IDLE), "CPU {cpu} while held");
         restore_normal_scheduling();
         assert_eq!(read(), before, "CPU {cpu} after the release");
-    }
-
-    #[test]
-    fn holding_another_cpu_puts_the_first_back() {
-        let _one = ONE_AT_A_TIME.lock();
-        let online = quadpipe_shared::cpus::online_cpus();
-        let (Some(&first), Some(&second)) = (online.first(), online.last()) else { return };
-        if first == second {
-            return;
-        }
-        let before = (idle_limit(first), idle_limit(second));
-        if hold_cpu_polling(first).is_err() {
-            return;
-        }
-        hold_cpu_polling(second).unwrap();
-        assert_eq!(idle_limit(first), before.0, "CPU {first} once CPU {second} is held");
-        assert_eq!(idle_limit(second).as_deref(), Some(NO_IDLE));
-        release_polled_cpu();
-        assert_eq!((idle_limit(first), idle_limit(second)), before);
-    }
-
-    #[test]
-    fn a_cpu_found_held_already_is_left_held() {
-        let _one = ONE_AT_A_TIME.lock();
-        let cpu = *quadpipe_shared::cpus::online_cpus().last().unwrap();
-        let Some(before) = idle_limit(cpu) else { return };
-        if std::fs::write(resume_latency_path(cpu), NO_IDLE).is_err() {
-            return;
-        }
-        hold_cpu_polling(cpu).unwrap();
-        release_polled_cpu();
-        assert_eq!(idle_limit(cpu).as_deref(), Some(NO_IDLE), "held by someone else before");
-        std::fs::write(resume_latency_path(cpu), &before).unwrap();
     }
 }

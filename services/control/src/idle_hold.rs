@@ -1,0 +1,372 @@
+//! Keeping one CPU out of idle states (its `pm_qos_resume_latency_us` at "n/a"), and putting
+//! it back after a holder that died.
+//!
+//! The sysfs setting outlives the process that wrote it, unlike /dev/cpu_dma_latency's file
+//! descriptor. So each hold is recorded in [`RECORD_DIR`] with its holder (pid and start time,
+//! so that a reused pid is not taken for it) and the limit it found. Whoever comes next (a
+//! control on the same CPU, `quadpipe up` before and after a flight, the unit's `ExecStopPost=`)
+//! puts back what a dead holder left held. Every read-modify-write of a CPU's limit and record
+//! is done under one lock file, so two of them cannot interleave.
+
+use std::os::fd::AsRawFd;
+use std::path::{Path, PathBuf};
+
+/// Where holds are recorded: a tmpfs, emptied at boot, as the sysfs values are reset at boot.
+pub const RECORD_DIR: &str = "/run/quadpipe";
+
+/// The value of [`resume_latency_path`] that keeps a CPU out of idle states.
+pub const NO_IDLE: &str = "n/a";
+
+/// A CPU's limit on the latency of leaving an idle state; [`NO_IDLE`] accepts none, so the CPU
+/// polls when it has nothing to run.
+pub fn resume_latency_path(cpu: usize) -> PathBuf {
+    format!("/sys/devices/system/cpu/cpu{cpu}/power/pm_qos_resume_latency_us").into()
+}
+
+/// `cpu`'s idle-state limit now (None where it cannot be read).
+pub fn idle_limit(cpu: usize) -> Option<String> {
+    std::fs::read_to_string(resume_latency_path(cpu)).ok().map(|v| v.trim().to_string())
+}
+
+/// The CPU [`hold_cpu_polling`] holds, and the limit to put back ([`NO_IDLE`]: not ours to).
+static POLLED_CPU: std::sync::Mutex<Option<(usize, String)>> = std::sync::Mutex::new(None);
+
+/// Keeps `cpu` out of idle states until [`release_polled_cpu`]: it polls instead of halting, so
+/// a timer wakes the loop there without an idle-state exit, and its caches stay warm. Only that
+/// CPU, unlike /dev/cpu_dma_latency at 0: on a VM every CPU polling looks to the host like every
+/// CPU busy, and this VM's host then took CPU time back in bursts (docs/realtime.md).
+///
+/// A CPU found held by a live holder (another control on it) or by hand is left to them; one
+/// left held by a holder that died is taken over, with the limit that holder found.
+pub fn hold_cpu_polling(cpu: usize) -> Result<(), String> {
+    let path = resume_latency_path(cpu);
+    let refused = |what: &Path, e: std::io::Error| {
+        format!(
+            "cannot keep CPU {cpu} out of idle states ({}: {e}); it may halt between cycles and wake later — run as root, or set control_loop.poll_control_cpu = false",
+            what.display()
+        )
+    };
+    let Ok(mut slot) = POLLED_CPU.lock() else {
+        return Err("cannot remember the CPU held out of idle states: its holder was poisoned by a panic".into());
+    };
+    if let Some((held, _)) = slot.as_ref() {
+        if *held == cpu {
+            return Ok(());
+        }
+        drop(slot);
+        release_polled_cpu();
+        return hold_cpu_polling(cpu);
+    }
+    let now = std::fs::read_to_string(&path).map_err(|e| refused(&path, e))?.trim().to_string();
+    let _lock = RecordLock::take().map_err(|e| refused(Path::new(RECORD_DIR), e))?;
+    let before = match Hold::read(cpu) {
+        Some(hold) if hold.holder.is_alive() => NO_IDLE.to_string(),
+        Some(hold) if now == NO_IDLE => hold.before,
+        _ => now.clone(),
+    };
+    std::fs::write(&path, NO_IDLE).map_err(|e| refused(&path, e))?;
+    if before != NO_IDLE {
+        if let Err(e) = (Hold { cpu, holder: Holder::this_process(), before: before.clone() }).write() {
+            let _ = std::fs::write(&path, &now);
+            return Err(refused(&Hold::path(cpu), e));
+        }
+    }
+    *slot = Some((cpu, before));
+    Ok(())
+}
+
+/// Puts back the idle-state limit [`hold_cpu_polling`] found, unless it found the CPU held
+/// already (by another control on the same CPU, or by hand): then it is left so, for whoever
+/// holds it to put back.
+pub fn release_polled_cpu() {
+    let held = POLLED_CPU.lock().ok().and_then(|mut slot| slot.take());
+    let Some((cpu, before)) = held.filter(|(_, before)| before != NO_IDLE) else { return };
+    let _lock = RecordLock::take();
+    if let Err(e) = std::fs::write(resume_latency_path(cpu), &before) {
+        eprintln!("warning: could not put CPU {cpu}'s idle-state limit back to {before:?}: {e}");
+    }
+    if Hold::read(cpu).is_some_and(|hold| hold.holder == Holder::this_process()) {
+        let _ = std::fs::remove_file(Hold::path(cpu));
+    }
+}
+
+/// What [`put_back_after_dead_holders`] did for one CPU.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PutBack {
+    pub cpu: usize,
+    pub limit: String,
+    pub dead_pid: u32,
+}
+
+impl std::fmt::Display for PutBack {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "put CPU {}'s idle-state limit back to {:?}: process {}, which held it out of idle states, died without doing so",
+            self.cpu, self.limit, self.dead_pid
+        )
+    }
+}
+
+/// Puts back the limit of every CPU a holder that has died left held out of idle states, and
+/// forgets its record. Errors are for warnings; nothing recorded is not one.
+pub fn put_back_after_dead_holders() -> Vec<Result<PutBack, String>> {
+    let Ok(entries) = std::fs::read_dir(RECORD_DIR) else { return Vec::new() };
+    let cpus: Vec<usize> =
+        entries.flatten().filter_map(|e| e.file_name().to_str()?.strip_prefix(RECORD_PREFIX)?.parse().ok()).collect();
+    if cpus.is_empty() {
+        return Vec::new();
+    }
+    let _lock = match RecordLock::take() {
+        Ok(lock) => lock,
+        Err(e) => return vec![Err(format!("cannot lock {}: {e}", Path::new(RECORD_DIR).join(LOCK_FILE).display()))],
+    };
+    let mut done = Vec::new();
+    for cpu in cpus {
+        let Some(hold) = Hold::read(cpu) else {
+            done.push(Err(format!(
+                "{} is not a hold record (pid, started, before); remove it",
+                Hold::path(cpu).display()
+            )));
+            continue;
+        };
+        if hold.holder.is_alive() {
+            continue;
+        }
+        if idle_limit(cpu).as_deref() == Some(NO_IDLE) {
+            done.push(match std::fs::write(resume_latency_path(cpu), &hold.before) {
+                Ok(()) => Ok(PutBack { cpu, limit: hold.before.clone(), dead_pid: hold.holder.pid }),
+                Err(e) => Err(format!("could not put CPU {cpu}'s idle-state limit back to {:?}: {e}", hold.before)),
+            });
+        }
+        let _ = std::fs::remove_file(Hold::path(cpu));
+    }
+    done
+}
+
+const RECORD_PREFIX: &str = "idle-hold-cpu";
+const LOCK_FILE: &str = "idle-hold.lock";
+
+/// A process, told apart from a later one given the same pid by when it started.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Holder {
+    pid: u32,
+    /// Clock ticks after boot (/proc/PID/stat field 22).
+    started: u64,
+}
+
+impl Holder {
+    fn this_process() -> Holder {
+        let pid = std::process::id();
+        Holder { pid, started: start_time(pid).unwrap_or(0) }
+    }
+
+    fn is_alive(&self) -> bool {
+        start_time(self.pid) == Some(self.started)
+            && !matches!(quadpipe_shared::process::process_state(self.pid), Some('Z' | 'X'))
+    }
+}
+
+fn start_time(pid: u32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // After the command name (in parentheses, may hold spaces): state is field 3, start time 22.
+    stat.rsplit_once(')')?.1.split_whitespace().nth(19)?.parse().ok()
+}
+
+/// One CPU's record: who holds it, and the limit to put back.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct Hold {
+    cpu: usize,
+    holder: Holder,
+    before: String,
+}
+
+impl Hold {
+    fn path(cpu: usize) -> PathBuf {
+        Path::new(RECORD_DIR).join(format!("{RECORD_PREFIX}{cpu}"))
+    }
+
+    fn read(cpu: usize) -> Option<Hold> {
+        let text = std::fs::read_to_string(Hold::path(cpu)).ok()?;
+        let field = |key: &str| text.lines().find_map(|l| l.strip_prefix(key)?.strip_prefix(' ')).map(str::trim);
+        let holder = Holder { pid: field("pid")?.parse().ok()?, started: field("started")?.parse().ok()? };
+        Some(Hold { cpu, holder, before: field("before").filter(|b| !b.is_empty())?.to_string() })
+    }
+
+    /// Written whole or not at all: to a file of this process's, then renamed over the record.
+    fn write(&self) -> std::io::Result<()> {
+        let path = Hold::path(self.cpu);
+        let partial = path.with_extension(format!("{}.partial", std::process::id()));
+        let text = format!("pid {}\nstarted {}\nbefore {}\n", self.holder.pid, self.holder.started, self.before);
+        std::fs::write(&partial, text).and_then(|()| std::fs::rename(&partial, &path)).inspect_err(|_| {
+            let _ = std::fs::remove_file(&partial);
+        })
+    }
+}
+
+/// An exclusive flock on [`LOCK_FILE`], released when dropped (or when the process dies).
+struct RecordLock {
+    _flocked: std::fs::File,
+}
+
+impl RecordLock {
+    fn take() -> std::io::Result<RecordLock> {
+        std::fs::create_dir_all(RECORD_DIR)?;
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(Path::new(RECORD_DIR).join(LOCK_FILE))?;
+        // SAFETY: flock on a descriptor this File owns.
+        if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX) } != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        Ok(RecordLock { _flocked: file })
+    }
+}
+
+/// The tests that hold and release this process's CPU (each release drops the hold).
+#[cfg(test)]
+pub(crate) static ONE_HOLDER_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ONE_HOLDER_AT_A_TIME as ONE_AT_A_TIME;
+
+    /// The last online CPU, when this process may hold it; its limit before.
+    fn holdable_cpu() -> Option<(usize, String)> {
+        let cpu = *quadpipe_shared::cpus::online_cpus().last()?;
+        let before = idle_limit(cpu)?;
+        std::fs::OpenOptions::new().write(true).open(resume_latency_path(cpu)).ok()?;
+        Some((cpu, before))
+    }
+
+    /// A holder that has died: a child that exited, its pid and start time as they were.
+    fn dead_holder() -> Holder {
+        let mut child = std::process::Command::new("sleep").arg("10").spawn().unwrap();
+        let holder = Holder { pid: child.id(), started: start_time(child.id()).unwrap() };
+        assert!(holder.is_alive());
+        child.kill().unwrap();
+        child.wait().unwrap();
+        assert!(!holder.is_alive(), "{holder:?} after it was reaped");
+        holder
+    }
+
+    /// A holdable CPU not held now, left as a holder that died leaves it: held, with a record
+    /// of the limit it found. That CPU, the limit and the holder.
+    fn left_held_by_a_dead_holder() -> Option<(usize, String, Holder)> {
+        let (cpu, before) = holdable_cpu().filter(|(_, before)| before != NO_IDLE)?;
+        let dead = dead_holder();
+        std::fs::write(resume_latency_path(cpu), NO_IDLE).unwrap();
+        Hold { cpu, holder: dead, before: before.clone() }.write().unwrap();
+        Some((cpu, before, dead))
+    }
+
+    #[test]
+    fn a_holder_is_this_process_while_it_lives_and_not_a_later_one_with_its_pid() {
+        let me = Holder::this_process();
+        assert!(me.is_alive());
+        assert!(!Holder { started: me.started + 1, ..me }.is_alive(), "another process given the same pid");
+        assert!(!Holder { pid: u32::MAX, started: 0 }.is_alive());
+    }
+
+    #[test]
+    fn a_record_reads_back_as_written_and_a_torn_one_not_at_all() {
+        let _one = ONE_AT_A_TIME.lock();
+        let cpu = 10_000 + std::process::id() as usize % 1000;
+        let hold = Hold { cpu, holder: Holder::this_process(), before: "0".into() };
+        if std::fs::create_dir_all(RECORD_DIR).is_err() || hold.write().is_err() {
+            return;
+        }
+        assert_eq!(Hold::read(cpu), Some(hold.clone()));
+        std::fs::write(Hold::path(cpu), "pid 12\nstarted\n").unwrap();
+        assert_eq!(Hold::read(cpu), None);
+        // Not a CPU this machine has: a record put_back cannot act on is forgotten, with a warning.
+        std::fs::write(Hold::path(cpu), format!("pid {}\nstarted 1\nbefore 0\n", u32::MAX)).unwrap();
+        let done = put_back_after_dead_holders();
+        assert!(!done.iter().flatten().any(|p| p.cpu == cpu), "CPU {cpu}'s limit was not n/a: {done:?}");
+        assert!(!Hold::path(cpu).exists(), "a dead holder's record outlived the clean-up");
+    }
+
+    #[test]
+    fn a_cpu_held_out_of_idle_states_gets_its_limit_back_and_its_record_goes() {
+        let _one = ONE_AT_A_TIME.lock();
+        let Some((cpu, before)) = holdable_cpu() else { return };
+        hold_cpu_polling(cpu).unwrap();
+        assert_eq!(idle_limit(cpu).as_deref(), Some(NO_IDLE), "CPU {cpu} while held");
+        if before != NO_IDLE {
+            let hold = Hold::read(cpu).expect("a hold record while held");
+            assert_eq!((hold.holder, hold.before.as_str()), (Holder::this_process(), before.as_str()));
+        }
+        release_polled_cpu();
+        assert_eq!(idle_limit(cpu), Some(before), "CPU {cpu} after the release");
+        assert_eq!(Hold::read(cpu), None, "the record outlived the release");
+    }
+
+    #[test]
+    fn a_cpu_left_held_by_a_dead_holder_is_put_back_to_what_that_holder_found() {
+        let _one = ONE_AT_A_TIME.lock();
+        let Some((cpu, before, dead)) = left_held_by_a_dead_holder() else { return };
+        let done = put_back_after_dead_holders();
+        assert!(done.contains(&Ok(PutBack { cpu, limit: before.clone(), dead_pid: dead.pid })), "{done:?}");
+        assert_eq!(idle_limit(cpu), Some(before), "CPU {cpu} after the clean-up");
+        assert_eq!(Hold::read(cpu), None);
+        let again = put_back_after_dead_holders();
+        assert!(!again.iter().flatten().any(|p| p.cpu == cpu), "a second clean-up: {again:?}");
+    }
+
+    #[test]
+    fn a_cpu_left_held_by_a_dead_holder_is_taken_over_and_put_back_on_release() {
+        let _one = ONE_AT_A_TIME.lock();
+        let Some((cpu, before, _)) = left_held_by_a_dead_holder() else { return };
+        hold_cpu_polling(cpu).unwrap();
+        assert_eq!(Hold::read(cpu).map(|h| h.holder), Some(Holder::this_process()), "taken over");
+        let done = put_back_after_dead_holders();
+        assert!(!done.iter().flatten().any(|p| p.cpu == cpu), "a live holder's CPU was put back: {done:?}");
+        assert_eq!(idle_limit(cpu).as_deref(), Some(NO_IDLE));
+        release_polled_cpu();
+        assert_eq!(idle_limit(cpu), Some(before), "CPU {cpu}: the dead holder's limit, put back");
+    }
+
+    #[test]
+    fn a_cpu_found_held_by_hand_or_by_a_live_holder_is_left_held() {
+        let _one = ONE_AT_A_TIME.lock();
+        let Some((cpu, before)) = holdable_cpu() else { return };
+        std::fs::write(resume_latency_path(cpu), NO_IDLE).unwrap();
+        hold_cpu_polling(cpu).unwrap();
+        release_polled_cpu();
+        assert_eq!(idle_limit(cpu).as_deref(), Some(NO_IDLE), "held by hand before");
+        // A live holder: a child of this test, as another control would be.
+        let mut other = std::process::Command::new("sleep").arg("10").spawn().unwrap();
+        let holder = Holder { pid: other.id(), started: start_time(other.id()).unwrap() };
+        Hold { cpu, holder, before: "0".into() }.write().unwrap();
+        hold_cpu_polling(cpu).unwrap();
+        release_polled_cpu();
+        assert_eq!(idle_limit(cpu).as_deref(), Some(NO_IDLE), "held by a live holder before");
+        assert_eq!(Hold::read(cpu).map(|h| h.holder), Some(holder), "the live holder's record");
+        other.kill().unwrap();
+        other.wait().unwrap();
+        let _ = std::fs::remove_file(Hold::path(cpu));
+        std::fs::write(resume_latency_path(cpu), &before).unwrap();
+    }
+
+    #[test]
+    fn holding_another_cpu_puts_the_first_back() {
+        let _one = ONE_AT_A_TIME.lock();
+        let online = quadpipe_shared::cpus::online_cpus();
+        let (Some(&first), Some(&second)) = (online.first(), online.last()) else { return };
+        if first == second {
+            return;
+        }
+        let before = (idle_limit(first), idle_limit(second));
+        if hold_cpu_polling(first).is_err() {
+            return;
+        }
+        hold_cpu_polling(second).unwrap();
+        assert_eq!(idle_limit(first), before.0, "CPU {first} once CPU {second} is held");
+        assert_eq!(idle_limit(second).as_deref(), Some(NO_IDLE));
+        release_polled_cpu();
+        assert_eq!((idle_limit(first), idle_limit(second)), before);
+    }
+}
