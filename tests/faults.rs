@@ -178,20 +178,16 @@ fn bad_samples_are_all_dropped_and_counted_and_the_flight_never_notices() {
     // Until every input's first sample is in, the loop reports what it lacks (`rc_missing`,
     // `servo_missing` for a few cycles after start): start-up, not a fault, so the events
     // before the first all-clear one are left out.
-    // No injection touches the servo line: a servo reported not responding only follows a reply
-    // the servo driver waited for in vain (seen once in CI: one timeout in the first 0.1 s of
-    // flying, with every process just started on the drivers' CPU).
-    let mut from_a_stall = common::FROM_A_STALL.to_vec();
-    let reply_timeouts = s["drivers"]["servo"]["servo"]["reply_timeouts"].as_u64();
-    assert!(reply_timeouts.is_some(), "the servo driver's summary counts reply timeouts: {}", s["drivers"]);
-    if reply_timeouts > Some(0) {
-        from_a_stall.push("servo_not_responding");
-    }
+    // A servo reported not responding follows a reply the servo driver waited for in vain (seen
+    // once in CI: one timeout in the first 0.1 s of flying, with every process just started on
+    // the drivers' CPU).
+    let from_a_stall = common::stall_faults(&s);
     let faults = faults_seen_once_flying(&s);
     assert!(
         faults.iter().all(|f| from_a_stall.contains(&f.as_str())),
-        "{} (servo reply timeouts {reply_timeouts:?})",
-        s["failsafe_events"]
+        "{} (servo reply timeouts {})",
+        s["failsafe_events"],
+        s["drivers"]["servo"]["servo"]["reply_timeouts"]
     );
     // At most one such hold, unless the host held control itself up (cycles skipped after a late
     // wake-up: seen, two 70 ms stalls of control in one run on a noisy hour), when each stall

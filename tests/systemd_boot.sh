@@ -274,6 +274,14 @@ if until_true 2 handed_over_again; then
 else
     fail "quadpipe-fc never switched to RC passthrough after control died"
 fi
+# Its ExecStopPost= (puts back a CPU it left out of idle states; /sys is read-only here, so
+# control held none and there is nothing to put back) ran after the kill, and succeeded.
+stop_post=$(prop quadpipe-control ExecStopPost)
+if [[ $stop_post == *--put-back-idle-limits* && $stop_post == *"code=exited"* && $stop_post == *"status=0/"* ]]; then
+    pass "quadpipe-control's ExecStopPost ran after the kill: $(grep -o 'code=[^;]*; status=[^ ;]*' <<<"$stop_post")"
+else
+    fail "quadpipe-control's ExecStopPost after the kill: $stop_post"
+fi
 sleep 1
 for s in $drivers; do
     [ "$(prop $s SubState)" = running ] && pass "$s still running without control" || fail "$s: $(prop $s SubState) after control died"

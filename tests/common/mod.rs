@@ -62,6 +62,20 @@ pub fn one_up_at_a_time() -> std::sync::MutexGuard<'static, ()> {
 /// missing in the same cycle).
 pub const FROM_A_STALL: [&str; 5] = ["pose_missing", "pose_resuming", "rc_missing", "servo_missing", "input_overflow"];
 
+/// The faults a stall may have raised in this run of `up` (its summary `s`): [`FROM_A_STALL`],
+/// and a servo reported not responding when the servo driver waited for a reply in vain (its
+/// `reply_timeouts`; seen in CI: the simulator, which answers for the servos, held up on the
+/// drivers' CPU). Nothing a test injects touches the servo line.
+pub fn stall_faults(s: &serde_json::Value) -> Vec<&'static str> {
+    let mut faults = FROM_A_STALL.to_vec();
+    let reply_timeouts = s["drivers"]["servo"]["servo"]["reply_timeouts"].as_u64();
+    assert!(reply_timeouts.is_some(), "the servo driver's summary counts reply timeouts: {}", s["drivers"]);
+    if reply_timeouts > Some(0) {
+        faults.push("servo_not_responding");
+    }
+    faults
+}
+
 /// A failsafe event of `up`'s summary that is nominal with no fault on.
 pub fn all_clear(e: &serde_json::Value) -> bool {
     e["failsafe"] == "nominal" && e["faults"].as_array().is_some_and(|f| f.is_empty())
@@ -69,8 +83,8 @@ pub fn all_clear(e: &serde_json::Value) -> bool {
 
 /// Asserts that `up`'s failsafe was back to nominal with no fault at `settled_s` (seconds on the
 /// clock of `failsafe_events`' `t_s`) or at an event after it, and that after that only a
-/// stall's input timeouts followed: a stall of the host in the last half second leaves the run
-/// in a hold that says nothing about what the test did before.
+/// stall's timeouts ([`stall_faults`]) followed: a stall of the host in the last half second
+/// leaves the run in a hold that says nothing about what the test did before.
 pub fn assert_recovered_by(s: &serde_json::Value, settled_s: f64) {
     let all: Vec<&serde_json::Value> = s["failsafe_events"].as_array().into_iter().flatten().collect();
     let t = |e: &serde_json::Value| e["t_s"].as_f64().unwrap_or_else(|| panic!("no t_s: {e}"));
@@ -83,11 +97,13 @@ pub fn assert_recovered_by(s: &serde_json::Value, settled_s: f64) {
         .flat_map(|e| e["faults"].as_array().into_iter().flatten())
         .filter_map(|f| f.as_str())
         .collect();
+    let from_a_stall = stall_faults(s);
     assert!(
-        after.iter().all(|f| FROM_A_STALL.contains(f)),
-        "after recovering at {} s, only a stall's timeouts may follow: {}",
+        after.iter().all(|f| from_a_stall.contains(f)),
+        "after recovering at {} s, only a stall's timeouts may follow: {} (servo reply timeouts: {})",
         t(all[clear_at]),
-        s["failsafe_events"]
+        s["failsafe_events"],
+        s["drivers"]["servo"]["servo"]["reply_timeouts"]
     );
     if !all_clear(all[all.len() - 1]) {
         eprintln!("note: the run ended in a stall's hold: {}", s["final_state"]);
