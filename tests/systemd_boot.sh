@@ -277,8 +277,8 @@ fi
 # Its ExecStopPost= (puts back a CPU it left out of idle states; /sys is read-only here, so
 # control held none and there is nothing to put back) ran after the kill, and succeeded.
 stop_post=$(prop quadpipe-control ExecStopPost)
-if [[ $stop_post == *--put-back-idle-limits* && $stop_post == *"code=exited"* && $stop_post == *"status=0/"* ]]; then
-    pass "quadpipe-control's ExecStopPost ran after the kill: $(grep -o 'code=[^;]*; status=[^ ;]*' <<<"$stop_post")"
+if [[ $stop_post == *--put-back-idle-limits* && $stop_post =~ code=exited\ \;\ status=0[\ /] ]]; then
+    pass "quadpipe-control's ExecStopPost ran after the kill: ${BASH_REMATCH[0]% }"
 else
     fail "quadpipe-control's ExecStopPost after the kill: $stop_post"
 fi
