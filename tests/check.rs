@@ -106,7 +106,13 @@ fn check_agrees_with_what_this_process_is_granted() {
     // The default config keeps control's CPU alone out of idle states.
     assert!(cfg.control_loop.poll_control_cpu && !cfg.control_loop.zero_cpu_dma_latency);
     let idle_limit = quadpipe_control::idle_hold::resume_latency_path(cfg.control_loop.cpu);
-    let may_hold = std::fs::OpenOptions::new().write(true).open(idle_limit).is_ok();
+    // Control records its hold in idle_hold::RECORD_DIR, to be put back after it if it dies.
+    let record_dir = quadpipe_control::idle_hold::RECORD_DIR;
+    let record_dir_c = std::ffi::CString::new(record_dir).unwrap();
+    // SAFETY: access(2) on a NUL-terminated path.
+    let may_record =
+        std::fs::create_dir_all(record_dir).is_ok() && unsafe { libc::access(record_dir_c.as_ptr(), libc::W_OK) } == 0;
+    let may_hold = std::fs::OpenOptions::new().write(true).open(idle_limit).is_ok() && may_record;
     assert_eq!(finding(&report, "cpu_latency")["verdict"] == "ok", may_hold, "{report}");
     let allowed = quadpipe_shared::cpus::cpus_allowed_now();
     if allowed.contains(&cfg.control_loop.cpu) && allowed.len() > 1 {

@@ -461,8 +461,9 @@ fn cpu_latency(cfg: &Config, file: &str) -> Finding {
                     CHECK,
                     why,
                     format!(
-                        "let control write {} (root, or a udev rule giving its group write access)",
-                        idle_hold::resume_latency_path(lc.cpu).display()
+                        "let control write {} and {} (root, or a udev rule and a tmpfiles.d entry giving its group write access)",
+                        idle_hold::resume_latency_path(lc.cpu).display(),
+                        idle_hold::RECORD_DIR
                     ),
                 )
             }

@@ -58,6 +58,8 @@ pub fn hold_cpu_polling(cpu: usize) -> Result<(), String> {
         return hold_cpu_polling(cpu);
     }
     let now = std::fs::read_to_string(&path).map_err(|e| refused(&path, e))?.trim().to_string();
+    // Whether it may be written at all, before the record's directory is asked for.
+    std::fs::OpenOptions::new().write(true).open(&path).map_err(|e| refused(&path, e))?;
     let _lock = RecordLock::take().map_err(|e| refused(Path::new(RECORD_DIR), e))?;
     let before = match Hold::read(cpu) {
         Some(hold) if hold.holder.is_alive() => NO_IDLE.to_string(),
