@@ -296,9 +296,21 @@ pub fn sched_fifo(priority: i32) -> std::io::Result<()> {
 /// The state letter of process `pid` from /proc/PID/stat (`R`, `S`, `D`, `T`, `t`, `Z`, ...);
 /// `None` once it is gone.
 pub fn process_state(pid: u32) -> Option<char> {
+    stat_after_command(pid)?.trim_start().chars().next()
+}
+
+/// When process `pid` started, in clock ticks after boot (/proc/PID/stat field 22): with its
+/// pid, it tells a process apart from a later one given the same pid.
+pub fn process_start_ticks(pid: u32) -> Option<u64> {
+    // The fields after the command name start at field 3 (the state).
+    stat_after_command(pid)?.split_whitespace().nth(22 - 3)?.parse().ok()
+}
+
+/// The fields of /proc/PID/stat after the command name, which is in parentheses and may hold
+/// spaces and parentheses: they follow the last ')'.
+fn stat_after_command(pid: u32) -> Option<String> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    // The command name is in parentheses and may hold spaces: the state follows the last ')'.
-    stat.rsplit_once(')').and_then(|(_, rest)| rest.trim_start().chars().next())
+    stat.rsplit_once(')').map(|(_, rest)| rest.to_string())
 }
 
 /// What a state letter of [`process_state`] means, for messages.
@@ -375,6 +387,18 @@ mod tests {
         assert_eq!(describe_process_state(state), "stopped by a signal (SIGSTOP or SIGTSTP)");
         assert_eq!(process_state(child.id()), None, "reaped");
         assert_eq!(describe_process_state(None), "gone");
+    }
+
+    #[test]
+    fn a_process_started_later_has_a_later_start_and_a_reaped_one_none() {
+        let me = process_start_ticks(std::process::id()).expect("this process's start");
+        let mut child = std::process::Command::new("sleep").arg("10").spawn().expect("sleep starts");
+        let started = process_start_ticks(child.id());
+        let _ = child.kill();
+        let _ = child.wait();
+        assert!(started.is_some_and(|s| s >= me), "child {started:?}, this process {me}");
+        assert_eq!(process_start_ticks(std::process::id()), Some(me), "read again");
+        assert_eq!(process_start_ticks(child.id()), None, "reaped");
     }
 
     #[test]

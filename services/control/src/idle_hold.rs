@@ -8,6 +8,7 @@
 //! puts back what a dead holder left held. Every read-modify-write of a CPU's limit and record
 //! is done under one lock file, so two of them cannot interleave.
 
+use quadpipe_shared::process::{process_start_ticks, process_state};
 use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 
@@ -153,26 +154,19 @@ const LOCK_FILE: &str = "idle-hold.lock";
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Holder {
     pid: u32,
-    /// Clock ticks after boot (/proc/PID/stat field 22).
+    /// [`process_start_ticks`].
     started: u64,
 }
 
 impl Holder {
     fn this_process() -> Holder {
         let pid = std::process::id();
-        Holder { pid, started: start_time(pid).unwrap_or(0) }
+        Holder { pid, started: process_start_ticks(pid).unwrap_or(0) }
     }
 
     fn is_alive(&self) -> bool {
-        start_time(self.pid) == Some(self.started)
-            && !matches!(quadpipe_shared::process::process_state(self.pid), Some('Z' | 'X'))
+        process_start_ticks(self.pid) == Some(self.started) && !matches!(process_state(self.pid), Some('Z' | 'X'))
     }
-}
-
-fn start_time(pid: u32) -> Option<u64> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    // After the command name (in parentheses, may hold spaces): state is field 3, start time 22.
-    stat.rsplit_once(')')?.1.split_whitespace().nth(19)?.parse().ok()
 }
 
 /// One CPU's record: who holds it, and the limit to put back.
@@ -247,7 +241,7 @@ mod tests {
     /// A holder that has died: a child that exited, its pid and start time as they were.
     fn dead_holder() -> Holder {
         let mut child = std::process::Command::new("sleep").arg("10").spawn().unwrap();
-        let holder = Holder { pid: child.id(), started: start_time(child.id()).unwrap() };
+        let holder = Holder { pid: child.id(), started: process_start_ticks(child.id()).unwrap() };
         assert!(holder.is_alive());
         child.kill().unwrap();
         child.wait().unwrap();
@@ -341,7 +335,7 @@ mod tests {
         assert_eq!(idle_limit(cpu).as_deref(), Some(NO_IDLE), "held by hand before");
         // A live holder: a child of this test, as another control would be.
         let mut other = std::process::Command::new("sleep").arg("10").spawn().unwrap();
-        let holder = Holder { pid: other.id(), started: start_time(other.id()).unwrap() };
+        let holder = Holder { pid: other.id(), started: process_start_ticks(other.id()).unwrap() };
         Hold { cpu, holder, before: "0".into() }.write().unwrap();
         hold_cpu_polling(cpu).unwrap();
         release_polled_cpu();
