@@ -37,6 +37,13 @@ fn check(args: &[&str]) -> (Option<i32>, Value) {
     run_json(Command::new(quadpipe_bin()).arg("check").args(args))
 }
 
+/// Held by every test that runs a check: each check puts back what a dead control left out of
+/// idle states, which one test leaves to be put back by its own check.
+fn one_check_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 fn finding<'a>(report: &'a Value, name: &str) -> &'a Value {
     report["checks"]
         .as_array()
@@ -88,6 +95,7 @@ fn memlock_unlimited() -> bool {
 
 #[test]
 fn check_agrees_with_what_this_process_is_granted() {
+    let _one = one_check_at_a_time();
     let inst = instance("check");
     let config = repo_root().join("config/default.toml");
     let (code, report) = check(&["--config", config.to_str().unwrap(), "--instance", &inst]);
@@ -126,6 +134,7 @@ fn check_agrees_with_what_this_process_is_granted() {
 
 #[test]
 fn a_control_cpu_the_machine_does_not_have_fails_naming_the_key_and_file() {
+    let _one = one_check_at_a_time();
     let dir = temp_config_dir("check-cpu");
     let file = dir.join("default.toml");
     let text = std::fs::read_to_string(&file).unwrap();
@@ -154,6 +163,7 @@ fn a_control_cpu_the_machine_does_not_have_fails_naming_the_key_and_file() {
 /// neither SCHED_FIFO nor locked memory: check says so, and what to grant.
 #[test]
 fn without_the_capabilities_check_fails_and_names_what_to_grant() {
+    let _one = one_check_at_a_time();
     let inst = instance("checkcaps");
     let mut command = if !has_capability(23) && !has_capability(14) {
         Command::new(quadpipe_bin())
@@ -196,6 +206,7 @@ fn without_the_capabilities_check_fails_and_names_what_to_grant() {
 
 #[test]
 fn check_finds_what_a_killed_process_left_and_clean_removes_it() {
+    let _one = one_check_at_a_time();
     let inst = instance("checkdead");
     let _on_failure = ipc::InstanceResidue(inst.clone());
     let mut spy = KillOnDrop::new(
@@ -263,4 +274,47 @@ fn control_run_without_what_it_asks_for_points_at_check() {
     assert!(status.success(), "control still runs, unpinned: {status} {stderr}");
     assert!(stderr.contains("CPU 1000 is not online"), "{stderr}");
     assert!(stderr.contains(&format!("`quadpipe check --config {}`", file.display())), "{stderr}");
+}
+
+#[test]
+fn check_puts_back_the_cpu_a_killed_control_left_out_of_idle_states_and_says_so() {
+    let _one = one_check_at_a_time();
+    use quadpipe_control::idle_hold::{idle_limit, resume_latency_path, NO_IDLE};
+    let cpu = default_config().control_loop.cpu;
+    let Some(before) = idle_limit(cpu).filter(|limit| limit != NO_IDLE) else { return };
+    if std::fs::OpenOptions::new().write(true).open(resume_latency_path(cpu)).is_err() {
+        return; // Control may not hold it: nothing is left to put back.
+    }
+    let dir = temp_config_dir("check-idle");
+    let inst = instance("checkidle");
+    let _on_failure = ipc::InstanceResidue(inst.clone());
+    let mut control = KillOnDrop::new(
+        Command::new(quadpipe_bin())
+            .args(["service", "control", "--config", dir.join("default.toml").to_str().unwrap()])
+            .args(["--instance", &inst, "--quiet", "--duration", "30", "--run-dir", dir.join("run").to_str().unwrap()])
+            .current_dir(repo_root())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while idle_limit(cpu).as_deref() != Some(NO_IDLE) {
+        assert!(Instant::now() < deadline, "control did not hold CPU {cpu} out of idle states within 10 s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let pid = control.id();
+    common::kill(pid, libc::SIGKILL);
+    control.wait_within(Duration::from_secs(5));
+    assert_eq!(idle_limit(cpu).as_deref(), Some(NO_IDLE), "CPU {cpu} once control was killed");
+
+    let (code, report) = check(&["--instance", &inst]);
+    assert_well_formed(code, &report);
+    let found = finding(&report, "cpu_latency");
+    assert_eq!(found["verdict"], "ok", "{report}");
+    let said = format!("put CPU {cpu}'s idle-state limit back to {before:?}: process {pid}");
+    assert!(found["found"].as_str().unwrap().contains(&said), "{found}");
+    assert_eq!(idle_limit(cpu), Some(before), "CPU {cpu} after the check");
+    let (_, again) = check(&["--instance", &inst]);
+    assert!(!finding(&again, "cpu_latency")["found"].as_str().unwrap().contains("put CPU"), "{again}");
 }

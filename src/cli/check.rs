@@ -449,7 +449,13 @@ fn cpu_latency(cfg: &Config, file: &str) -> Finding {
         );
     }
     let mut held = Vec::new();
+    let mut put_back = Vec::new();
     if lc.poll_control_cpu {
+        // What a dead control left held is put back first, as `up` would, and said so.
+        put_back = idle_hold::put_back_after_dead_holders()
+            .into_iter()
+            .map(|done| done.map_or_else(|why| format!("could not clean up: {why}"), |p| p.to_string()))
+            .collect();
         // Held and put back at once (a flight beside it already holds it: nothing changes).
         match idle_hold::hold_cpu_polling(lc.cpu) {
             Ok(()) => {
@@ -485,7 +491,8 @@ fn cpu_latency(cfg: &Config, file: &str) -> Finding {
             }
         }
     }
-    Finding::ok(CHECK, format!("control can {}", held.join(" and ")))
+    let put_back = if put_back.is_empty() { String::new() } else { format!(" (and {})", put_back.join("; ")) };
+    Finding::ok(CHECK, format!("control can {}{put_back}", held.join(" and ")))
 }
 
 fn rt_throttle(cfg: &Config, file: &str) -> Finding {

@@ -67,12 +67,18 @@ pub fn hold_cpu_polling(cpu: usize) -> Result<(), String> {
         Some(hold) if now == NO_IDLE => hold.before,
         _ => now.clone(),
     };
-    std::fs::write(&path, NO_IDLE).map_err(|e| refused(&path, e))?;
+    // The record first: killed between the two, a record with the limit not yet changed is
+    // only forgotten, where a held CPU with no record would stay held for good.
     if before != NO_IDLE {
-        if let Err(e) = (Hold { cpu, holder: Holder::this_process(), before: before.clone() }).write() {
-            let _ = std::fs::write(&path, &now);
-            return Err(refused(&Hold::path(cpu), e));
+        (Hold { cpu, holder: Holder::this_process(), before: before.clone() })
+            .write()
+            .map_err(|e| refused(&Hold::path(cpu), e))?;
+    }
+    if let Err(e) = std::fs::write(&path, NO_IDLE) {
+        if before != NO_IDLE {
+            let _ = std::fs::remove_file(Hold::path(cpu));
         }
+        return Err(refused(&path, e));
     }
     *slot = Some((cpu, before));
     Ok(())
@@ -115,15 +121,21 @@ impl std::fmt::Display for PutBack {
 /// forgets its record. Errors are for warnings; nothing recorded is not one.
 pub fn put_back_after_dead_holders() -> Vec<Result<PutBack, String>> {
     let Ok(entries) = std::fs::read_dir(RECORD_DIR) else { return Vec::new() };
-    let cpus: Vec<usize> =
-        entries.flatten().filter_map(|e| e.file_name().to_str()?.strip_prefix(RECORD_PREFIX)?.parse().ok()).collect();
-    if cpus.is_empty() {
+    let names: Vec<String> = entries.flatten().filter_map(|e| e.file_name().into_string().ok()).collect();
+    let cpus: Vec<usize> = names.iter().filter_map(|name| name.strip_prefix(RECORD_PREFIX)?.parse().ok()).collect();
+    let partials: Vec<&String> =
+        names.iter().filter(|name| name.starts_with(RECORD_PREFIX) && name.ends_with(PARTIAL_SUFFIX)).collect();
+    if cpus.is_empty() && partials.is_empty() {
         return Vec::new();
     }
     let _lock = match RecordLock::take() {
         Ok(lock) => lock,
         Err(e) => return vec![Err(format!("cannot lock {}: {e}", Path::new(RECORD_DIR).join(LOCK_FILE).display()))],
     };
+    // Records are written under the lock, so a partial one still there now is a dead writer's.
+    for partial in partials {
+        let _ = std::fs::remove_file(Path::new(RECORD_DIR).join(partial));
+    }
     let mut done = Vec::new();
     for cpu in cpus {
         let Some(hold) = Hold::read(cpu) else {
@@ -149,6 +161,8 @@ pub fn put_back_after_dead_holders() -> Vec<Result<PutBack, String>> {
 
 const RECORD_PREFIX: &str = "idle-hold-cpu";
 const LOCK_FILE: &str = "idle-hold.lock";
+/// A record being written: `idle-hold-cpuN.PID.partial`, renamed over the record once whole.
+const PARTIAL_SUFFIX: &str = ".partial";
 
 /// A process, told apart from a later one given the same pid by when it started.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -192,7 +206,7 @@ impl Hold {
     /// Written whole or not at all: to a file of this process's, then renamed over the record.
     fn write(&self) -> std::io::Result<()> {
         let path = Hold::path(self.cpu);
-        let partial = path.with_extension(format!("{}.partial", std::process::id()));
+        let partial = path.with_extension(format!("{}{PARTIAL_SUFFIX}", std::process::id()));
         let text = format!("pid {}\nstarted {}\nbefore {}\n", self.holder.pid, self.holder.started, self.before);
         std::fs::write(&partial, text).and_then(|()| std::fs::rename(&partial, &path)).inspect_err(|_| {
             let _ = std::fs::remove_file(&partial);
@@ -283,6 +297,22 @@ mod tests {
         let done = put_back_after_dead_holders();
         assert!(!done.iter().flatten().any(|p| p.cpu == cpu), "CPU {cpu}'s limit was not n/a: {done:?}");
         assert!(!Hold::path(cpu).exists(), "a dead holder's record outlived the clean-up");
+    }
+
+    #[test]
+    fn a_record_left_half_written_by_a_dead_writer_is_removed_and_a_whole_one_kept() {
+        let _one = ONE_AT_A_TIME.lock();
+        let cpu = 20_000 + std::process::id() as usize % 1000;
+        let live = Hold { cpu, holder: Holder::this_process(), before: "0".into() };
+        if std::fs::create_dir_all(RECORD_DIR).is_err() || live.write().is_err() {
+            return;
+        }
+        let partial = Hold::path(cpu).with_extension(format!("{}{PARTIAL_SUFFIX}", dead_holder().pid));
+        std::fs::write(&partial, "pid 1\nstar").unwrap();
+        put_back_after_dead_holders();
+        assert!(!partial.exists(), "{} outlived the clean-up", partial.display());
+        assert_eq!(Hold::read(cpu), Some(live), "a live holder's whole record");
+        std::fs::remove_file(Hold::path(cpu)).unwrap();
     }
 
     #[test]
