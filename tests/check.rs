@@ -277,7 +277,7 @@ fn control_run_without_what_it_asks_for_points_at_check() {
 }
 
 #[test]
-fn check_puts_back_the_cpu_a_killed_control_left_out_of_idle_states_and_says_so() {
+fn check_puts_back_the_cpu_a_killed_control_and_its_guard_left_out_of_idle_states_and_says_so() {
     let _one = one_check_at_a_time();
     use quadpipe_control::idle_hold::{idle_limit, resume_latency_path, NO_IDLE};
     let cpu = default_config().control_loop.cpu;
@@ -304,9 +304,11 @@ fn check_puts_back_the_cpu_a_killed_control_left_out_of_idle_states_and_says_so(
         std::thread::sleep(Duration::from_millis(20));
     }
     let pid = control.id();
+    // With its guard: as a kill of its whole process group would.
+    common::kill_idle_guard_of(pid);
     common::kill(pid, libc::SIGKILL);
     control.wait_within(Duration::from_secs(5));
-    assert_eq!(idle_limit(cpu).as_deref(), Some(NO_IDLE), "CPU {cpu} once control was killed");
+    assert_eq!(idle_limit(cpu).as_deref(), Some(NO_IDLE), "CPU {cpu} once control and its guard were killed");
 
     let (code, report) = check(&["--instance", &inst]);
     assert_well_formed(code, &report);

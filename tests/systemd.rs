@@ -328,7 +328,7 @@ fn up_as_a_systemd_service_is_ready_once_every_child_is_and_its_children_say_not
 /// (as its unit's watchdog kills it), it cannot put it back; its unit's `ExecStopPost=`, which
 /// systemd runs however the service ended, does.
 #[test]
-fn a_control_killed_under_systemd_leaves_its_cpu_polling_until_the_unit_s_exec_stop_post() {
+fn a_control_killed_under_systemd_with_its_guard_leaves_its_cpu_polling_until_the_unit_s_exec_stop_post() {
     let _one = common::one_up_at_a_time();
     let control_unit = unit(&repo_root().join("config/systemd/quadpipe-control.service"));
     let post: Vec<&str> =
@@ -355,9 +355,11 @@ fn a_control_killed_under_systemd_leaves_its_cpu_polling_until_the_unit_s_exec_s
     assert_eq!(to_ready.last().map(String::as_str), Some("READY=1\n"), "{to_ready:?}");
     assert_eq!(idle_limit(cpu).as_deref(), Some(NO_IDLE), "CPU {cpu} while control runs");
     let pid = child.0.as_ref().unwrap().id();
+    // Its guard too, as systemd's kill of the unit's cgroup would.
+    common::kill_idle_guard_of(pid);
     common::kill(pid, libc::SIGKILL);
     child.0.take().unwrap().wait().unwrap();
-    assert_eq!(idle_limit(cpu).as_deref(), Some(NO_IDLE), "CPU {cpu} once control was killed");
+    assert_eq!(idle_limit(cpu).as_deref(), Some(NO_IDLE), "CPU {cpu} once control and its guard were killed");
 
     let stop_post = Command::new(built_binary("quadpipe-control")).args(&post[1..]).output().unwrap();
     let said = String::from_utf8_lossy(&stop_post.stderr);

@@ -313,6 +313,103 @@ fn stat_after_command(pid: u32) -> Option<String> {
     stat.rsplit_once(')').map(|(_, rest)| rest.to_string())
 }
 
+/// Whether process `pid` has ended (gone, or a zombie: it cannot go on).
+pub fn process_is_dead(pid: u32) -> bool {
+    matches!(process_state(pid), None | Some('Z' | 'X'))
+}
+
+/// Sends `signal` to `pid`: `Ok(false)` when the process was already gone.
+pub fn send_signal(pid: u32, signal: libc::c_int) -> std::io::Result<bool> {
+    let raw = libc::pid_t::try_from(pid).map_err(|_| std::io::Error::from_raw_os_error(libc::ESRCH))?;
+    // SAFETY: kill(2) with a pid read from /proc and a valid signal number.
+    if unsafe { libc::kill(raw, signal) } == 0 {
+        return Ok(true);
+    }
+    let err = std::io::Error::last_os_error();
+    if err.raw_os_error() == Some(libc::ESRCH) {
+        Ok(false)
+    } else {
+        Err(err)
+    }
+}
+
+/// A process held by a pidfd, so that a signal sent later (a frozen process's SIGCONT, a long
+/// `--for` after its SIGSTOP) reaches that process or none, never one that was given its pid
+/// after it died, and so that its end can be waited for without being its parent. Kernels
+/// before 5.3 have no pidfd: it falls back to the pid then.
+pub struct HeldProcess {
+    pub pid: u32,
+    pidfd: Option<std::os::fd::OwnedFd>,
+}
+
+impl HeldProcess {
+    /// `Ok(None)` when the process is already gone.
+    pub fn open(pid: u32) -> std::io::Result<Option<Self>> {
+        let raw = libc::pid_t::try_from(pid).map_err(|_| std::io::Error::from_raw_os_error(libc::ESRCH))?;
+        // SAFETY: pidfd_open(2) takes a pid and flags and returns a new descriptor or -1.
+        let fd = unsafe { libc::syscall(libc::SYS_pidfd_open, raw, 0) };
+        if fd >= 0 {
+            use std::os::fd::FromRawFd;
+            // SAFETY: the descriptor was just made for us, and nothing else owns it.
+            let pidfd = unsafe { std::os::fd::OwnedFd::from_raw_fd(fd as std::os::fd::RawFd) };
+            return Ok(Some(Self { pid, pidfd: Some(pidfd) }));
+        }
+        let err = std::io::Error::last_os_error();
+        match err.raw_os_error() {
+            Some(libc::ESRCH) => Ok(None),
+            Some(libc::ENOSYS) => Ok(Some(Self { pid, pidfd: None })),
+            _ => Err(err),
+        }
+    }
+
+    /// `Ok(false)` when the process is gone (a zombie included: it cannot go on).
+    pub fn signal(&self, signal: libc::c_int) -> std::io::Result<bool> {
+        let Some(pidfd) = &self.pidfd else { return send_signal(self.pid, signal) };
+        use std::os::fd::AsRawFd;
+        // SAFETY: pidfd_send_signal(2) on our descriptor, a valid signal, no siginfo, no flags.
+        let sent = unsafe {
+            libc::syscall(
+                libc::SYS_pidfd_send_signal,
+                pidfd.as_raw_fd(),
+                signal,
+                std::ptr::null::<libc::siginfo_t>(),
+                0,
+            )
+        };
+        if sent == 0 {
+            return Ok(process_state(self.pid) != Some('Z'));
+        }
+        let err = std::io::Error::last_os_error();
+        if err.raw_os_error() == Some(libc::ESRCH) {
+            Ok(false)
+        } else {
+            Err(err)
+        }
+    }
+
+    /// Blocks until the process has ended (a zombie counts): on its pidfd, which becomes
+    /// readable then, or without one by looking every 100 ms.
+    pub fn wait_until_gone(&self) {
+        if let Some(pidfd) = &self.pidfd {
+            use std::os::fd::AsRawFd;
+            let mut ready = libc::pollfd { fd: pidfd.as_raw_fd(), events: libc::POLLIN, revents: 0 };
+            loop {
+                // SAFETY: poll(2) on one pollfd of ours, no timeout.
+                let n = unsafe { libc::poll(&mut ready, 1, -1) };
+                if n > 0 {
+                    return;
+                }
+                if std::io::Error::last_os_error().raw_os_error() != Some(libc::EINTR) {
+                    break;
+                }
+            }
+        }
+        while !process_is_dead(self.pid) {
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+    }
+}
+
 /// What a state letter of [`process_state`] means, for messages.
 pub fn describe_process_state(state: Option<char>) -> &'static str {
     match state {
@@ -330,6 +427,53 @@ pub fn describe_process_state(state: Option<char>) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A child `sleep`, and a way to wait (bounded) until it is a zombie.
+    fn sleeping_child(seconds: &str) -> std::process::Child {
+        std::process::Command::new("sleep").arg(seconds).spawn().expect("sleep starts")
+    }
+
+    fn until_zombie(pid: u32) {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+        while process_state(pid) != Some('Z') {
+            assert!(std::time::Instant::now() < deadline, "{pid} did not die");
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+    }
+
+    #[test]
+    fn a_held_process_is_signalled_while_it_lives_and_reads_as_gone_once_dead_or_reaped() {
+        let mut child = sleeping_child("10");
+        let held = HeldProcess::open(child.id()).unwrap().expect("it is alive");
+        assert!(held.signal(libc::SIGSTOP).unwrap());
+        assert!(held.signal(libc::SIGCONT).unwrap());
+        child.kill().unwrap();
+        until_zombie(child.id());
+        assert!(process_is_dead(child.id()));
+        assert!(!held.signal(libc::SIGCONT).unwrap(), "a zombie cannot go on");
+        child.wait().unwrap();
+        assert!(!held.signal(libc::SIGCONT).unwrap(), "reaped: its pid may be another's now");
+        assert!(HeldProcess::open(child.id()).unwrap().is_none());
+        assert!(!process_is_dead(std::process::id()));
+    }
+
+    #[test]
+    fn waiting_for_a_held_process_returns_once_it_has_ended_and_not_before() {
+        let mut child = sleeping_child("10");
+        let pid = child.id();
+        let held = HeldProcess::open(pid).unwrap().expect("it is alive");
+        let (done, waited) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            held.wait_until_gone();
+            let _ = done.send(process_state(pid));
+        });
+        let early = waited.recv_timeout(std::time::Duration::from_millis(300));
+        assert!(early.is_err(), "returned while {pid} lived: {early:?}");
+        child.kill().unwrap();
+        let state = waited.recv_timeout(std::time::Duration::from_secs(10)).expect("still waiting 10 s after the kill");
+        assert_eq!(state, Some('Z'), "ended, not yet reaped");
+        child.wait().unwrap();
+    }
 
     #[test]
     fn the_watchdog_is_fed_a_quarter_interval_apart_and_not_at_all_without_one() {

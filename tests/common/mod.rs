@@ -238,3 +238,34 @@ pub fn cpus_off(control_cpu: usize) -> Vec<usize> {
         others
     }
 }
+
+/// The guard a control (or `bench loop`) starts beside itself while it holds its CPU out of
+/// idle states (`quadpipe-control --put-back-idle-limits-after PID`), found by its command line.
+pub fn idle_guard_of(pid: u32) -> Option<u32> {
+    let tail = format!("\0--put-back-idle-limits-after\0{pid}\0");
+    std::fs::read_dir("/proc").into_iter().flatten().flatten().find_map(|entry| {
+        let guard = entry.file_name().to_str()?.parse::<u32>().ok()?;
+        let cmdline = std::fs::read(entry.path().join("cmdline")).ok()?;
+        let alive = !quadpipe_shared::process::process_is_dead(guard);
+        (alive && cmdline.ends_with(tail.as_bytes())).then_some(guard)
+    })
+}
+
+/// Waits (bounded) until `done()`, and fails naming `what` if it takes longer than `within`.
+pub fn until(what: &str, within: Duration, mut done: impl FnMut() -> bool) {
+    let deadline = Instant::now() + within;
+    while !done() {
+        assert!(Instant::now() < deadline, "{what}: not within {within:?}");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Kills `pid`'s idle guard (as a kill of the whole process group or cgroup would) and waits
+/// until it is gone, so that what the process leaves held stays held for the test to see.
+pub fn kill_idle_guard_of(pid: u32) {
+    let guard = idle_guard_of(pid).unwrap_or_else(|| panic!("process {pid} has no idle guard"));
+    kill(guard, libc::SIGKILL);
+    until(&format!("guard {guard} gone after SIGKILL"), Duration::from_secs(5), || {
+        quadpipe_shared::process::process_is_dead(guard)
+    });
+}

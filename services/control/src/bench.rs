@@ -232,7 +232,7 @@ pub fn bench_loop(
     let feeder = spawn_feeder(&instance, cfg.control_loop.cpu, Arc::clone(&feeder_stop))?;
 
     let lc = &cfg.control_loop;
-    let status = rt::apply(&rt::RtRequest::from_config(lc, no_rt));
+    let (status, _idle_guard) = rt::apply_with_idle_guard(&rt::RtRequest::from_config(lc, no_rt));
     let deadline_ns = (lc.deadlines.wake_lateness_us * 1000.0).round() as u64;
     let mut bare = new_histogram();
     let mut control_lateness = new_histogram();

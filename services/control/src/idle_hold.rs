@@ -3,12 +3,14 @@
 //!
 //! The sysfs setting outlives the process that wrote it, unlike /dev/cpu_dma_latency's file
 //! descriptor. So each hold is recorded in [`RECORD_DIR`] with its holder (pid and start time,
-//! so that a reused pid is not taken for it) and the limit it found. Whoever comes next (a
-//! control on the same CPU, `quadpipe up` before and after a flight, the unit's `ExecStopPost=`)
-//! puts back what a dead holder left held. Every read-modify-write of a CPU's limit and record
-//! is done under one lock file, so two of them cannot interleave.
+//! so that a reused pid is not taken for it) and the limit it found. The holder's
+//! [`IdleGuard`], a process beside it that waits for its end, puts back what it left held;
+//! should the guard have been killed with it, whoever comes next does (a control on the same
+//! CPU, `quadpipe up` before and after a flight, `quadpipe check`, the unit's `ExecStopPost=`).
+//! Every read-modify-write of a CPU's limit and record is done under one lock file, so two of
+//! them cannot interleave.
 
-use quadpipe_shared::process::{process_start_ticks, process_state};
+use quadpipe_shared::process::{process_is_dead, process_start_ticks};
 use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 
@@ -159,6 +161,73 @@ pub fn put_back_after_dead_holders() -> Vec<Result<PutBack, String>> {
     done
 }
 
+/// A process beside this one that, once this one has ended however it ended (SIGKILL by hand
+/// too, outside `up` and systemd), puts back what it left held out of idle states:
+/// `quadpipe-control --put-back-idle-limits-after PID`. It ignores SIGINT, SIGTERM and SIGHUP
+/// and needs nothing of this one but its end, so it outlives it by the time that takes.
+pub struct IdleGuard(Option<std::process::Child>);
+
+impl IdleGuard {
+    /// Starts one when `wanted` (a CPU is about to be held), before this process takes any
+    /// realtime setting, so that it inherits none; with a warning if it cannot. A process that
+    /// is neither `quadpipe` nor `quadpipe-control` (a test harness) starts none.
+    pub fn start_if(wanted: bool) -> IdleGuard {
+        let Some(mut command) = wanted.then(guard_command).flatten() else { return IdleGuard(None) };
+        command.arg(std::process::id().to_string());
+        command.stdin(std::process::Stdio::null()).stdout(std::process::Stdio::null());
+        match command.spawn() {
+            Ok(child) => IdleGuard(Some(child)),
+            Err(e) => {
+                eprintln!(
+                    "warning: cannot start the guard that puts back the CPU held out of idle states should this process be killed ({command:?}: {e}); `quadpipe up`, `quadpipe check` or the next control would"
+                );
+                IdleGuard(None)
+            }
+        }
+    }
+
+    /// Stops the guard where no CPU was held after all (it would have nothing to put back).
+    pub fn keep_if(&mut self, held: bool) {
+        if let (false, Some(mut child)) = (held, self.0.take()) {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// This executable, as the command that runs the guard (the pid to follow still to add).
+fn guard_command() -> Option<std::process::Command> {
+    let exe = std::env::current_exe().ok()?;
+    let mut command = std::process::Command::new(&exe);
+    match exe.file_name()?.to_str()? {
+        "quadpipe-control" => {}
+        "quadpipe" => {
+            command.args(["service", "control"]);
+        }
+        _ => return None,
+    }
+    command.arg("--put-back-idle-limits-after");
+    Some(command)
+}
+
+/// `--put-back-idle-limits-after PID`: waits until `pid` has ended, then puts back what every dead
+/// holder left held (see [`IdleGuard`]). With `pid` not this process's parent any more (it ended
+/// before this could hold it), at once.
+pub fn guard_idle_limits_of(pid: u32) -> Vec<Result<PutBack, String>> {
+    for signal in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+        // SAFETY: ignoring a signal; no handler is installed.
+        unsafe { libc::signal(signal, libc::SIG_IGN) };
+    }
+    if let Ok(Some(held)) = quadpipe_shared::process::HeldProcess::open(pid) {
+        // SAFETY: getppid(2) has no preconditions.
+        let parent = unsafe { libc::getppid() };
+        if u32::try_from(parent).ok() == Some(pid) {
+            held.wait_until_gone();
+        }
+    }
+    put_back_after_dead_holders()
+}
+
 const RECORD_PREFIX: &str = "idle-hold-cpu";
 const LOCK_FILE: &str = "idle-hold.lock";
 /// A record being written: `idle-hold-cpuN.PID.partial`, renamed over the record once whole.
@@ -179,7 +248,7 @@ impl Holder {
     }
 
     fn is_alive(&self) -> bool {
-        process_start_ticks(self.pid) == Some(self.started) && !matches!(process_state(self.pid), Some('Z' | 'X'))
+        process_start_ticks(self.pid) == Some(self.started) && !process_is_dead(self.pid)
     }
 }
 

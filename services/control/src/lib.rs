@@ -64,6 +64,12 @@ pub struct Args {
     /// states (control_loop.poll_control_cpu), then exit; the unit's ExecStopPost= runs this.
     #[arg(long)]
     pub put_back_idle_limits: bool,
+    /// Wait until process PID has ended, then do what --put-back-idle-limits does. Control
+    /// (and `quadpipe bench loop`) starts one of these beside itself while it holds its CPU out
+    /// of idle states, so that one killed by hand does not leave it so; it ignores SIGINT,
+    /// SIGTERM and SIGHUP.
+    #[arg(long, value_name = "PID", conflicts_with = "put_back_idle_limits")]
+    pub put_back_idle_limits_after: Option<u32>,
 }
 
 pub fn run(args: Vec<OsString>) -> ExitCode {
@@ -72,7 +78,10 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
         Err(code) => return code,
     };
     if args.put_back_idle_limits {
-        return put_back_idle_limits();
+        return put_back_idle_limits(idle_hold::put_back_after_dead_holders());
+    }
+    if let Some(pid) = args.put_back_idle_limits_after {
+        return put_back_idle_limits(idle_hold::guard_idle_limits_of(pid));
     }
     match serve(&args) {
         Ok(()) => ExitCode::SUCCESS,
@@ -83,10 +92,11 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
     }
 }
 
-/// `--put-back-idle-limits`: exits 1 when a limit could not be put back.
-fn put_back_idle_limits() -> ExitCode {
+/// `--put-back-idle-limits` and the guard: says what was put back, and exits 1 when a limit
+/// could not be.
+fn put_back_idle_limits(done: Vec<Result<idle_hold::PutBack, String>>) -> ExitCode {
     let mut failed = false;
-    for done in idle_hold::put_back_after_dead_holders() {
+    for done in done {
         match done {
             Ok(put_back) => eprintln!("quadpipe-control: {put_back}"),
             Err(e) => {
@@ -143,7 +153,7 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
     });
 
     let lc = &cfg.control_loop;
-    let status = rt::apply(&rt::RtRequest::from_config(lc, args.no_rt));
+    let (status, _idle_guard) = rt::apply_with_idle_guard(&rt::RtRequest::from_config(lc, args.no_rt));
     for w in &status.warnings {
         eprintln!("quadpipe-control: warning: {w}");
     }

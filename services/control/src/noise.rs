@@ -84,7 +84,7 @@ const SPIN_NS: u64 = 500_000;
 /// than `threshold_ns` while spinning.
 pub fn bench_noise(cfg: &Config, seconds: f64, threshold_ns: u64, no_rt: bool) -> NoiseBench {
     let lc = &cfg.control_loop;
-    let rt = rt::apply(&rt::RtRequest::from_config(lc, no_rt));
+    let (rt, _idle_guard) = rt::apply_with_idle_guard(&rt::RtRequest::from_config(lc, no_rt));
     let mut gaps = new_histogram();
     let mut exposure = [Exposure::default(); WINDOWS_NS.len()];
     let (mut lost_ns, mut spun_ns) = (0u64, 0u64);

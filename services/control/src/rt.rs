@@ -2,7 +2,7 @@
 //! latency request at 0, prefault the stack. Each step that is not permitted is reported with
 //! a warning and the loop still runs.
 
-use crate::idle_hold::{hold_cpu_polling, release_polled_cpu};
+use crate::idle_hold::{hold_cpu_polling, release_polled_cpu, IdleGuard};
 use serde_json::{json, Value};
 
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -68,6 +68,16 @@ pub fn apply(req: &RtRequest) -> RtStatus {
     let polling_cpu = req.poll_cpu.filter(|&cpu| granted(hold_cpu_polling(cpu)));
     prefault_stack();
     RtStatus { pinned_cpu, fifo_priority, memory_locked, cpu_dma_latency_zero, polling_cpu, ..status }
+}
+
+/// [`apply`], with an [`IdleGuard`] beside this process while it holds a CPU out of idle
+/// states: kept as long as that may last (to the process's end), it puts the CPU back should
+/// the process be killed.
+pub fn apply_with_idle_guard(req: &RtRequest) -> (RtStatus, IdleGuard) {
+    let mut guard = IdleGuard::start_if(req.poll_cpu.is_some());
+    let status = apply(req);
+    guard.keep_if(status.polling_cpu.is_some());
+    (status, guard)
 }
 
 /// CPUs online on the machine, whatever this thread is allowed now.

@@ -3,10 +3,11 @@
 
 use crate::context::RunContext;
 use crate::error::InjectError;
-use crate::kill::{targets_at_start, HeldProcess};
+use crate::kill::targets_at_start;
 use crate::report::InjectReport;
 use crate::schedule::wait_until;
 use quadpipe_shared::process::monotonic_ns;
+use quadpipe_shared::process::HeldProcess;
 
 /// The processes stopped so far: they go on when this drops, whenever the injection's own code
 /// ends (its time is up, the stop flag, an error while stopping the next one, a panic that

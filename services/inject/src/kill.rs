@@ -5,7 +5,7 @@ use crate::context::RunContext;
 use crate::error::InjectError;
 use crate::report::InjectReport;
 use crate::schedule::wait_until;
-use quadpipe_shared::process::{monotonic_ns, process_state};
+use quadpipe_shared::process::{monotonic_ns, process_is_dead, process_state, send_signal};
 use std::path::Path;
 
 /// How long the injector waits for a killed process to be gone (or a zombie).
@@ -41,10 +41,6 @@ fn read_cmdline(pid: u32) -> Option<Vec<String>> {
     (!argv.is_empty()).then_some(argv)
 }
 
-fn is_dead(pid: u32) -> bool {
-    matches!(process_state(pid), None | Some('Z') | Some('X'))
-}
-
 /// Live processes of service `name` on `instance` (never this process).
 pub fn find_service_processes(name: &str, instance: &str) -> Result<Vec<u32>, InjectError> {
     let me = std::process::id();
@@ -54,7 +50,7 @@ pub fn find_service_processes(name: &str, instance: &str) -> Result<Vec<u32>, In
         .filter_map(|e| e.file_name().to_str().and_then(|n| n.parse::<u32>().ok()))
         .filter(|pid| *pid != me)
         .filter(|pid| read_cmdline(*pid).is_some_and(|argv| cmdline_matches(&argv, name, instance)))
-        .filter(|pid| !is_dead(*pid))
+        .filter(|pid| !process_is_dead(*pid))
         .collect();
     pids.sort_unstable();
     Ok(pids)
@@ -86,75 +82,6 @@ pub(crate) fn find_targets(ctx: &RunContext, name: &str) -> Result<Vec<u32>, Inj
     Ok(pids)
 }
 
-/// Sends `signal` to `pid`: `Ok(false)` when the process was already gone.
-pub(crate) fn send_signal(pid: u32, signal: libc::c_int) -> std::io::Result<bool> {
-    let raw = libc::pid_t::try_from(pid).map_err(|_| std::io::Error::from_raw_os_error(libc::ESRCH))?;
-    // SAFETY: kill(2) with a pid read from /proc and a valid signal number.
-    if unsafe { libc::kill(raw, signal) } == 0 {
-        return Ok(true);
-    }
-    let err = std::io::Error::last_os_error();
-    if err.raw_os_error() == Some(libc::ESRCH) {
-        Ok(false)
-    } else {
-        Err(err)
-    }
-}
-
-/// A process held by a pidfd, so that a signal sent later (a frozen process's SIGCONT, a long
-/// `--for` after its SIGSTOP) reaches that process or none, never one that was given its pid
-/// after it died. Kernels before 5.3 have no pidfd: it falls back to the pid then.
-pub(crate) struct HeldProcess {
-    pub pid: u32,
-    pidfd: Option<std::os::fd::OwnedFd>,
-}
-
-impl HeldProcess {
-    /// `Ok(None)` when the process is already gone.
-    pub(crate) fn open(pid: u32) -> std::io::Result<Option<Self>> {
-        let raw = libc::pid_t::try_from(pid).map_err(|_| std::io::Error::from_raw_os_error(libc::ESRCH))?;
-        // SAFETY: pidfd_open(2) takes a pid and flags and returns a new descriptor or -1.
-        let fd = unsafe { libc::syscall(libc::SYS_pidfd_open, raw, 0) };
-        if fd >= 0 {
-            use std::os::fd::FromRawFd;
-            // SAFETY: the descriptor was just made for us, and nothing else owns it.
-            let pidfd = unsafe { std::os::fd::OwnedFd::from_raw_fd(fd as std::os::fd::RawFd) };
-            return Ok(Some(Self { pid, pidfd: Some(pidfd) }));
-        }
-        let err = std::io::Error::last_os_error();
-        match err.raw_os_error() {
-            Some(libc::ESRCH) => Ok(None),
-            Some(libc::ENOSYS) => Ok(Some(Self { pid, pidfd: None })),
-            _ => Err(err),
-        }
-    }
-
-    /// `Ok(false)` when the process is gone (a zombie included: it cannot go on).
-    pub(crate) fn signal(&self, signal: libc::c_int) -> std::io::Result<bool> {
-        let Some(pidfd) = &self.pidfd else { return send_signal(self.pid, signal) };
-        use std::os::fd::AsRawFd;
-        // SAFETY: pidfd_send_signal(2) on our descriptor, a valid signal, no siginfo, no flags.
-        let sent = unsafe {
-            libc::syscall(
-                libc::SYS_pidfd_send_signal,
-                pidfd.as_raw_fd(),
-                signal,
-                std::ptr::null::<libc::siginfo_t>(),
-                0,
-            )
-        };
-        if sent == 0 {
-            return Ok(process_state(self.pid) != Some('Z'));
-        }
-        let err = std::io::Error::last_os_error();
-        if err.raw_os_error() == Some(libc::ESRCH) {
-            Ok(false)
-        } else {
-            Err(err)
-        }
-    }
-}
-
 /// Waits for the injection's start, then finds its targets: `Ok(None)` when it was stopped
 /// before (the report says so).
 pub(crate) fn targets_at_start(
@@ -184,12 +111,12 @@ pub(crate) fn run(ctx: &RunContext, name: &str) -> Result<InjectReport, InjectEr
         report.killed_pids.push(pid);
     }
     let deadline = monotonic_ns() + DEATH_TIMEOUT_NS;
-    while !pids.iter().all(|p| is_dead(*p)) && monotonic_ns() < deadline {
+    while !pids.iter().all(|p| process_is_dead(*p)) && monotonic_ns() < deadline {
         if !wait_until(monotonic_ns() + 1_000_000, ctx.stop, &mut || {}) {
             break;
         }
     }
-    for pid in pids.iter().filter(|p| !is_dead(**p)) {
+    for pid in pids.iter().filter(|p| !process_is_dead(**p)) {
         report.problems.push(format!("pid {pid} ({name}) is still alive 1 s after SIGKILL"));
     }
     Ok(report)
@@ -229,26 +156,8 @@ mod tests {
     }
 
     #[test]
-    fn a_held_process_is_signalled_while_it_lives_and_reads_as_gone_once_dead_or_reaped() {
-        let mut child = std::process::Command::new("sleep").arg("10").spawn().expect("sleep starts");
-        let held = HeldProcess::open(child.id()).unwrap().expect("it is alive");
-        assert!(held.signal(libc::SIGSTOP).unwrap());
-        assert!(held.signal(libc::SIGCONT).unwrap());
-        child.kill().unwrap();
-        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
-        while process_state(child.id()) != Some('Z') {
-            assert!(std::time::Instant::now() < deadline, "sleep did not die");
-            std::thread::sleep(std::time::Duration::from_millis(2));
-        }
-        assert!(!held.signal(libc::SIGCONT).unwrap(), "a zombie cannot go on");
-        child.wait().unwrap();
-        assert!(!held.signal(libc::SIGCONT).unwrap(), "reaped: its pid may be another's now");
-        assert!(HeldProcess::open(child.id()).unwrap().is_none());
-    }
-
-    #[test]
     fn this_process_state_is_readable_and_alive() {
         assert!(process_state(std::process::id()).is_some());
-        assert!(!is_dead(std::process::id()));
+        assert!(!process_is_dead(std::process::id()));
     }
 }
