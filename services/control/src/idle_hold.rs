@@ -210,9 +210,10 @@ fn guard_command() -> Option<std::process::Command> {
     Some(command)
 }
 
-/// `--put-back-idle-limits-after PID`: waits until `pid` has ended, then puts back what every dead
-/// holder left held (see [`IdleGuard`]). With `pid` not this process's parent any more (it ended
-/// before this could hold it), at once.
+/// `--put-back-idle-limits-after PID`: waits until `pid`, the process that started this one,
+/// has ended, then puts back what every dead holder left held (see [`IdleGuard`]). With `pid`
+/// not this process's parent (any more: it ended before this could hold it), at once, so that a
+/// later process given that pid is never waited for.
 pub fn guard_idle_limits_of(pid: u32) -> Vec<Result<PutBack, String>> {
     for signal in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
         // SAFETY: ignoring a signal; no handler is installed.

@@ -64,7 +64,8 @@ pub struct Args {
     /// states (control_loop.poll_control_cpu), then exit; the unit's ExecStopPost= runs this.
     #[arg(long)]
     pub put_back_idle_limits: bool,
-    /// Wait until process PID has ended, then do what --put-back-idle-limits does. Control
+    /// Wait until process PID, the one that started this, has ended (at once if it has or is
+    /// not this one's parent), then do what --put-back-idle-limits does. Control
     /// (and `quadpipe bench loop`) starts one of these beside itself while it holds its CPU out
     /// of idle states, so that one killed by hand does not leave it so; it ignores SIGINT,
     /// SIGTERM and SIGHUP.
