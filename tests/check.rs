@@ -279,30 +279,14 @@ fn control_run_without_what_it_asks_for_points_at_check() {
 #[test]
 fn check_puts_back_the_cpu_a_killed_control_and_its_guard_left_out_of_idle_states_and_says_so() {
     let _one = one_check_at_a_time();
-    use quadpipe_control::idle_hold::{idle_limit, resume_latency_path, NO_IDLE};
-    let cpu = default_config().control_loop.cpu;
-    let Some(before) = idle_limit(cpu).filter(|limit| limit != NO_IDLE) else { return };
-    if std::fs::OpenOptions::new().write(true).open(resume_latency_path(cpu)).is_err() {
-        return; // Control may not hold it: nothing is left to put back.
-    }
-    let dir = temp_config_dir("check-idle");
+    use quadpipe_control::idle_hold::{idle_limit, NO_IDLE};
+    let Some((cpu, before)) = common::holdable_control_cpu() else { return };
     let inst = instance("checkidle");
     let _on_failure = ipc::InstanceResidue(inst.clone());
-    let mut control = KillOnDrop::new(
-        Command::new(quadpipe_bin())
-            .args(["service", "control", "--config", dir.join("default.toml").to_str().unwrap()])
-            .args(["--instance", &inst, "--quiet", "--duration", "30", "--run-dir", dir.join("run").to_str().unwrap()])
-            .current_dir(repo_root())
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while idle_limit(cpu).as_deref() != Some(NO_IDLE) {
-        assert!(Instant::now() < deadline, "control did not hold CPU {cpu} out of idle states within 10 s");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let mut control = common::control_by_hand(quadpipe_bin(), &["service", "control"], &inst, "30");
+    common::until(&format!("CPU {cpu} held by control"), Duration::from_secs(10), || {
+        idle_limit(cpu).as_deref() == Some(NO_IDLE)
+    });
     let pid = control.id();
     // With its guard: as a kill of its whole process group would.
     common::kill_idle_guard_of(pid);

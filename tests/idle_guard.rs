@@ -4,38 +4,11 @@
 
 mod common;
 
-use common::{idle_guard_of, instance, repo_root, until, KillOnDrop};
-use quadpipe_control::idle_hold::{idle_limit, resume_latency_path, NO_IDLE};
+use common::{idle_guard_of, instance, until};
+use quadpipe_control::idle_hold::{idle_limit, NO_IDLE};
 use quadpipe_shared::ipc;
 use quadpipe_shared::process::process_is_dead;
-use std::process::{Command, Stdio};
 use std::time::Duration;
-
-/// Control's CPU and its idle-state limit now, when this test may hold it and it is not held.
-fn holdable_control_cpu() -> Option<(usize, String)> {
-    let cfg = quadpipe_shared::Config::load(&repo_root().join("config/default.toml")).unwrap();
-    let cpu = cfg.control_loop.cpu;
-    let before = idle_limit(cpu).filter(|limit| limit != NO_IDLE)?;
-    std::fs::OpenOptions::new().write(true).open(resume_latency_path(cpu)).ok()?;
-    Some((cpu, before))
-}
-
-/// `program ARGS control --instance INST ...` for `seconds`, its output dropped.
-fn control(program: &str, service_args: &[&str], inst: &str, seconds: &str) -> KillOnDrop {
-    let run_dir = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("guard-{inst}"));
-    KillOnDrop::new(
-        Command::new(program)
-            .args(service_args)
-            .args(["--instance", inst, "--quiet", "--duration", seconds, "--config"])
-            .arg(repo_root().join("config/default.toml"))
-            .arg("--run-dir")
-            .arg(run_dir)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    )
-}
 
 /// The signals the guard ignores, from its /proc status (`SigIgn`, a mask of bit signal − 1).
 fn ignored_signals(pid: u32) -> u64 {
@@ -47,10 +20,10 @@ fn ignored_signals(pid: u32) -> u64 {
 #[test]
 fn a_control_killed_by_hand_has_its_cpu_put_back_by_its_guard() {
     let _one = common::one_up_at_a_time();
-    let Some((cpu, before)) = holdable_control_cpu() else { return };
+    let Some((cpu, before)) = common::holdable_control_cpu() else { return };
     let inst = instance("guardkill");
     let _residue = ipc::InstanceResidue(inst.clone());
-    let mut control = control(env!("CARGO_BIN_EXE_quadpipe-control"), &[], &inst, "30");
+    let mut control = common::control_by_hand(env!("CARGO_BIN_EXE_quadpipe-control"), &[], &inst, "30");
     let pid = control.id();
     until(&format!("CPU {cpu} held by control {pid}"), Duration::from_secs(10), || {
         idle_limit(cpu).as_deref() == Some(NO_IDLE)
@@ -78,11 +51,11 @@ fn a_control_killed_by_hand_has_its_cpu_put_back_by_its_guard() {
 #[test]
 fn a_control_that_ends_cleanly_takes_its_guard_along() {
     let _one = common::one_up_at_a_time();
-    let Some((cpu, before)) = holdable_control_cpu() else { return };
+    let Some((cpu, before)) = common::holdable_control_cpu() else { return };
     let inst = instance("guardend");
     let _residue = ipc::InstanceResidue(inst.clone());
     // As `quadpipe service control`, the other way control is started: its guard is too.
-    let mut control = control(common::quadpipe_bin(), &["service", "control"], &inst, "1");
+    let mut control = common::control_by_hand(common::quadpipe_bin(), &["service", "control"], &inst, "1");
     let pid = control.id();
     until(&format!("CPU {cpu} held by control {pid}"), Duration::from_secs(10), || {
         idle_limit(cpu).as_deref() == Some(NO_IDLE)

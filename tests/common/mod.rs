@@ -1,6 +1,7 @@
 //! Helpers shared by the integration tests: run the real binaries, make scratch configs.
 #![allow(dead_code)]
 
+use quadpipe_control::idle_hold;
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -268,4 +269,31 @@ pub fn kill_idle_guard_of(pid: u32) {
     until(&format!("guard {guard} gone after SIGKILL"), Duration::from_secs(5), || {
         quadpipe_shared::process::process_is_dead(guard)
     });
+}
+
+/// Control's CPU and its idle-state limit now, when this test may hold it and it is not held.
+pub fn holdable_control_cpu() -> Option<(usize, String)> {
+    let cfg = quadpipe_shared::Config::load(&repo_root().join("config/default.toml")).unwrap();
+    let cpu = cfg.control_loop.cpu;
+    let before = idle_hold::idle_limit(cpu).filter(|limit| limit != idle_hold::NO_IDLE)?;
+    std::fs::OpenOptions::new().write(true).open(idle_hold::resume_latency_path(cpu)).ok()?;
+    Some((cpu, before))
+}
+
+/// Control started by hand (`program SERVICE_ARGS --instance INST ...`, outside `up` and
+/// systemd) for `seconds`, on the repository's config, its output dropped.
+pub fn control_by_hand(program: &str, service_args: &[&str], inst: &str, seconds: &str) -> KillOnDrop {
+    let run_dir = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("guard-{inst}"));
+    KillOnDrop::new(
+        Command::new(program)
+            .args(service_args)
+            .args(["--instance", inst, "--quiet", "--duration", seconds, "--config"])
+            .arg(repo_root().join("config/default.toml"))
+            .arg("--run-dir")
+            .arg(run_dir)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    )
 }
