@@ -17,18 +17,38 @@ fn ignored_signals(pid: u32) -> u64 {
     u64::from_str_radix(mask, 16).unwrap()
 }
 
-#[test]
-fn a_control_killed_by_hand_has_its_cpu_put_back_by_its_guard() {
-    let _one = common::one_up_at_a_time();
-    let Some((cpu, before)) = common::holdable_control_cpu() else { return };
-    let inst = instance("guardkill");
+/// A control started by hand (`program SERVICE_ARGS`, for `seconds`) once it holds its CPU out
+/// of idle states, with its guard; `None` where this test may not hold that CPU.
+struct Holding {
+    cpu: usize,
+    before: String,
+    control: common::KillOnDrop,
+    pid: u32,
+    guard: u32,
+    _residue: ipc::InstanceResidue,
+}
+
+fn control_holding(name: &str, program: &str, service_args: &[&str], seconds: &str) -> Option<Holding> {
+    let (cpu, before) = common::holdable_control_cpu()?;
+    let inst = instance(name);
     let _residue = ipc::InstanceResidue(inst.clone());
-    let mut control = common::control_by_hand(env!("CARGO_BIN_EXE_quadpipe-control"), &[], &inst, "30");
+    let control = common::control_by_hand(program, service_args, &inst, seconds);
     let pid = control.id();
     until(&format!("CPU {cpu} held by control {pid}"), Duration::from_secs(10), || {
         idle_limit(cpu).as_deref() == Some(NO_IDLE)
     });
     let guard = idle_guard_of(pid).expect("a guard beside a control that holds its CPU");
+    Some(Holding { cpu, before, control, pid, guard, _residue })
+}
+
+#[test]
+fn a_control_killed_by_hand_has_its_cpu_put_back_by_its_guard() {
+    let _one = common::one_up_at_a_time();
+    let Some(Holding { cpu, before, mut control, pid, guard, _residue }) =
+        control_holding("guardkill", env!("CARGO_BIN_EXE_quadpipe-control"), &[], "30")
+    else {
+        return;
+    };
     // It takes none of control's realtime settings, and outlives a Ctrl-C or SIGTERM to the group.
     assert_eq!(common::allowed_cpus(guard, guard), Some(quadpipe_shared::cpus::cpus_allowed_now()), "guard {guard}");
     let stat = std::fs::read_to_string(format!("/proc/{guard}/stat")).unwrap();
@@ -51,16 +71,12 @@ fn a_control_killed_by_hand_has_its_cpu_put_back_by_its_guard() {
 #[test]
 fn a_control_that_ends_cleanly_takes_its_guard_along() {
     let _one = common::one_up_at_a_time();
-    let Some((cpu, before)) = common::holdable_control_cpu() else { return };
-    let inst = instance("guardend");
-    let _residue = ipc::InstanceResidue(inst.clone());
     // As `quadpipe service control`, the other way control is started: its guard is too.
-    let mut control = common::control_by_hand(common::quadpipe_bin(), &["service", "control"], &inst, "1");
-    let pid = control.id();
-    until(&format!("CPU {cpu} held by control {pid}"), Duration::from_secs(10), || {
-        idle_limit(cpu).as_deref() == Some(NO_IDLE)
-    });
-    let guard = idle_guard_of(pid).expect("a guard beside a control that holds its CPU");
+    let Some(Holding { cpu, before, mut control, guard, _residue, .. }) =
+        control_holding("guardend", common::quadpipe_bin(), &["service", "control"], "1")
+    else {
+        return;
+    };
     let cmdline = std::fs::read(format!("/proc/{guard}/cmdline")).unwrap();
     assert!(cmdline.starts_with(format!("{}\0service\0control\0", common::quadpipe_bin()).as_bytes()), "{cmdline:?}");
     assert!(control.wait_within(Duration::from_secs(20)).success());

@@ -351,14 +351,19 @@ mod tests {
         assert!(!Holder { pid: u32::MAX, started: 0 }.is_alive());
     }
 
+    /// A record of this process's for a CPU no machine has (`first` on, one per test process),
+    /// written; `None` where this process may not write records.
+    fn record_of_a_cpu_not_there(first: usize) -> Option<Hold> {
+        let cpu = first + std::process::id() as usize % 1000;
+        let hold = Hold { cpu, holder: Holder::this_process(), before: "0".into() };
+        (std::fs::create_dir_all(RECORD_DIR).is_ok() && hold.write().is_ok()).then_some(hold)
+    }
+
     #[test]
     fn a_record_reads_back_as_written_and_a_torn_one_not_at_all() {
         let _one = ONE_AT_A_TIME.lock();
-        let cpu = 10_000 + std::process::id() as usize % 1000;
-        let hold = Hold { cpu, holder: Holder::this_process(), before: "0".into() };
-        if std::fs::create_dir_all(RECORD_DIR).is_err() || hold.write().is_err() {
-            return;
-        }
+        let Some(hold) = record_of_a_cpu_not_there(10_000) else { return };
+        let cpu = hold.cpu;
         assert_eq!(Hold::read(cpu), Some(hold.clone()));
         std::fs::write(Hold::path(cpu), "pid 12\nstarted\n").unwrap();
         assert_eq!(Hold::read(cpu), None);
@@ -372,11 +377,8 @@ mod tests {
     #[test]
     fn a_record_left_half_written_by_a_dead_writer_is_removed_and_a_whole_one_kept() {
         let _one = ONE_AT_A_TIME.lock();
-        let cpu = 20_000 + std::process::id() as usize % 1000;
-        let live = Hold { cpu, holder: Holder::this_process(), before: "0".into() };
-        if std::fs::create_dir_all(RECORD_DIR).is_err() || live.write().is_err() {
-            return;
-        }
+        let Some(live) = record_of_a_cpu_not_there(20_000) else { return };
+        let cpu = live.cpu;
         let partial = Hold::path(cpu).with_extension(format!("{}{PARTIAL_SUFFIX}", dead_holder().pid));
         std::fs::write(&partial, "pid 1\nstar").unwrap();
         put_back_after_dead_holders();
