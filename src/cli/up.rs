@@ -190,7 +190,8 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
     }
     put_back_idle_limits(&log);
     let outcome = Run::new(&cfg, args, mission, &instance, &run_dir, &log, Arc::clone(&stop)).fly(&stop, schedule);
-    // Control puts its CPU's idle-state limit back as it stops; one killed cannot.
+    // Control puts its CPU's idle-state limit back as it stops, and its guard when it is killed;
+    // this is for a control killed with its guard.
     put_back_idle_limits(&log);
     // The children's last lines before the summary; a terminal that stopped reading gets 1 s.
     let terminal_dropped = log.lock().map(|l| {
