@@ -54,9 +54,11 @@ fn a_control_killed_by_hand_has_its_cpu_put_back_by_its_guard() {
     let stat = std::fs::read_to_string(format!("/proc/{guard}/stat")).unwrap();
     let policy: u32 = stat.rsplit_once(')').unwrap().1.split_whitespace().nth(41 - 3).unwrap().parse().unwrap();
     assert_eq!(policy, libc::SCHED_OTHER as u32, "guard {guard}'s scheduling policy");
-    for signal in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
-        assert_ne!(ignored_signals(guard) & (1 << (signal - 1)), 0, "guard {guard} does not ignore signal {signal}");
-    }
+    // Found by its command line, which it has from its start; it ignores them once it has read it.
+    let ignores = [libc::SIGINT, libc::SIGTERM, libc::SIGHUP].iter().fold(0u64, |mask, s| mask | 1 << (s - 1));
+    until(&format!("guard {guard} ignoring SIGINT, SIGTERM and SIGHUP"), Duration::from_secs(5), || {
+        ignored_signals(guard) & ignores == ignores
+    });
 
     common::kill(pid, libc::SIGKILL);
     control.wait_within(Duration::from_secs(5));

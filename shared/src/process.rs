@@ -390,22 +390,27 @@ impl HeldProcess {
     /// Blocks until the process has ended (a zombie counts): on its pidfd, which becomes
     /// readable then, or without one by looking every 100 ms.
     pub fn wait_until_gone(&self) {
-        if let Some(pidfd) = &self.pidfd {
-            use std::os::fd::AsRawFd;
-            let mut ready = libc::pollfd { fd: pidfd.as_raw_fd(), events: libc::POLLIN, revents: 0 };
-            loop {
-                // SAFETY: poll(2) on one pollfd of ours, no timeout.
-                let n = unsafe { libc::poll(&mut ready, 1, -1) };
-                if n > 0 {
-                    return;
-                }
-                if std::io::Error::last_os_error().raw_os_error() != Some(libc::EINTR) {
-                    break;
-                }
+        if !self.wait_on_pidfd() {
+            while !process_is_dead(self.pid) {
+                std::thread::sleep(std::time::Duration::from_millis(100));
             }
         }
-        while !process_is_dead(self.pid) {
-            std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+
+    /// Blocks on its pidfd until the process has ended; `false` at once where there is no pidfd
+    /// or it cannot be waited on (the caller must look another way).
+    pub fn wait_on_pidfd(&self) -> bool {
+        let Some(pidfd) = &self.pidfd else { return false };
+        use std::os::fd::AsRawFd;
+        let mut ready = libc::pollfd { fd: pidfd.as_raw_fd(), events: libc::POLLIN, revents: 0 };
+        loop {
+            // SAFETY: poll(2) on one pollfd of ours, no timeout.
+            if unsafe { libc::poll(&mut ready, 1, -1) } > 0 {
+                return true;
+            }
+            if std::io::Error::last_os_error().raw_os_error() != Some(libc::EINTR) {
+                return false;
+            }
         }
     }
 }

@@ -60,25 +60,40 @@ pub fn hold_cpu_polling(cpu: usize) -> Result<(), String> {
         release_polled_cpu();
         return hold_cpu_polling(cpu);
     }
-    let now = std::fs::read_to_string(&path).map_err(|e| refused(&path, e))?.trim().to_string();
     // Whether it may be written at all, before the record's directory is asked for.
     std::fs::OpenOptions::new().write(true).open(&path).map_err(|e| refused(&path, e))?;
-    let _lock = RecordLock::take().map_err(|e| refused(Path::new(RECORD_DIR), e))?;
-    let before = match Hold::read(cpu) {
-        Some(hold) if hold.holder.is_alive() => NO_IDLE.to_string(),
-        Some(hold) if now == NO_IDLE => hold.before,
-        _ => now.clone(),
+    let Some(me) = Holder::this_process() else {
+        return Err(format!(
+            "cannot keep CPU {cpu} out of idle states: this process's start time is not readable from /proc/{}/stat, so its hold could not be told from a later process given its pid; it may halt between cycles and wake later",
+            std::process::id()
+        ));
+    };
+    let _lock = RecordLock::take().map_err(|e| refused(&RecordLock::path(), e))?;
+    // Read under the lock: a holder putting the CPU back meanwhile would otherwise leave this
+    // one taking "n/a" for the limit it found, and the CPU held for good.
+    let now = std::fs::read_to_string(&path).map_err(|e| refused(&path, e))?.trim().to_string();
+    let found = Hold::read(cpu);
+    let (before, taken_over) = match found {
+        Some(hold) if hold.holder.is_alive() => (NO_IDLE.to_string(), None),
+        Some(hold) if now == NO_IDLE => (hold.before.clone(), Some(hold)),
+        _ => (now.clone(), None),
     };
     // The record first: killed between the two, a record with the limit not yet changed is
     // only forgotten, where a held CPU with no record would stay held for good.
     if before != NO_IDLE {
-        (Hold { cpu, holder: Holder::this_process(), before: before.clone() })
-            .write()
-            .map_err(|e| refused(&Hold::path(cpu), e))?;
+        (Hold { cpu, holder: me, before: before.clone() }).write().map_err(|e| refused(&Hold::path(cpu), e))?;
     }
     if let Err(e) = std::fs::write(&path, NO_IDLE) {
-        if before != NO_IDLE {
-            let _ = std::fs::remove_file(Hold::path(cpu));
+        // Undone: a dead holder's record taken over goes back (its CPU is still held), one of
+        // this process's for a CPU it never changed goes.
+        match taken_over {
+            Some(hold) => {
+                let _ = hold.write();
+            }
+            None if before != NO_IDLE => {
+                let _ = std::fs::remove_file(Hold::path(cpu));
+            }
+            None => {}
         }
         return Err(refused(&path, e));
     }
@@ -96,7 +111,7 @@ pub fn release_polled_cpu() {
     if let Err(e) = std::fs::write(resume_latency_path(cpu), &before) {
         eprintln!("warning: could not put CPU {cpu}'s idle-state limit back to {before:?}: {e}");
     }
-    if Hold::read(cpu).is_some_and(|hold| hold.holder == Holder::this_process()) {
+    if Hold::read(cpu).is_some_and(|hold| Some(hold.holder) == Holder::this_process()) {
         let _ = std::fs::remove_file(Hold::path(cpu));
     }
 }
@@ -122,24 +137,22 @@ impl std::fmt::Display for PutBack {
 /// Puts back the limit of every CPU a holder that has died left held out of idle states, and
 /// forgets its record. Errors are for warnings; nothing recorded is not one.
 pub fn put_back_after_dead_holders() -> Vec<Result<PutBack, String>> {
-    let Ok(entries) = std::fs::read_dir(RECORD_DIR) else { return Vec::new() };
-    let names: Vec<String> = entries.flatten().filter_map(|e| e.file_name().into_string().ok()).collect();
-    let cpus: Vec<usize> = names.iter().filter_map(|name| name.strip_prefix(RECORD_PREFIX)?.parse().ok()).collect();
-    let partials: Vec<&String> =
-        names.iter().filter(|name| name.starts_with(RECORD_PREFIX) && name.ends_with(PARTIAL_SUFFIX)).collect();
-    if cpus.is_empty() && partials.is_empty() {
+    // A look without the lock first, so that nothing is created where nothing was recorded.
+    if record_names().is_empty() {
         return Vec::new();
     }
     let _lock = match RecordLock::take() {
         Ok(lock) => lock,
-        Err(e) => return vec![Err(format!("cannot lock {}: {e}", Path::new(RECORD_DIR).join(LOCK_FILE).display()))],
+        Err(e) => return vec![Err(format!("cannot lock {}: {e}", RecordLock::path().display()))],
     };
+    // Listed again under the lock: a holder releasing meanwhile has removed its record.
+    let names = record_names();
     // Records are written under the lock, so a partial one still there now is a dead writer's.
-    for partial in partials {
+    for partial in names.iter().filter(|name| name.ends_with(PARTIAL_SUFFIX)) {
         let _ = std::fs::remove_file(Path::new(RECORD_DIR).join(partial));
     }
     let mut done = Vec::new();
-    for cpu in cpus {
+    for cpu in names.iter().filter_map(|name| name.strip_prefix(RECORD_PREFIX)?.parse::<usize>().ok()) {
         let Some(hold) = Hold::read(cpu) else {
             done.push(Err(format!(
                 "{} is not a hold record (pid, started, before); remove it",
@@ -150,15 +163,32 @@ pub fn put_back_after_dead_holders() -> Vec<Result<PutBack, String>> {
         if hold.holder.is_alive() {
             continue;
         }
-        if idle_limit(cpu).as_deref() == Some(NO_IDLE) {
-            done.push(match std::fs::write(resume_latency_path(cpu), &hold.before) {
+        let path = resume_latency_path(cpu);
+        match std::fs::read_to_string(&path).map(|v| v.trim().to_string()) {
+            Ok(limit) if limit == NO_IDLE => done.push(match std::fs::write(&path, &hold.before) {
                 Ok(()) => Ok(PutBack { cpu, limit: hold.before.clone(), dead_pid: hold.holder.pid }),
                 Err(e) => Err(format!("could not put CPU {cpu}'s idle-state limit back to {:?}: {e}", hold.before)),
-            });
+            }),
+            Ok(_) => {}
+            Err(e) => done.push(Err(format!(
+                "could not read {} ({e}), so the hold process {} left there was forgotten, not put back",
+                path.display(),
+                hold.holder.pid
+            ))),
         }
         let _ = std::fs::remove_file(Hold::path(cpu));
     }
     done
+}
+
+/// The names of the records in [`RECORD_DIR`], partial ones included.
+fn record_names() -> Vec<String> {
+    let Ok(entries) = std::fs::read_dir(RECORD_DIR) else { return Vec::new() };
+    entries
+        .flatten()
+        .filter_map(|e| e.file_name().into_string().ok())
+        .filter(|name| name.starts_with(RECORD_PREFIX))
+        .collect()
 }
 
 /// A process beside this one that, once this one has ended however it ended (SIGKILL by hand
@@ -219,11 +249,26 @@ pub fn guard_idle_limits_of(pid: u32) -> Vec<Result<PutBack, String>> {
         // SAFETY: ignoring a signal; no handler is installed.
         unsafe { libc::signal(signal, libc::SIG_IGN) };
     }
-    if let Ok(Some(held)) = quadpipe_shared::process::HeldProcess::open(pid) {
-        // SAFETY: getppid(2) has no preconditions.
-        let parent = unsafe { libc::getppid() };
-        if u32::try_from(parent).ok() == Some(pid) {
-            held.wait_until_gone();
+    // SAFETY: getppid(2) has no preconditions.
+    let started_by_it = || u32::try_from(unsafe { libc::getppid() }).ok() == Some(pid);
+    // Once its parent has ended, this process is another's child, whatever became of the pid.
+    let look_every_100_ms = || {
+        while started_by_it() {
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+    };
+    match quadpipe_shared::process::HeldProcess::open(pid) {
+        Ok(Some(held)) if started_by_it() => {
+            if !held.wait_on_pidfd() {
+                look_every_100_ms();
+            }
+        }
+        Ok(_) => {}
+        Err(e) => {
+            eprintln!(
+                "warning: cannot wait for process {pid} on a pidfd ({e}); looking every 100 ms whether it has ended"
+            );
+            look_every_100_ms();
         }
     }
     put_back_after_dead_holders()
@@ -243,9 +288,10 @@ struct Holder {
 }
 
 impl Holder {
-    fn this_process() -> Holder {
+    /// None where this process's start time cannot be read (its hold could not be told apart).
+    fn this_process() -> Option<Holder> {
         let pid = std::process::id();
-        Holder { pid, started: process_start_ticks(pid).unwrap_or(0) }
+        Some(Holder { pid, started: process_start_ticks(pid)? })
     }
 
     fn is_alive(&self) -> bool {
@@ -290,16 +336,41 @@ struct RecordLock {
 }
 
 impl RecordLock {
+    /// How long a lock held by another is waited for: its holders keep it for microseconds, so
+    /// one held longer is a holder stopped (SIGSTOP, Ctrl-Z) while it had it.
+    const WAIT_AT_MOST: std::time::Duration = std::time::Duration::from_secs(2);
+
+    fn path() -> PathBuf {
+        Path::new(RECORD_DIR).join(LOCK_FILE)
+    }
+
     fn take() -> std::io::Result<RecordLock> {
         std::fs::create_dir_all(RECORD_DIR)?;
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .truncate(false)
-            .write(true)
-            .open(Path::new(RECORD_DIR).join(LOCK_FILE))?;
+        // Opened for reading once it exists (flock needs no more), so that whoever created it
+        // (root, say) does not lock out another user's process.
+        let file = match std::fs::File::open(Self::path()) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(Self::path())?
+            }
+            opened => opened?,
+        };
+        let give_up = std::time::Instant::now() + Self::WAIT_AT_MOST;
         // SAFETY: flock on a descriptor this File owns.
-        if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX) } != 0 {
-            return Err(std::io::Error::last_os_error());
+        while unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+            let err = std::io::Error::last_os_error();
+            if err.raw_os_error() != Some(libc::EWOULDBLOCK) && err.raw_os_error() != Some(libc::EINTR) {
+                return Err(err);
+            }
+            if std::time::Instant::now() >= give_up {
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::TimedOut,
+                    format!(
+                        "held by another process for over {} s (one stopped while it held it? `fuser` names it)",
+                        Self::WAIT_AT_MOST.as_secs()
+                    ),
+                ));
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
         }
         Ok(RecordLock { _flocked: file })
     }
@@ -345,7 +416,7 @@ mod tests {
 
     #[test]
     fn a_holder_is_this_process_while_it_lives_and_not_a_later_one_with_its_pid() {
-        let me = Holder::this_process();
+        let me = Holder::this_process().unwrap();
         assert!(me.is_alive());
         assert!(!Holder { started: me.started + 1, ..me }.is_alive(), "another process given the same pid");
         assert!(!Holder { pid: u32::MAX, started: 0 }.is_alive());
@@ -355,7 +426,7 @@ mod tests {
     /// written; `None` where this process may not write records.
     fn record_of_a_cpu_not_there(first: usize) -> Option<Hold> {
         let cpu = first + std::process::id() as usize % 1000;
-        let hold = Hold { cpu, holder: Holder::this_process(), before: "0".into() };
+        let hold = Hold { cpu, holder: Holder::this_process()?, before: "0".into() };
         (std::fs::create_dir_all(RECORD_DIR).is_ok() && hold.write().is_ok()).then_some(hold)
     }
 
@@ -370,7 +441,11 @@ mod tests {
         // Not a CPU this machine has: a record put_back cannot act on is forgotten, with a warning.
         std::fs::write(Hold::path(cpu), format!("pid {}\nstarted 1\nbefore 0\n", u32::MAX)).unwrap();
         let done = put_back_after_dead_holders();
-        assert!(!done.iter().flatten().any(|p| p.cpu == cpu), "CPU {cpu}'s limit was not n/a: {done:?}");
+        let unreadable = resume_latency_path(cpu).display().to_string();
+        assert!(
+            done.iter().any(|d| d.as_ref().is_err_and(|e| e.contains(&unreadable) && e.contains("forgotten"))),
+            "no warning naming {unreadable}: {done:?}"
+        );
         assert!(!Hold::path(cpu).exists(), "a dead holder's record outlived the clean-up");
     }
 
@@ -395,7 +470,7 @@ mod tests {
         assert_eq!(idle_limit(cpu).as_deref(), Some(NO_IDLE), "CPU {cpu} while held");
         if before != NO_IDLE {
             let hold = Hold::read(cpu).expect("a hold record while held");
-            assert_eq!((hold.holder, hold.before.as_str()), (Holder::this_process(), before.as_str()));
+            assert_eq!((Some(hold.holder), hold.before.as_str()), (Holder::this_process(), before.as_str()));
         }
         release_polled_cpu();
         assert_eq!(idle_limit(cpu), Some(before), "CPU {cpu} after the release");
@@ -419,7 +494,7 @@ mod tests {
         let _one = ONE_AT_A_TIME.lock();
         let Some((cpu, before, _)) = left_held_by_a_dead_holder() else { return };
         hold_cpu_polling(cpu).unwrap();
-        assert_eq!(Hold::read(cpu).map(|h| h.holder), Some(Holder::this_process()), "taken over");
+        assert_eq!(Hold::read(cpu).map(|h| h.holder), Holder::this_process(), "taken over");
         let done = put_back_after_dead_holders();
         assert!(!done.iter().flatten().any(|p| p.cpu == cpu), "a live holder's CPU was put back: {done:?}");
         assert_eq!(idle_limit(cpu).as_deref(), Some(NO_IDLE));
@@ -431,6 +506,7 @@ mod tests {
     fn a_cpu_found_held_by_hand_or_by_a_live_holder_is_left_held() {
         let _one = ONE_AT_A_TIME.lock();
         let Some((cpu, before)) = holdable_cpu() else { return };
+        let _put_back = LimitPutBackOnDrop(cpu, before.clone());
         std::fs::write(resume_latency_path(cpu), NO_IDLE).unwrap();
         hold_cpu_polling(cpu).unwrap();
         release_polled_cpu();
@@ -446,7 +522,27 @@ mod tests {
         other.kill().unwrap();
         other.wait().unwrap();
         let _ = std::fs::remove_file(Hold::path(cpu));
-        std::fs::write(resume_latency_path(cpu), &before).unwrap();
+    }
+
+    /// A CPU's limit put back when a test held it by hand, whether or not its assertions passed.
+    struct LimitPutBackOnDrop(usize, String);
+
+    impl Drop for LimitPutBackOnDrop {
+        fn drop(&mut self) {
+            let _ = std::fs::write(resume_latency_path(self.0), &self.1);
+        }
+    }
+
+    #[test]
+    fn a_lock_held_too_long_by_another_is_given_up_on_naming_why() {
+        let _one = ONE_AT_A_TIME.lock();
+        let Ok(held) = RecordLock::take() else { return };
+        let waited = std::thread::spawn(RecordLock::take).join().unwrap();
+        let err = waited.err().expect("a second lock while the first is held");
+        assert_eq!(err.kind(), std::io::ErrorKind::TimedOut, "{err}");
+        assert!(err.to_string().contains("held by another process"), "{err}");
+        drop(held);
+        assert!(RecordLock::take().is_ok(), "the lock once let go");
     }
 
     #[test]
