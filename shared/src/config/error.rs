@@ -56,14 +56,6 @@ impl Checker<'_> {
         }
     }
 
-    pub fn range_u64(&self, key: &str, value: u64, min: u64, max: u64) -> Result<(), ConfigError> {
-        if value >= min && value <= max {
-            Ok(())
-        } else {
-            Err(self.invalid(key, value, format!("must be a whole number from {min} to {max}")))
-        }
-    }
-
     pub fn vec3(&self, key: &str, value: [f64; 3], min: f64, max: f64) -> Result<(), ConfigError> {
         for (i, v) in value.iter().enumerate() {
             if !(v.is_finite() && *v >= min && *v <= max) {
@@ -84,5 +76,30 @@ impl Checker<'_> {
         } else {
             Err(self.invalid(low_key, low, format!("must not exceed `{}` ({high})", self.key(high_key))))
         }
+    }
+
+    /// Keys that must each name a different thing (a channel, an id): the first key that repeats
+    /// an earlier one's value is named, with the earlier key; `why` says what each needs its own of.
+    pub fn distinct(&self, keys: &[(&str, u64)], why: &str) -> Result<(), ConfigError> {
+        for (j, (key, value)) in keys.iter().enumerate() {
+            if let Some((earlier, _)) = keys[..j].iter().find(|(_, v)| v == value) {
+                let allowed = format!("must differ from {} ({value}): {why}", self.key(earlier));
+                return Err(self.invalid(key, value, allowed));
+            }
+        }
+        Ok(())
+    }
+
+    /// The elements of the list `key` must differ; `names` names each element's use.
+    pub fn distinct_elements(&self, key: &str, values: &[u64], names: &[&str], why: &str) -> Result<(), ConfigError> {
+        for (j, value) in values.iter().enumerate() {
+            if let Some(i) = values[..j].iter().position(|v| v == value) {
+                let name = |k: usize| names.get(k).map(|n| format!(" ({n})")).unwrap_or_default();
+                let allowed =
+                    format!("element {j}{} must differ from element {i}{} ({value}): {why}", name(j), name(i));
+                return Err(self.invalid(key, format!("{values:?}"), allowed));
+            }
+        }
+        Ok(())
     }
 }

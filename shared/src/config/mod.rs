@@ -233,16 +233,33 @@ pub fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, Confi
 /// Deserialises TOML text that came from `path` (used for error messages only).
 ///
 /// Text that is not TOML at all is `Malformed`; TOML that does not fit the schema (a misspelt,
-/// missing or extra key, a wrong type or length) is `Unfit`, naming the dotted key.
+/// missing or extra key, a wrong type or length) is `Unfit`, naming the dotted key, and for a
+/// whole-number key what it allows (a value outside its type's range never reaches the checks).
 pub fn parse_toml<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Result<T, ConfigError> {
     let indented = |e: &dyn std::fmt::Display| e.to_string().trim_end().replace('\n', "\n    ");
-    if let Err(e) = text.parse::<toml::Table>() {
-        return Err(ConfigError::Malformed { file: path.to_path_buf(), reason: indented(&e) });
-    }
-    serde_path_to_error::deserialize(toml::Deserializer::new(text)).map_err(|e| ConfigError::Unfit {
-        file: path.to_path_buf(),
-        key: e.path().to_string(),
-        reason: in_plain_words(indented(e.inner()).trim_start_matches("TOML parse error ")),
+    let table = match text.parse::<toml::Table>() {
+        Ok(table) => table,
+        Err(e) => return Err(ConfigError::Malformed { file: path.to_path_buf(), reason: indented(&e) }),
+    };
+    serde_path_to_error::deserialize(toml::Deserializer::new(text)).map_err(|e| {
+        let at = e.path().to_string();
+        // serde names the table a missing key belongs in ("." for the top level).
+        let missing = e.inner().message().strip_prefix("missing field `").and_then(|m| m.strip_suffix('`'));
+        let key = match missing {
+            Some(field) if at == "." => field.to_string(),
+            Some(field) => format!("{at}.{field}"),
+            None => at,
+        };
+        let reason = if missing.is_some() && table.is_empty() {
+            "missing: the file is empty (no keys at all), and every key is required".to_string()
+        } else {
+            let said = in_plain_words(indented(e.inner()).trim_start_matches("TOML parse error "));
+            match validate::allowed_whole(&key) {
+                Some(allowed) => format!("{said}\n    {allowed}"),
+                None => said,
+            }
+        };
+        ConfigError::Unfit { file: path.to_path_buf(), key, reason }
     })
 }
 
@@ -276,5 +293,212 @@ mod tests {
             path.display()
         );
         assert!(path.is_file(), "{} is not the shipped config", path.display());
+    }
+
+    /// The shipped system file's path and text.
+    fn shipped_system() -> (PathBuf, String) {
+        let path = source_tree_config_path();
+        let text = std::fs::read_to_string(&path).unwrap();
+        (path, text)
+    }
+
+    /// What loading the shipped configuration with `edits` (each `from` → `to`, once, in the
+    /// system file) says as it refuses it.
+    fn refusal(edits: &[(&str, &str)]) -> String {
+        let (path, mut text) = shipped_system();
+        for (from, to) in edits {
+            assert_eq!(text.matches(from).count(), 1, "the shipped config has {from:?} once");
+            text = text.replacen(from, to, 1);
+        }
+        let profile_file = profile_path(&path, "tuned");
+        let profile_text = std::fs::read_to_string(&profile_file).unwrap();
+        match Config::from_texts(&path, &text, &profile_file, &profile_text) {
+            Ok(_) => panic!("{edits:?} was accepted"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    fn assert_says(said: &str, needles: &[&str]) {
+        for needle in needles {
+            assert!(said.contains(needle), "missing {needle:?} in {said}");
+        }
+    }
+
+    const MOCAP_PRIORITY: &str = "\npriority = 60\n";
+    const LOOP_PRIORITY: &str = "\npriority = 80\n";
+
+    #[test]
+    fn a_bad_control_loop_priority_is_named_itself_with_its_value_as_written() {
+        for bad in ["-5", "0", "100"] {
+            let said = refusal(&[(LOOP_PRIORITY, &format!("\npriority = {bad}\n"))]);
+            let named = format!("key `control_loop.priority` = {bad}: must be a whole number from 1 to 99");
+            assert_says(&said, &[&named]);
+            assert!(!said.contains("mocap.priority"), "{said}");
+        }
+        let said = refusal(&[(MOCAP_PRIORITY, "\npriority = 0\n"), (LOOP_PRIORITY, "\npriority = -5\n")]);
+        assert_says(&said, &["key `control_loop.priority` = -5: must be a whole number from 1 to 99"]);
+    }
+
+    #[test]
+    fn a_mocap_priority_at_or_above_controls_is_named_with_both_values_as_written() {
+        let said = refusal(&[(LOOP_PRIORITY, "\npriority = 50\n")]);
+        assert_says(
+            &said,
+            &["key `mocap.priority` = 60: must be 0 (normal scheduling) or from 1 to 49, below \
+             control_loop.priority (50)"],
+        );
+        let said = refusal(&[(LOOP_PRIORITY, "\npriority = 1\n")]);
+        assert_says(&said, &["key `mocap.priority` = 60: must be 0", "control_loop.priority (1)"]);
+        let said = refusal(&[(MOCAP_PRIORITY, "\npriority = -1\n")]);
+        assert_says(&said, &["key `mocap.priority` = -1: must be a whole number from 0 to 98"]);
+        assert!(refusal(&[(MOCAP_PRIORITY, "\npriority = 0\n"), (LOOP_PRIORITY, "\npriority = 0\n")])
+            .contains("key `control_loop.priority` = 0"));
+    }
+
+    #[test]
+    fn two_functions_on_one_rc_channel_are_refused_naming_both_keys() {
+        let said = refusal(&[("roll_channel = 1", "roll_channel = 0")]);
+        assert_says(&said, &["key `rc.roll_channel` = 0: must differ from rc.thrust_channel (0)"]);
+        let said = refusal(&[("event_channel = 5", "event_channel = 4")]);
+        assert_says(&said, &["key `rc.event_channel` = 4: must differ from rc.mode_channel (4)"]);
+    }
+
+    #[test]
+    fn two_sticks_on_one_sbus_channel_are_refused_naming_the_elements() {
+        let said = refusal(&[("channels = [0, 1, 2, 3]", "channels = [0, 0, 0, 0]")]);
+        assert_says(
+            &said,
+            &["key `fc.channels` = [0, 0, 0, 0]: element 1 (roll) must differ from element 0 (thrust) (0)"],
+        );
+        let said = refusal(&[("channels = [0, 1, 2, 3]", "channels = [0, 1, 2, 16]")]);
+        assert_says(&said, &["key `fc.channels` = [0, 1, 2, 16]: element 3 must be a whole number from 0 to 15"]);
+    }
+
+    #[test]
+    fn two_servos_or_rigid_bodies_with_one_id_are_refused_naming_which() {
+        let said = refusal(&[("ids = [1, 2, 3, 4]", "ids = [1, 2, 3, 2]")]);
+        assert_says(
+            &said,
+            &["key `servo.ids` = [1, 2, 3, 2]: element 3 (gripper) must differ from element 1 (joint 2) (2)"],
+        );
+        let said = refusal(&[("dropoff_id = 3", "dropoff_id = 2")]);
+        assert_says(&said, &["key `mocap.dropoff_id` = 2: must differ from mocap.pickup_id (2)"]);
+    }
+
+    #[test]
+    fn event_bounds_outside_the_pwm_range_or_out_of_order_are_refused() {
+        let shipped = "event_upper_us = [1250, 1500, 1750]";
+        let said = refusal(&[(shipped, "event_upper_us = [1250, 1500, 60000]")]);
+        assert_says(
+            &said,
+            &["key `rc.event_upper_us` = [1250, 1500, 60000]: element 2 must be a whole number from \
+             1000 to 1999"],
+        );
+        let said = refusal(&[(shipped, "event_upper_us = [999, 1500, 1750]")]);
+        assert_says(&said, &["element 0 must be a whole number from 1000 to 1999"]);
+        let said = refusal(&[(shipped, "event_upper_us = [1500, 1250, 1750]")]);
+        assert_says(&said, &["key `rc.event_upper_us` = [1500, 1250, 1750]: must be strictly increasing"]);
+    }
+
+    #[test]
+    fn a_rigid_body_id_the_wire_cannot_carry_is_refused_with_the_range() {
+        let said = refusal(&[("quad_id = 1", "quad_id = 4000000000")]);
+        assert_says(&said, &["key `mocap.quad_id` = 4000000000: must be a whole number from 0 to 2147483647"]);
+        let said = refusal(&[("quad_id = 1", "quad_id = -1")]);
+        assert_says(&said, &["key `mocap.quad_id`", "must be a whole number from 0 to 2147483647"]);
+    }
+
+    #[test]
+    fn a_whole_number_outside_its_type_is_refused_with_the_keys_range() {
+        let said = refusal(&[("ids = [1, 2, 3, 4]", "ids = [1, 2, 3, 300]")]);
+        assert_says(&said, &["key `servo.ids[3]`", "line 29", "element 3 must be a whole number from 0 to 252"]);
+        let said = refusal(&[("baud = 1000000", "baud = \"fast\"")]);
+        assert_says(&said, &["key `servo.baud`", "must be one of 9600, 57600, 115200, 1000000"]);
+        let said = refusal(&[("cpu = 1\n", "cpu = -1\n")]);
+        assert_says(
+            &said,
+            &["key `control_loop.cpu`", "expected a whole number", "must be a whole number from 0 to 1023"],
+        );
+    }
+
+    #[test]
+    fn a_missing_key_is_named_by_its_dotted_key() {
+        let said = refusal(&[("pose_timeout_s = 0.05\n", "")]);
+        assert_says(&said, &["key `failsafe.pose_timeout_s`", "missing field `pose_timeout_s`"]);
+        let said = refusal(&[("wake_lateness_us = 200.0\n", "")]);
+        assert_says(&said, &["key `control_loop.deadlines.wake_lateness_us`"]);
+        let said = refusal(&[("profile = \"tuned\"\n", "")]);
+        assert_says(&said, &["key `profile`: "]);
+        let said = refusal(&[("retries = 1\n", "")]);
+        assert_says(&said, &["key `servo.retries`", "must be a whole number from 0 to 10"]);
+    }
+
+    #[test]
+    fn an_empty_file_is_said_to_be_empty_naming_the_first_key_it_lacks() {
+        for text in ["", "\n# nothing but a comment\n"] {
+            let said = parse_toml::<SystemFile>(Path::new("empty.toml"), text).unwrap_err().to_string();
+            assert_says(&said, &["empty.toml: key `profile`: missing: the file is empty"]);
+            assert!(!said.contains("key `.`"), "{said}");
+        }
+    }
+
+    /// Every integer in the shipped files, by dotted key (a list's by its key).
+    fn whole_number_keys(table: &toml::Table, prefix: &str, found: &mut Vec<String>) {
+        for (key, value) in table {
+            let key = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
+            match value {
+                toml::Value::Integer(_) => found.push(key),
+                toml::Value::Array(a) if a.iter().all(toml::Value::is_integer) && !a.is_empty() => found.push(key),
+                toml::Value::Table(t) => whole_number_keys(t, &key, found),
+                _ => {}
+            }
+        }
+    }
+
+    /// `table` with the integer at `key` (the first element, for a list) set to `value`.
+    fn with_whole(table: &toml::Table, key: &str, value: i64) -> String {
+        let mut table = table.clone();
+        let (tables, last) = key.rsplit_once('.').map_or((None, key), |(t, l)| (Some(t), l));
+        let mut at = &mut table;
+        for part in tables.into_iter().flat_map(|t| t.split('.')) {
+            at = at.get_mut(part).and_then(toml::Value::as_table_mut).unwrap();
+        }
+        match at.get_mut(last).unwrap() {
+            toml::Value::Array(a) => a[0] = toml::Value::Integer(value),
+            v => *v = toml::Value::Integer(value),
+        }
+        toml::to_string(&table).unwrap()
+    }
+
+    #[test]
+    fn every_whole_number_key_refused_says_what_it_allows() {
+        let (system_file, system_text) = shipped_system();
+        let system: SystemFile = parse_toml(&system_file, &system_text).unwrap();
+        let dir = system_file.parent().unwrap();
+        type Check<'a> = Box<dyn Fn(&Path, &str) -> Result<(), ConfigError> + 'a>;
+        let files: [(PathBuf, Check); 3] = [
+            (system_file.clone(), Box::new(|p, t| parse_system(p, t).map(|_| ()))),
+            (
+                dir.join("profiles/tuned.toml"),
+                Box::new(|p, t| validate::profile(p, &parse_toml::<ProfileConfig>(p, t)?, &system)),
+            ),
+            (dir.join("world/standard.toml"), Box::new(|p, t| validate::world(p, &parse_toml::<WorldConfig>(p, t)?))),
+        ];
+        let mut checked = 0;
+        for (file, check) in &files {
+            let table: toml::Table = std::fs::read_to_string(file).unwrap().parse().unwrap();
+            let mut keys = Vec::new();
+            whole_number_keys(&table, "", &mut keys);
+            for key in keys {
+                let allowed = validate::allowed_whole(&key).unwrap_or_else(|| panic!("`{key}` has no range"));
+                for bad in [-1, 1 << 40] {
+                    let said = check(file, &with_whole(&table, &key, bad)).unwrap_err().to_string();
+                    let allowed = allowed.split(" (").next().unwrap();
+                    assert_says(&said, &[&format!("key `{key}"), allowed]);
+                    checked += 1;
+                }
+            }
+        }
+        assert_eq!(checked, 2 * 23, "every whole-number key, twice");
     }
 }

@@ -10,6 +10,154 @@ fn at<'a>(file: &'a Path, prefix: &'a str) -> Checker<'a> {
     Checker { file, prefix }
 }
 
+/// What a whole-number key allows.
+enum Allowed {
+    Range(i128, i128),
+    OneOf(&'static [i128]),
+}
+
+/// A whole-number key (or list of them) and what it allows: the one place its range is set, for
+/// the range check below and for the error serde gives first on a value that does not even fit
+/// the key's type (`control_loop.cpu = -1`, `servo.ids = [1, 2, 3, 300]`, `servo.baud = "fast"`).
+pub(crate) struct Whole {
+    /// Dotted key; no two files share a whole-number key.
+    key: &'static str,
+    allowed: Allowed,
+    /// What the values are, shown after the rule; may be empty.
+    note: &'static str,
+}
+
+/// The largest NatNet rigid-body id: the wire's ids are i32, and the driver drops negative ones.
+const NATNET_ID_MAX: i128 = i32::MAX as i128;
+const RC_CHANNEL_MAX: i128 = crate::msg::RC_CHANNELS as i128 - 1;
+const PWM_MIN_US: i128 = crate::msg::PWM_MIN_US as i128;
+const PWM_MAX_US: i128 = crate::msg::PWM_MAX_US as i128;
+const RC_CHANNEL_NOTE: &str = "0-based, of the 8 channels an RC sample carries";
+const NATNET_ID_NOTE: &str = "NatNet carries rigid-body ids as 32-bit signed integers";
+
+const SERVO_IDS: Whole = Whole::range("servo.ids", 0, 252, "Dynamixel ids; 253 and up are reserved");
+const SERVO_BAUD: Whole = Whole::one_of("servo.baud", &[9600, 57600, 115_200, 1_000_000], "the XL-320's rates");
+const SERVO_RETRIES: Whole = Whole::range("servo.retries", 0, 10, "");
+const MOCAP_QUAD_ID: Whole = Whole::range("mocap.quad_id", 0, NATNET_ID_MAX, NATNET_ID_NOTE);
+const MOCAP_PICKUP_ID: Whole = Whole::range("mocap.pickup_id", 0, NATNET_ID_MAX, NATNET_ID_NOTE);
+const MOCAP_DROPOFF_ID: Whole = Whole::range("mocap.dropoff_id", 0, NATNET_ID_MAX, NATNET_ID_NOTE);
+const MOCAP_PRIORITY: Whole =
+    Whole::range("mocap.priority", 0, 98, "0: normal scheduling; 1 and up: SCHED_FIFO, below control_loop.priority");
+const RC_THRUST_CHANNEL: Whole = Whole::range("rc.thrust_channel", 0, RC_CHANNEL_MAX, RC_CHANNEL_NOTE);
+const RC_ROLL_CHANNEL: Whole = Whole::range("rc.roll_channel", 0, RC_CHANNEL_MAX, RC_CHANNEL_NOTE);
+const RC_PITCH_CHANNEL: Whole = Whole::range("rc.pitch_channel", 0, RC_CHANNEL_MAX, RC_CHANNEL_NOTE);
+const RC_YAW_CHANNEL: Whole = Whole::range("rc.yaw_channel", 0, RC_CHANNEL_MAX, RC_CHANNEL_NOTE);
+const RC_MODE_CHANNEL: Whole = Whole::range("rc.mode_channel", 0, RC_CHANNEL_MAX, RC_CHANNEL_NOTE);
+const RC_EVENT_CHANNEL: Whole = Whole::range("rc.event_channel", 0, RC_CHANNEL_MAX, RC_CHANNEL_NOTE);
+const RC_AUTO_ABOVE_US: Whole = Whole::range("rc.auto_above_us", PWM_MIN_US, PWM_MAX_US, "µs");
+const RC_EVENT_UPPER_US: Whole = Whole::range(
+    "rc.event_upper_us",
+    PWM_MIN_US,
+    PWM_MAX_US - 1,
+    "µs, inside the PWM range 1000..2000; CHASE is above the last",
+);
+const RC_RESOLUTION: Whole = Whole::one_of("rc.resolution", &[1024, 2048], "1024: DSM2, 2048: DSMX");
+const RC_BAUD: Whole = Whole::range("rc.baud", 9600, 4_000_000, "");
+const FC_CHANNELS: Whole = Whole::range("fc.channels", 0, 15, "S.BUS channels, 0-based");
+const LOOP_CPU: Whole = Whole::range("control_loop.cpu", 0, 1023, "");
+const LOOP_PRIORITY: Whole = Whole::range("control_loop.priority", 1, 99, "SCHED_FIFO");
+const MAX_RESTARTS: Whole = Whole::range("supervisor.max_restarts", 0, 1000, "");
+const FAILURES_BEFORE_BACKOFF: Whole = Whole::range("pick.failures_before_backoff", 1, 1000, "");
+const BLOCK_COUNT: Whole = Whole::range("block.count", 0, 10_000, "");
+
+/// Every whole-number key of the system file, the profiles and the world.
+const WHOLE: [&Whole; 23] = [
+    &SERVO_IDS,
+    &SERVO_BAUD,
+    &SERVO_RETRIES,
+    &MOCAP_QUAD_ID,
+    &MOCAP_PICKUP_ID,
+    &MOCAP_DROPOFF_ID,
+    &MOCAP_PRIORITY,
+    &RC_THRUST_CHANNEL,
+    &RC_ROLL_CHANNEL,
+    &RC_PITCH_CHANNEL,
+    &RC_YAW_CHANNEL,
+    &RC_MODE_CHANNEL,
+    &RC_EVENT_CHANNEL,
+    &RC_AUTO_ABOVE_US,
+    &RC_EVENT_UPPER_US,
+    &RC_RESOLUTION,
+    &RC_BAUD,
+    &FC_CHANNELS,
+    &LOOP_CPU,
+    &LOOP_PRIORITY,
+    &MAX_RESTARTS,
+    &FAILURES_BEFORE_BACKOFF,
+    &BLOCK_COUNT,
+];
+
+impl Whole {
+    const fn range(key: &'static str, min: i128, max: i128, note: &'static str) -> Self {
+        Self { key, allowed: Allowed::Range(min, max), note }
+    }
+
+    const fn one_of(key: &'static str, values: &'static [i128], note: &'static str) -> Self {
+        Self { key, allowed: Allowed::OneOf(values), note }
+    }
+
+    fn admits(&self, value: i128) -> bool {
+        match self.allowed {
+            Allowed::Range(min, max) => (min..=max).contains(&value),
+            Allowed::OneOf(values) => values.contains(&value),
+        }
+    }
+
+    /// "must be …", for the key or for each element of it.
+    fn allowed(&self) -> String {
+        let rule = match self.allowed {
+            Allowed::Range(min, max) => format!("must be a whole number from {min} to {max}"),
+            Allowed::OneOf(values) => {
+                let values: Vec<String> = values.iter().map(i128::to_string).collect();
+                format!("must be one of {}", values.join(", "))
+            }
+        };
+        if self.note.is_empty() {
+            rule
+        } else {
+            format!("{rule} ({})", self.note)
+        }
+    }
+
+    fn check(&self, file: &Path, value: impl Into<i128>) -> R {
+        let value = value.into();
+        if self.admits(value) {
+            Ok(())
+        } else {
+            Err(at(file, "").invalid(self.key, value, self.allowed()))
+        }
+    }
+
+    /// Each element of the list `values` must be allowed.
+    fn check_each<T: Copy + Into<i128> + std::fmt::Debug>(&self, file: &Path, values: &[T]) -> R {
+        match values.iter().position(|v| !self.admits((*v).into())) {
+            None => Ok(()),
+            Some(i) => {
+                Err(at(file, "").invalid(self.key, format!("{values:?}"), format!("element {i} {}", self.allowed())))
+            }
+        }
+    }
+}
+
+/// What the whole-number key `key` (dotted, as serde names it: `servo.ids[3]` for an element)
+/// allows, if it is one.
+pub(crate) fn allowed_whole(key: &str) -> Option<String> {
+    let (base, element) = match key.strip_suffix(']').and_then(|k| k.split_once('[')) {
+        Some((base, index)) => (base, Some(index)),
+        None => (key, None),
+    };
+    let whole = WHOLE.iter().find(|w| w.key == base)?;
+    Some(match element {
+        Some(i) => format!("element {i} {}", whole.allowed()),
+        None => whole.allowed(),
+    })
+}
+
 pub fn system(file: &Path, s: &SystemFile) -> R {
     let c = at(file, "vehicle");
     c.vec3("arm_base_offset_m", s.vehicle.arm_base_offset_m, -1.0, 1.0)?;
@@ -31,18 +179,13 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
 
     let c = at(file, "servo");
     let sv = &s.servo;
-    for (i, id) in sv.ids.iter().enumerate() {
-        if *id > 252 {
-            return Err(c.invalid("ids", format!("{:?}", sv.ids), format!("element {i}: Dynamixel ids are 0..252")));
-        }
-    }
-    for i in 0..4 {
-        for j in i + 1..4 {
-            if sv.ids[i] == sv.ids[j] {
-                return Err(c.invalid("ids", format!("{:?}", sv.ids), "ids must be distinct"));
-            }
-        }
-    }
+    SERVO_IDS.check_each(file, &sv.ids)?;
+    c.distinct_elements(
+        "ids",
+        &sv.ids.map(u64::from),
+        &["joint 1", "joint 2", "joint 3", "gripper"],
+        "each servo on the bus needs its own id",
+    )?;
     for (i, z) in sv.zero_counts.iter().enumerate() {
         if !(z.is_finite() && (0.0..=1023.0).contains(z)) {
             return Err(c.invalid(
@@ -59,66 +202,65 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
     }
     c.range("gripper_open_deg", sv.gripper_open_deg, -150.0, 150.0)?;
     c.range("gripper_close_deg", sv.gripper_close_deg, -150.0, 150.0)?;
-    if ![9600, 57600, 115200, 1_000_000].contains(&sv.baud) {
-        return Err(c.invalid("baud", sv.baud, "must be one of the XL-320 rates 9600, 57600, 115200, 1000000"));
-    }
+    SERVO_BAUD.check(file, sv.baud)?;
     c.range("rate_hz", sv.rate_hz, 1.0, 1000.0)?;
     c.range("reply_timeout_ms", sv.reply_timeout_ms, 0.1, 1000.0)?;
-    c.range_u64("retries", sv.retries as u64, 0, 10)?;
+    SERVO_RETRIES.check(file, sv.retries)?;
 
     let c = at(file, "mocap");
     let m = &s.mocap;
     if m.up_axis != "y" && m.up_axis != "z" {
         return Err(c.invalid("up_axis", format!("{:?}", m.up_axis), "must be \"y\" (Motive's default) or \"z\""));
     }
-    if m.quad_id == m.pickup_id || m.quad_id == m.dropoff_id || m.pickup_id == m.dropoff_id {
-        return Err(c.invalid("quad_id", m.quad_id, "quad_id, pickup_id and dropoff_id must be distinct"));
-    }
+    MOCAP_QUAD_ID.check(file, m.quad_id)?;
+    MOCAP_PICKUP_ID.check(file, m.pickup_id)?;
+    MOCAP_DROPOFF_ID.check(file, m.dropoff_id)?;
+    c.distinct(
+        &[("quad_id", m.quad_id.into()), ("pickup_id", m.pickup_id.into()), ("dropoff_id", m.dropoff_id.into())],
+        "each rigid body needs its own id",
+    )?;
     socket_addr(&c, "listen", &m.listen)?;
     socket_addr(&c, "server", &m.server)?;
     c.range("loan_ahead_us", m.loan_ahead_us, 0.0, 10_000.0)?;
-    if !(m.priority == 0 || (1..s.control_loop.priority.min(99)).contains(&m.priority)) {
-        return Err(c.invalid(
-            "priority",
-            m.priority,
-            format!(
-                "must be 0 (normal scheduling) or from 1 to below control_loop.priority ({})",
-                s.control_loop.priority
-            ),
-        ));
-    }
+    // Below control_loop.priority too: checked with it, once it is known to be one.
+    MOCAP_PRIORITY.check(file, m.priority)?;
 
     let c = at(file, "rc");
     let r = &s.rc;
-    for (key, ch) in [
-        ("thrust_channel", r.thrust_channel),
-        ("roll_channel", r.roll_channel),
-        ("pitch_channel", r.pitch_channel),
-        ("yaw_channel", r.yaw_channel),
-        ("mode_channel", r.mode_channel),
-        ("event_channel", r.event_channel),
-    ] {
-        c.range_u64(key, ch as u64, 0, crate::msg::RC_CHANNELS as u64 - 1)?;
+    let channels = [
+        (&RC_THRUST_CHANNEL, r.thrust_channel),
+        (&RC_ROLL_CHANNEL, r.roll_channel),
+        (&RC_PITCH_CHANNEL, r.pitch_channel),
+        (&RC_YAW_CHANNEL, r.yaw_channel),
+        (&RC_MODE_CHANNEL, r.mode_channel),
+        (&RC_EVENT_CHANNEL, r.event_channel),
+    ];
+    for (whole, ch) in channels {
+        whole.check(file, ch as u64)?;
     }
-    c.range_u64("auto_above_us", r.auto_above_us as u64, 1000, 2000)?;
+    let channels = channels.map(|(whole, ch)| (whole.key.trim_start_matches("rc."), ch as u64));
+    c.distinct(&channels, "each function needs its own receiver channel")?;
+    RC_AUTO_ABOVE_US.check(file, r.auto_above_us)?;
+    RC_EVENT_UPPER_US.check_each(file, &r.event_upper_us)?;
     if !(r.event_upper_us[0] < r.event_upper_us[1] && r.event_upper_us[1] < r.event_upper_us[2]) {
-        return Err(c.invalid("event_upper_us", format!("{:?}", r.event_upper_us), "must be strictly increasing"));
+        return Err(c.invalid(
+            "event_upper_us",
+            format!("{:?}", r.event_upper_us),
+            "must be strictly increasing (the upper bounds of HOVER, TRANSIT and PICK_PLACE)",
+        ));
     }
-    if r.resolution != 1024 && r.resolution != 2048 {
-        return Err(c.invalid("resolution", r.resolution, "must be 1024 (DSM2) or 2048 (DSMX)"));
-    }
-    c.range_u64("baud", r.baud as u64, 9600, 4_000_000)?;
+    RC_RESOLUTION.check(file, r.resolution)?;
+    RC_BAUD.check(file, r.baud)?;
 
     let c = at(file, "fc");
-    for (i, ch) in s.fc.channels.iter().enumerate() {
-        if *ch > 15 {
-            return Err(c.invalid(
-                "channels",
-                format!("{:?}", s.fc.channels),
-                format!("element {i}: S.BUS channels are 0..15"),
-            ));
-        }
-    }
+    let fc_channels = s.fc.channels.map(|ch| ch as u64);
+    FC_CHANNELS.check_each(file, &fc_channels)?;
+    c.distinct_elements(
+        "channels",
+        &fc_channels,
+        &["thrust", "roll", "pitch", "yaw"],
+        "each stick needs its own S.BUS channel",
+    )?;
     c.range("rate_hz", s.fc.rate_hz, 10.0, 500.0)?;
 
     let c = at(file, "failsafe");
@@ -151,8 +293,21 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
     let c = at(file, "control_loop");
     let l = &s.control_loop;
     c.range("rate_hz", l.rate_hz, 10.0, super::MAX_LOOP_RATE_HZ)?;
-    c.range_u64("cpu", l.cpu as u64, 0, 1023)?;
-    c.range_u64("priority", l.priority.max(0) as u64, 1, 99)?;
+    LOOP_CPU.check(file, l.cpu as u64)?;
+    LOOP_PRIORITY.check(file, l.priority)?;
+    // mocap.priority is 0 or 1..98 (checked above); a SCHED_FIFO one must also be below control's.
+    if m.priority != 0 && m.priority >= l.priority {
+        let allowed = if l.priority > 1 {
+            format!(
+                "must be 0 (normal scheduling) or from 1 to {}, below control_loop.priority ({})",
+                l.priority - 1,
+                l.priority
+            )
+        } else {
+            format!("must be 0 (normal scheduling): control_loop.priority ({}) leaves none below it", l.priority)
+        };
+        return Err(at(file, "mocap").invalid("priority", m.priority, allowed));
+    }
     c.range("spin_us", l.spin_us, 0.0, 0.5e6 / l.rate_hz)?;
     c.range("warm_up_us", l.warm_up_us, 0.0, 0.5e6 / l.rate_hz)?;
     c.ordered("warm_up_us", l.warm_up_us, "spin_us", l.spin_us)?;
@@ -183,7 +338,7 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
 
     let c = at(file, "supervisor");
     let sp = &s.supervisor;
-    c.range_u64("max_restarts", sp.max_restarts as u64, 0, 1000)?;
+    MAX_RESTARTS.check(file, sp.max_restarts)?;
     c.range("restart_window_s", sp.restart_window_s, 0.1, 3600.0)?;
     c.range("control_grace_s", sp.control_grace_s, 0.0, 600.0)?;
     c.range("control_stall_s", sp.control_stall_s, 0.1, 600.0)?;
@@ -269,7 +424,7 @@ pub fn profile(file: &Path, p: &ProfileConfig, s: &SystemFile) -> R {
     c.range("reach_tolerance_m", k.reach_tolerance_m, 0.0001, 0.5)?;
     c.range("reach_timeout_s", k.reach_timeout_s, 0.01, 60.0)?;
     c.range("grasp_timeout_s", k.grasp_timeout_s, 0.01, 60.0)?;
-    c.range_u64("failures_before_backoff", k.failures_before_backoff as u64, 1, 1000)?;
+    FAILURES_BEFORE_BACKOFF.check(file, k.failures_before_backoff)?;
     c.range("retry_backoff_s", k.retry_backoff_s, 0.0, 600.0)?;
     c.range("retry_backoff_max_s", k.retry_backoff_max_s, 0.0, 600.0)?;
     c.ordered("retry_backoff_s", k.retry_backoff_s, "retry_backoff_max_s", k.retry_backoff_max_s)?;
@@ -332,7 +487,7 @@ pub fn world(file: &Path, w: &WorldConfig) -> R {
     c.range("min_cover_m", b.min_cover_m, 0.0, 1.0)?;
     c.range("across_tolerance_m", b.across_tolerance_m, 0.0, 1.0)?;
     c.range("along_tolerance_m", b.along_tolerance_m, 0.0, 1.0)?;
-    c.range_u64("count", b.count as u64, 0, 10_000)?;
+    BLOCK_COUNT.check(file, b.count)?;
     c.range("respawn_s", b.respawn_s, 0.0, 600.0)?;
     if b.size_m >= g.open_width_m {
         return Err(c.invalid(
