@@ -307,3 +307,43 @@ fn one_trial_of_a_batch_flies_again_alone_the_same() {
     assert_eq!(alone["trials_detail"][0], batch["trials_detail"][2], "trial 2 alone and in the batch");
     assert_eq!(alone["trials_detail"][0]["trial"], 2);
 }
+
+#[test]
+fn huge_durations_and_unwritable_outputs_exit_2_before_anything_starts() {
+    for args in [
+        &["service", "sim", "--duration", "1e12"][..],
+        &["service", "control", "--duration", "1e300"],
+        &["spy", "--seconds", "1e30"],
+    ] {
+        let out = quadpipe(args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {out:?}");
+        assert!(String::from_utf8_lossy(&out.stderr).contains("at most 86400"), "{args:?}: {out:?}");
+    }
+    for args in [
+        &["up", "--record", "/proc/x.mcap", "--duration", "1", "--instance", "trecproc"][..],
+        &["sim", "--record", "/proc/x.mcap"],
+        &["service", "control", "--run-dir", "/proc/x"],
+    ] {
+        let out = quadpipe(args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {out:?}");
+        assert!(String::from_utf8_lossy(&out.stderr).contains("cannot create it"), "{args:?}: {out:?}");
+    }
+    assert!(quadpipe_shared::ipc::residual_files("trecproc").is_empty(), "up started something");
+    let out = quadpipe(&["sim", "--seed", "-1"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    assert!(err.contains("--seed -1: must be a whole number from 0 to"), "{err}");
+}
+
+#[test]
+fn a_restart_policy_not_known_is_refused_naming_the_ones_that_are() {
+    let dir = temp_config_dir("restartpolicy");
+    let file = dir.join("default.toml");
+    let text = std::fs::read_to_string(&file).unwrap();
+    assert!(text.contains("\nrestart = \"on-failure\"\n"), "the shipped supervisor.restart");
+    std::fs::write(&file, text.replace("\nrestart = \"on-failure\"\n", "\nrestart = \"sometimes\"\n")).unwrap();
+    let err = refused_config(&file);
+    for needle in ["default.toml", "supervisor.restart", "sometimes", "on-failure", "always", "never"] {
+        assert!(err.contains(needle), "missing {needle:?} in {err}");
+    }
+}

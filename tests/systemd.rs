@@ -123,7 +123,7 @@ fn every_unit_starts_a_service_binary_with_options_it_has_and_up_s_restart_polic
             // When control dies, the flight controller's watchdog hands over to the pilot.
             assert_eq!(restart, "no", "{file}");
         } else {
-            assert_eq!(restart, "on-failure", "{file}");
+            assert_eq!(restart, supervisor.restart.name(), "{file}: as up's supervisor.restart");
             // A window opened by the first start after the last one ended: a driver that ran a
             // while gets `burst` restarts in it, as up allows max_restarts in its window.
             let burst: u32 = one(unit, "Unit.StartLimitBurst", file).parse().unwrap();

@@ -345,6 +345,22 @@ fn ctrl_c_during_controls_grace_period_still_ends_the_run_as_failed() {
     assert_clean(&inst, &s);
 }
 
+/// A hangup (the terminal closed, an ssh session dropped) stops `up` as Ctrl-C does: every
+/// child stopped, the summary printed, nothing left. By default it would kill `up` outright.
+#[test]
+fn a_hangup_mid_flight_stops_everything_cleanly_like_ctrl_c() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("hangup");
+    let (child, _) = flying_up(&inst, "20", "control");
+    common::kill(child.id(), libc::SIGHUP);
+    let (code, s, stderr) = finish(child);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert_eq!(s["result"], "ok", "{stderr}");
+    assert!(s["run_seconds"].as_f64().unwrap() < 20.0, "ended by the hangup, not --duration: {}", s["run_seconds"]);
+    assert!(s["cycles"].as_u64().unwrap() > 0, "{s}");
+    assert_clean(&inst, &s);
+}
+
 #[test]
 fn a_killed_mocap_driver_is_restarted_and_the_pose_stream_resumes() {
     let _one = common::one_up_at_a_time();
@@ -363,6 +379,27 @@ fn a_killed_mocap_driver_is_restarted_and_the_pose_stream_resumes() {
     let back_s = s["processes"]["mocap"]["back_s"].as_array().and_then(|b| b.last()).and_then(Value::as_f64);
     let back_s = back_s.unwrap_or_else(|| panic!("when mocap was back: {}", s["processes"]));
     common::assert_recovered_by(&s, back_s + 1.0);
+    assert_clean(&inst, &s);
+}
+
+/// `supervisor.restart = "on-failure"` (the default, as the drivers' units): a driver stopped
+/// cleanly (SIGTERM, exit 0) is not a failure, so it is not restarted; the rest fly on without
+/// it to the end of `--duration`, and the run then fails, naming it.
+#[test]
+fn a_driver_stopped_cleanly_is_not_restarted_and_the_run_fails_at_its_end() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("mocapterm");
+    let (child, mocap) = flying_up(&inst, "6", "mocap");
+    common::kill(mocap, libc::SIGTERM);
+    wait_for_log(&inst, "mocap ended (exit code 0) and was not restarted", Duration::from_secs(5));
+    let (code, s, stderr) = finish(child);
+    assert_eq!(code, Some(1), "{stderr}");
+    let result = s["result"].as_str().unwrap_or_default();
+    assert!(result.contains("mocap ended") && result.contains("on-failure"), "{result}");
+    assert_eq!(s["processes"]["mocap"]["starts"], 1, "{}", s["processes"]);
+    // Flown on to the end: the pose missing is the failsafe's business.
+    assert!(s["control_seconds"].as_f64().unwrap() > 5.0, "control ran {} s", s["control_seconds"]);
+    assert!(s["failsafe_events"].as_array().is_some_and(|e| !e.is_empty()), "no failsafe event without poses");
     assert_clean(&inst, &s);
 }
 
@@ -408,25 +445,30 @@ fn a_stopped_simulator_is_killed_for_its_stall_and_fails_the_run() {
     assert_clean(&inst, &s);
 }
 
+/// Exit 2 is a bad argument or configuration: a restart would fail the same way, so none is
+/// tried (whatever `supervisor.restart` says, as the units' `RestartPreventExitStatus=2`).
 #[test]
-fn a_driver_that_cannot_start_again_is_retried_as_the_policy_allows_then_up_gives_up() {
+fn a_driver_whose_restart_finds_its_configuration_broken_is_not_retried_and_fails_the_run() {
     let _one = common::one_up_at_a_time();
-    // Every mocap driver started from now on finds its configuration broken and exits at once.
-    let (inst, child) = up_whose_mocap_restarts_find("restart", None, 20.0, |config| {
+    // Every mocap driver started from now on finds its configuration broken and exits 2 at once.
+    let (inst, child) = up_whose_restarts_find("restart", "mocap", None, 4.0, |config| {
         std::fs::write(config, "not = [toml").unwrap();
     });
     let (code, s, stderr) = finish(child);
-    assert_ne!(code, Some(0), "{stderr}");
-    assert_eq!(s["processes"]["mocap"]["starts"], 4, "the first start and 3 restarts: {}", s["processes"]);
-    assert!(s["result"].as_str().is_some_and(|r| r.contains("mocap failed more than 3 times")), "{}", s["result"]);
+    assert_eq!(code, Some(1), "{stderr}");
+    assert_eq!(s["processes"]["mocap"]["starts"], 2, "the first start and 1 restart: {}", s["processes"]);
+    assert_eq!(s["processes"]["mocap"]["exits"][1], "exit code 2", "{}", s["processes"]);
+    let result = s["result"].as_str().unwrap_or_default();
+    assert!(result.contains("mocap ended (exit code 2) and was not restarted: exit 2 is a bad"), "{result}");
     assert_clean(&inst, &s);
 }
 
 /// Starts `up` (hover, `duration` s) on a copy of the configuration (with `ready_timeout_s`
 /// when given), waits until it flies, lets `change` alter the copy (which every driver started
-/// from then on reads), and kills mocap. Returns once `up` has begun restarting it.
-fn up_whose_mocap_restarts_find(
+/// from then on reads), and kills `driver`. Returns once `up` has begun restarting it.
+fn up_whose_restarts_find(
     test: &str,
+    driver: &str,
     ready_timeout_s: Option<f64>,
     duration: f64,
     change: impl FnOnce(&std::path::Path),
@@ -449,17 +491,20 @@ fn up_whose_mocap_restarts_find(
     args.extend(["--config".to_string(), config.display().to_string()]);
     let child = spawn_up(&args);
     wait_for_log(&inst, "all services ready", Duration::from_secs(20));
-    let mocap = wait_for_process(&inst, "mocap", Duration::from_secs(5));
+    // In AUTO on control's PWM first: an RC lost before the pilot's AUTO reached control leaves
+    // it in MANUAL, on neutral sticks (SPEC §8), where the world's gusts carry it off.
+    wait_until_flying(&inst, Duration::from_secs(10));
+    let pid = wait_for_process(&inst, driver, Duration::from_secs(5));
     change(&config);
-    common::kill(mocap, libc::SIGKILL);
-    wait_for_log(&inst, "restarting mocap", Duration::from_secs(5));
+    common::kill(pid, libc::SIGKILL);
+    wait_for_log(&inst, &format!("restarting {driver}"), Duration::from_secs(5));
     (inst, child)
 }
 
-/// [`up_whose_mocap_restarts_find`] a FIFO nobody writes as their configuration: every driver
+/// [`up_whose_restarts_find`] a FIFO nobody writes as their configuration: every driver
 /// started from then on blocks for ever reading it.
-fn up_whose_restarts_hang(test: &str, ready_timeout_s: f64, duration: f64) -> (String, Child) {
-    up_whose_mocap_restarts_find(test, Some(ready_timeout_s), duration, |config| {
+fn up_whose_restarts_hang(test: &str, driver: &str, ready_timeout_s: f64, duration: f64) -> (String, Child) {
+    up_whose_restarts_find(test, driver, Some(ready_timeout_s), duration, |config| {
         std::fs::remove_file(config).unwrap();
         let fifo = std::ffi::CString::new(config.display().to_string()).unwrap();
         // SAFETY: mkfifo(3) with a NUL-terminated path we own.
@@ -470,9 +515,11 @@ fn up_whose_restarts_hang(test: &str, ready_timeout_s: f64, duration: f64) -> (S
 #[test]
 fn a_restart_that_hangs_before_ready_holds_up_neither_the_end_of_the_run_nor_the_rest() {
     let _one = common::one_up_at_a_time();
-    // A ready timeout far beyond the run: waiting for the hung restart would outlast it.
+    // A ready timeout far beyond the run: waiting for the hung restart would outlast it. The
+    // servo driver and then RC: without them the vehicle holds and lands where it is, in the
+    // geofence (without poses for that long the world's gusts would carry it out).
     let duration = 8.0;
-    let (inst, child) = up_whose_restarts_hang("hang", 60.0, duration);
+    let (inst, child) = up_whose_restarts_hang("hang", "servo", 60.0, duration);
     // Meanwhile the rest is still supervised: a second crash is noticed and restarted too.
     let rc = wait_for_process(&inst, "rc", Duration::from_secs(5));
     common::kill(rc, libc::SIGKILL);
@@ -482,19 +529,19 @@ fn a_restart_that_hangs_before_ready_holds_up_neither_the_end_of_the_run_nor_the
     let run_s = s["run_seconds"].as_f64().unwrap();
     assert!(run_s < duration + 4.0, "ended {run_s:.1} s after start, not at --duration {duration} + stopping");
     let processes = &s["processes"];
-    for name in ["mocap", "rc"] {
+    for name in ["servo", "rc"] {
         assert_eq!(processes[name]["starts"], 2, "{processes}");
         assert_eq!(processes[name]["restarting"], true, "{processes}");
     }
-    assert_eq!(processes["servo"]["restarting"], false, "{processes}");
-    assert!(stderr.contains("stopping while mocap was still restarting"), "{stderr}");
+    assert_eq!(processes["mocap"]["restarting"], false, "{processes}");
+    assert!(stderr.contains("stopping while servo was still restarting"), "{stderr}");
     assert_clean(&inst, &s);
 }
 
 #[test]
 fn a_restart_not_ready_in_time_is_killed_and_retried_as_the_policy_allows() {
     let _one = common::one_up_at_a_time();
-    let (inst, child) = up_whose_restarts_hang("hangkill", 1.0, 30.0);
+    let (inst, child) = up_whose_restarts_hang("hangkill", "mocap", 1.0, 30.0);
     let (code, s, stderr) = finish(child);
     assert_ne!(code, Some(0), "{stderr}");
     assert!(s["result"].as_str().is_some_and(|r| r.contains("mocap failed more than 3 times")), "{}", s["result"]);

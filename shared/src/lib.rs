@@ -28,6 +28,7 @@ pub mod record;
 pub mod service;
 #[cfg(feature = "test-support")]
 pub mod test_support;
+pub mod values;
 
 pub use config::{Config, ConfigError};
 pub use pipeline::{Inputs, Outputs, Pipeline};

@@ -26,10 +26,11 @@ pub fn monotonic_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
-/// A flag set by SIGINT or SIGTERM; loops check it and shut down cleanly.
+/// A flag set by SIGINT, SIGTERM or SIGHUP (the terminal closed, an ssh session dropped: by
+/// default it would kill the process with no clean-up); loops check it and shut down cleanly.
 pub fn shutdown_flag() -> Arc<AtomicBool> {
     let flag = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM, signal_hook::consts::SIGHUP] {
         if let Err(e) = signal_hook::flag::register(signal, Arc::clone(&flag)) {
             eprintln!("warning: cannot handle signal {signal}: {e}; stop this process with SIGKILL");
         }

@@ -47,14 +47,6 @@ impl ServiceArgs {
     }
 }
 
-/// A `--duration` of seconds to run for, if given: positive and finite.
-pub fn check_duration(duration_s: Option<f64>) -> Result<(), String> {
-    match duration_s {
-        Some(d) if !(d.is_finite() && d > 0.0) => Err(format!("--duration {d}: must be a positive number of seconds")),
-        _ => Ok(()),
-    }
-}
-
 /// `cmd` with every option that takes a value accepting a negative number after a space
 /// (`--duration -5`), so that the value's own check names the option and what it allows,
 /// rather than clap taking `-5` for an unknown flag.

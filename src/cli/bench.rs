@@ -6,6 +6,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use quadpipe_control::bench;
 use quadpipe_shared::cpus::{confine_this_thread, cpus_allowed_now_except};
 use quadpipe_shared::host_steal::StealMeter;
+use quadpipe_shared::values::{Number, Whole};
 use serde_json::Value;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
@@ -36,10 +37,10 @@ enum BenchKind {
         /// Seconds' worth of cycles of each loop at --rate. They take turns of one cycle, in random
         /// order, on one schedule at --rate, so each wakes every other period on average and the
         /// run takes twice as long.
-        #[arg(long, default_value_t = 10.0)]
+        #[arg(long, default_value_t = 10.0, value_parser = Number::seconds(3600.0))]
         seconds: f64,
         /// The schedule's rate, Hz [default: the config's control_loop.rate_hz, 1000 as shipped].
-        #[arg(long)]
+        #[arg(long, value_parser = LOOP_RATE)]
         rate: Option<f64>,
         #[command(flatten)]
         run: RealtimeRun,
@@ -49,7 +50,7 @@ enum BenchKind {
         #[arg(long, default_value = "pick-place", value_parser = ["hover", "transit", "pick-place", "chase"])]
         mission: String,
         /// Simulated seconds to record and replay.
-        #[arg(long, default_value_t = 60.0)]
+        #[arg(long, default_value_t = 60.0, value_parser = Number::seconds(600.0))]
         seconds: f64,
         /// Print the result as one JSON object instead of the table.
         #[arg(long)]
@@ -61,10 +62,10 @@ enum BenchKind {
     /// pinning, priority and locked memory, records every gap between two clock reads.
     Noise {
         /// Seconds of spinning (in turns of 0.5 ms spinning, 0.5 ms asleep: the run takes twice as long).
-        #[arg(long, default_value_t = 10.0)]
+        #[arg(long, default_value_t = 10.0, value_parser = Number::seconds(3600.0))]
         seconds: f64,
         /// Gaps longer than this count as interruptions, ns.
-        #[arg(long, default_value_t = 500)]
+        #[arg(long, default_value_t = 500, value_parser = Whole::<u64>::range(50, 1_000_000))]
         threshold_ns: u64,
         #[command(flatten)]
         run: RealtimeRun,
@@ -76,7 +77,7 @@ enum BenchKind {
     /// the pose as the newest value of a blackboard entry.
     Ipc {
         /// Messages per transport.
-        #[arg(long, default_value_t = 5_000)]
+        #[arg(long, default_value_t = 5_000, value_parser = Whole::<u64>::range(100, 10_000_000))]
         messages: u64,
         /// Time between messages, microseconds (1000: the control rate). A comma-separated list
         /// (`20,500,1000,8333`) runs the whole benchmark once per gap and ends with the p50s by
@@ -98,12 +99,9 @@ enum BenchKind {
 pub fn run(args: &BenchArgs) -> Result<(), CliError> {
     match &args.what {
         BenchKind::Loop { seconds, rate, run: RealtimeRun { no_rt, json, config } } => {
-            check_seconds(*seconds, 3600.0)?;
             let cfg = config.load(None)?;
+            // A rate given is checked by --rate's parser, the config's by the config's loading.
             let rate = &rate.unwrap_or(cfg.control_loop.rate_hz);
-            if !(rate.is_finite() && *rate >= 10.0 && *rate <= 10_000.0) {
-                return Err(CliError::Usage(format!("--rate {rate}: must be from 10 to 10000 Hz")));
-            }
             let stop = quadpipe_shared::process::shutdown_flag();
             eprintln!(
                 "bench loop: {} cycles of each loop, taking turns on one {rate} Hz schedule: {:.1} s in all (Ctrl-C stops it early) ...",
@@ -124,7 +122,6 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             report("bench loop", &warnings, &v, *json, print_loop);
         }
         BenchKind::Step { mission, seconds, json, config } => {
-            check_seconds(*seconds, 600.0)?;
             let cfg = config.load(None)?;
             let world = cfg.load_world()?;
             let mission = quadpipe_shared::msg::Event::from_name(mission).unwrap_or_default();
@@ -138,10 +135,6 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             }
         }
         BenchKind::Noise { seconds, threshold_ns, run: RealtimeRun { no_rt, json, config } } => {
-            check_seconds(*seconds, 3600.0)?;
-            if !(50..=1_000_000).contains(threshold_ns) {
-                return Err(CliError::Usage(format!("--threshold-ns {threshold_ns}: must be from 50 to 1000000")));
-            }
             let cfg = config.load(None)?;
             let place = if *no_rt { "unpinned".to_string() } else { format!("on CPU {}", cfg.control_loop.cpu) };
             eprintln!("bench noise: spinning {seconds} s {place} ...");
@@ -154,9 +147,6 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
         BenchKind::Ipc { messages, gap_us, cpu_latency_zero, json, config } => {
             if let Some(bad) = gap_us.iter().find(|g| !(g.is_finite() && **g >= 1.0 && **g <= 1e6)) {
                 return Err(CliError::Usage(format!("--gap-us {bad}: must be from 1 to 1000000")));
-            }
-            if !(100..=10_000_000).contains(messages) {
-                return Err(CliError::Usage(format!("--messages {messages}: must be from 100 to 10000000")));
             }
             let loan_ahead_ns = quadpipe_shared::s_to_ns(config.load(None)?.mocap.loan_ahead_us * 1e-6);
             let stop = quadpipe_shared::process::shutdown_flag();
@@ -253,13 +243,8 @@ fn with_progress<T>(total: u64, control_cpu: usize, work: impl FnOnce(&AtomicU64
     })
 }
 
-fn check_seconds(seconds: f64, max: f64) -> Result<(), CliError> {
-    if seconds.is_finite() && seconds > 0.0 && seconds <= max {
-        Ok(())
-    } else {
-        Err(CliError::Usage(format!("--seconds {seconds}: must be more than 0 and at most {max}")))
-    }
-}
+/// `bench loop`'s schedule rates: those of the control loop (config control_loop.rate_hz).
+const LOOP_RATE: Number = Number::from_to("Hz", 10.0, quadpipe_shared::config::MAX_LOOP_RATE_HZ);
 
 /// The host's steal over a benchmark's run into its JSON (`host_steal_ms_by_cpu`), and a
 /// warning for each CPU that lost a burst's worth of it: that run's tail is partly the host's.

@@ -3,6 +3,7 @@
 
 use super::{print_json, CliError, ConfigArg};
 use indicatif::{ProgressBar, ProgressStyle};
+use quadpipe_shared::values::{self, Whole};
 use quadpipe_sim::campaign;
 use serde_json::Value;
 use std::time::Instant;
@@ -17,12 +18,12 @@ pub struct FaultsArgs {
 enum FaultsKind {
     /// Inject every fault during every mission phase for N seeds; one row per fault.
     Campaign {
-        #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+        #[arg(long, default_value_t = 20, value_parser = Whole::<u32>::range(1, 10_000))]
         seeds: u32,
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, value_parser = values::seed())]
         seed: u64,
-        /// Worker threads [default: one per core]. The result does not depend on it.
-        #[arg(long)]
+        /// Worker threads [default, or 0: one per core]. The result does not depend on it.
+        #[arg(long, value_parser = values::threads())]
         threads: Option<usize>,
         #[arg(long)]
         json: bool,

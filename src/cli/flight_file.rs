@@ -63,20 +63,6 @@ pub struct FlightWriter {
     pub path: PathBuf,
 }
 
-/// Creates the file a recording goes to; one already there is never written over.
-pub fn create_new(path: &Path) -> Result<File, String> {
-    match std::fs::OpenOptions::new().write(true).create_new(true).open(path) {
-        Ok(file) => Ok(file),
-        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Err(already_exists(path)),
-        Err(e) => Err(format!("cannot create {}: {e}", path.display())),
-    }
-}
-
-/// What is said of a recording's path that is taken.
-pub fn already_exists(path: &Path) -> String {
-    format!("{}: already exists; a recording is never written over (remove it, or name another)", path.display())
-}
-
 impl FlightWriter {
     #[cfg(test)]
     pub fn create(path: &Path, config: &ConfigTexts) -> Result<Self, String> {

@@ -7,6 +7,7 @@ use quadpipe_mocap::receiver::frame_number;
 use quadpipe_mocap::{NatNetReceiver, Outcome, RejectReason, WorldBodies};
 use quadpipe_shared::devices::{role_ids, BodyReading};
 use quadpipe_shared::msg::Body;
+use quadpipe_shared::values::{Number, Whole};
 use serde_json::json;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
@@ -32,10 +33,10 @@ struct ProbeArgs {
     #[arg(long, value_name = "ADDR")]
     server: Option<String>,
     /// Frames to print.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = Whole::<u64>::range(1, u64::MAX))]
     count: u64,
-    /// Give up after this many seconds.
-    #[arg(long, value_name = "S", default_value_t = 5.0)]
+    /// Give up after this many seconds, at most 86400.
+    #[arg(long, value_name = "S", default_value_t = 5.0, value_parser = Number::run_seconds())]
     timeout: f64,
     /// One JSON object per frame: {"frame", "bodies": [{"id", "position_m", "orientation_xyzw",
     /// "tracking_valid", "mean_error_m"}]}.
@@ -61,15 +62,6 @@ fn probe(args: &ProbeArgs) -> Result<(), CliError> {
         Some(s) => Some(parse_addr("--server", s).map_err(usage)?),
         None => None,
     };
-    if !(args.timeout.is_finite() && args.timeout > 0.0 && args.timeout <= 86_400.0) {
-        return Err(CliError::Usage(format!(
-            "--timeout {}: must be a number of seconds above 0, at most 86400",
-            args.timeout
-        )));
-    }
-    if args.count == 0 {
-        return Err(CliError::Usage("--count 0: must be at least 1".into()));
-    }
     let cfg = args.config.load(None)?;
     let up_axis_is_y = cfg.mocap.up_axis == "y";
     let roles = role_ids(&cfg.mocap);

@@ -15,6 +15,7 @@ use quadpipe_shared::config::{self, ConfigSample, ConfigTexts};
 use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::keyframe::{self, Keyframe};
 use quadpipe_shared::process::{shutdown_flag, stopping};
+use quadpipe_shared::values::{Claimed, Number, UNTIL_STOPPED};
 use quadpipe_shared::Config;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
@@ -166,9 +167,9 @@ pub struct RecordArgs {
     /// iceoryx2 instance [default: $QUADPIPE_INSTANCE, or main].
     #[arg(long, value_name = "NAME")]
     instance: Option<String>,
-    /// Stop after this many seconds [default: at Ctrl-C, SIGTERM or SIGHUP; a recording also
-    /// ends when control starts again].
-    #[arg(long)]
+    /// Stop after this many seconds, at most 86400 [default: at Ctrl-C, SIGTERM or SIGHUP; a
+    /// recording also ends when control starts again].
+    #[arg(long, value_parser = Number::run_seconds().hint(UNTIL_STOPPED))]
     seconds: Option<f64>,
     /// At the end, the recording's summary as one line of JSON.
     #[arg(long)]
@@ -178,35 +179,18 @@ pub struct RecordArgs {
 /// `quadpipe record`: records `control/record` (control started with `--record`) until Ctrl-C,
 /// SIGTERM, SIGHUP, `--seconds`, a write failure or control starting again.
 pub fn run(args: &RecordArgs) -> Result<(), CliError> {
-    let until = match args.seconds {
-        None => None,
-        Some(s) => {
-            let until =
-                Duration::try_from_secs_f64(s).ok().filter(|_| s > 0.0).and_then(|d| Instant::now().checked_add(d));
-            Some(until.ok_or_else(|| {
-                CliError::Usage(format!("--seconds {s}: must be a positive number of seconds the clock can count to"))
-            })?)
-        }
-    };
-    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        if !dir.is_dir() {
-            return Err(CliError::Usage(format!("--out: directory {} does not exist", dir.display())));
-        }
-    }
-    if args.out.exists() {
-        return Err(CliError::Usage(format!("--out {}", super::flight_file::already_exists(&args.out))));
-    }
+    // At most a day (the value parser's bound), which the clock counts to.
+    let until = args.seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
+    // Created now: a path that cannot be written is a bad argument, found before anything starts.
+    let out = Claimed::new_file("--out", &args.out).map_err(CliError::Usage)?;
     let cfg = args.config.load(args.profile.as_deref())?;
     let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
     ipc::validate_instance(&instance).map_err(|e| CliError::Usage(format!("--instance: {e}")))?;
     quadpipe_shared::cpus::keep_off_control_cpu_or_warn("quadpipe record", &cfg);
+    // SIGHUP too: a dropped terminal session ends the recording cleanly (the file gets its footer).
     let stop = shutdown_flag();
-    // A dropped terminal session ends the recording cleanly too (the file gets its footer).
-    if let Err(e) = signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(&stop)) {
-        eprintln!("warning: cannot handle SIGHUP: {e}");
-    }
     let _residue = ipc::InstanceResidue(instance.clone());
-    let recorder = Recorder::start(&instance, &args.out, &cfg).map_err(|e| {
+    let recorder = Recorder::start(&instance, out, &cfg).map_err(|e| {
         if e.contains("ExceedsMaxSupportedSubscribers") {
             CliError::Failed(format!(
                 "instance {instance:?} is already being recorded (by another `quadpipe record` or \
@@ -391,11 +375,12 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    /// Creates `path`, subscribes to `control/record` on `instance` and returns once subscribed.
-    /// The file holds the configuration control sends; `cfg`'s only when control sends none.
-    pub fn start(instance: &str, path: &Path, cfg: &Config) -> Result<Self, String> {
-        let file = super::flight_file::create_new(path)?;
-        let output = Output { file: Some(file), path: path.to_path_buf(), given: ConfigTexts::of(cfg) };
+    /// Writes to `file` (created before anything started), subscribes to `control/record` on
+    /// `instance` and returns once subscribed; on a failure the file is removed. The file holds
+    /// the configuration control sends; `cfg`'s only when control sends none.
+    pub fn start(instance: &str, file: Claimed, cfg: &Config) -> Result<Self, String> {
+        let (file, path) = file.keep();
+        let output = Output { file: Some(file), path: path.clone(), given: ConfigTexts::of(cfg) };
         let stop = Arc::new(AtomicBool::new(false));
         let ended = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = mpsc::channel();
@@ -409,7 +394,7 @@ impl Recorder {
                 report
             })
             .map_err(|e| {
-                let _ = std::fs::remove_file(path);
+                let _ = std::fs::remove_file(&path);
                 format!("cannot start the recorder thread: {e}")
             })?;
         let failed = match ready_rx.recv_timeout(READY_TIMEOUT) {
@@ -424,7 +409,7 @@ impl Recorder {
             }
         };
         // Nothing was recorded: leave no file that looks like a recording.
-        let _ = std::fs::remove_file(path);
+        let _ = std::fs::remove_file(&path);
         Err(failed)
     }
 
@@ -795,7 +780,7 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("f.mcap");
         let _ = std::fs::remove_file(&path);
-        let recorder = Recorder::start(&instance, &path, given).unwrap();
+        let recorder = Recorder::start(&instance, Claimed::new_file("--out", &path).unwrap(), given).unwrap();
         let bus = Bus::open(&instance, "stand-in-control").unwrap();
         let config_publisher = bus.publisher(&ipc::CONFIG).unwrap();
         if let Some(cfg) = config {

@@ -9,6 +9,7 @@ use plotters::prelude::*;
 use quadpipe_shared::failsafe::FailsafeState;
 use quadpipe_shared::fsm::QuadState;
 use quadpipe_shared::record::CycleRecord;
+use quadpipe_shared::values::Claimed;
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -195,9 +196,9 @@ pub fn run(args: &ReportArgs) -> Result<(), CliError> {
     if plot.extension().is_none_or(|e| !e.eq_ignore_ascii_case("svg")) {
         return Err(CliError::Usage(format!("--out {}: the plot is SVG; name a .svg file", plot.display())));
     }
-    if let Some(dir) = plot.parent().filter(|d| !d.as_os_str().is_empty() && !d.is_dir()) {
-        return Err(CliError::Usage(format!("--out {}: directory {} does not exist", plot.display(), dir.display())));
-    }
+    // Opened now (not truncated): a plot that cannot be written is a bad argument, found before
+    // the recording is read; one the claim created is removed if no plot is drawn.
+    let claimed = Claimed::file("--out", &plot).map_err(CliError::Usage)?;
     let file = FlightFile::open(&args.file).map_err(CliError::Usage)?;
     let mut flight = Flight::default();
     let cut = file
@@ -210,6 +211,7 @@ pub fn run(args: &ReportArgs) -> Result<(), CliError> {
         return Err(CliError::Failed(format!("{}: no cycle records to report on", args.file.display())));
     }
     draw(&flight, &plot).map_err(|e| CliError::Failed(format!("cannot draw {}: {e}", plot.display())))?;
+    claimed.keep();
     let summary = flight.to_json(&args.file, &plot, &cut);
     if args.json {
         print_json(&summary);

@@ -6,6 +6,7 @@ use quadpipe_servo::port;
 use quadpipe_servo::{ServoBus, Timing};
 use quadpipe_shared::proto::dynamixel::MAX_DEVICE_ID;
 use quadpipe_shared::proto::xl320::{MODEL_NUMBER, POSITION_RANGE_DEG};
+use quadpipe_shared::values::Whole;
 use serde_json::json;
 use std::ops::RangeInclusive;
 
@@ -37,7 +38,7 @@ enum ServoCommand {
         #[arg(long, value_name = "PATH")]
         port: String,
         /// The servo's Dynamixel ID.
-        #[arg(long, value_name = "N", value_parser = clap::value_parser!(u8).range(0..=i64::from(MAX_DEVICE_ID)))]
+        #[arg(long, value_name = "N", value_parser = Whole::<u8>::range(0, MAX_DEVICE_ID as u64))]
         id: u8,
         #[command(flatten)]
         config: ConfigArg,

@@ -7,11 +7,12 @@ use indicatif::{ProgressBar, ProgressStyle};
 use quadpipe_shared::config::SHIPPED_PROFILES;
 use quadpipe_shared::keyframe::{self, Keyframe};
 use quadpipe_shared::msg::Event;
+use quadpipe_shared::values::{self, Claimed, Number, Whole};
 use quadpipe_sim::lockstep::Lockstep;
 use quadpipe_sim::monte_carlo::{self, RunSpec};
 use quadpipe_sim::trial::default_duration_s;
 use quadpipe_sim::trial::{run_trial_with, Intervention};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
@@ -20,24 +21,25 @@ pub struct SimArgs {
     #[arg(long, default_value = "pick-place", value_parser = ["hover", "transit", "pick-place", "chase"])]
     mission: String,
     /// Number of trials, each with its own seed derived from --seed.
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    #[arg(long, default_value_t = 1, value_parser = Whole::<u32>::range(1, 100_000))]
     trials: u32,
     /// Fly only trial K of the run (0-based, `trial` in `trials_detail`), the same as in the
     /// whole run: to look again at, or --record, one trial of a batch.
-    #[arg(long, value_name = "K", conflicts_with = "trials")]
+    #[arg(long, value_name = "K", conflicts_with = "trials", value_parser = Whole::<u32>::range(0, u32::MAX as u64))]
     trial: Option<u32>,
     /// Seed of the run: trial K flies with a seed derived from it and K, so the same --seed
     /// and --trials give the same trials.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = values::seed())]
     seed: u64,
     /// Controller profile (a name in config/profiles/, or a .toml path) [default: the config's].
     #[arg(long)]
     profile: Option<String>,
-    /// Simulated seconds per trial [default: hover 36.5, transit 30, pick-place 120, chase 180].
-    #[arg(long)]
+    /// Simulated seconds per trial, at most 86400 [default: hover 36.5, transit 30, pick-place
+    /// 120, chase 180].
+    #[arg(long, value_parser = Number::run_seconds().hint("leave it out for the mission's own"))]
     duration: Option<f64>,
     /// Worker threads [default, or 0: one per core]. The result does not depend on it.
-    #[arg(long)]
+    #[arg(long, value_parser = values::threads())]
     threads: Option<usize>,
     /// Print the summary as JSON.
     #[arg(long)]
@@ -54,9 +56,6 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
     let mission =
         Event::from_name(&args.mission).ok_or_else(|| CliError::Usage(format!("unknown mission {}", args.mission)))?;
     let duration_s = args.duration.unwrap_or_else(|| default_duration_s(mission));
-    if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= 86_400.0) {
-        return Err(CliError::Usage(format!("--duration {duration_s}: must be more than 0 and at most 86400 seconds")));
-    }
     if let Some(p) = &args.profile {
         let profiles = args.config.path().with_file_name("profiles");
         if !p.ends_with(".toml")
@@ -70,18 +69,24 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
             )));
         }
     }
-    let cfg = args.config.load(args.profile.as_deref())?;
-    let world = cfg.load_world()?;
     let (first_trial, trials) = match args.trial {
         Some(k) => (k as usize, 1),
         None => (0, args.trials as usize),
     };
-    let spec = RunSpec { mission, first_trial, trials, seed: args.seed, duration_s };
-    if let Some(path) = &args.record {
-        if spec.trials != 1 {
+    let record = match &args.record {
+        Some(_) if trials != 1 => {
             return Err(CliError::Usage(format!("--record records one trial: --trials {} must be 1", args.trials)));
         }
-        return record_one_trial(&cfg, &world, &spec, path, args.json);
+        // Created now: a path that cannot be written is a bad argument, found before the trial
+        // flies (and removed if the configuration then stops it).
+        Some(path) => Some(Claimed::new_file("--record", path).map_err(CliError::Usage)?),
+        None => None,
+    };
+    let cfg = args.config.load(args.profile.as_deref())?;
+    let world = cfg.load_world()?;
+    let spec = RunSpec { mission, first_trial, trials, seed: args.seed, duration_s };
+    if let Some(file) = record {
+        return record_one_trial(&cfg, &world, &spec, file, args.json);
     }
 
     let pool = rayon::ThreadPoolBuilder::new()
@@ -146,17 +151,12 @@ fn record_one_trial(
     cfg: &quadpipe_shared::Config,
     world: &quadpipe_shared::config::WorldConfig,
     spec: &RunSpec,
-    path: &Path,
+    file: Claimed,
     json: bool,
 ) -> Result<(), CliError> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty() && !d.is_dir()) {
-        return Err(CliError::Usage(format!("--record: directory {} does not exist", dir.display())));
-    }
-    if path.exists() {
-        return Err(CliError::Usage(format!("--record {}", super::flight_file::already_exists(path))));
-    }
     let texts = ConfigTexts::of(cfg).map_err(CliError::Failed)?;
-    let file = super::flight_file::create_new(path).map_err(CliError::Failed)?;
+    let (file, path) = file.keep();
+    let path = path.as_path();
     let writer = FlightWriter::on_file(file, path, &texts).map_err(CliError::Failed)?;
     let keyframe_every = keyframe::keyframe_every_cycles(cfg.control_loop.rate_hz);
     let mut recorder =

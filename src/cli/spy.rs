@@ -10,6 +10,7 @@ use super::CliError;
 use quadpipe_shared::ipc::{self, Bus, IpcError, Payload, SeqTracker, Tap, Topic};
 use quadpipe_shared::msg::Stamped;
 use quadpipe_shared::process::{monotonic_ns, shutdown_flag, stopping};
+use quadpipe_shared::values::{Number, UNTIL_STOPPED};
 use serde_json::{json, Map, Value};
 use std::io::Write;
 use std::time::Duration;
@@ -19,8 +20,8 @@ pub struct SpyArgs {
     /// iceoryx2 instance to watch [default: $QUADPIPE_INSTANCE or main].
     #[arg(long)]
     instance: Option<String>,
-    /// Stop after this many seconds [default: at Ctrl-C].
-    #[arg(long)]
+    /// Stop after this many seconds, at most 86400 [default: at Ctrl-C].
+    #[arg(long, value_parser = Number::run_seconds().hint(UNTIL_STOPPED))]
     seconds: Option<f64>,
     /// Print every sample of this topic (e.g. mocap/pose) as it arrives.
     #[arg(long, value_name = "TOPIC")]
@@ -156,11 +157,6 @@ fn every_topic() -> Vec<Box<dyn Watch>> {
 }
 
 pub fn run(args: &SpyArgs) -> Result<(), CliError> {
-    if let Some(s) = args.seconds {
-        if !(s.is_finite() && s > 0.0) {
-            return Err(CliError::Usage(format!("--seconds {s}: must be a positive number of seconds")));
-        }
-    }
     if let Some(topic) = &args.echo {
         if !ipc::TOPIC_NAMES.contains(&topic.as_str()) {
             return Err(CliError::Usage(format!(
@@ -177,7 +173,7 @@ pub fn run(args: &SpyArgs) -> Result<(), CliError> {
     let bus = Bus::open(&instance, "quadpipe-spy").map_err(|e| CliError::Failed(e.to_string()))?;
     let mut topics = every_topic();
     let started = monotonic_ns();
-    let end = args.seconds.map(|s| started + quadpipe_shared::s_to_ns(s));
+    let end = args.seconds.map(|s| started.saturating_add(quadpipe_shared::s_to_ns(s)));
     if !args.json {
         eprintln!("spy: watching instance {instance:?}{}", if end.is_some() { "" } else { " (Ctrl-C to stop)" });
     }

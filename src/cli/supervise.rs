@@ -70,6 +70,9 @@ pub struct ChildWatchdog {
     /// `@` and the name, as `$NOTIFY_SOCKET` gives it.
     address: String,
     fed_ns: Arc<AtomicU64>,
+    /// When the reader last came back from the socket: hunger is counted up to then, so that
+    /// `up` itself paused (Ctrl-Z, a host stall) does not take feeds still queued for misses.
+    looked_ns: Arc<AtomicU64>,
     closing: Arc<AtomicBool>,
 }
 
@@ -80,8 +83,9 @@ impl ChildWatchdog {
         // How soon the reader sees `closing`.
         socket.set_read_timeout(Some(Duration::from_millis(100)))?;
         let fed_ns = Arc::new(AtomicU64::new(monotonic_ns()));
+        let looked_ns = Arc::new(AtomicU64::new(monotonic_ns()));
         let closing = Arc::new(AtomicBool::new(false));
-        let (fed, closed) = (Arc::clone(&fed_ns), Arc::clone(&closing));
+        let (fed, looked, closed) = (Arc::clone(&fed_ns), Arc::clone(&looked_ns), Arc::clone(&closing));
         std::thread::Builder::new().name("watchdog".into()).spawn(move || {
             let mut buf = [0u8; 512];
             while !closed.load(Ordering::Relaxed) {
@@ -93,19 +97,24 @@ impl ChildWatchdog {
                     Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
                     Err(_) => std::thread::sleep(Duration::from_millis(100)),
                 }
+                looked.store(monotonic_ns(), Ordering::Relaxed);
             }
         })?;
-        Ok(Self { address: format!("@{name}"), fed_ns, closing })
+        Ok(Self { address: format!("@{name}"), fed_ns, looked_ns, closing })
     }
 
-    /// How long it is since the child last fed the watchdog.
+    /// How long the child went without feeding the watchdog, up to the reader's last look at
+    /// the socket (a feed sent since then may be waiting there).
     pub fn hungry_for(&self, now_ns: u64) -> Duration {
-        Duration::from_nanos(now_ns.saturating_sub(self.fed_ns.load(Ordering::Relaxed)))
+        let looked = self.looked_ns.load(Ordering::Relaxed).min(now_ns);
+        Duration::from_nanos(looked.saturating_sub(self.fed_ns.load(Ordering::Relaxed)))
     }
 
     /// Counts from now (it has just said READY, which comes before its loop's first feed).
     pub fn restart_count(&self) {
-        self.fed_ns.store(monotonic_ns(), Ordering::Relaxed);
+        let now = monotonic_ns();
+        self.fed_ns.store(now, Ordering::Relaxed);
+        self.looked_ns.store(now, Ordering::Relaxed);
     }
 }
 
@@ -229,29 +238,42 @@ impl Supervised {
         status
     }
 
-    /// SIGTERM (and SIGCONT, so that a stopped child handles it), then SIGKILL after `timeout`.
+    /// SIGTERM (and SIGCONT, so that a stopped child handles it), then SIGKILL after `timeout`;
+    /// then, within the same `timeout`, what it started in its process group (control's idle
+    /// guard, which ends once it has put control's CPU back), SIGKILLed if still there.
     pub fn stop(&mut self, timeout: Duration) -> Option<ExitStatus> {
         let child = self.child.as_mut()?;
-        signal(child.id(), libc::SIGTERM);
-        signal(child.id(), libc::SIGCONT);
         let deadline = Instant::now() + timeout;
-        loop {
-            if let Ok(Some(status)) = child.try_wait() {
-                self.child = None;
+        let group = child.id();
+        // Reaped already (a `try_wait` elsewhere): its pid may be another process's by now.
+        let status = match child.try_wait() {
+            Ok(Some(status)) => {
                 self.exits.push(describe_status(&status));
-                return Some(status);
+                Some(status)
             }
-            if Instant::now() >= deadline {
-                let _ = child.kill();
-                let status = child.wait().ok();
-                self.child = None;
-                if let Some(s) = status {
-                    self.exits.push(format!("{} (killed after {:?})", describe_status(&s), timeout));
+            _ => {
+                signal(child.id(), libc::SIGTERM);
+                signal(child.id(), libc::SIGCONT);
+                loop {
+                    if let Ok(Some(status)) = child.try_wait() {
+                        self.exits.push(describe_status(&status));
+                        break Some(status);
+                    }
+                    if Instant::now() >= deadline {
+                        let _ = child.kill();
+                        let status = child.wait().ok();
+                        if let Some(s) = status {
+                            self.exits.push(format!("{} (killed after {:?})", describe_status(&s), timeout));
+                        }
+                        break status;
+                    }
+                    std::thread::sleep(Duration::from_millis(5));
                 }
-                return status;
             }
-            std::thread::sleep(Duration::from_millis(5));
-        }
+        };
+        self.child = None;
+        wait_for_group_to_end(group, deadline.max(Instant::now() + Duration::from_millis(500)));
+        status
     }
 
     /// Whether another restart fits the policy (at most `max` within `window`).
@@ -263,6 +285,21 @@ impl Supervised {
         }
         self.restarts.push(now);
         true
+    }
+}
+
+/// Waits until no process is left in process group `group` (its leader reaped already), or
+/// SIGKILLs what is left at `deadline`.
+fn wait_for_group_to_end(group: u32, deadline: Instant) {
+    let Ok(group) = libc::pid_t::try_from(group) else { return };
+    // SAFETY: kill(2) of a process group with signal 0 only asks whether any member exists.
+    while unsafe { libc::kill(-group, 0) } == 0 {
+        if Instant::now() >= deadline {
+            // SAFETY: as above; the group was made for a child of ours (`process_group(0)`).
+            unsafe { libc::kill(-group, libc::SIGKILL) };
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(5));
     }
 }
 

@@ -6,6 +6,7 @@ use super::{print_json, CliError};
 use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::msg::{PidAxis, Telemetry, TuneCommand, TuneResult};
 use quadpipe_shared::process::monotonic_ns;
+use quadpipe_shared::values::Number;
 use serde_json::json;
 use std::time::{Duration, Instant};
 
@@ -36,7 +37,7 @@ pub struct TuneArgs {
     #[arg(long)]
     instance: Option<String>,
     /// How long to wait for control's answer, seconds.
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, value_parser = Number::seconds(60.0))]
     timeout: f64,
     /// Print control's answer as one JSON object.
     #[arg(long)]
@@ -65,9 +66,6 @@ pub fn run(args: &TuneArgs) -> Result<(), CliError> {
     }
     if cmd.fields == 0 {
         return Err(CliError::Usage("give at least one of --kp --ki --kd --min --max".into()));
-    }
-    if !(args.timeout.is_finite() && args.timeout > 0.0 && args.timeout <= 60.0) {
-        return Err(CliError::Usage(format!("--timeout {}: must be more than 0 and at most 60 s", args.timeout)));
     }
     quadpipe_shared::cpus::keep_tool_off_control_cpu("quadpipe tune", args.config.as_deref())?;
     let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);

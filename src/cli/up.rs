@@ -12,6 +12,7 @@ use quadpipe_shared::host_steal::{self, StealMeter};
 use quadpipe_shared::ipc::{self, Bus, TopicSubscriber};
 use quadpipe_shared::msg::{Event, FcOutput, FcSource, SimTruth, Telemetry};
 use quadpipe_shared::process;
+use quadpipe_shared::values::{self, Claimed, Number, UNTIL_STOPPED};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -26,8 +27,9 @@ pub struct UpArgs {
     /// Mission the pilot selects.
     #[arg(long, default_value = "pick-place", value_parser = ["hover", "transit", "pick-place", "chase"])]
     pub mission: String,
-    /// Stop after this many seconds [default: run until Ctrl-C].
-    #[arg(long)]
+    /// Stop after flying this many seconds, counted once every service is ready, at most 86400
+    /// [default: run until Ctrl-C].
+    #[arg(long, value_parser = Number::run_seconds().hint(UNTIL_STOPPED))]
     pub duration: Option<f64>,
     /// Print the summary as one JSON object (logs still go to stderr and the run directory).
     #[arg(long)]
@@ -36,7 +38,7 @@ pub struct UpArgs {
     #[arg(long)]
     pub profile: Option<String>,
     /// Seed of the simulated world.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = values::seed())]
     pub seed: u64,
     /// iceoryx2 instance: two runs with different instances never share a service
     /// [default: $QUADPIPE_INSTANCE or main].
@@ -103,23 +105,10 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
     cfg.load_world()?;
     let mission =
         Event::from_name(&args.mission).ok_or_else(|| CliError::Usage(format!("unknown mission {}", args.mission)))?;
-    if let Some(d) = args.duration {
-        let fits = Duration::try_from_secs_f64(d).ok().and_then(|span| Instant::now().checked_add(span)).is_some();
-        if !(d > 0.0 && fits) {
-            return Err(CliError::Usage(format!(
-                "--duration {d}: must be a positive number of seconds the clock can count to \
-                 (leave it out to fly until Ctrl-C)"
-            )));
-        }
-    }
-    if let Some(dir) = args.record.as_deref().and_then(Path::parent).filter(|d| !d.as_os_str().is_empty()) {
-        if !dir.is_dir() {
-            return Err(CliError::Usage(format!("--record: directory {} does not exist", dir.display())));
-        }
-    }
-    if let Some(path) = args.record.as_deref().filter(|path| path.exists()) {
-        return Err(CliError::Usage(format!("--record {}", super::flight_file::already_exists(path))));
-    }
+    // Created now, so that a path that cannot be written stops `up` before anything starts;
+    // removed again if the run ends before its recorder starts.
+    let record = args.record.as_deref().map(|path| Claimed::new_file("--record", path)).transpose();
+    let record = record.map_err(CliError::Usage)?;
     let mut schedule = match &args.faults {
         Some(path) => super::fault_schedule::load(path)?,
         None => Vec::new(),
@@ -189,7 +178,9 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
         }
     }
     put_back_idle_limits(&log);
-    let outcome = Run::new(&cfg, args, mission, &instance, &run_dir, &log, Arc::clone(&stop)).fly(&stop, schedule);
+    let mut run = Run::new(&cfg, args, mission, &instance, &run_dir, &log, Arc::clone(&stop));
+    run.record_file = record;
+    let outcome = run.fly(&stop, schedule);
     // Control puts its CPU's idle-state limit back as it stops, and its guard when it is killed;
     // this is for a control killed with its guard.
     put_back_idle_limits(&log);
@@ -290,6 +281,8 @@ struct Run<'a> {
     /// When the flight started (the clock of the failsafe events' `t_s`).
     flying_since: Option<Instant>,
     stop: Arc<std::sync::atomic::AtomicBool>,
+    /// The `--record` file, created before anything started, until its recorder starts.
+    record_file: Option<Claimed>,
     /// The flight recorder, with `--record`.
     recorder: Option<super::record::Recorder>,
     record_report: Option<super::record::RecordReport>,
@@ -301,6 +294,9 @@ struct Run<'a> {
     stalled_children: std::collections::BTreeSet<String>,
     /// How many times each child was killed for a stall.
     stall_kills: BTreeMap<String, u32>,
+    /// Drivers that ended and were not restarted (`supervisor.restart`, or exit 2), each with
+    /// why: the run goes on without them and fails at its end.
+    not_restarted: Vec<String>,
 }
 
 /// Control alive but silent: no telemetry for `silent_s`.
@@ -482,12 +478,14 @@ impl<'a> Run<'a> {
             back_s: BTreeMap::new(),
             flying_since: None,
             stop,
+            record_file: None,
             recorder: None,
             record_report: None,
             control_stall: None,
             watchdog_prefix: format!("quadpipe-up-{}-{}", std::process::id(), process::monotonic_ns()),
             stalled_children: Default::default(),
             stall_kills: BTreeMap::new(),
+            not_restarted: Vec::new(),
         }
     }
 
@@ -571,9 +569,10 @@ impl<'a> Run<'a> {
         if self.args.no_rt {
             control_args.push("--no-rt".into());
         }
-        if let Some(path) = &self.args.record {
-            self.recorder = Some(super::record::Recorder::start(&self.instance, path, self.cfg)?);
-            note(&self.log, &format!("recording every control cycle to {}", path.display()));
+        if let Some(file) = self.record_file.take() {
+            let path = file.path().display().to_string();
+            self.recorder = Some(super::record::Recorder::start(&self.instance, file, self.cfg)?);
+            note(&self.log, &format!("recording every control cycle to {path}"));
             control_args.push("--record".into());
         }
         // Born on its own core (it pins itself there too), not on the supervisor's.
@@ -645,6 +644,21 @@ impl<'a> Run<'a> {
             }
             "sim" => Some(format!("the simulator died ({desc})")),
             _ => {
+                use std::os::unix::process::ExitStatusExt;
+                let (code, signal) = status.map_or((None, None), |s| (s.code(), s.signal()));
+                let policy = self.cfg.supervisor.restart;
+                if !policy.restarts(code, signal) {
+                    self.restarting.remove(name);
+                    let why = if code == Some(i32::from(process::EXIT_CONFIG)) {
+                        "exit 2 is a bad argument or configuration, which a restart would not mend".to_string()
+                    } else {
+                        format!("supervisor.restart = {:?}", policy.name())
+                    };
+                    let ended = format!("{name} ended ({desc}) and was not restarted: {why}");
+                    note(&self.log, &format!("{ended}; the rest fly on without it"));
+                    self.not_restarted.push(ended);
+                    return None;
+                }
                 let attempt = match self.restarting.remove(name) {
                     Some(r) => {
                         note(&self.log, &format!("{name} exited before it was ready (see its log)"));
@@ -671,7 +685,7 @@ impl<'a> Run<'a> {
         let (mut failure, interrupted) = match self.start_all() {
             Err(e) if e == INTERRUPTED => {
                 note(&self.log, "interrupted while starting: stopping");
-                (None, true)
+                (Some("interrupted while starting: nothing was flown".to_string()), true)
             }
             Err(e) => {
                 note(&self.log, &e);
@@ -699,7 +713,8 @@ impl<'a> Run<'a> {
         } else {
             None
         };
-        let end = self.args.duration.map(|d| started + Duration::from_secs_f64(d));
+        // The flight's length, from the moment every service was ready (not counting start-up).
+        let end = self.args.duration.map(|d| Instant::now() + Duration::from_secs_f64(d));
         let grace = Duration::from_secs_f64(self.cfg.supervisor.control_grace_s);
         let stall_after = Duration::from_secs_f64(self.cfg.supervisor.control_stall_s);
         // Control's telemetry is its heartbeat, from the moment every service is ready.
@@ -769,12 +784,17 @@ impl<'a> Run<'a> {
         if let (None, Some((_, _, desc))) = (&failure, &control_death) {
             failure = Some(format!("control died ({desc})"));
         }
+        if failure.is_none() {
+            failure = self.not_restarted.first().cloned();
+        }
         process::notify_stopping();
         injections_stop.store(true, std::sync::atomic::Ordering::Relaxed);
         let mut fault_reports = Vec::new();
         if let Some(rx) = &reports {
+            // Told to stop, each injection reports at once; 5 s for them all, not each.
+            let give_up = Instant::now() + Duration::from_secs(5);
             while fault_reports.len() < scheduled {
-                match rx.recv_timeout(Duration::from_secs(5)) {
+                match rx.recv_timeout(give_up.saturating_duration_since(Instant::now())) {
                     Ok(r) => fault_reports.push(r),
                     Err(_) => break,
                 }
@@ -787,6 +807,9 @@ impl<'a> Run<'a> {
             taps.take_passthrough(&mut watch);
         }
         drop(taps);
+        if failure.is_none() && watch.truth.as_ref().is_some_and(|t| t.flyaway != 0) {
+            failure = Some("flyaway: the vehicle left the geofence, or |v_z| passed 1.5 m/s in AUTO".to_string());
+        }
         let mut summary = self.summary(started.elapsed(), &watch, control_death.as_ref(), failure.as_deref());
         if let Some(mut meter) = host_steal {
             meter.look(started.elapsed().as_secs_f64());

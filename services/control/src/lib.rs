@@ -25,6 +25,7 @@ use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::pipeline::mission_state_json;
 use quadpipe_shared::process::{self, monotonic_ns, stopping};
 use quadpipe_shared::service::{parse_args, ServiceArgs};
+use quadpipe_shared::values;
 use serde_json::{json, Value};
 use std::ffi::OsString;
 use std::path::PathBuf;
@@ -41,10 +42,11 @@ pub struct Args {
     /// Controller profile (overrides the config's `profile`).
     #[arg(long)]
     pub profile: Option<String>,
-    /// Stop after this many seconds [default: run until SIGINT/SIGTERM].
-    #[arg(long)]
+    /// Stop after this many seconds, at most 86400 [default: run until SIGINT/SIGTERM].
+    #[arg(long, value_parser = values::Number::run_seconds().hint(values::UNTIL_STOPPED))]
     pub duration: Option<f64>,
-    /// Where to write control.hlog (HdrHistogram interval log) and control.json.
+    /// Where to write control.hlog (HdrHistogram interval log) and control.json; created (with
+    /// its parents) at start, and one that cannot be is a bad argument (exit 2).
     #[arg(long, value_name = "DIR")]
     pub run_dir: Option<PathBuf>,
     /// Do not pin, raise the priority, lock memory or request zero CPU latency (for shared
@@ -69,7 +71,7 @@ pub struct Args {
     /// (and `quadpipe bench loop`) starts one of these beside itself while it holds its CPU out
     /// of idle states, so that one killed by hand does not leave it so; it ignores SIGINT,
     /// SIGTERM and SIGHUP.
-    #[arg(long, value_name = "PID", conflicts_with = "put_back_idle_limits")]
+    #[arg(long, value_name = "PID", conflicts_with = "put_back_idle_limits", value_parser = values::Whole::<u32>::range(1, u32::MAX as u64))]
     pub put_back_idle_limits_after: Option<u32>,
 }
 
@@ -127,7 +129,10 @@ struct Snapshot {
 
 fn serve(args: &Args) -> Result<(), (u8, String)> {
     let (cfg, instance) = args.service.load(args.profile.as_deref()).map_err(|e| (process::EXIT_CONFIG, e))?;
-    quadpipe_shared::service::check_duration(args.duration).map_err(|e| (process::EXIT_CONFIG, e))?;
+    // --duration's parser bounds it; the run directory is made now, before anything starts.
+    if let Some(dir) = &args.run_dir {
+        values::create_dir("--run-dir", dir).map_err(|e| (process::EXIT_CONFIG, e))?;
+    }
     let stop = process::shutdown_flag();
     let _residue = ipc::InstanceResidue(instance.clone());
     let bus = Bus::open(&instance, "quadpipe-control").map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?;
@@ -172,7 +177,7 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
 
     let period = cfg.period_ns();
     let started = monotonic_ns();
-    let end = args.duration.map(|d| started + quadpipe_shared::s_to_ns(d));
+    let end = args.duration.map(|d| started.saturating_add(quadpipe_shared::s_to_ns(d)));
     let cycles_per_report = (lc.rate_hz.round() as u64).max(1);
     let mut skipped = 0u64;
     let mut next = started + period;

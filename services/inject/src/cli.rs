@@ -2,12 +2,13 @@
 
 use crate::error::InjectError;
 use crate::fault::Fault;
-use crate::injection::Injection;
+use crate::injection::{Injection, MAX_AFTER_S, MAX_FOR_S, MAX_RATE_HZ};
 use crate::report::InjectReport;
 use crate::Injector;
 use clap::Parser;
 use quadpipe_shared::ipc;
 use quadpipe_shared::process::{self, EXIT_RUNTIME};
+use quadpipe_shared::values::{Number, Whole};
 use quadpipe_shared::Config;
 use std::ffi::OsString;
 use std::path::PathBuf;
@@ -23,17 +24,17 @@ pub struct InjectOptions {
     /// For `kill` and `freeze`: servo, rc, fc, mocap, sim or control.
     #[arg(value_name = "TARGET")]
     pub target: Option<String>,
-    /// Seconds to wait before injecting.
-    #[arg(long, value_name = "S")]
+    /// Seconds to wait before injecting, 0 to 3600.
+    #[arg(long, value_name = "S", value_parser = Number::seconds_or_zero(MAX_AFTER_S))]
     pub after: Option<f64>,
-    /// Seconds the fault lasts [default: per fault; 0 = one sample].
-    #[arg(long = "for", value_name = "S")]
+    /// Seconds the fault lasts, 0 to 600 [default: per fault; 0 = one sample].
+    #[arg(long = "for", value_name = "S", value_parser = Number::seconds_or_zero(MAX_FOR_S))]
     pub for_s: Option<f64>,
-    /// Samples per second [default: per fault, e.g. 120 for pose faults, 10000 for pose-flood].
-    #[arg(long, value_name = "HZ")]
+    /// Samples per second, at most 100000 [default: per fault, e.g. 120 for pose faults, 10000 for pose-flood].
+    #[arg(long, value_name = "HZ", value_parser = Number::hz(MAX_RATE_HZ))]
     pub rate: Option<f64>,
     /// Servo index (0..3) for servo-unplug and servo-error [default: 1].
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = Whole::<u32>::range(0, u32::MAX as u64))]
     pub param: Option<u32>,
     /// iceoryx2 instance [default: $QUADPIPE_INSTANCE or main].
     #[arg(long, value_name = "NAME")]

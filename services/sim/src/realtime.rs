@@ -19,6 +19,7 @@ use quadpipe_shared::ipc::{self, Bus, Svc};
 use quadpipe_shared::msg::{DeviceFault, Event, FaultCommand, RcMode, SimTruth};
 use quadpipe_shared::process::{self, monotonic_ns, sleep_until_ns, stopping};
 use quadpipe_shared::service::{parse_args, ServiceArgs};
+use quadpipe_shared::values;
 use serde_json::json;
 use std::ffi::OsString;
 use std::net::{SocketAddr, UdpSocket};
@@ -33,9 +34,10 @@ pub struct Args {
     /// Mission the pilot's transmitter selects.
     #[arg(long, default_value = "pick-place", value_parser = ["hover", "transit", "pick-place", "chase"])]
     pub mission: String,
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = values::seed())]
     pub seed: u64,
-    /// Write the devices served (ptys, NatNet addresses) to this file as one JSON object.
+    /// Write the devices served (ptys, NatNet addresses) to this file as one JSON object (a
+    /// file that cannot be created there is a bad argument, found at start).
     #[arg(long, value_name = "PATH")]
     pub devices_file: Option<PathBuf>,
     /// Address the NatNet server sends from [default: config mocap.server]; port 0 picks a free one.
@@ -44,8 +46,8 @@ pub struct Args {
     /// Address the NatNet frames go to [default: config mocap.listen]; port 0 picks a free one.
     #[arg(long)]
     pub natnet_dest: Option<SocketAddr>,
-    /// Stop after this many seconds [default: run until SIGINT/SIGTERM].
-    #[arg(long)]
+    /// Stop after this many seconds, at most 86400 [default: run until SIGINT/SIGTERM].
+    #[arg(long, value_parser = values::Number::run_seconds().hint(values::UNTIL_STOPPED))]
     pub duration: Option<f64>,
 }
 
@@ -162,7 +164,12 @@ fn apply_fault(cmd: &FaultCommand, world: &mut World, devices: &mut Devices, fau
 
 fn serve(args: &Args) -> Result<(), Failure> {
     let (cfg, instance) = args.service.load_off_control_cpu("quadpipe-sim").map_err(|e| (process::EXIT_CONFIG, e))?;
-    quadpipe_shared::service::check_duration(args.duration).map_err(|e| (process::EXIT_CONFIG, e))?;
+    // --duration's parser bounds it; the devices file must be one that can be written, before
+    // anything starts (it is written beside, then renamed: see `write_devices_file`).
+    if let Some(path) = &args.devices_file {
+        values::creatable("--devices-file", path, &path.with_extension("tmp"))
+            .map_err(|e| (process::EXIT_CONFIG, e))?;
+    }
     let world_cfg = cfg.load_world().map_err(|e| (process::EXIT_CONFIG, e.to_string()))?;
     let mission = Event::from_name(&args.mission).unwrap_or(Event::PickPlace);
     let stop = process::shutdown_flag();
@@ -224,7 +231,7 @@ fn run_world(
     let mut send_errors = 0u64;
     let mut truth_seq = 0u64;
     let started = monotonic_ns();
-    let end = args.duration.map(|d| started + quadpipe_shared::s_to_ns(d));
+    let end = args.duration.map(|d| started.saturating_add(quadpipe_shared::s_to_ns(d)));
     let (mut next_tick, mut next_rc, mut next_truth) = (started, started, started);
     let mut late_ticks = 0u64;
     let mut watchdog = quadpipe_shared::process::WatchdogFeeder::from_env();

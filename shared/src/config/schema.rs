@@ -225,6 +225,8 @@ pub struct TuneBounds {
 #[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct SupervisorConfig {
+    /// Which ends of a driver `up` restarts (the simulator's and control's end the run).
+    pub restart: RestartPolicy,
     /// Restarts allowed within `restart_window_s` before `up` gives up on a driver.
     pub max_restarts: u32,
     pub restart_window_s: f64,
@@ -246,6 +248,47 @@ pub struct SupervisorConfig {
     pub device_wait_s: f64,
     /// How long a child may take to exit after SIGTERM before SIGKILL.
     pub stop_timeout_s: f64,
+}
+
+/// When a driver that ended is started again, named as systemd's `Restart=` (the drivers'
+/// units use `on-failure` too). Exit 2, a bad argument or configuration, never is: a restart
+/// would fail the same way (the units' `RestartPreventExitStatus=2`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// After an exit code other than 0, or a signal other than SIGHUP, SIGINT, SIGTERM or
+    /// SIGPIPE (a stall's SIGKILL included): not after a clean stop.
+    OnFailure,
+    Always,
+    Never,
+}
+
+impl RestartPolicy {
+    /// Whether a driver that exited with `code`, or was killed by `signal`, is restarted (an
+    /// end not known counts as a failure).
+    pub fn restarts(self, code: Option<i32>, signal: Option<i32>) -> bool {
+        if code == Some(i32::from(crate::process::EXIT_CONFIG)) {
+            return false;
+        }
+        match self {
+            RestartPolicy::Always => true,
+            RestartPolicy::Never => false,
+            RestartPolicy::OnFailure => match (code, signal) {
+                (Some(code), _) => code != 0,
+                (None, Some(signal)) => ![libc::SIGHUP, libc::SIGINT, libc::SIGTERM, libc::SIGPIPE].contains(&signal),
+                (None, None) => true,
+            },
+        }
+    }
+
+    /// As written in the configuration.
+    pub fn name(self) -> &'static str {
+        match self {
+            RestartPolicy::OnFailure => "on-failure",
+            RestartPolicy::Always => "always",
+            RestartPolicy::Never => "never",
+        }
+    }
 }
 
 impl SupervisorConfig {
@@ -512,4 +555,27 @@ pub struct RcScript {
     pub rate_hz: f64,
     /// From the transmitter to the RC sample being published (a 16-byte frame at 115200 baud).
     pub latency_s: f64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::RestartPolicy;
+
+    #[test]
+    fn on_failure_restarts_a_crash_or_a_kill_but_not_a_clean_stop_and_no_policy_restarts_exit_2() {
+        let on_failure = RestartPolicy::OnFailure;
+        assert!(on_failure.restarts(Some(1), None));
+        assert!(on_failure.restarts(None, Some(libc::SIGKILL)), "a stall's kill");
+        assert!(on_failure.restarts(None, Some(libc::SIGSEGV)));
+        assert!(on_failure.restarts(None, None), "an end not known");
+        assert!(!on_failure.restarts(Some(0), None));
+        for clean in [libc::SIGHUP, libc::SIGINT, libc::SIGTERM, libc::SIGPIPE] {
+            assert!(!on_failure.restarts(None, Some(clean)), "signal {clean}");
+        }
+        assert!(RestartPolicy::Always.restarts(Some(0), None));
+        assert!(!RestartPolicy::Never.restarts(None, Some(libc::SIGKILL)));
+        for policy in [RestartPolicy::OnFailure, RestartPolicy::Always, RestartPolicy::Never] {
+            assert!(!policy.restarts(Some(2), None), "{policy:?} after exit 2");
+        }
+    }
 }
