@@ -784,9 +784,6 @@ impl<'a> Run<'a> {
         if let (None, Some((_, _, desc))) = (&failure, &control_death) {
             failure = Some(format!("control died ({desc})"));
         }
-        if failure.is_none() {
-            failure = self.not_restarted.first().cloned();
-        }
         process::notify_stopping();
         injections_stop.store(true, std::sync::atomic::Ordering::Relaxed);
         let mut fault_reports = Vec::new();
@@ -807,9 +804,8 @@ impl<'a> Run<'a> {
             taps.take_passthrough(&mut watch);
         }
         drop(taps);
-        if failure.is_none() && watch.truth.as_ref().is_some_and(|t| t.flyaway != 0) {
-            failure = Some("flyaway: the vehicle left the geofence, or |v_z| passed 1.5 m/s in AUTO".to_string());
-        }
+        let flyaway = watch.truth.as_ref().is_some_and(|t| t.flyaway != 0);
+        let failure = run_failure(failure, flyaway, self.not_restarted.first().map(String::as_str));
         let mut summary = self.summary(started.elapsed(), &watch, control_death.as_ref(), failure.as_deref());
         if let Some(mut meter) = host_steal {
             meter.look(started.elapsed().as_secs_f64());
@@ -1058,6 +1054,19 @@ impl<'a> Run<'a> {
     }
 }
 
+/// The run's failure: what ended it (a child's death, control's, a driver given up on, an
+/// interrupted start-up), or else a driver left ended and a flyaway, both when both (the first is
+/// then likely the cause: a pose stream gone, say).
+fn run_failure(ended_by: Option<String>, flyaway: bool, not_restarted: Option<&str>) -> Option<String> {
+    const FLYAWAY: &str = "flyaway: the vehicle left the geofence, or |v_z| passed 1.5 m/s in AUTO";
+    ended_by.or(match (not_restarted, flyaway) {
+        (Some(ended), true) => Some(format!("{ended}; {FLYAWAY}")),
+        (Some(ended), false) => Some(ended.to_string()),
+        (None, true) => Some(FLYAWAY.to_string()),
+        (None, false) => None,
+    })
+}
+
 /// Names the instance's service processes stopped by a signal, for a refusal.
 fn stopped_services_of(instance: &str) -> String {
     let stopped = quadpipe_inject::kill::stopped_service_processes(instance);
@@ -1138,4 +1147,20 @@ fn print_latency_table(s: &Value) {
         );
     }
     println!("  cycles {}, cycles with a missed deadline {}", s["cycles"], s["deadline_misses"]);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::run_failure;
+
+    #[test]
+    fn a_flyaway_fails_the_run_beside_a_driver_left_ended_and_what_ended_the_run_is_told_alone() {
+        assert_eq!(run_failure(None, false, None), None, "a clean run");
+        assert!(run_failure(None, true, None).is_some_and(|f| f.starts_with("flyaway")));
+        let both = run_failure(None, true, Some("mocap ended")).unwrap();
+        assert!(both.starts_with("mocap ended; flyaway"), "{both}");
+        assert_eq!(run_failure(None, false, Some("mocap ended")).as_deref(), Some("mocap ended"));
+        let died = run_failure(Some("control died (SIGKILL)".into()), true, Some("mocap ended"));
+        assert_eq!(died.as_deref(), Some("control died (SIGKILL)"));
+    }
 }
