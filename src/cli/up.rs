@@ -1058,7 +1058,8 @@ impl<'a> Run<'a> {
 /// interrupted start-up), or else a driver left ended and a flyaway, both when both (the first is
 /// then likely the cause: a pose stream gone, say).
 fn run_failure(ended_by: Option<String>, flyaway: bool, not_restarted: Option<&str>) -> Option<String> {
-    const FLYAWAY: &str = "flyaway: the vehicle left the geofence, or |v_z| passed 1.5 m/s in AUTO";
+    const FLYAWAY: &str =
+        "flyaway: in AUTO the vehicle left the geofence, or climbed or sank faster than failsafe.max_vertical_speed_mps";
     ended_by.or(match (not_restarted, flyaway) {
         (Some(ended), true) => Some(format!("{ended}; {FLYAWAY}")),
         (Some(ended), false) => Some(ended.to_string()),
