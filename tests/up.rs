@@ -548,7 +548,48 @@ fn a_restart_not_ready_in_time_is_killed_and_retried_as_the_policy_allows() {
     let mocap = &s["processes"]["mocap"];
     assert_eq!(mocap["starts"], 4, "the first start and 3 restarts: {mocap}");
     assert_eq!(stderr.matches("mocap was not ready within 1 s: killing it").count(), 3, "{stderr}");
+    for backing_off in ["restarting mocap in 0.50 s (restart 2", "restarting mocap in 1.00 s (restart 3"] {
+        assert!(stderr.contains(backing_off), "no {backing_off:?} in {stderr}");
+    }
     assert!(s["run_seconds"].as_f64().unwrap() < 20.0, "gave up well before --duration: {}", s["run_seconds"]);
+    assert_clean(&inst, &s);
+}
+
+/// Restarts that fail at once (a port taken, a USB adapter gone for a second) do not use up
+/// the policy's 3 within milliseconds: each after the first backs off (0.5 s, then 1 s), and the
+/// third finds the port free again.
+#[test]
+fn restarts_that_fail_at_once_back_off_and_outlast_a_port_taken_for_a_second() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("backoff");
+    let (child, mocap) = flying_up(&inst, "10", "mocap");
+    let devices = std::fs::read_to_string(run_dir(&inst).join("devices.json")).unwrap();
+    let devices: Value = serde_json::from_str(&devices).unwrap();
+    let listen = devices["natnet_destination"].as_str().unwrap().to_string();
+    // `up` paused while its mocap dies and the test takes the port, so that no restart gets it first.
+    common::kill(child.id(), libc::SIGSTOP);
+    common::kill(mocap, libc::SIGKILL);
+    let mut taken = None;
+    common::until("mocap's port free", Duration::from_secs(5), || {
+        taken = std::net::UdpSocket::bind(&listen).ok();
+        taken.is_some()
+    });
+    common::kill(child.id(), libc::SIGCONT);
+    wait_for_log(&inst, "restarting mocap in 1.00 s (restart 3", Duration::from_secs(5));
+    drop(taken);
+    wait_for_log(&inst, "mocap is back", Duration::from_secs(5));
+    let (_, s, stderr) = finish(child);
+    let mocap = &s["processes"]["mocap"];
+    assert_eq!(mocap["starts"], 4, "the first start and 3 restarts: {mocap}");
+    for failed in [1, 2] {
+        assert_eq!(mocap["exits"][failed], "exit code 1", "restart {failed} found the port taken: {mocap}");
+    }
+    assert_eq!(mocap["restarting"], false, "{mocap}");
+    let driver_log = std::fs::read_to_string(run_dir(&inst).join("mocap.log")).unwrap();
+    assert_eq!(driver_log.matches("cannot bind UDP").count(), 2, "{driver_log}");
+    assert!(stderr.contains("restarting mocap in 0.50 s (restart 2"), "{stderr}");
+    let result = s["result"].as_str().unwrap_or_default();
+    assert!(!result.contains("mocap"), "{result}");
     assert_clean(&inst, &s);
 }
 

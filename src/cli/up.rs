@@ -315,11 +315,19 @@ impl ControlStall {
 
 /// One driver's restart after a crash, until it says READY.
 struct Restarting {
-    generation: u32,
-    /// When it is given up as hung (then killed, which counts as dying before READY).
-    ready_by: Option<Instant>,
+    stage: RestartStage,
     /// Attempts for this crash so far, this one included.
     attempt: u32,
+}
+
+enum RestartStage {
+    /// Waiting out its back-off (`supervisor.restart_backoff_s`) until `starts_at`.
+    BackingOff { starts_at: Instant },
+    Starting {
+        generation: u32,
+        /// When it is given up as hung (then killed, which counts as dying before READY).
+        ready_by: Option<Instant>,
+    },
 }
 
 /// Most failsafe transitions `up` keeps for its summary.
@@ -762,6 +770,10 @@ impl<'a> Run<'a> {
                     note(&self.log, &line);
                 }
             }
+            if let Some(e) = self.start_backed_off_restarts() {
+                failure = Some(e);
+                break;
+            }
             self.kill_hung_restarts();
             self.kill_stalled_children();
             let event = match self.backlog.pop_front() {
@@ -867,16 +879,61 @@ impl<'a> Run<'a> {
         if attempt > max || !child.may_restart(max, window) {
             return Err(gave_up());
         }
-        child.spawn(&self.events.0, &self.log).map_err(|e| format!("cannot restart {name}: {e}"))?;
-        let generation = child.generation;
-        note(&self.log, &format!("restarting {name} (restart {} within {window:?})", child.restarts.len()));
-        let ready_by = Instant::now() + Duration::from_secs_f64(self.cfg.supervisor.ready_timeout_s);
-        self.restarting.insert(name.to_string(), Restarting { generation, ready_by: Some(ready_by), attempt });
+        let restarts = child.restarts.len();
+        let delay = self.cfg.supervisor.restart_delay(restarts - 1);
+        if delay.is_zero() {
+            note(&self.log, &format!("restarting {name} (restart {restarts} within {window:?})"));
+            return self.start_again(name, attempt);
+        }
+        note(
+            &self.log,
+            &format!(
+                "restarting {name} in {:.2} s (restart {restarts} within {window:?}: backing off)",
+                delay.as_secs_f64()
+            ),
+        );
+        let stage = RestartStage::BackingOff { starts_at: Instant::now() + delay };
+        self.restarting.insert(name.to_string(), Restarting { stage, attempt });
         Ok(())
     }
 
+    /// Starts a driver again, now, as attempt `attempt` at bringing it back.
+    fn start_again(&mut self, name: &str, attempt: u32) -> Result<(), String> {
+        let child = self.children.get_mut(name).ok_or_else(|| format!("unknown child {name}"))?;
+        child.spawn(&self.events.0, &self.log).map_err(|e| format!("cannot restart {name}: {e}"))?;
+        let ready_by = Some(Instant::now() + Duration::from_secs_f64(self.cfg.supervisor.ready_timeout_s));
+        let stage = RestartStage::Starting { generation: child.generation, ready_by };
+        self.restarting.insert(name.to_string(), Restarting { stage, attempt });
+        Ok(())
+    }
+
+    /// Starts the restarts whose back-off is over. Returns the run's failure, if one cannot be
+    /// started.
+    fn start_backed_off_restarts(&mut self) -> Option<String> {
+        let now = Instant::now();
+        let due: Vec<(String, u32)> = self
+            .restarting
+            .iter()
+            .filter(|(_, r)| matches!(r.stage, RestartStage::BackingOff { starts_at } if now >= starts_at))
+            .map(|(name, r)| (name.clone(), r.attempt))
+            .collect();
+        for (name, attempt) in due {
+            note(&self.log, &format!("starting {name} again"));
+            if let Err(e) = self.start_again(&name, attempt) {
+                self.restarting.remove(&name);
+                note(&self.log, &e);
+                return Some(e);
+            }
+        }
+        None
+    }
+
     fn note_back(&mut self, name: &str, generation: u32) {
-        if self.restarting.get(name).is_some_and(|r| r.generation == generation) {
+        if self
+            .restarting
+            .get(name)
+            .is_some_and(|r| matches!(r.stage, RestartStage::Starting { generation: g, .. } if g == generation))
+        {
             self.restarting.remove(name);
             if let Some(since) = self.flying_since {
                 self.back_s.entry(name.to_string()).or_default().push(since.elapsed().as_secs_f64());
@@ -925,8 +982,9 @@ impl<'a> Run<'a> {
         let timeout = self.cfg.supervisor.ready_timeout_s;
         let now = Instant::now();
         for (name, r) in &mut self.restarting {
-            if r.ready_by.is_some_and(|t| now >= t) {
-                r.ready_by = None;
+            let RestartStage::Starting { ready_by, .. } = &mut r.stage else { continue };
+            if ready_by.is_some_and(|t| now >= t) {
+                *ready_by = None;
                 note(&self.log, &format!("{name} was not ready within {timeout} s: killing it"));
                 if let Some(child) = self.children.get_mut(name).and_then(|c| c.child.as_mut()) {
                     let _ = child.kill();

@@ -295,6 +295,19 @@ mod tests {
         assert!(path.is_file(), "{} is not the shipped config", path.display());
     }
 
+    #[test]
+    fn the_first_restart_in_the_window_is_at_once_and_each_later_one_waits_twice_as_long() {
+        let mut supervisor = Config::load(&source_tree_config_path()).unwrap().system.supervisor;
+        supervisor.restart_backoff_s = 0.5;
+        supervisor.restart_window_s = 10.0;
+        let delays: Vec<f64> = (0..6).map(|earlier| supervisor.restart_delay(earlier).as_secs_f64()).collect();
+        assert_eq!(delays, [0.0, 0.5, 1.0, 2.0, 4.0, 8.0]);
+        assert_eq!(supervisor.restart_delay(7).as_secs_f64(), 10.0, "at most the window");
+        assert_eq!(supervisor.restart_delay(usize::MAX).as_secs_f64(), 10.0);
+        supervisor.restart_backoff_s = 0.0;
+        assert_eq!(supervisor.restart_delay(3), std::time::Duration::ZERO, "no back-off");
+    }
+
     /// The shipped system file's path and text.
     fn shipped_system() -> (PathBuf, String) {
         let path = source_tree_config_path();

@@ -230,6 +230,10 @@ pub struct SupervisorConfig {
     /// Restarts allowed within `restart_window_s` before `up` gives up on a driver.
     pub max_restarts: u32,
     pub restart_window_s: f64,
+    /// The wait before a restart that follows another within `restart_window_s`, doubled for
+    /// each one after it (the first is at once): a device gone for a second does not use up
+    /// every restart within milliseconds.
+    pub restart_backoff_s: f64,
     /// After control dies, how long the rest keep running (flight-controller watchdog).
     pub control_grace_s: f64,
     /// Control stalled (alive, but no telemetry for this long): `up` kills it, and it counts as
@@ -292,6 +296,16 @@ impl RestartPolicy {
 }
 
 impl SupervisorConfig {
+    /// How long to wait before a driver's restart when `earlier` restarts of it fall within
+    /// the window: none for the first, then `restart_backoff_s` doubled for each earlier one
+    /// after the first, at most the window itself.
+    pub fn restart_delay(&self, earlier: usize) -> std::time::Duration {
+        let Some(doublings) = earlier.checked_sub(1) else { return std::time::Duration::ZERO };
+        let factor = 2f64.powi(i32::try_from(doublings.min(30)).unwrap_or(30));
+        let delay_s = (self.restart_backoff_s * factor).min(self.restart_window_s);
+        std::time::Duration::from_nanos(crate::s_to_ns(delay_s))
+    }
+
     /// `device_wait_s` (checked finite and non-negative when the file was loaded).
     pub fn device_wait(&self) -> std::time::Duration {
         std::time::Duration::from_nanos(crate::s_to_ns(self.device_wait_s))

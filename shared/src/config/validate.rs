@@ -340,6 +340,7 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
     let sp = &s.supervisor;
     MAX_RESTARTS.check(file, sp.max_restarts)?;
     c.range("restart_window_s", sp.restart_window_s, 0.1, 3600.0)?;
+    c.range("restart_backoff_s", sp.restart_backoff_s, 0.0, 60.0)?;
     c.range("control_grace_s", sp.control_grace_s, 0.0, 600.0)?;
     c.range("control_stall_s", sp.control_stall_s, 0.1, 600.0)?;
     c.range("driver_stall_s", sp.driver_stall_s, 0.1, 600.0)?;
