@@ -683,14 +683,10 @@ impl<'a> Run<'a> {
         }
     }
 
-    fn fly(mut self, stop: &std::sync::atomic::AtomicBool, schedule: Vec<quadpipe_inject::Injection>) -> Outcome {
-        let started = Instant::now();
-        let started_ns = process::monotonic_ns();
-        self.flying_since = Some(started);
-        let mut control_death: Option<(Instant, u64, String)> = None;
-        let mut watch = Watch::default();
-        let mut taps = Taps::open(&self.instance);
-        let (mut failure, interrupted) = match self.start_all() {
+    /// Starts every service. Returns the run's failure, if one could not start, and whether
+    /// start-up was interrupted (Ctrl-C).
+    fn start_flight(&mut self, started: Instant) -> (Option<String>, bool) {
+        match self.start_all() {
             Err(e) if e == INTERRUPTED => {
                 note(&self.log, "interrupted while starting: stopping");
                 (Some("interrupted while starting: nothing was flown".to_string()), true)
@@ -713,7 +709,17 @@ impl<'a> Run<'a> {
                 process::notify_systemd_ready();
                 (None, false)
             }
-        };
+        }
+    }
+
+    fn fly(mut self, stop: &std::sync::atomic::AtomicBool, schedule: Vec<quadpipe_inject::Injection>) -> Outcome {
+        let started = Instant::now();
+        let started_ns = process::monotonic_ns();
+        self.flying_since = Some(started);
+        let mut control_death: Option<(Instant, u64, String)> = None;
+        let mut watch = Watch::default();
+        let mut taps = Taps::open(&self.instance);
+        let (mut failure, interrupted) = self.start_flight(started);
         let injections_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
         let scheduled = schedule.len();
         let reports = if failure.is_none() && !interrupted {
@@ -760,15 +766,7 @@ impl<'a> Run<'a> {
             }
             if last_status.elapsed() >= Duration::from_secs(1) {
                 last_status = Instant::now();
-                if let Some(t) = &watch.truth {
-                    let line = status_line(started.elapsed(), t);
-                    note(&self.log, &line);
-                    process::notify_status(&line);
-                }
-                let bursts = host_steal.as_mut().map(|m| m.look(started.elapsed().as_secs_f64())).unwrap_or_default();
-                if let Some(line) = host_steal::burst_note(&bursts) {
-                    note(&self.log, &line);
-                }
+                self.note_status(started.elapsed(), &watch, host_steal.as_mut());
             }
             if let Some(e) = self.start_backed_off_restarts() {
                 failure = Some(e);
@@ -798,17 +796,7 @@ impl<'a> Run<'a> {
         }
         process::notify_stopping();
         injections_stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        let mut fault_reports = Vec::new();
-        if let Some(rx) = &reports {
-            // Told to stop, each injection reports at once; 5 s for them all, not each.
-            let give_up = Instant::now() + Duration::from_secs(5);
-            while fault_reports.len() < scheduled {
-                match rx.recv_timeout(give_up.saturating_duration_since(Instant::now())) {
-                    Ok(r) => fault_reports.push(r),
-                    Err(_) => break,
-                }
-            }
-        }
+        let mut fault_reports = reports.map(|rx| fault_reports(&rx, scheduled)).unwrap_or_default();
         self.stop_all();
         // Control has exited: what it sent is all in the recorder's buffer.
         self.record_report = self.recorder.take().map(|r| r.finish());
@@ -831,6 +819,19 @@ impl<'a> Run<'a> {
             summary["faults"] = Value::Array(fault_reports);
         }
         Outcome { summary, failure }
+    }
+
+    /// The once-a-second status line (also systemd's), and any burst of host steal since the last.
+    fn note_status(&self, flying: Duration, watch: &Watch, host_steal: Option<&mut StealMeter>) {
+        if let Some(t) = &watch.truth {
+            let line = status_line(flying, t);
+            note(&self.log, &line);
+            process::notify_status(&line);
+        }
+        let bursts = host_steal.map(|m| m.look(flying.as_secs_f64())).unwrap_or_default();
+        if let Some(line) = host_steal::burst_note(&bursts) {
+            note(&self.log, &line);
+        }
     }
 
     /// Control is alive but has said nothing for `silent`: stopped, deadlocked or starved. The
@@ -1110,6 +1111,20 @@ impl<'a> Run<'a> {
         out.insert("result".into(), json!(failure.unwrap_or("ok")));
         Value::Object(out)
     }
+}
+
+/// The reports of the `scheduled` injections, told to stop: each reports at once, and all of
+/// them are waited for 5 s in all, not each.
+fn fault_reports(reports: &mpsc::Receiver<Value>, scheduled: usize) -> Vec<Value> {
+    let give_up = Instant::now() + Duration::from_secs(5);
+    let mut got = Vec::new();
+    while got.len() < scheduled {
+        match reports.recv_timeout(give_up.saturating_duration_since(Instant::now())) {
+            Ok(r) => got.push(r),
+            Err(_) => break,
+        }
+    }
+    got
 }
 
 /// The run's failure: what ended it (a child's death, control's, a driver given up on, an

@@ -2,6 +2,12 @@
 
 use nalgebra::Vector3;
 
+/// The floor's height in the world frame (z up, SPEC §2).
+pub const FLOOR_Z_M: f64 = 0.0;
+/// How far below the floor a landed vehicle's measured height may read (mocap noise, a marker
+/// set a little off its centre).
+const FLOOR_NOISE_M: f64 = 0.05;
+
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Geofence {
     pub min: Vector3<f64>,
@@ -26,8 +32,14 @@ impl Geofence {
         Self { min: min - m, max: max + m }
     }
 
+    /// Whether `p` is inside. The box reaches down to the floor, and a little below it: a
+    /// failsafe's landing does not leave it, and a vehicle landed where a hover's box ends (at
+    /// the floor) is inside whatever the noise on its measured height. Set points keep to the
+    /// box itself (`clamp`).
     pub fn contains(&self, p: &Vector3<f64>) -> bool {
-        (0..3).all(|k| p[k] >= self.min[k] && p[k] <= self.max[k])
+        let bottom = self.min.z.min(FLOOR_Z_M - FLOOR_NOISE_M);
+        let min = Vector3::new(self.min.x, self.min.y, bottom);
+        (0..3).all(|k| p[k] >= min[k] && p[k] <= self.max[k])
     }
 
     /// `p` moved inside the box shrunk by `inset` (a set point the controller may fly to).
@@ -60,5 +72,19 @@ mod tests {
         assert!(!g.contains(&Vector3::new(2.6, 0.0, 1.0)));
         let c = g.clamp(Vector3::new(10.0, f64::NAN, -5.0), 0.2);
         assert!((c - Vector3::new(2.3, 0.0, -0.05)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_vehicle_landed_below_a_box_that_ends_at_the_floor_is_inside_but_not_one_below_the_floor() {
+        // A hover's box: 1 m around the hold point at 1 m ends at the floor.
+        let hover = Geofence::around(&[Vector3::new(0.0, 0.0, 1.0)], 1.0);
+        assert_eq!(hover.min.z, 0.0);
+        assert!(hover.contains(&Vector3::new(0.3, -0.2, -0.004)), "landed, with mocap's noise");
+        assert!(!hover.contains(&Vector3::new(0.0, 0.0, -0.2)), "through the floor");
+        assert!(!hover.contains(&Vector3::new(1.2, 0.0, -0.004)), "landed, but outside the sides");
+        // A box above the floor reaches down to it too: a failsafe's landing does not leave it.
+        let high = Geofence::around(&[Vector3::new(0.0, 0.0, 3.0)], 1.0);
+        assert!(high.contains(&Vector3::new(0.0, 0.0, 0.0)), "landed");
+        assert!(!high.contains(&Vector3::new(0.0, 0.0, 4.1)));
     }
 }
