@@ -347,3 +347,29 @@ fn a_restart_policy_not_known_is_refused_naming_the_ones_that_are() {
         assert!(err.contains(needle), "missing {needle:?} in {err}");
     }
 }
+
+#[test]
+fn bad_gains_limits_and_coordinates_exit_2_saying_what_is_allowed() {
+    let gain = "must be a finite number, 0 or more (control checks it against config [tune] kp_max)";
+    let pwm = "must be a number of µs from 1000 to 2000";
+    for (args, said) in [
+        (&["tune", "--pid", "thrust", "--kp", "abc"][..], format!("--kp abc: {gain}")),
+        (&["tune", "--pid", "thrust", "--kp", "NaN"], format!("--kp NaN: {gain}")),
+        (&["tune", "--pid", "thrust", "--kp", "-1"], format!("--kp -1: {gain}")),
+        (&["tune", "--pid", "yaw", "--ki", "inf"], "--ki inf: must be a finite number, 0 or more".into()),
+        (&["tune", "--pid", "roll", "--kd", "-0.5"], "--kd -0.5: must be a finite number, 0 or more".into()),
+        (&["tune", "--pid", "pitch", "--min", "999"], format!("--min 999: {pwm}")),
+        (&["tune", "--pid", "pitch", "--max", "2000.5"], format!("--max 2000.5: {pwm}")),
+        (&["kin", "ik", "abc", "0", "0"], "X abc: must be a finite number of metres".into()),
+        (&["kin", "ik", "0", "0", "nan"], "Z nan: must be a finite number of metres".into()),
+        (&["kin", "fk", "0", "inf", "0"], "T2 inf: must be a finite number of radians".into()),
+    ] {
+        let out = quadpipe(args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {out:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(&said), "{args:?}: missing {said:?} in {err}");
+        assert!(!err.contains("invalid float literal"), "{args:?}: {err}");
+    }
+    let out = quadpipe(&["kin", "fk", "-0.26657", "-0.26657", "-0.26657"]);
+    assert!(out.status.success(), "a negative angle is an angle: {out:?}");
+}

@@ -2,7 +2,7 @@
 //! simulator: motion-capture rigid bodies → [`PoseSample`], RC channels → [`RcSample`].
 
 use crate::config::{MocapConfig, RcConfig};
-use crate::msg::{Body, Event, PoseSample, RcMode, RcSample, RigidBody, RC_CHANNELS};
+use crate::msg::{Body, Event, PoseSample, RcMode, RcSample, RigidBody, PWM_MAX_US, PWM_MIN_US, RC_CHANNELS};
 
 /// One rigid body as the motion-capture system reports it, already in the world frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -58,10 +58,13 @@ pub fn rc_event(channels: &[u16; RC_CHANNELS], cfg: &RcConfig) -> Event {
 }
 
 /// The event channel value in the middle of `event`'s band (what a transmitter script sends).
+/// [`rc_event`] takes a band to run from above its lower bound up to its upper bound, so the
+/// middle is rounded up: with bounds 1 µs apart it is the upper one, inside the band, where
+/// rounding down would give the lower one, the band below's.
 pub fn rc_event_channel_us(event: Event, cfg: &RcConfig) -> u16 {
-    let bounds = [1000, cfg.event_upper_us[0], cfg.event_upper_us[1], cfg.event_upper_us[2], 2000];
+    let bounds = [PWM_MIN_US, cfg.event_upper_us[0], cfg.event_upper_us[1], cfg.event_upper_us[2], PWM_MAX_US];
     let i = event as usize;
-    ((bounds[i] as u32 + bounds[i + 1] as u32) / 2) as u16
+    (u32::from(bounds[i]) + u32::from(bounds[i + 1])).div_ceil(2) as u16
 }
 
 /// An RC sample from one receiver frame's channels.
@@ -101,6 +104,19 @@ mod tests {
         assert_eq!(rc_mode(&ch, &cfg.rc), RcMode::Auto);
         ch[cfg.rc.mode_channel] = 1000;
         assert_eq!(rc_mode(&ch, &cfg.rc), RcMode::Manual);
+    }
+
+    #[test]
+    fn each_events_value_is_inside_its_band_even_with_bounds_1_us_apart() {
+        let mut rc = Config::load_default().unwrap().system.rc;
+        for upper in [[1000, 1001, 1002], [1250, 1251, 1252], [1997, 1998, 1999], [1001, 1500, 1999]] {
+            rc.event_upper_us = upper;
+            for e in Event::ALL {
+                let mut ch = [1500u16; RC_CHANNELS];
+                ch[rc.event_channel] = rc_event_channel_us(e, &rc);
+                assert_eq!(rc_event(&ch, &rc), e, "{upper:?}: {} µs", ch[rc.event_channel]);
+            }
+        }
     }
 
     #[test]

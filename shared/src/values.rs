@@ -55,6 +55,16 @@ impl Number {
         Self { unit, min, min_allowed: true, max, hint: None }
     }
 
+    /// Any finite number from 0 up, of no unit (a gain).
+    pub const fn non_negative() -> Self {
+        Self::from_to("", 0.0, f64::INFINITY)
+    }
+
+    /// Any finite number in `unit` (a coordinate, an angle).
+    pub const fn finite(unit: &'static str) -> Self {
+        Self::from_to(unit, f64::NEG_INFINITY, f64::INFINITY)
+    }
+
     /// The same, with `hint` after the range in the message.
     pub const fn hint(self, hint: &'static str) -> Self {
         Self { hint: Some(hint), ..self }
@@ -62,13 +72,21 @@ impl Number {
 
     /// What is allowed, as the message says it after "must be".
     pub fn allowed(&self) -> String {
-        let range = if self.min_allowed {
-            format!(" from {} to {}", self.min, self.max)
+        let of_unit = if self.unit.is_empty() { String::new() } else { format!(" of {}", self.unit) };
+        let (finite, range) = if self.max < f64::INFINITY {
+            let range = if self.min_allowed {
+                format!(" from {} to {}", self.min, self.max)
+            } else {
+                format!(", more than {} and at most {}", self.min, self.max)
+            };
+            ("", range)
+        } else if self.min > f64::NEG_INFINITY {
+            ("finite ", format!(", {} or more", self.min))
         } else {
-            format!(", more than {} and at most {}", self.min, self.max)
+            ("finite ", String::new())
         };
         let hint = self.hint.map(|h| format!(" ({h})")).unwrap_or_default();
-        format!("a number of {}{range}{hint}", self.unit)
+        format!("a {finite}number{of_unit}{range}{hint}")
     }
 
     /// `text` as a number within the bounds, or what is allowed.
@@ -316,6 +334,22 @@ mod tests {
         let err = parse(&["--rate", "abc"]).unwrap_err();
         assert!(err.contains("--rate abc: must be a number of Hz, more than 0 and at most 100000"), "{err}");
         assert_eq!(parse(&["--rate", "120"]).unwrap().rate, Some(120.0));
+    }
+
+    #[test]
+    fn a_coordinate_is_any_finite_number_and_a_gain_has_no_unit() {
+        let metres = Number::finite("metres");
+        assert_eq!(metres.check("-0.1"), Ok(-0.1));
+        assert_eq!(metres.check("-1e300"), Ok(-1e300));
+        for bad in ["abc", "nan", "NaN", "inf", "-inf", "1e309"] {
+            assert_eq!(metres.check(bad), Err("a finite number of metres".into()), "{bad}");
+        }
+        let gain = Number::non_negative();
+        assert_eq!(gain.check("0"), Ok(0.0));
+        assert_eq!(gain.check("1e9"), Ok(1e9));
+        for bad in ["-1", "-0.001", "inf", "nan"] {
+            assert_eq!(gain.check(bad), Err("a finite number, 0 or more".into()), "{bad}");
+        }
     }
 
     #[test]

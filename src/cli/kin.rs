@@ -3,6 +3,7 @@
 use super::{print_json, CliError, ConfigArg};
 use nalgebra::Vector3;
 use quadpipe_shared::kinematics::DeltaGeometry;
+use quadpipe_shared::values::Number;
 use serde_json::json;
 
 #[derive(clap::Args, Debug)]
@@ -16,11 +17,11 @@ enum KinQuery {
     /// Joint angles (rad) that put the end effector at X Y Z (metres, arm base frame, z < 0); a
     /// point the arm cannot reach within its joint limits exits 1 saying `unreachable`.
     Ik {
-        #[arg(allow_negative_numbers = true)]
+        #[arg(allow_negative_numbers = true, value_parser = Number::finite("metres"))]
         x: f64,
-        #[arg(allow_negative_numbers = true)]
+        #[arg(allow_negative_numbers = true, value_parser = Number::finite("metres"))]
         y: f64,
-        #[arg(allow_negative_numbers = true)]
+        #[arg(allow_negative_numbers = true, value_parser = Number::finite("metres"))]
         z: f64,
         #[command(flatten)]
         config: ConfigArg,
@@ -31,11 +32,11 @@ enum KinQuery {
     /// End-effector position (metres, arm base frame) for joint angles T1 T2 T3 (rad); angles
     /// outside the arm's joint limits exit 1.
     Fk {
-        #[arg(allow_negative_numbers = true)]
+        #[arg(allow_negative_numbers = true, value_parser = Number::finite("radians"))]
         t1: f64,
-        #[arg(allow_negative_numbers = true)]
+        #[arg(allow_negative_numbers = true, value_parser = Number::finite("radians"))]
         t2: f64,
-        #[arg(allow_negative_numbers = true)]
+        #[arg(allow_negative_numbers = true, value_parser = Number::finite("radians"))]
         t3: f64,
         #[command(flatten)]
         config: ConfigArg,
@@ -43,14 +44,6 @@ enum KinQuery {
         #[arg(long)]
         json: bool,
     },
-}
-
-/// NaN or infinity on the command line is a bad argument (exit 2), not a failed computation.
-fn finite_arguments(named: [(&str, f64); 3], what: &str) -> Result<(), CliError> {
-    match named.iter().find(|(_, v)| !v.is_finite()) {
-        Some((name, v)) => Err(CliError::Usage(format!("{name} = {v}: each {what} must be a finite number"))),
-        None => Ok(()),
-    }
 }
 
 /// The arm cannot hold a joint outside its limits, so no position is reported for one (as `ik`
@@ -72,7 +65,6 @@ fn within_joint_limits(geometry: &DeltaGeometry, theta: [f64; 3]) -> Result<(), 
 pub fn run(args: &KinArgs) -> Result<(), CliError> {
     match &args.query {
         KinQuery::Ik { x, y, z, config, json } => {
-            finite_arguments([("X", *x), ("Y", *y), ("Z", *z)], "coordinate")?;
             let geometry = DeltaGeometry::from_config(&config.load(None)?.arm);
             let theta = geometry
                 .ik(Vector3::new(*x, *y, *z))
@@ -88,7 +80,6 @@ pub fn run(args: &KinArgs) -> Result<(), CliError> {
             }
         }
         KinQuery::Fk { t1, t2, t3, config, json } => {
-            finite_arguments([("T1", *t1), ("T2", *t2), ("T3", *t3)], "joint angle")?;
             let geometry = DeltaGeometry::from_config(&config.load(None)?.arm);
             within_joint_limits(&geometry, [*t1, *t2, *t3])?;
             let p = geometry

@@ -4,11 +4,19 @@
 
 use super::{print_json, CliError};
 use quadpipe_shared::ipc::{self, Bus};
-use quadpipe_shared::msg::{PidAxis, Telemetry, TuneCommand, TuneResult};
+use quadpipe_shared::msg::{PidAxis, Telemetry, TuneCommand, TuneResult, PWM_MAX_US, PWM_MIN_US};
 use quadpipe_shared::process::monotonic_ns;
 use quadpipe_shared::values::Number;
 use serde_json::json;
 use std::time::{Duration, Instant};
+
+/// What a gain is whatever the config: control checks it against its own `[tune]` `*_max`.
+const GAIN: Number = Number::non_negative();
+
+/// What an output limit is whatever the config, a PWM: control checks it against its own
+/// `[tune]` `output_min_us` and `output_max_us`.
+const OUTPUT_US: Number = Number::from_to("µs", PWM_MIN_US as f64, PWM_MAX_US as f64)
+    .hint("within config [tune] output_min_us to output_max_us, which control checks");
 
 #[derive(clap::Args, Debug)]
 pub struct TuneArgs {
@@ -17,21 +25,21 @@ pub struct TuneArgs {
     pid: String,
     /// Proportional gain: µs of stick per unit of the PID's error (m/s in the tuned profile, m
     /// in the paper's, rad for yaw); control accepts 0 to config [tune] kp_max.
-    #[arg(long)]
+    #[arg(long, value_parser = GAIN.hint("control checks it against config [tune] kp_max"))]
     kp: Option<f64>,
     /// Integral gain, µs per unit of error per second; 0 to [tune] ki_max.
-    #[arg(long)]
+    #[arg(long, value_parser = GAIN.hint("control checks it against config [tune] ki_max"))]
     ki: Option<f64>,
     /// Derivative gain, µs per unit of error per second of change; 0 to [tune] kd_max.
-    #[arg(long)]
+    #[arg(long, value_parser = GAIN.hint("control checks it against config [tune] kd_max"))]
     kd: Option<f64>,
     /// Lower output limit, µs; within [tune] output_min_us to output_max_us, and at most the
     /// PID's base.
-    #[arg(long)]
+    #[arg(long, value_parser = OUTPUT_US)]
     min: Option<f64>,
     /// Upper output limit, µs; within [tune] output_min_us to output_max_us, and at least the
     /// PID's base.
-    #[arg(long)]
+    #[arg(long, value_parser = OUTPUT_US)]
     max: Option<f64>,
     /// iceoryx2 instance of the running control loop [default: $QUADPIPE_INSTANCE or main].
     #[arg(long)]

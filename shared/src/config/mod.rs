@@ -273,8 +273,8 @@ fn in_plain_words(reason: &str) -> String {
         ("expected u8", "expected a whole number, 0 or more"),
         ("expected i64", "expected a whole number"),
         ("expected i32", "expected a whole number"),
-        ("expected f64", "expected a number"),
-        ("expected f32", "expected a number"),
+        ("expected f64", "expected a number (like 1.5)"),
+        ("expected f32", "expected a number (like 1.5)"),
     ]
     .iter()
     .fold(reason.to_string(), |r, (rust, plain)| r.replace(rust, plain))
@@ -411,6 +411,37 @@ mod tests {
         assert_says(&said, &["element 0 must be a whole number from 1000 to 1999"]);
         let said = refusal(&[(shipped, "event_upper_us = [1500, 1250, 1750]")]);
         assert_says(&said, &["key `rc.event_upper_us` = [1500, 1250, 1750]: must be strictly increasing"]);
+    }
+
+    #[test]
+    fn an_auto_threshold_no_pwm_channel_can_exceed_is_refused() {
+        let said = refusal(&[("auto_above_us = 1700", "auto_above_us = 2000")]);
+        assert_says(
+            &said,
+            &[
+                "key `rc.auto_above_us` = 2000: must be a whole number from 1000 to 1999",
+                "AUTO is above it, so at 2000 it could never be selected",
+            ],
+        );
+        let said = refusal(&[("auto_above_us = 1700", "auto_above_us = 999")]);
+        assert_says(&said, &["key `rc.auto_above_us` = 999: must be a whole number from 1000 to 1999"]);
+    }
+
+    #[test]
+    fn a_control_stall_timeout_not_above_the_pwm_watchdog_is_refused_naming_both() {
+        for watchdog in ["0.5", "0.8"] {
+            let said = refusal(&[("pwm_watchdog_s = 0.05", &format!("pwm_watchdog_s = {watchdog}"))]);
+            let named = format!(
+                "key `supervisor.control_stall_s` = 0.5: must be above `failsafe.pwm_watchdog_s` ({watchdog} s)"
+            );
+            assert_says(&said, &["default.toml", &named]);
+        }
+    }
+
+    #[test]
+    fn a_number_key_of_the_wrong_type_names_the_file_the_dotted_key_and_a_number() {
+        let said = refusal(&[("\nrate_hz = 1000.0\n", "\nrate_hz = \"fast\"\n")]);
+        assert_says(&said, &["default.toml", "key `control_loop.rate_hz`", "line", "expected a number (like 1.5)"]);
     }
 
     #[test]

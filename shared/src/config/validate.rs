@@ -49,7 +49,12 @@ const RC_PITCH_CHANNEL: Whole = Whole::range("rc.pitch_channel", 0, RC_CHANNEL_M
 const RC_YAW_CHANNEL: Whole = Whole::range("rc.yaw_channel", 0, RC_CHANNEL_MAX, RC_CHANNEL_NOTE);
 const RC_MODE_CHANNEL: Whole = Whole::range("rc.mode_channel", 0, RC_CHANNEL_MAX, RC_CHANNEL_NOTE);
 const RC_EVENT_CHANNEL: Whole = Whole::range("rc.event_channel", 0, RC_CHANNEL_MAX, RC_CHANNEL_NOTE);
-const RC_AUTO_ABOVE_US: Whole = Whole::range("rc.auto_above_us", PWM_MIN_US, PWM_MAX_US, "µs");
+const RC_AUTO_ABOVE_US: Whole = Whole::range(
+    "rc.auto_above_us",
+    PWM_MIN_US,
+    PWM_MAX_US - 1,
+    "µs, inside the PWM range 1000..2000; AUTO is above it, so at 2000 it could never be selected",
+);
 const RC_EVENT_UPPER_US: Whole = Whole::range(
     "rc.event_upper_us",
     PWM_MIN_US,
@@ -343,6 +348,16 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
     c.range("restart_backoff_s", sp.restart_backoff_s, 0.0, 60.0)?;
     c.range("control_grace_s", sp.control_grace_s, 0.0, 600.0)?;
     c.range("control_stall_s", sp.control_stall_s, 0.1, 600.0)?;
+    // The flight controller rides out a shorter silence, flying control's last PWM until its
+    // watchdog: a control killed for one would lose the sticks it still had.
+    let watchdog_s = s.failsafe.pwm_watchdog_s;
+    if sp.control_stall_s <= watchdog_s {
+        let allowed = format!(
+            "must be above `failsafe.pwm_watchdog_s` ({watchdog_s} s): a control silent for less still has the \
+             sticks (the flight controller passes the RC through only after that)"
+        );
+        return Err(c.invalid("control_stall_s", sp.control_stall_s, allowed));
+    }
     c.range("driver_stall_s", sp.driver_stall_s, 0.1, 600.0)?;
     // The servo driver feeds its watchdog once a cycle, and a cycle may wait out a silent
     // servo's tries: a stall must be well above the longest cycle.

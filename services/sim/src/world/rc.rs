@@ -14,7 +14,7 @@ pub struct RcScript {
 
 impl RcScript {
     pub fn new(rc: &RcConfig, mission: Event, auto_at_ns: u64) -> Self {
-        let event_us = event_band_middle(rc.event_upper_us, mission);
+        let event_us = quadpipe_shared::devices::rc_event_channel_us(mission, rc);
         let channels = |mode_us: u16| {
             let mut ch = [PWM_NEUTRAL_US; RC_CHANNELS];
             if let Some(c) = ch.get_mut(rc.mode_channel) {
@@ -35,16 +35,4 @@ impl RcScript {
             self.manual
         }
     }
-}
-
-/// HOVER is below `upper[0]`, TRANSIT below `upper[1]`, PICK_PLACE below `upper[2]`, CHASE
-/// above it; each band is bounded by the PWM range at its outer end.
-fn event_band_middle(upper: [u16; 3], event: Event) -> u16 {
-    let (lo, hi) = match event {
-        Event::Hover => (PWM_MIN_US, upper[0]),
-        Event::Transit => (upper[0], upper[1]),
-        Event::PickPlace => (upper[1], upper[2]),
-        Event::Chase => (upper[2], PWM_MAX_US),
-    };
-    ((u32::from(lo) + u32::from(hi)) / 2) as u16
 }
