@@ -796,7 +796,7 @@ impl<'a> Run<'a> {
         }
         process::notify_stopping();
         injections_stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        let mut fault_reports = reports.map(|rx| fault_reports(&rx, scheduled)).unwrap_or_default();
+        let mut fault_reports = reports.map(|rx| collect_fault_reports(&rx, scheduled)).unwrap_or_default();
         self.stop_all();
         // Control has exited: what it sent is all in the recorder's buffer.
         self.record_report = self.recorder.take().map(|r| r.finish());
@@ -1115,7 +1115,7 @@ impl<'a> Run<'a> {
 
 /// The reports of the `scheduled` injections, told to stop: each reports at once, and all of
 /// them are waited for 5 s in all, not each.
-fn fault_reports(reports: &mpsc::Receiver<Value>, scheduled: usize) -> Vec<Value> {
+fn collect_fault_reports(reports: &mpsc::Receiver<Value>, scheduled: usize) -> Vec<Value> {
     let give_up = Instant::now() + Duration::from_secs(5);
     let mut got = Vec::new();
     while got.len() < scheduled {
