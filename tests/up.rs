@@ -127,12 +127,40 @@ fn wait_until_flying(inst: &str, timeout: Duration) {
     }
 }
 
+/// Waits for `up` to exit (at most 90 s: the longest run here is 20 s, with restarts) and
+/// hands back its exit code, JSON summary and stderr.
 fn finish(child: Child) -> (Option<i32>, Value, String) {
-    let out = child.wait_with_output().expect("up exits");
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    let json =
-        serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("no JSON summary ({e}); stderr:\n{stderr}"));
-    (out.status.code(), json, stderr)
+    finish_within(child, Duration::from_secs(90))
+}
+
+/// As `finish`, failing (and killing `up`) if it has not exited `within`.
+fn finish_within(mut child: Child, within: Duration) -> (Option<i32>, Value, String) {
+    let read_all = |mut pipe: Box<dyn std::io::Read + Send>| {
+        std::thread::spawn(move || {
+            let mut bytes = Vec::new();
+            let _ = pipe.read_to_end(&mut bytes);
+            bytes
+        })
+    };
+    let stdout = read_all(Box::new(child.stdout.take().expect("up's stdout is piped")));
+    let stderr = read_all(Box::new(child.stderr.take().expect("up's stderr is piped")));
+    let deadline = Instant::now() + within;
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("up can be waited for") {
+            break status;
+        }
+        if Instant::now() >= deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            let stderr = String::from_utf8_lossy(&stderr.join().unwrap_or_default()).to_string();
+            panic!("up did not exit within {within:?} (killed); stderr:\n{stderr}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let stderr = String::from_utf8_lossy(&stderr.join().unwrap_or_default()).to_string();
+    let stdout = stdout.join().unwrap_or_default();
+    let json = serde_json::from_slice(&stdout).unwrap_or_else(|e| panic!("no JSON summary ({e}); stderr:\n{stderr}"));
+    (status.code(), json, stderr)
 }
 
 /// With more than one CPU, control runs alone on its configured CPU: every thread of the
@@ -442,6 +470,110 @@ fn a_stopped_simulator_is_killed_for_its_stall_and_fails_the_run() {
     assert!(result.contains("simulator died") && result.contains("(SIGKILL), by up for its stall"), "{result}");
     assert_eq!(s["processes"]["sim"]["killed_for_stalls"], 1, "{}", s["processes"]);
     assert!(s["run_seconds"].as_f64().unwrap() < 20.0, "ended by the stall, not --duration: {}", s["run_seconds"]);
+    assert_clean(&inst, &s);
+}
+
+/// A process frozen by a cgroup-v1 freezer cgroup of the test's own: it reads D in /proc, and
+/// SIGKILL does not end it until it is thawed, as with a process stuck on a hung device. Thawed
+/// (a SIGKILL pending then ends it) and removed when dropped.
+struct Frozen {
+    cgroup: PathBuf,
+    pid: u32,
+}
+
+impl Frozen {
+    /// `None` where this kernel has no cgroup-v1 freezer to use (a cgroup-v2-only host, whose
+    /// freezer lets SIGKILL through, or no permission).
+    fn freeze(pid: u32, test: &str) -> Option<Self> {
+        let cgroup =
+            PathBuf::from("/sys/fs/cgroup/freezer").join(format!("quadpipe-test-{test}-{}", std::process::id()));
+        std::fs::create_dir(&cgroup).ok()?;
+        let frozen = Self { cgroup, pid };
+        std::fs::write(frozen.cgroup.join("cgroup.procs"), pid.to_string()).expect("moved into the freezer cgroup");
+        std::fs::write(frozen.cgroup.join("freezer.state"), "FROZEN").expect("frozen");
+        let state = || std::fs::read_to_string(frozen.cgroup.join("freezer.state")).unwrap_or_default();
+        common::until("the freezer cgroup frozen", Duration::from_secs(5), || state().trim() == "FROZEN");
+        Some(frozen)
+    }
+}
+
+impl Drop for Frozen {
+    fn drop(&mut self) {
+        let _ = std::fs::write(self.cgroup.join("freezer.state"), "THAWED");
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while !quadpipe_shared::process::process_is_dead(self.pid) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = std::fs::remove_dir(&self.cgroup);
+    }
+}
+
+#[test]
+fn a_driver_that_outlives_its_sigkill_is_given_up_and_left_behind_and_up_still_ends() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("mocapstuck");
+    let (child, mocap) = flying_up(&inst, "8", "mocap");
+    let Some(frozen) = Frozen::freeze(mocap, "mocapstuck") else {
+        eprintln!("no cgroup-v1 freezer here (/sys/fs/cgroup/freezer): a process stuck in the kernel cannot be made");
+        drop(finish(child));
+        return;
+    };
+    let started = Instant::now();
+    // supervisor.driver_stall_s 1 s, then stop_timeout_s 2 s after its SIGKILL.
+    wait_for_log(&inst, "mocap not exited 2s after SIGKILL", Duration::from_secs(10));
+    let (code, s, stderr) = finish_within(child, Duration::from_secs(30));
+    assert_ne!(code, Some(0), "{stderr}");
+    assert!(started.elapsed() < Duration::from_secs(20), "up took {:?} to end an 8 s flight", started.elapsed());
+    let log = std::fs::read_to_string(run_dir(&inst).join("up.log")).expect("up.log");
+    let stalled = log.lines().find(|l| l.contains("mocap stalled")).unwrap_or_else(|| panic!("{log}"));
+    assert!(stalled.contains("uninterruptible sleep"), "{stalled}");
+    let result = s["result"].as_str().unwrap_or_default();
+    assert!(result.contains("mocap not exited 2s after SIGKILL") && result.contains("cannot be restarted"), "{result}");
+    let mocap_s = &s["processes"]["mocap"];
+    assert_eq!(mocap_s["starts"], 1, "given up, not restarted: {mocap_s}");
+    assert_eq!(mocap_s["killed_for_stalls"], 1, "{mocap_s}");
+    let left = mocap_s["left_behind"].as_str().unwrap_or_else(|| panic!("{mocap_s}"));
+    assert!(left.contains(&format!("left behind as pid {mocap}")), "{left}");
+    for other in ["control", "rc", "servo", "fc", "sim"] {
+        assert!(s["processes"][other]["left_behind"].is_null(), "{other}: {}", s["processes"][other]);
+    }
+    assert!(processes_of(&inst).iter().all(|(pid, _)| *pid == mocap), "{:?}", processes_of(&inst));
+    drop(frozen);
+    common::until("the thawed mocap gone", Duration::from_secs(10), || processes_of(&inst).is_empty());
+
+    let (code, s, stderr) = finish(spawn_up(&up_args(&inst, "hover", "2")));
+    assert_eq!(code, Some(0), "the next up: {stderr}");
+    assert_clean(&inst, &s);
+}
+
+#[test]
+fn a_control_that_outlives_its_sigkill_counts_as_dead_and_ends_the_run() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("controlstuck");
+    let (child, control) = flying_up(&inst, "20", "control");
+    let Some(frozen) = Frozen::freeze(control, "controlstuck") else {
+        eprintln!("no cgroup-v1 freezer here (/sys/fs/cgroup/freezer): a process stuck in the kernel cannot be made");
+        drop(finish(child));
+        return;
+    };
+    // Silent 0.5 s (supervisor.control_stall_s), SIGKILLed, given up 2 s later, then 2 s of grace.
+    let (code, s, stderr) = finish_within(child, Duration::from_secs(30));
+    assert_ne!(code, Some(0), "{stderr}");
+    assert!(
+        s["run_seconds"].as_f64().unwrap() < 20.0,
+        "ended by control's death, not --duration: {}",
+        s["run_seconds"]
+    );
+    let result = s["result"].as_str().unwrap_or_default();
+    assert!(result.contains("control died") && result.contains("not exited 2s after SIGKILL"), "{result}");
+    assert_passed_through_on_the_watchdog(&s);
+    let left = s["processes"]["control"]["left_behind"].as_str().unwrap_or_else(|| panic!("{}", s["processes"]));
+    assert!(left.contains(&format!("left behind as pid {control}")), "{left}");
+    drop(frozen);
+    common::until("the thawed control gone", Duration::from_secs(10), || processes_of(&inst).is_empty());
+
+    let (code, s, stderr) = finish(spawn_up(&up_args(&inst, "hover", "2")));
+    assert_eq!(code, Some(0), "the next up: {stderr}");
     assert_clean(&inst, &s);
 }
 

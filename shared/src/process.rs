@@ -422,7 +422,7 @@ pub fn describe_process_state(state: Option<char>) -> &'static str {
         None => "gone",
         Some('R') => "running",
         Some('S') => "sleeping",
-        Some('D') => "in uninterruptible sleep (waiting on a device or the disk)",
+        Some('D') => "in uninterruptible sleep (waiting on a device or the disk, or frozen)",
         Some('T') => "stopped by a signal (SIGSTOP or SIGTSTP)",
         Some('t') => "stopped by a debugger",
         Some('Z') | Some('X') => "dead",

@@ -14,7 +14,7 @@ use std::sync::mpsc::{Receiver, Sender};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use quadpipe_shared::process::monotonic_ns;
+use quadpipe_shared::process::{describe_process_state, monotonic_ns, process_state};
 
 use super::terminal::Terminal;
 
@@ -136,6 +136,10 @@ pub struct Supervised {
     /// With a watchdog: what its sockets' names begin with, and the interval it is given.
     pub watchdog_every: Option<(String, Duration)>,
     pub watchdog: Option<ChildWatchdog>,
+    /// When `up` SIGKILLed the process now running (a stall, a restart not ready in time).
+    pub sigkilled_at: Option<Instant>,
+    /// Why the last process could not be stopped, if it outlived its SIGKILL (`stop`).
+    pub left_behind: Option<String>,
 }
 
 impl Supervised {
@@ -150,6 +154,8 @@ impl Supervised {
             cpus,
             watchdog_every: None,
             watchdog: None,
+            sigkilled_at: None,
+            left_behind: None,
         }
     }
 
@@ -157,6 +163,7 @@ impl Supervised {
     /// events and append to `log`.
     pub fn spawn(&mut self, events: &Sender<ChildEvent>, log: &Arc<Mutex<Log>>) -> std::io::Result<()> {
         self.generation += 1;
+        self.sigkilled_at = None;
         let mut cmd = service_command(&self.name);
         cmd.args(&self.args).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
         self.watchdog = None;
@@ -238,41 +245,67 @@ impl Supervised {
         status
     }
 
-    /// SIGTERM (and SIGCONT, so that a stopped child handles it), then SIGKILL after `timeout`;
-    /// then, within the same `timeout`, what it started in its process group (control's idle
-    /// guard, which ends once it has put control's CPU back), SIGKILLed if still there.
+    /// SIGKILLs the running process (once; it is not waited for: its exit comes as any other).
+    pub fn kill(&mut self) {
+        if let Some(child) = self.child.as_mut() {
+            let _ = child.kill();
+            self.sigkilled_at.get_or_insert_with(Instant::now);
+        }
+    }
+
+    /// The running process's pid, while `up` SIGKILLed it `timeout` ago or more and it is
+    /// still there (not even a zombie): stuck in the kernel, uninterruptible.
+    pub fn outlived_its_sigkill(&mut self, timeout: Duration) -> Option<u32> {
+        let killed_at = self.sigkilled_at?;
+        let child = self.child.as_mut()?;
+        (killed_at.elapsed() >= timeout && matches!(child.try_wait(), Ok(None))).then(|| child.id())
+    }
+
+    /// SIGTERM (and SIGCONT, so that a stopped child handles it), then SIGKILL after `timeout`
+    /// (at once for one SIGKILLed already); then, within the same `timeout`, what it started in
+    /// its process group (control's idle guard, which ends once it has put control's CPU back),
+    /// SIGKILLed if still there. A process still there `timeout` after its SIGKILL (in the
+    /// kernel: a hung device, a frozen cgroup) is left behind, said so in `left_behind`, rather
+    /// than waited for without end.
     pub fn stop(&mut self, timeout: Duration) -> Option<ExitStatus> {
         let child = self.child.as_mut()?;
         let deadline = Instant::now() + timeout;
         let group = child.id();
         // Reaped already (a `try_wait` elsewhere): its pid may be another process's by now.
-        let status = match child.try_wait() {
-            Ok(Some(status)) => {
-                self.exits.push(describe_status(&status));
-                Some(status)
-            }
-            _ => {
-                signal(child.id(), libc::SIGTERM);
-                signal(child.id(), libc::SIGCONT);
-                loop {
-                    if let Ok(Some(status)) = child.try_wait() {
-                        self.exits.push(describe_status(&status));
-                        break Some(status);
-                    }
-                    if Instant::now() >= deadline {
-                        let _ = child.kill();
-                        let status = child.wait().ok();
-                        if let Some(s) = status {
-                            self.exits.push(format!("{} (killed after {:?})", describe_status(&s), timeout));
-                        }
-                        break status;
-                    }
-                    std::thread::sleep(Duration::from_millis(5));
+        let (status, exit) = if let Ok(Some(status)) = child.try_wait() {
+            (Some(status), describe_status(&status))
+        } else if let Some(killed_at) = self.sigkilled_at {
+            let status = exit_by(child, (killed_at + timeout).max(Instant::now() + Duration::from_millis(100)));
+            (status, status.as_ref().map(describe_status).unwrap_or_default())
+        } else {
+            signal(child.id(), libc::SIGTERM);
+            signal(child.id(), libc::SIGCONT);
+            match exit_by(child, deadline) {
+                Some(status) => (Some(status), describe_status(&status)),
+                None => {
+                    let _ = child.kill();
+                    let status = exit_by(child, Instant::now() + timeout);
+                    let exit = status.as_ref().map(|s| format!("{} (killed after {timeout:?})", describe_status(s)));
+                    (status, exit.unwrap_or_default())
                 }
             }
         };
+        if status.is_some() {
+            self.exits.push(exit);
+        } else {
+            let state = describe_process_state(process_state(child.id()));
+            let why =
+                format!("not exited {timeout:?} after SIGKILL, its process {state}: left behind as pid {}", child.id());
+            self.exits.push(why.clone());
+            self.left_behind = Some(why);
+        }
         self.child = None;
-        wait_for_group_to_end(group, deadline.max(Instant::now() + Duration::from_millis(500)));
+        // A leader left behind keeps its group: what else is in it is SIGKILLed at once.
+        let group_deadline = match status {
+            Some(_) => deadline.max(Instant::now() + Duration::from_millis(500)),
+            None => Instant::now(),
+        };
+        wait_for_group_to_end(group, group_deadline);
         status
     }
 
@@ -285,6 +318,19 @@ impl Supervised {
         }
         self.restarts.push(now);
         true
+    }
+}
+
+/// The child's exit status once it has exited, polled until `deadline`.
+fn exit_by(child: &mut Child, deadline: Instant) -> Option<ExitStatus> {
+    loop {
+        if let Ok(Some(status)) = child.try_wait() {
+            return Some(status);
+        }
+        if Instant::now() >= deadline {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(5));
     }
 }
 

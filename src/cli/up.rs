@@ -294,6 +294,9 @@ struct Run<'a> {
     stalled_children: std::collections::BTreeSet<String>,
     /// How many times each child was killed for a stall.
     stall_kills: BTreeMap<String, u32>,
+    /// Children still there `supervisor.stop_timeout_s` after `up` SIGKILLed them (stuck in
+    /// the kernel): given up for the rest of the flight, not restarted even if they end at last.
+    given_up: std::collections::BTreeSet<String>,
     /// Drivers that ended and were not restarted (`supervisor.restart`, or exit 2), each with
     /// why: the run goes on without them and fails at its end.
     not_restarted: Vec<String>,
@@ -493,6 +496,7 @@ impl<'a> Run<'a> {
             watchdog_prefix: format!("quadpipe-up-{}-{}", std::process::id(), process::monotonic_ns()),
             stalled_children: Default::default(),
             stall_kills: BTreeMap::new(),
+            given_up: Default::default(),
             not_restarted: Vec::new(),
         }
     }
@@ -623,7 +627,6 @@ impl<'a> Run<'a> {
         name: &str,
         generation: u32,
         (at, at_ns): (Instant, u64),
-        grace: Duration,
         control_death: &mut Option<(Instant, u64, String)>,
     ) -> Option<String> {
         if self.children.get(name).map(|c| c.generation) != Some(generation) {
@@ -637,6 +640,10 @@ impl<'a> Run<'a> {
                 exit.clone_from(&desc);
             }
         }
+        if self.given_up.contains(name) {
+            note(&self.log, &format!("{name} exited at last: {desc}; given up already, it stays ended"));
+            return None;
+        }
         note(&self.log, &format!("{name} exited: {desc}"));
         match name {
             "control" => {
@@ -644,10 +651,7 @@ impl<'a> Run<'a> {
                     Some(stall) => (at, stall.last_heard_ns, format!("{}; then {desc}, by up", stall.describe())),
                     None => (at, at_ns, desc),
                 });
-                note(
-                    &self.log,
-                    &format!("control is dead: the rest keep running {grace:?} for the flight controller's watchdog"),
-                );
+                self.note_control_dead();
                 None
             }
             "sim" => Some(format!("the simulator died ({desc})")),
@@ -774,13 +778,17 @@ impl<'a> Run<'a> {
             }
             self.kill_hung_restarts();
             self.kill_stalled_children();
+            if let Some(e) = self.give_up_on_the_unkillable(&mut control_death) {
+                failure = Some(e);
+                break;
+            }
             let event = match self.backlog.pop_front() {
                 Some(e) => Ok(e),
                 None => self.events.1.recv_timeout(Duration::from_millis(20)),
             };
             match event {
                 Ok(ChildEvent::Exited { name, generation, at, at_ns }) => {
-                    failure = self.on_exit(&name, generation, (at, at_ns), grace, &mut control_death);
+                    failure = self.on_exit(&name, generation, (at, at_ns), &mut control_death);
                 }
                 Ok(ChildEvent::Ready { name, generation }) => self.note_back(&name, generation),
                 Ok(e) => self.handle_bookkeeping(e),
@@ -806,6 +814,9 @@ impl<'a> Run<'a> {
         drop(taps);
         let flyaway = watch.truth.as_ref().is_some_and(|t| t.flyaway != 0);
         let failure = run_failure(failure, flyaway, self.not_restarted.first().map(String::as_str));
+        // One that outlived its SIGKILL is still there, and its services with it.
+        let failure = failure
+            .or_else(|| self.children.iter().find_map(|(name, c)| Some(format!("{name} {}", c.left_behind.as_ref()?))));
         let mut summary = self.summary(started.elapsed(), &watch, control_death.as_ref(), failure.as_deref());
         if let Some(mut meter) = host_steal {
             meter.look(started.elapsed().as_secs_f64());
@@ -839,7 +850,8 @@ impl<'a> Run<'a> {
     /// up again would take the sticks back from the pilot with its state of seconds ago, so it
     /// is killed, and its exit then counts as its death.
     fn kill_stalled_control(&mut self, silent: Duration, watch: &mut Watch) {
-        let Some(child) = self.children.get_mut("control").and_then(|c| c.child.as_mut()) else { return };
+        let Some(control) = self.children.get_mut("control") else { return };
+        let Some(child) = control.child.as_mut() else { return };
         // One that has exited meanwhile died of something else (its exit is on its way).
         if !matches!(child.try_wait(), Ok(None)) {
             return;
@@ -850,7 +862,7 @@ impl<'a> Run<'a> {
             last_heard_ns: watch.telemetry_heard.map_or_else(process::monotonic_ns, |(_, stamp)| stamp),
         };
         note(&self.log, &format!("control {}: killing it, so that it cannot take the sticks back", stall.describe()));
-        let _ = child.kill();
+        control.kill();
         if watch.first_passthrough.is_none() {
             watch.first_passthrough = watch.passthrough_since_control;
             if let Some(f) = &watch.first_passthrough {
@@ -954,7 +966,10 @@ impl<'a> Run<'a> {
         let stall = Duration::from_secs_f64(self.cfg.supervisor.driver_stall_s);
         let now = process::monotonic_ns();
         for name in WATCHED {
-            if self.restarting.contains_key(name) || self.stalled_children.contains(name) {
+            if self.restarting.contains_key(name)
+                || self.stalled_children.contains(name)
+                || self.given_up.contains(name)
+            {
                 continue;
             }
             let Some(c) = self.children.get_mut(name) else { continue };
@@ -972,10 +987,63 @@ impl<'a> Run<'a> {
                     hungry.as_secs_f64()
                 ),
             );
-            let _ = child.kill();
+            c.kill();
             self.stalled_children.insert(name.to_string());
             *self.stall_kills.entry(name.to_string()).or_default() += 1;
         }
+    }
+
+    /// A child still there `supervisor.stop_timeout_s` after `up` SIGKILLed it is stuck in the
+    /// kernel (in uninterruptible sleep on a hung device, or frozen): nothing ends it, and a
+    /// second one would fight it for its device and its services. It is given up: control counts
+    /// as dead (its grace period begins), a driver is not restarted (the run fails at its end),
+    /// the simulator ends the run. Returns the run's failure, if it is one.
+    fn give_up_on_the_unkillable(&mut self, control_death: &mut Option<(Instant, u64, String)>) -> Option<String> {
+        let timeout = Duration::from_secs_f64(self.cfg.supervisor.stop_timeout_s);
+        let stuck: Vec<(String, u32)> = self
+            .children
+            .iter_mut()
+            .filter(|(name, _)| !self.given_up.contains(*name))
+            .filter_map(|(name, c)| c.outlived_its_sigkill(timeout).map(|pid| (name.clone(), pid)))
+            .collect();
+        for (name, pid) in stuck {
+            self.given_up.insert(name.clone());
+            let state = process::describe_process_state(process::process_state(pid));
+            let stuck = format!("not exited {timeout:?} after SIGKILL, its process (pid {pid}) {state}");
+            match name.as_str() {
+                "control" => {
+                    note(&self.log, &format!("control {stuck}: it counts as dead"));
+                    if control_death.is_none() {
+                        let (last_heard, stall) = match &self.control_stall {
+                            Some(s) => (s.last_heard_ns, format!("{}; then killed by up, ", s.describe())),
+                            None => (process::monotonic_ns(), "killed by up, ".to_string()),
+                        };
+                        *control_death = Some((Instant::now(), last_heard, format!("{stall}{stuck}")));
+                        self.note_control_dead();
+                    }
+                }
+                "sim" => {
+                    let failure = format!("the simulator was killed by up and {stuck}");
+                    note(&self.log, &failure);
+                    return Some(failure);
+                }
+                _ => {
+                    self.restarting.remove(&name);
+                    let ended = format!("{name} {stuck}: it cannot be restarted while it is there");
+                    note(&self.log, &format!("{ended}; the rest fly on without it"));
+                    self.not_restarted.push(ended);
+                }
+            }
+        }
+        None
+    }
+
+    fn note_control_dead(&self) {
+        let grace = Duration::from_secs_f64(self.cfg.supervisor.control_grace_s);
+        note(
+            &self.log,
+            &format!("control is dead: the rest keep running {grace:?} for the flight controller's watchdog"),
+        );
     }
 
     /// A restart not ready in time is killed; its exit then counts as dying before READY.
@@ -987,8 +1055,8 @@ impl<'a> Run<'a> {
             if ready_by.is_some_and(|t| now >= t) {
                 *ready_by = None;
                 note(&self.log, &format!("{name} was not ready within {timeout} s: killing it"));
-                if let Some(child) = self.children.get_mut(name).and_then(|c| c.child.as_mut()) {
-                    let _ = child.kill();
+                if let Some(child) = self.children.get_mut(name) {
+                    child.kill();
                 }
             }
         }
@@ -1001,6 +1069,9 @@ impl<'a> Run<'a> {
         for name in order {
             if let Some(child) = self.children.get_mut(name) {
                 child.stop(timeout);
+                if let Some(why) = &child.left_behind {
+                    note(&self.log, &format!("{name} {why}"));
+                }
             }
         }
         // Collect the summaries the children printed on their way out.
@@ -1062,7 +1133,7 @@ impl<'a> Run<'a> {
                 let back_s = self.back_s.get(n).cloned().unwrap_or_default();
                 let stalled = self.stall_kills.get(n).copied().unwrap_or(0);
                 let p = json!({ "starts": c.generation, "exits": c.exits, "restarting": restarting, "back_s": back_s,
-                                "killed_for_stalls": stalled });
+                                "killed_for_stalls": stalled, "left_behind": c.left_behind });
                 (n.clone(), p)
             })
             .collect();

@@ -250,7 +250,8 @@ pub struct SupervisorConfig {
     /// How long a serial driver waits at start for its device to appear (a USB adapter still
     /// being enumerated at boot) before it fails; at most half of `ready_timeout_s`.
     pub device_wait_s: f64,
-    /// How long a child may take to exit after SIGTERM before SIGKILL.
+    /// How long a child may take to exit after SIGTERM before SIGKILL; and after a SIGKILL,
+    /// before `up` gives it up as stuck in the kernel (a hung device, a frozen cgroup).
     pub stop_timeout_s: f64,
 }
 
