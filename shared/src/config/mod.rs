@@ -52,12 +52,11 @@ impl Config {
     /// Loads the system file at `path`; `profile` (a name in `profiles/` or a path to a
     /// `.toml` file) overrides the one the file names.
     pub fn load_with_profile(path: &Path, profile: Option<&str>) -> Result<Self, ConfigError> {
-        let system: SystemFile = read_toml(path)?;
-        validate::system(path, &system)?;
+        let system: SystemFile = read_checked(path, &|s| validate::system(path, s))?;
         let chosen = profile.unwrap_or(&system.profile).to_string();
         let profile_file = find_profile(path, profile, &chosen)?;
-        let profile_cfg: ProfileConfig = read_toml(&profile_file)?;
-        Self::assemble(path, system, profile_file, profile_cfg, chosen)
+        let profile_cfg = read_profile(&profile_file, &system)?;
+        Ok(Self::assemble(path, system, profile_file, profile_cfg, chosen))
     }
 
     /// The system configuration in `system_text` (a flight recording's, from `system_file`) with
@@ -84,8 +83,8 @@ impl Config {
                 ),
             })?,
         };
-        let profile_cfg: ProfileConfig = read_toml(&profile_file)?;
-        Self::assemble(system_file, system, profile_file, profile_cfg, profile.to_string())
+        let profile_cfg = read_profile(&profile_file, &system)?;
+        Ok(Self::assemble(system_file, system, profile_file, profile_cfg, profile.to_string()))
     }
 
     /// Builds a configuration from the texts of its two files, as a flight recording keeps
@@ -97,9 +96,9 @@ impl Config {
         profile_text: &str,
     ) -> Result<Self, ConfigError> {
         let system = parse_system(system_file, system_text)?;
-        let profile: ProfileConfig = parse_toml(profile_file, profile_text)?;
+        let profile = parse_checked(profile_file, profile_text, &|p| validate::profile(profile_file, p, &system))?;
         let chosen = system.profile.clone();
-        Self::assemble(system_file, system, profile_file.to_path_buf(), profile, chosen)
+        Ok(Self::assemble(system_file, system, profile_file.to_path_buf(), profile, chosen))
     }
 
     fn assemble(
@@ -108,10 +107,9 @@ impl Config {
         profile_file: PathBuf,
         profile: ProfileConfig,
         chosen: String,
-    ) -> Result<Self, ConfigError> {
-        validate::profile(&profile_file, &profile, &system)?;
+    ) -> Self {
         let profile_name = profile_file.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or(chosen);
-        Ok(Self { system, profile, profile_name, system_file: system_file.to_path_buf(), profile_file })
+        Self { system, profile, profile_name, system_file: system_file.to_path_buf(), profile_file }
     }
 
     /// Loads the standard config (see [`default_config_path`]).
@@ -142,9 +140,7 @@ impl Config {
 
 /// Loads and validates a world file.
 pub fn load_world(path: &Path) -> Result<WorldConfig, ConfigError> {
-    let world: WorldConfig = read_toml(path)?;
-    validate::world(path, &world)?;
-    Ok(world)
+    read_checked(path, &|w| validate::world(path, w))
 }
 
 /// Where the standard configuration lives: `$QUADPIPE_CONFIG`, else `config/default.toml` in
@@ -169,9 +165,7 @@ fn source_tree_config_path() -> PathBuf {
 
 /// A system file's text (a flight recording's), parsed and checked.
 fn parse_system(system_file: &Path, system_text: &str) -> Result<SystemFile, ConfigError> {
-    let system: SystemFile = parse_toml(system_file, system_text)?;
-    validate::system(system_file, &system)?;
-    Ok(system)
+    parse_checked(system_file, system_text, &|s| validate::system(system_file, s))
 }
 
 /// The file of profile `chosen`: given on the command line (`given`), or named by the system
@@ -220,6 +214,86 @@ fn relative_to(file: &Path, rel: &str) -> PathBuf {
         rel.to_path_buf()
     } else {
         file.parent().unwrap_or_else(|| Path::new(".")).join(rel)
+    }
+}
+
+/// A profile file, read and checked against the system file it goes with.
+fn read_profile(profile_file: &Path, system: &SystemFile) -> Result<ProfileConfig, ConfigError> {
+    read_checked(profile_file, &|p| validate::profile(profile_file, p, system))
+}
+
+/// The checks of one file's values (its ranges), as `validate` has them.
+type Check<'a, T> = &'a dyn Fn(&T) -> Result<(), ConfigError>;
+
+/// Reads, deserialises and checks one TOML file (see [`parse_checked`]).
+fn read_checked<T: serde::de::DeserializeOwned>(path: &Path, check: Check<T>) -> Result<T, ConfigError> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| ConfigError::Unreadable { file: path.to_path_buf(), reason: e.to_string() })?;
+    parse_checked(path, &text, check)
+}
+
+/// Deserialises TOML text from `path` (as [`parse_toml`]) and checks its values with `check`.
+/// A number key of the wrong type, or missing, is also told what it allows: the rule `check`
+/// gives for NaN put there (so each range is written once, in `validate`).
+fn parse_checked<T: serde::de::DeserializeOwned>(path: &Path, text: &str, check: Check<T>) -> Result<T, ConfigError> {
+    let parsed = parse_toml::<T>(path, text).map_err(|e| match e {
+        ConfigError::Unfit { file, key, reason } if validate::allowed_whole(&key).is_none() => {
+            match allowed_for_nan(text, &key, check).or_else(|| wrong_number_in_table(text, &key, check)) {
+                Some((key, allowed)) => ConfigError::Unfit { file, key, reason: format!("{reason}\n    {allowed}") },
+                None => ConfigError::Unfit { file, key, reason },
+            }
+        }
+        other => other,
+    })?;
+    check(&parsed)?;
+    Ok(parsed)
+}
+
+/// What `check` says of the file `text` with NaN at `key` (dotted, as serde names it:
+/// `vehicle.marker_offset_m[1]` for an element), if it refuses that key: its rule, when the
+/// key is a number. `None` when the key is not one (NaN does not fit it either).
+fn allowed_for_nan<T: serde::de::DeserializeOwned>(text: &str, key: &str, check: Check<T>) -> Option<(String, String)> {
+    let mut table: toml::Table = text.parse().ok()?;
+    *value_at(&mut table, key)? = toml::Value::Float(f64::NAN);
+    let probe: T = toml::Value::Table(table).try_into().ok()?;
+    let base = key.split('[').next()?;
+    match check(&probe) {
+        Err(ConfigError::Invalid { key: refused, allowed, .. }) if refused == base => Some((key.to_string(), allowed)),
+        _ => None,
+    }
+}
+
+/// serde names only the table (`ramp`) when a value in one it reads whole (a tagged enum's)
+/// has the wrong type: the key among its entries that is not a number but must be one, with
+/// its rule (as [`allowed_for_nan`]).
+fn wrong_number_in_table<T: serde::de::DeserializeOwned>(
+    text: &str,
+    table_key: &str,
+    check: Check<T>,
+) -> Option<(String, String)> {
+    let mut table: toml::Table = text.parse().ok()?;
+    let entries = value_at(&mut table, table_key)?.as_table()?.clone();
+    entries
+        .iter()
+        .filter(|(_, v)| !matches!(v, toml::Value::Float(_) | toml::Value::Integer(_) | toml::Value::Table(_)))
+        .find_map(|(name, _)| allowed_for_nan(text, &format!("{table_key}.{name}"), check))
+}
+
+/// The value at the dotted `key` (`a.b`, `a.b[2]`), made (as 0) if its table lacks it.
+fn value_at<'a>(table: &'a mut toml::Table, key: &str) -> Option<&'a mut toml::Value> {
+    let (tables, last) = key.rsplit_once('.').map_or(("", key), |(t, l)| (t, l));
+    let mut at = table;
+    for part in tables.split('.').filter(|p| !p.is_empty()) {
+        at = at.get_mut(part)?.as_table_mut()?;
+    }
+    let (name, index) = match last.strip_suffix(']').and_then(|l| l.split_once('[')) {
+        Some((name, index)) => (name, Some(index.parse::<usize>().ok()?)),
+        None => (last, None),
+    };
+    let value = at.entry(name).or_insert(toml::Value::Float(0.0));
+    match index {
+        Some(i) => value.as_array_mut()?.get_mut(i),
+        None => Some(value),
     }
 }
 
@@ -502,34 +576,101 @@ mod tests {
     /// `table` with the integer at `key` (the first element, for a list) set to `value`.
     fn with_whole(table: &toml::Table, key: &str, value: i64) -> String {
         let mut table = table.clone();
-        let (tables, last) = key.rsplit_once('.').map_or((None, key), |(t, l)| (Some(t), l));
-        let mut at = &mut table;
-        for part in tables.into_iter().flat_map(|t| t.split('.')) {
-            at = at.get_mut(part).and_then(toml::Value::as_table_mut).unwrap();
-        }
-        match at.get_mut(last).unwrap() {
+        match value_at(&mut table, key).unwrap() {
             toml::Value::Array(a) => a[0] = toml::Value::Integer(value),
             v => *v = toml::Value::Integer(value),
         }
         toml::to_string(&table).unwrap()
     }
 
+    /// Every float in the shipped files, by dotted key (a list's elements as `key[i]`).
+    fn number_keys(table: &toml::Table, prefix: &str, found: &mut Vec<String>) {
+        for (key, value) in table {
+            let key = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
+            match value {
+                toml::Value::Float(_) => found.push(key),
+                toml::Value::Array(a) => {
+                    found.extend(a.iter().enumerate().filter(|(_, v)| v.is_float()).map(|(i, _)| format!("{key}[{i}]")))
+                }
+                toml::Value::Table(t) => number_keys(t, &key, found),
+                _ => {}
+            }
+        }
+    }
+
+    /// Loading one file's text: parse and check.
+    type Load<'a> = Box<dyn Fn(&Path, &str) -> Result<(), ConfigError> + 'a>;
+
+    /// The shipped files, each with how its text is loaded.
+    fn shipped_files(system: &SystemFile) -> Vec<(PathBuf, Load<'_>)> {
+        let (system_file, _) = shipped_system();
+        let dir = system_file.parent().unwrap().to_path_buf();
+        let profile = |name: &str| {
+            let check = move |p: &Path, t: &str| {
+                parse_checked::<ProfileConfig>(p, t, &|c| validate::profile(p, c, system)).map(|_| ())
+            };
+            (dir.join(format!("profiles/{name}.toml")), Box::new(check) as Load)
+        };
+        vec![
+            (system_file.clone(), Box::new(|p, t| parse_system(p, t).map(|_| ()))),
+            profile("tuned"),
+            profile("paper"),
+            (
+                dir.join("world/standard.toml"),
+                Box::new(|p, t| parse_checked::<WorldConfig>(p, t, &|w| validate::world(p, w)).map(|_| ())),
+            ),
+        ]
+    }
+
+    /// NaN reaches the flight core through no key (TOML writes it `nan`), and a number key of
+    /// the wrong type or missing says what it allows, as one out of range does.
+    #[test]
+    fn every_number_key_refuses_nan_and_when_of_the_wrong_type_or_missing_says_what_it_allows() {
+        let (system_file, system_text) = shipped_system();
+        let system: SystemFile = parse_toml(&system_file, &system_text).unwrap();
+        let mut checked = 0;
+        for (file, check) in shipped_files(&system) {
+            let table: toml::Table = std::fs::read_to_string(&file).unwrap().parse().unwrap();
+            let mut keys = Vec::new();
+            number_keys(&table, "", &mut keys);
+            for key in keys {
+                let with = |value: Option<toml::Value>| {
+                    let mut table = table.clone();
+                    match value {
+                        Some(v) => *value_at(&mut table, &key).unwrap() = v,
+                        None => {
+                            let (tables, last) = key.rsplit_once('.').unwrap_or(("", &key));
+                            let mut at = &mut table;
+                            for part in tables.split('.').filter(|p| !p.is_empty()) {
+                                at = at[part].as_table_mut().unwrap();
+                            }
+                            at.remove(last);
+                        }
+                    }
+                    check(&file, &toml::to_string(&table).unwrap()).unwrap_err()
+                };
+                let refused = with(Some(toml::Value::Float(f64::NAN)));
+                let ConfigError::Invalid { key: named, allowed, .. } = &refused else {
+                    panic!("`{key}` = nan in {}: {refused}", file.display())
+                };
+                assert_eq!(named, key.split('[').next().unwrap(), "{refused}");
+                let wrong_type = with(Some(toml::Value::String("fast".into()))).to_string();
+                assert_says(&wrong_type, &[&format!("key `{key}`"), "expected a number (like 1.5)", allowed]);
+                if !key.contains('[') {
+                    assert_says(&with(None).to_string(), &[&format!("key `{key}`"), "missing", allowed]);
+                }
+                checked += 1;
+            }
+        }
+        assert!(checked > 150, "only {checked} number keys");
+    }
+
     #[test]
     fn every_whole_number_key_refused_says_what_it_allows() {
         let (system_file, system_text) = shipped_system();
         let system: SystemFile = parse_toml(&system_file, &system_text).unwrap();
-        let dir = system_file.parent().unwrap();
-        type Check<'a> = Box<dyn Fn(&Path, &str) -> Result<(), ConfigError> + 'a>;
-        let files: [(PathBuf, Check); 3] = [
-            (system_file.clone(), Box::new(|p, t| parse_system(p, t).map(|_| ()))),
-            (
-                dir.join("profiles/tuned.toml"),
-                Box::new(|p, t| validate::profile(p, &parse_toml::<ProfileConfig>(p, t)?, &system)),
-            ),
-            (dir.join("world/standard.toml"), Box::new(|p, t| validate::world(p, &parse_toml::<WorldConfig>(p, t)?))),
-        ];
         let mut checked = 0;
-        for (file, check) in &files {
+        for (file, check) in &shipped_files(&system) {
             let table: toml::Table = std::fs::read_to_string(file).unwrap().parse().unwrap();
             let mut keys = Vec::new();
             whole_number_keys(&table, "", &mut keys);
@@ -543,6 +684,6 @@ mod tests {
                 }
             }
         }
-        assert_eq!(checked, 2 * 23, "every whole-number key, twice");
+        assert_eq!(checked, 2 * 24, "every whole-number key of the four files (the profiles have one each), twice");
     }
 }
