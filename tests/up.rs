@@ -538,6 +538,18 @@ fn a_driver_that_outlives_its_sigkill_is_given_up_and_left_behind_and_up_still_e
         assert!(s["processes"][other]["left_behind"].is_null(), "{other}: {}", s["processes"][other]);
     }
     assert!(processes_of(&inst).iter().all(|(pid, _)| *pid == mocap), "{:?}", processes_of(&inst));
+    // While it is there, the next `up` on the instance refuses and names it, as `check` does.
+    let out = quadpipe(&["up", "--instance", &inst, "--duration", "1", "--json"]);
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&format!("stuck in the kernel: mocap pid {mocap}")), "{err}");
+    let out = quadpipe(&["check", "--instance", &inst, "--json"]);
+    let checks: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{e}: {out:?}"));
+    let finding = checks["checks"].as_array().unwrap().iter().find(|c| c["check"] == "instance").unwrap().clone();
+    assert!(
+        finding["found"].as_str().unwrap().contains(&format!("stuck in the kernel: mocap pid {mocap}")),
+        "{finding}"
+    );
     drop(frozen);
     common::until("the thawed mocap gone", Duration::from_secs(10), || processes_of(&inst).is_empty());
 

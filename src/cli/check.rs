@@ -728,8 +728,11 @@ fn instance_residue(instance: &str, clean: bool) -> Finding {
         describe_clean(nodes, &segment, before.saturating_sub(after))
     });
     let census = ipc::node_census(instance).map_err(|e| e.to_string());
-    let stopped = quadpipe_inject::kill::stopped_service_processes(instance);
-    judge_instance(instance, census, &stopped, &ipc::residual_files(instance), cleaned.as_deref())
+    let wont_stop = WontStop {
+        stopped: quadpipe_inject::kill::stopped_service_processes(instance),
+        stuck: quadpipe_inject::kill::stuck_service_processes(instance),
+    };
+    judge_instance(instance, census, &wont_stop, &ipc::residual_files(instance), cleaned.as_deref())
 }
 
 fn describe_clean(nodes: Result<ipc::Cleanup, String>, segment: &ipc::ResidueRemoval, files_removed: usize) -> String {
@@ -753,10 +756,19 @@ fn describe_clean(nodes: Result<ipc::Cleanup, String>, segment: &ipc::ResidueRem
     format!("--clean removed {nodes}, {files_removed} file(s){segment}")
 }
 
+/// The instance's service processes SIGTERM will not end, as `NAME pid N`.
+#[derive(Default)]
+struct WontStop {
+    /// Stopped by a signal.
+    stopped: Vec<String>,
+    /// In uninterruptible sleep (stuck in the kernel).
+    stuck: Vec<String>,
+}
+
 fn judge_instance(
     instance: &str,
     census: Result<ipc::NodeCensus, String>,
-    stopped: &[String],
+    wont_stop: &WontStop,
     files: &[String],
     cleaned: Option<&str>,
 ) -> Finding {
@@ -812,16 +824,28 @@ fn judge_instance(
             ),
         );
     }
-    if !census.alive.is_empty() && !stopped.is_empty() {
+    if !census.alive.is_empty() && !wont_stop.stopped.is_empty() {
         return Finding::warn(
             CHECK,
             format!(
                 "instance {instance} is running: {} process(es) ({}), but stopped by a signal: {}{cleaned}",
                 census.alive.len(),
                 census.alive.join(", "),
-                stopped.join(", ")
+                wont_stop.stopped.join(", ")
             ),
             format!("a stopped process does not end on SIGTERM until continued: {}", super::up::CONTINUE_OR_KILL),
+        );
+    }
+    if !census.alive.is_empty() && !wont_stop.stuck.is_empty() {
+        return Finding::warn(
+            CHECK,
+            format!(
+                "instance {instance} is running: {} process(es) ({}), but stuck in the kernel: {}{cleaned}",
+                census.alive.len(),
+                census.alive.join(", "),
+                wont_stop.stuck.join(", ")
+            ),
+            format!("a process {}", super::up::STUCK),
         );
     }
     if !census.alive.is_empty() {
@@ -893,7 +917,7 @@ mod tests {
             "--clean removed 2 dead process(es)' resources, and what 2 more left that iceoryx2 could not remove, 9 file(s)"
         );
         let dead = Ok(ipc::NodeCensus { dead: 1, ..Default::default() });
-        let after_clean = judge_instance("main", dead, &[], &[], Some(&text));
+        let after_clean = judge_instance("main", dead, &WontStop::default(), &[], Some(&text));
         assert!(after_clean.advice.unwrap().contains("could not remove them"), "no second --clean offered");
         assert_eq!(size_text(64 << 10), "64 KiB");
     }
@@ -982,18 +1006,32 @@ mod tests {
                 undefined: 0,
             })
         };
-        let unreadable = judge_instance("main", census(&[], 0, 2), &[], &["/dev/shm/qp_main_x".into()], None);
+        let unreadable =
+            judge_instance("main", census(&[], 0, 2), &WontStop::default(), &["/dev/shm/qp_main_x".into()], None);
         assert_eq!(unreadable.verdict, Verdict::Warn);
         assert!(!unreadable.advice.unwrap().contains("`quadpipe check"), "no --clean offered");
-        let dead = judge_instance("main", census(&["quadpipe-spy"], 1, 0), &[], &[], None);
+        let dead = judge_instance("main", census(&["quadpipe-spy"], 1, 0), &WontStop::default(), &[], None);
         assert!(dead.found.starts_with("1 process(es)") && dead.advice.unwrap().contains("--clean"));
-        assert_eq!(judge_instance("main", census(&["quadpipe-control"], 0, 0), &[], &[], None).verdict, Verdict::Ok);
-        let stopped = judge_instance("main", census(&["quadpipe-mocap"], 0, 0), &["mocap pid 7".into()], &[], None);
+        assert_eq!(
+            judge_instance("main", census(&["quadpipe-control"], 0, 0), &WontStop::default(), &[], None).verdict,
+            Verdict::Ok
+        );
+        let stopped_mocap = WontStop { stopped: vec!["mocap pid 7".into()], ..Default::default() };
+        let stopped = judge_instance("main", census(&["quadpipe-mocap"], 0, 0), &stopped_mocap, &[], None);
         assert_eq!(stopped.verdict, Verdict::Warn);
         assert!(stopped.found.contains("mocap pid 7") && stopped.advice.unwrap().contains("kill -CONT"));
-        let left = judge_instance("main", census(&[], 0, 0), &[], &["/dev/shm/qp_main_x".into()], None);
+        let stuck_mocap = WontStop { stuck: vec!["mocap pid 7".into()], ..Default::default() };
+        let stuck = judge_instance("main", census(&["quadpipe-mocap"], 0, 0), &stuck_mocap, &[], None);
+        assert_eq!(stuck.verdict, Verdict::Warn);
+        assert!(stuck.found.contains("stuck in the kernel: mocap pid 7"), "{}", stuck.found);
+        assert!(stuck.advice.unwrap().contains("no signal ends"));
+        let left =
+            judge_instance("main", census(&[], 0, 0), &WontStop::default(), &["/dev/shm/qp_main_x".into()], None);
         assert_eq!(left.verdict, Verdict::Warn);
-        assert_eq!(judge_instance("main", census(&[], 0, 0), &[], &[], None).verdict, Verdict::Ok);
-        assert_eq!(judge_instance("main", Err("denied".into()), &[], &[], None).verdict, Verdict::Warn);
+        assert_eq!(judge_instance("main", census(&[], 0, 0), &WontStop::default(), &[], None).verdict, Verdict::Ok);
+        assert_eq!(
+            judge_instance("main", Err("denied".into()), &WontStop::default(), &[], None).verdict,
+            Verdict::Warn
+        );
     }
 }

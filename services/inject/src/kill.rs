@@ -59,11 +59,24 @@ pub fn find_service_processes(name: &str, instance: &str) -> Result<Vec<u32>, In
 /// The instance's service processes stopped by a signal, as `NAME pid N` (a freeze whose
 /// injector was killed, a debugger): they do not end on SIGTERM until they are continued.
 pub fn stopped_service_processes(instance: &str) -> Vec<String> {
+    service_processes_in_state(instance, 'T')
+}
+
+/// The instance's service processes in uninterruptible sleep, as `NAME pid N`: stuck in the
+/// kernel (a hung device, a frozen cgroup), no signal ends them until the kernel lets them go.
+/// (One caught in a short wait on its disk reads so too.)
+pub fn stuck_service_processes(instance: &str) -> Vec<String> {
+    service_processes_in_state(instance, 'D')
+}
+
+fn service_processes_in_state(instance: &str, state: char) -> Vec<String> {
     crate::PROCESS_TARGETS
         .iter()
         .flat_map(|name| {
             let pids = find_service_processes(name, instance).unwrap_or_default();
-            pids.into_iter().filter(|pid| process_state(*pid) == Some('T')).map(move |pid| format!("{name} pid {pid}"))
+            pids.into_iter()
+                .filter(|pid| process_state(*pid) == Some(state))
+                .map(move |pid| format!("{name} pid {pid}"))
         })
         .collect()
 }

@@ -505,17 +505,27 @@ impl<'a> Run<'a> {
     }
 }
 
-/// Names the instance's service processes stopped by a signal, for a refusal.
+/// Names the instance's service processes that SIGTERM will not end (stopped by a signal, or
+/// stuck in the kernel), for a refusal.
 fn stopped_services_of(instance: &str) -> String {
     let stopped = quadpipe_inject::kill::stopped_service_processes(instance);
-    if stopped.is_empty() {
-        return String::new();
+    let stuck = quadpipe_inject::kill::stuck_service_processes(instance);
+    let mut said = String::new();
+    if !stopped.is_empty() {
+        said += &format!(
+            ", some stopped by a signal, which will not end on SIGTERM until continued: {} ({CONTINUE_OR_KILL})",
+            stopped.join(", ")
+        );
     }
-    format!(
-        ", some stopped by a signal, which will not end on SIGTERM until continued: {} ({CONTINUE_OR_KILL})",
-        stopped.join(", ")
-    )
+    if !stuck.is_empty() {
+        said += &format!(", some stuck in the kernel: {} ({STUCK})", stuck.join(", "));
+    }
+    said
 }
+
+/// What a process in uninterruptible sleep waits for.
+pub(super) const STUCK: &str = "in uninterruptible sleep, which no signal ends until the kernel lets it go: free the \
+                                device it waits on, or thaw its cgroup";
 
 /// What to do with a stopped process.
 pub(super) const CONTINUE_OR_KILL: &str = "`kill -CONT PID` lets it go on, `kill -KILL PID` ends it";
