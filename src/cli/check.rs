@@ -824,29 +824,27 @@ fn judge_instance(
             ),
         );
     }
-    if !census.alive.is_empty() && !wont_stop.stopped.is_empty() {
-        return Finding::warn(
-            CHECK,
-            format!(
-                "instance {instance} is running: {} process(es) ({}), but stopped by a signal: {}{cleaned}",
-                census.alive.len(),
-                census.alive.join(", "),
-                wont_stop.stopped.join(", ")
-            ),
+    let wont_end = [
+        (
+            &wont_stop.stopped,
+            "stopped by a signal",
             format!("a stopped process does not end on SIGTERM until continued: {}", super::up::CONTINUE_OR_KILL),
-        );
-    }
-    if !census.alive.is_empty() && !wont_stop.stuck.is_empty() {
-        return Finding::warn(
-            CHECK,
-            format!(
-                "instance {instance} is running: {} process(es) ({}), but stuck in the kernel: {}{cleaned}",
-                census.alive.len(),
-                census.alive.join(", "),
-                wont_stop.stuck.join(", ")
-            ),
-            format!("a process {}", super::up::STUCK),
-        );
+        ),
+        (&wont_stop.stuck, "stuck in the kernel", format!("a process {}", super::up::STUCK)),
+    ];
+    for (processes, how, advice) in wont_end {
+        if !census.alive.is_empty() && !processes.is_empty() {
+            return Finding::warn(
+                CHECK,
+                format!(
+                    "instance {instance} is running: {} process(es) ({}), but {how}: {}{cleaned}",
+                    census.alive.len(),
+                    census.alive.join(", "),
+                    processes.join(", ")
+                ),
+                advice,
+            );
+        }
     }
     if !census.alive.is_empty() {
         return Finding::ok(
