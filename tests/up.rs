@@ -508,16 +508,33 @@ impl Drop for Frozen {
     }
 }
 
+/// Starts `up` hovering for `duration` s and, once it flies, freezes its `service` process:
+/// `None` (`up` finished, why said) where there is no cgroup-v1 freezer.
+fn up_with_a_frozen(inst: &str, duration: &str, service: &str) -> Option<(Child, u32, Frozen)> {
+    let (child, pid) = flying_up(inst, duration, service);
+    let Some(frozen) = Frozen::freeze(pid, inst) else {
+        eprintln!("no cgroup-v1 freezer here (/sys/fs/cgroup/freezer): a process stuck in the kernel cannot be made");
+        drop(finish(child));
+        return None;
+    };
+    Some((child, pid, frozen))
+}
+
+/// Thaws the frozen process (its pending SIGKILL then ends it), waits until the instance has no
+/// process left, and checks that the next `up` on it runs and leaves nothing behind.
+fn thaw_then_the_next_up_is_clean(frozen: Frozen, inst: &str) {
+    drop(frozen);
+    common::until("the thawed process gone", Duration::from_secs(10), || processes_of(inst).is_empty());
+    let (code, s, stderr) = finish(spawn_up(&up_args(inst, "hover", "2")));
+    assert_eq!(code, Some(0), "the next up: {stderr}");
+    assert_clean(inst, &s);
+}
+
 #[test]
 fn a_driver_that_outlives_its_sigkill_is_given_up_and_left_behind_and_up_still_ends() {
     let _one = common::one_up_at_a_time();
     let inst = instance("mocapstuck");
-    let (child, mocap) = flying_up(&inst, "8", "mocap");
-    let Some(frozen) = Frozen::freeze(mocap, "mocapstuck") else {
-        eprintln!("no cgroup-v1 freezer here (/sys/fs/cgroup/freezer): a process stuck in the kernel cannot be made");
-        drop(finish(child));
-        return;
-    };
+    let Some((child, mocap, frozen)) = up_with_a_frozen(&inst, "8", "mocap") else { return };
     let started = Instant::now();
     // supervisor.driver_stall_s 1 s, then stop_timeout_s 2 s after its SIGKILL.
     wait_for_log(&inst, "mocap not exited 2s after SIGKILL", Duration::from_secs(10));
@@ -550,24 +567,14 @@ fn a_driver_that_outlives_its_sigkill_is_given_up_and_left_behind_and_up_still_e
         finding["found"].as_str().unwrap().contains(&format!("stuck in the kernel: mocap pid {mocap}")),
         "{finding}"
     );
-    drop(frozen);
-    common::until("the thawed mocap gone", Duration::from_secs(10), || processes_of(&inst).is_empty());
-
-    let (code, s, stderr) = finish(spawn_up(&up_args(&inst, "hover", "2")));
-    assert_eq!(code, Some(0), "the next up: {stderr}");
-    assert_clean(&inst, &s);
+    thaw_then_the_next_up_is_clean(frozen, &inst);
 }
 
 #[test]
 fn a_control_that_outlives_its_sigkill_counts_as_dead_and_ends_the_run() {
     let _one = common::one_up_at_a_time();
     let inst = instance("controlstuck");
-    let (child, control) = flying_up(&inst, "20", "control");
-    let Some(frozen) = Frozen::freeze(control, "controlstuck") else {
-        eprintln!("no cgroup-v1 freezer here (/sys/fs/cgroup/freezer): a process stuck in the kernel cannot be made");
-        drop(finish(child));
-        return;
-    };
+    let Some((child, control, frozen)) = up_with_a_frozen(&inst, "20", "control") else { return };
     // Silent 0.5 s (supervisor.control_stall_s), SIGKILLed, given up 2 s later, then 2 s of grace.
     let (code, s, stderr) = finish_within(child, Duration::from_secs(30));
     assert_ne!(code, Some(0), "{stderr}");
@@ -581,12 +588,7 @@ fn a_control_that_outlives_its_sigkill_counts_as_dead_and_ends_the_run() {
     assert_passed_through_on_the_watchdog(&s);
     let left = s["processes"]["control"]["left_behind"].as_str().unwrap_or_else(|| panic!("{}", s["processes"]));
     assert!(left.contains(&format!("left behind as pid {control}")), "{left}");
-    drop(frozen);
-    common::until("the thawed control gone", Duration::from_secs(10), || processes_of(&inst).is_empty());
-
-    let (code, s, stderr) = finish(spawn_up(&up_args(&inst, "hover", "2")));
-    assert_eq!(code, Some(0), "the next up: {stderr}");
-    assert_clean(&inst, &s);
+    thaw_then_the_next_up_is_clean(frozen, &inst);
 }
 
 /// Exit 2 is a bad argument or configuration: a restart would fail the same way, so none is
