@@ -11,6 +11,7 @@ use crate::msg::{
     FaultCommand, FcOutput, PoseSample, PwmCommand, RcSample, ServoGoal, ServoStatus, SimTruth, Stamped, Telemetry,
     TuneCommand,
 };
+use crate::newest::NewestSamples;
 use crate::record::CycleRecord;
 use core::marker::PhantomData;
 use iceoryx2::config::Config as IoxConfig;
@@ -411,8 +412,9 @@ pub fn drain<T: Payload>(subscriber: &Subscriber<Svc, T, ()>, buf: &mut [T], max
     (kept, overflowed)
 }
 
-/// Publishers of one subscription whose sequences are accounted (real publishers, their
-/// restarts and test publishers together).
+/// Publishers of one subscription whose sequences are accounted at a time (real publishers,
+/// their restarts and test publishers together); beyond them, the one heard from least recently
+/// is retired to make room.
 pub const TRACKED_PUBLISHERS: usize = 16;
 
 /// Per-publisher sequence accounting of one subscription: what was received, and how many
@@ -420,7 +422,10 @@ pub const TRACKED_PUBLISHERS: usize = 16;
 #[derive(Debug, Clone, Copy, Default)]
 pub struct SeqTracker {
     publishers: [Option<PublisherSeq>; TRACKED_PUBLISHERS],
-    /// Samples from more publishers than tracked.
+    /// Publishers retired to make room, and the samples missing from their sequences.
+    retired_publishers: u64,
+    retired_lost: u64,
+    /// Samples whose publisher could not be tracked at all (none while `TRACKED_PUBLISHERS` > 0).
     pub untracked: u64,
     pub received: u64,
     /// Samples received but not passed on (more than a cycle takes).
@@ -429,67 +434,85 @@ pub struct SeqTracker {
 
 #[derive(Debug, Clone, Copy)]
 struct PublisherSeq {
-    id: UniquePublisherId,
+    /// `UniquePublisherId::value`.
+    id: u128,
     first: u64,
     last: u64,
     received: u64,
+    /// The tracker's `received` at this publisher's last sample.
+    last_seen: u64,
+}
+
+impl PublisherSeq {
+    fn lost(&self) -> u64 {
+        (self.last - self.first + 1).saturating_sub(self.received)
+    }
 }
 
 impl SeqTracker {
     /// Accounts one sample with sequence number `seq` from publisher `id`.
     pub fn note(&mut self, id: UniquePublisherId, seq: u64) {
+        self.note_from(id.value(), seq);
+    }
+
+    fn note_from(&mut self, id: u128, seq: u64) {
         self.received += 1;
+        let seen = self.received;
         if let Some(p) = self.publishers.iter_mut().flatten().find(|p| p.id == id) {
             p.first = p.first.min(seq);
             p.last = p.last.max(seq);
             p.received += 1;
+            p.last_seen = seen;
             return;
         }
-        match self.publishers.iter_mut().find(|p| p.is_none()) {
-            Some(slot) => *slot = Some(PublisherSeq { id, first: seq, last: seq, received: 1 }),
-            None => self.untracked += 1,
+        // A free slot (last seen 0), else the publisher heard from least recently.
+        let Some(slot) = (0..TRACKED_PUBLISHERS).min_by_key(|&i| self.publishers[i].map_or(0, |p| p.last_seen)) else {
+            self.untracked += 1;
+            return;
+        };
+        if let Some(retired) = self.publishers[slot].take() {
+            self.retired_publishers += 1;
+            self.retired_lost += retired.lost();
         }
+        self.publishers[slot] = Some(PublisherSeq { id, first: seq, last: seq, received: 1, last_seen: seen });
     }
 
-    /// Samples missing from the tracked publishers' sequences since each was first seen.
+    /// Samples missing from each publisher's sequence while it was tracked.
     pub fn lost(&self) -> u64 {
-        self.publishers.iter().flatten().map(|p| (p.last - p.first + 1).saturating_sub(p.received)).sum()
+        self.retired_lost + self.publishers.iter().flatten().map(PublisherSeq::lost).sum::<u64>()
     }
 
-    pub fn publishers(&self) -> usize {
-        self.publishers.iter().flatten().count()
+    /// Publishers seen (one retired and then heard from again counts twice).
+    pub fn publishers(&self) -> u64 {
+        self.retired_publishers + self.publishers.iter().flatten().count() as u64
     }
 }
 
-/// Takes every waiting sample (up to `max_total`) and accounts each in `tracker`. `buf` keeps
-/// the *newest* `buf.len()` of them (an older one is overwritten when more arrive: in a flood
-/// the latest real sample must survive), in no particular order; the rest count as overflow.
-/// Returns (kept, overflowed).
-pub fn drain_tracked<T: Payload + Stamped>(
+/// [`NewestSamples`] of one subscription, by publisher.
+pub type NewestReceived<T, const N: usize> = NewestSamples<T, UniquePublisherId, N>;
+
+/// Takes every waiting sample (up to `max_total`), accounts each in `tracker` and pushes it into
+/// `into`, which keeps the newest (and each publisher's newest: iceoryx2 hands out one
+/// publisher's waiting samples before the next one's, and in a flood from one the latest real
+/// sample must survive). The samples it evicts to make room count as overflow.
+pub fn drain_tracked<T: Payload + Stamped, const N: usize>(
     subscriber: &Subscriber<Svc, T, ()>,
-    buf: &mut [T],
+    into: &mut NewestReceived<T, N>,
     max_total: usize,
     tracker: &mut SeqTracker,
-) -> (usize, u64) {
-    let mut taken = 0usize;
+) {
+    let evicted_before = into.evicted();
     for _ in 0..max_total {
         match subscriber.receive() {
             Ok(Some(sample)) => {
                 let payload = *sample.payload();
                 tracker.note(sample.origin(), payload.seq());
-                if !buf.is_empty() {
-                    let slot = taken % buf.len();
-                    buf[slot] = payload;
-                }
-                taken += 1;
+                into.push(sample.origin(), payload);
             }
             Ok(None) | Err(_) => break,
         }
     }
-    let kept = taken.min(buf.len());
-    let overflowed = (taken - kept) as u64;
-    tracker.overflowed += overflowed;
-    (kept, overflowed)
+    tracker.overflowed += into.evicted() - evicted_before;
 }
 
 /// What [`remove_instance_residue`] did.
@@ -724,6 +747,60 @@ pub fn residual_files(instance: &str) -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_full_seq_tracker_retires_the_publisher_heard_from_least_recently_and_keeps_its_losses() {
+        let mut tracker = SeqTracker::default();
+        let (driver, restarted_driver) = (1, 2);
+        tracker.note_from(driver, 1);
+        let mut driver_seq = 1;
+        // One more inject run than there are slots, each losing one sample, while the driver
+        // goes on publishing (losing one sample once).
+        for run in 0..TRACKED_PUBLISHERS as u128 + 1 {
+            tracker.note_from(100 + run, 1);
+            tracker.note_from(100 + run, 3);
+            driver_seq += if run == 8 { 2 } else { 1 };
+            tracker.note_from(driver, driver_seq);
+        }
+        tracker.note_from(restarted_driver, 1);
+        tracker.note_from(restarted_driver, 4);
+        assert_eq!(tracker.lost(), 17 + 1 + 2, "every inject run's loss, the driver's, the restarted driver's");
+        assert_eq!(tracker.publishers(), 19, "the driver, never retired, counted once");
+        assert_eq!(tracker.untracked, 0);
+        assert_eq!(tracker.received, 1 + 17 * 3 + 2);
+    }
+
+    #[test]
+    fn a_drain_keeps_the_real_publisher_s_newest_sample_through_a_flood_from_another() {
+        let instance = format!("t{}ipcflood", std::process::id() % 100_000);
+        // Dropped after the bus, also when an assertion fails.
+        let _residue = InstanceResidue(instance.clone());
+        let bus = Bus::open(&instance, "flood-test").unwrap();
+        // iceoryx2 hands out one publisher's samples before the next one's, in the order of their
+        // connections: both orders.
+        for real_connects_first in [true, false] {
+            let subscriber = bus.subscriber(&POSE).unwrap();
+            let (real, flood) = if real_connects_first {
+                let real = bus.publisher(&POSE).unwrap();
+                (real, bus.publisher(&POSE).unwrap())
+            } else {
+                let flood = bus.publisher(&POSE).unwrap();
+                (bus.publisher(&POSE).unwrap(), flood)
+            };
+            publish(&real, &PoseSample { seq: 1000, ..PoseSample::default() }).unwrap();
+            for seq in 1..=40 {
+                publish(&flood, &PoseSample { seq, ..PoseSample::default() }).unwrap();
+            }
+            let mut kept = NewestReceived::<PoseSample, 32>::default();
+            let mut tracker = SeqTracker::default();
+            drain_tracked(&subscriber, &mut kept, 256, &mut tracker);
+            let mut seqs: Vec<u64> = kept.as_slice().iter().map(|p| p.seq).collect();
+            seqs.sort();
+            let newest_flood: Vec<u64> = (10..=40).collect();
+            assert_eq!(seqs, [newest_flood.as_slice(), &[1000]].concat(), "real first: {real_connects_first}");
+            assert_eq!((tracker.received, tracker.overflowed), (41, 9));
+        }
+    }
 
     #[test]
     fn an_instance_s_files_are_told_from_those_of_an_instance_whose_name_begins_the_same() {

@@ -19,6 +19,7 @@ pub mod ipc;
 pub mod keyframe;
 pub mod kinematics;
 pub mod msg;
+pub mod newest;
 pub mod pipeline;
 pub mod poll;
 pub mod process;

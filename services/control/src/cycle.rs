@@ -5,15 +5,15 @@ use crate::latency::{Stage, StageHistograms};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use quadpipe_shared::config::Config;
-use quadpipe_shared::ipc::{self, Bus, IpcError, Loan, SeqTracker, Svc};
+use quadpipe_shared::ipc::{self, Bus, IpcError, Loan, NewestReceived, SeqTracker, Svc};
 use quadpipe_shared::msg::{PoseSample, PwmCommand, RcSample, ServoGoal, ServoStatus, Telemetry, TuneCommand};
 use quadpipe_shared::pipeline::{MAX_SAMPLES_PER_CYCLE, MAX_TUNES_PER_CYCLE};
 use quadpipe_shared::process::monotonic_ns;
 use quadpipe_shared::{Inputs, Outputs, Pipeline};
 
 /// Samples drained per input per drain at most: a whole subscriber buffer, so that a drain
-/// always empties it (the core takes the newest `MAX_SAMPLES_PER_CYCLE`; the rest count as
-/// overflow).
+/// always empties it (the cycle keeps the newest `MAX_SAMPLES_PER_CYCLE` of all its drains; the
+/// rest count as overflow).
 const DRAIN_LIMIT: usize = 256;
 /// Time a warm-up stage must have left before the deadline to start: a stage took up to
 /// ~10 µs here (p99 of draining the inputs, of loaning the outputs, of the rehearsal step,
@@ -22,6 +22,15 @@ const DRAIN_LIMIT: usize = 256;
 const WARM_UP_STAGE_RESERVE_NS: u64 = 10_000;
 /// A warm-up stage (a few µs of work) that took longer than this stalled.
 pub const WARM_UP_STALL_NS: u64 = 100_000;
+
+/// The time a warm-up stage must have left before the deadline to start: half the rehearsal's
+/// lead at most, so that a short lead still rehearses; the whole reserve without a rehearsal.
+fn warm_up_reserve_ns(rehearse_lead_ns: u64) -> u64 {
+    match rehearse_lead_ns / 2 {
+        0 => WARM_UP_STAGE_RESERVE_NS,
+        half_lead => WARM_UP_STAGE_RESERVE_NS.min(half_lead),
+    }
+}
 
 pub struct Ports {
     pose: Subscriber<Svc, PoseSample, ()>,
@@ -126,6 +135,7 @@ impl ControlLoop {
     }
 
     pub fn new(cfg: &Config, ports: Ports) -> Self {
+        let rehearse_lead_ns = quadpipe_shared::s_to_ns(cfg.control_loop.rehearse_us * 1e-6);
         Self {
             ports,
             pipeline: Pipeline::new(cfg),
@@ -138,10 +148,8 @@ impl ControlLoop {
             warm_ups: 0,
             warm_up_stages_cut: 0,
             warm_up_stalls: [0; 4],
-            // Half the rehearsal's lead at most, so that a short lead still rehearses.
-            warm_up_reserve_ns: WARM_UP_STAGE_RESERVE_NS
-                .min(quadpipe_shared::s_to_ns(cfg.control_loop.rehearse_us * 1e-6) / 2),
-            rehearse_lead_ns: quadpipe_shared::s_to_ns(cfg.control_loop.rehearse_us * 1e-6),
+            warm_up_reserve_ns: warm_up_reserve_ns(rehearse_lead_ns),
+            rehearse_lead_ns,
             inputs: InputBuffers::default(),
             loans: Loans::default(),
             last_source_stamp: 0,
@@ -221,14 +229,10 @@ impl ControlLoop {
 
     fn drain_inputs(&mut self) {
         let (t, b, p) = (&mut self.traffic, &mut self.inputs, &self.ports);
-        let got = ipc::drain_tracked(&p.pose, &mut b.poses[b.n[0]..], DRAIN_LIMIT, &mut t.inputs[0]);
-        b.add_overflow(0, got);
-        let got = ipc::drain_tracked(&p.rc, &mut b.rc[b.n[1]..], DRAIN_LIMIT, &mut t.inputs[1]);
-        b.add_overflow(1, got);
-        let got = ipc::drain_tracked(&p.servo, &mut b.servo[b.n[2]..], DRAIN_LIMIT, &mut t.inputs[2]);
-        b.add_overflow(2, got);
-        let got = ipc::drain_tracked(&p.tune, &mut b.tune[b.n[3]..], DRAIN_LIMIT, &mut t.inputs[3]);
-        b.add_overflow(3, got);
+        ipc::drain_tracked(&p.pose, &mut b.poses, DRAIN_LIMIT, &mut t.inputs[0]);
+        ipc::drain_tracked(&p.rc, &mut b.rc, DRAIN_LIMIT, &mut t.inputs[1]);
+        ipc::drain_tracked(&p.servo, &mut b.servo, DRAIN_LIMIT, &mut t.inputs[2]);
+        ipc::drain_tracked(&p.tune, &mut b.tune, DRAIN_LIMIT, &mut t.inputs[3]);
     }
 
     /// Runs one cycle that was scheduled to start at `scheduled_ns` and woke at `wake_ns`.
@@ -236,11 +240,13 @@ impl ControlLoop {
         let drain_start = monotonic_ns();
         self.drain_inputs();
         let b = &mut self.inputs;
-        // Two publishers' samples come off the bus in no particular order: check them in stamp
-        // order, as they were taken (sorting a slice in place allocates nothing).
-        b.poses[..b.n[0]].sort_unstable_by_key(|p| p.stamp_ns);
-        b.rc[..b.n[1]].sort_unstable_by_key(|r| r.stamp_ns);
-        b.servo[..b.n[2]].sort_unstable_by_key(|s| s.stamp_ns);
+        // Several publishers' samples come off the bus in no particular order: check them in
+        // stamp order, as they were taken; tunes too, as the last applied wins (by `seq` within
+        // a stamp).
+        b.poses.sort_by_key(|p| p.stamp_ns);
+        b.rc.sort_by_key(|r| r.stamp_ns);
+        b.servo.sort_by_key(|s| s.stamp_ns);
+        b.tune.sort_by_key(|t| (t.stamp_ns, t.seq));
         let inputs = b.as_inputs();
 
         self.last.remember(&inputs);
@@ -294,50 +300,32 @@ impl ControlLoop {
     }
 }
 
-/// The samples drained so far this cycle.
+/// The samples drained so far this cycle, the newest of each input.
+#[derive(Default)]
 struct InputBuffers {
-    poses: [PoseSample; MAX_SAMPLES_PER_CYCLE],
-    rc: [RcSample; MAX_SAMPLES_PER_CYCLE],
-    servo: [ServoStatus; MAX_SAMPLES_PER_CYCLE],
-    tune: [TuneCommand; MAX_TUNES_PER_CYCLE],
-    /// Samples kept per input: pose, rc, servo, tune.
-    n: [usize; 4],
-    overflowed: u64,
-}
-
-impl Default for InputBuffers {
-    fn default() -> Self {
-        Self {
-            poses: [PoseSample::default(); MAX_SAMPLES_PER_CYCLE],
-            rc: [RcSample::default(); MAX_SAMPLES_PER_CYCLE],
-            servo: [ServoStatus::default(); MAX_SAMPLES_PER_CYCLE],
-            tune: [TuneCommand::default(); MAX_TUNES_PER_CYCLE],
-            n: [0; 4],
-            overflowed: 0,
-        }
-    }
+    poses: NewestReceived<PoseSample, MAX_SAMPLES_PER_CYCLE>,
+    rc: NewestReceived<RcSample, MAX_SAMPLES_PER_CYCLE>,
+    servo: NewestReceived<ServoStatus, MAX_SAMPLES_PER_CYCLE>,
+    tune: NewestReceived<TuneCommand, MAX_TUNES_PER_CYCLE>,
 }
 
 impl InputBuffers {
-    fn add_overflow(&mut self, input: usize, (kept, overflowed): (usize, u64)) {
-        self.n[input] += kept;
-        self.overflowed += overflowed;
-    }
-
     /// What `step` is given: the samples kept, in the order they are in (sorted by the cycle).
     fn as_inputs(&self) -> Inputs<'_> {
         Inputs {
-            poses: &self.poses[..self.n[0]],
-            rc: &self.rc[..self.n[1]],
-            servo: &self.servo[..self.n[2]],
-            tune: &self.tune[..self.n[3]],
-            overflowed: self.overflowed,
+            poses: self.poses.as_slice(),
+            rc: self.rc.as_slice(),
+            servo: self.servo.as_slice(),
+            tune: self.tune.as_slice(),
+            overflowed: self.poses.evicted() + self.rc.evicted() + self.servo.evicted() + self.tune.evicted(),
         }
     }
 
     fn clear(&mut self) {
-        self.n = [0; 4];
-        self.overflowed = 0;
+        self.poses.clear();
+        self.rc.clear();
+        self.servo.clear();
+        self.tune.clear();
     }
 }
 
@@ -430,3 +418,61 @@ macro_rules! restamp_impl {
     )*};
 }
 restamp_impl!(PoseSample, RcSample, ServoStatus);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A control loop on a private instance, with a feeder node beside it; removes the instance
+    /// after `test`, failed or not.
+    fn with_control_loop(tag: &str, test: impl FnOnce(&mut ControlLoop, &Bus)) {
+        let instance = format!("t{}{tag}", std::process::id() % 100_000);
+        // Dropped last: after the nodes, also when `test` panics.
+        let _residue = ipc::InstanceResidue(instance.clone());
+        let bus = Bus::open(&instance, "control-under-test").unwrap();
+        let mut control = ControlLoop::new(&Config::load_default().unwrap(), Ports::open(&bus).unwrap());
+        let feed = Bus::open(&instance, "feeder").unwrap();
+        test(&mut control, &feed);
+    }
+
+    #[test]
+    fn a_flood_taken_by_an_early_drain_leaves_room_for_the_newest_samples_of_the_later_ones() {
+        with_control_loop("cyflood", |control, feed| {
+            let pose = feed.publisher(&ipc::POSE).unwrap();
+            let now = monotonic_ns();
+            let publish = |seq: u64| {
+                ipc::publish(&pose, &PoseSample { stamp_ns: now - 1_000_000 + seq, seq, ..PoseSample::default() })
+                    .unwrap()
+            };
+            for seq in 1..=40 {
+                publish(seq);
+            }
+            control.drain_inputs(); // as the warm-up does
+            publish(41);
+            control.run_cycle(now, now);
+            assert_eq!(control.last.pose.map(|p| p.seq), Some(41), "the cycle's newest pose");
+            assert_eq!(control.traffic.inputs[0].overflowed, 41 - MAX_SAMPLES_PER_CYCLE as u64);
+        });
+    }
+
+    #[test]
+    fn tunes_apply_in_stamp_order_whatever_order_they_arrived_in() {
+        with_control_loop("cytune", |control, feed| {
+            let tune = feed.publisher(&ipc::TUNE).unwrap();
+            let now = monotonic_ns();
+            for (stamp_ns, request_id) in [(now - 1_000, 2), (now - 2_000, 1)] {
+                ipc::publish(&tune, &TuneCommand { stamp_ns, seq: request_id, request_id, ..TuneCommand::default() })
+                    .unwrap();
+            }
+            control.run_cycle(now, now);
+            assert_eq!(control.pipeline.outputs().telemetry.tune_request_id, 2, "the newer tune applied last");
+        });
+    }
+
+    #[test]
+    fn without_a_rehearsal_a_warm_up_stage_keeps_its_whole_reserve() {
+        assert_eq!(warm_up_reserve_ns(0), WARM_UP_STAGE_RESERVE_NS);
+        assert_eq!(warm_up_reserve_ns(30_000), WARM_UP_STAGE_RESERVE_NS);
+        assert_eq!(warm_up_reserve_ns(8_000), 4_000);
+    }
+}
