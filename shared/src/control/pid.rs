@@ -34,7 +34,15 @@ pub struct Pid {
     measurement_rate: f64,
     last_error: f64,
     last_output_us: f64,
+    /// The part of a gain change's step that the integral did not take, bled off over
+    /// [`RETUNE_BLEND_S`] so that the new gains take over as a ramp, not a bump.
+    #[serde(default)]
+    retune_offset_us: f64,
 }
+
+/// Time constant over which a retune's remaining offset fades: slower than the attitude's
+/// response, so the change is flown as a ramp.
+pub const RETUNE_BLEND_S: f64 = 1.0;
 
 impl Pid {
     pub fn new(cfg: &PidConfig, sign: f64) -> Self {
@@ -46,6 +54,7 @@ impl Pid {
             measurement_rate: 0.0,
             last_error: 0.0,
             last_output_us: cfg.base_us,
+            retune_offset_us: 0.0,
         }
     }
 
@@ -79,6 +88,7 @@ impl Pid {
         self.measurement_rate = 0.0;
         self.last_error = 0.0;
         self.last_output_us = self.cfg.base_us;
+        self.retune_offset_us = 0.0;
     }
 
     /// Effort limits that keep the stick inside `[min_us, max_us]`.
@@ -110,11 +120,12 @@ impl Pid {
                 self.last_measurement = Some(m);
             }
         }
+        self.retune_offset_us *= (-dt / RETUNE_BLEND_S).exp();
         let c = &self.cfg;
         let p = c.kp * error;
         let d = -c.kd * self.measurement_rate;
         let ff = c.feedforward_us_per_mps * finite(input.feedforward);
-        let raw = p + self.integral + d + ff;
+        let raw = p + self.integral + self.retune_offset_us + d + ff;
         let effort = raw + self.deadband_step(raw);
         let (lo, hi) = self.effort_limits();
         let clamped = super::clamp_within(effort, lo, hi);
@@ -154,8 +165,10 @@ impl Pid {
         self.cfg.deadband_compensation_us * (effort / BLEND_US).clamp(-1.0, 1.0)
     }
 
-    /// Applies new gains and limits without a bump: the integral absorbs the change of the
-    /// proportional and derivative terms at the last error, as far as `i_limit_us` allows.
+    /// Applies new gains and limits without a bump: the change of the proportional and
+    /// derivative terms at the last error is taken up by the integral, as far as `i_limit_us`
+    /// allows and only while the integral still acts (`ki` > 0; a frozen integral would keep it
+    /// as a bias for good), and the rest by an offset that fades over [`RETUNE_BLEND_S`].
     pub fn set_gains(&mut self, kp: f64, ki: f64, kd: f64, min_us: f64, max_us: f64) {
         let dp = (self.cfg.kp - kp) * self.last_error;
         let dd = (kd - self.cfg.kd) * self.measurement_rate;
@@ -164,8 +177,18 @@ impl Pid {
         self.cfg.kd = kd;
         self.cfg.min_us = min_us;
         self.cfg.max_us = max_us;
-        let limit = self.cfg.i_limit_us;
-        self.integral = super::clamp_within(self.integral + dp + dd, -limit, limit);
+        let step = dp + dd;
+        let absorbed = if ki > 0.0 {
+            let limit = self.cfg.i_limit_us;
+            super::clamp_within(self.integral + step, -limit, limit) - self.integral
+        } else {
+            0.0
+        };
+        self.integral += absorbed;
+        self.retune_offset_us += step - absorbed;
+        if !self.retune_offset_us.is_finite() {
+            self.retune_offset_us = 0.0;
+        }
     }
 }
 
@@ -310,6 +333,43 @@ mod tests {
         let mut probe = pid;
         let after = probe.update(&PidInput { dt: 0.0, ..input(0.3) });
         assert!((after - before).abs() < 0.5, "before {before} after {after}");
+    }
+
+    /// Runs `pid` at a steady `error` for `seconds` of 1 ms updates; returns the last output.
+    fn hold(pid: &mut Pid, error: f64, seconds: f64) -> f64 {
+        let mut out = pid.last_output_us();
+        for _ in 0..(seconds * 1000.0) as usize {
+            out = pid.update(&input(error));
+        }
+        out
+    }
+
+    #[test]
+    fn a_gain_change_the_integral_cannot_take_is_bumpless_and_then_fades_into_the_new_gains() {
+        let kp_after = 150.0;
+        // A PD loop (no integral room, as the paper's profile), and an integral that does not act.
+        for (ki, i_limit_us) in [(50.0, 0.0), (0.0, 80.0)] {
+            let mut pid = Pid::new(&PidConfig { ki, i_limit_us, ..cfg() }, 1.0);
+            let before = hold(&mut pid, 0.3, 0.1);
+            pid.set_gains(kp_after, ki, 0.0, 1400.0, 1600.0);
+            let mut probe = pid;
+            let after = probe.update(&PidInput { dt: 0.0, ..input(0.3) });
+            assert!((after - before).abs() < 0.5, "ki {ki}: before {before} after {after}");
+            let first_ms = pid.update(&input(0.3));
+            assert!((first_ms - before).abs() < 0.5, "ki {ki}: a ramp, not a step: {before} then {first_ms}");
+            let settled = hold(&mut pid, 0.3, 8.0 * RETUNE_BLEND_S);
+            let new_gains_alone = 1500.0 + kp_after * 0.3;
+            assert!((settled - new_gains_alone).abs() < 0.1, "ki {ki}: {settled}, no bias left: {new_gains_alone}");
+        }
+    }
+
+    #[test]
+    fn reset_forgets_a_retunes_offset() {
+        let mut pid = Pid::new(&PidConfig { i_limit_us: 0.0, ..cfg() }, 1.0);
+        hold(&mut pid, 0.3, 0.1);
+        pid.set_gains(150.0, 50.0, 0.0, 1400.0, 1600.0);
+        pid.reset();
+        assert_eq!(pid.update(&PidInput { dt: 0.0, ..input(0.0) }), 1500.0);
     }
 
     #[test]
