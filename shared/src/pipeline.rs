@@ -22,7 +22,8 @@ use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// The most samples of one input the control loop takes per cycle; the service drains the
-/// rest and reports them as overflow.
+/// rest and reports them as overflow. Given more, `step` takes the newest and counts the rest
+/// as overflow too.
 pub const MAX_SAMPLES_PER_CYCLE: usize = 32;
 /// The most tuning commands the control loop takes per cycle.
 pub const MAX_TUNES_PER_CYCLE: usize = 8;
@@ -101,6 +102,9 @@ struct ActiveMission {
     hold_point: Vector3<f64>,
     heading: f64,
     geofence: Geofence,
+    /// The geofence holds the pickup / the dropoff (a place not tracked yet when the mission
+    /// started is added when it is first seen).
+    fenced: [bool; 2],
 }
 
 #[derive(Clone, Serialize, Deserialize)]
@@ -130,6 +134,9 @@ pub struct Pipeline {
     pose: Option<PoseEstimate>,
     pickup: Option<Vector3<f64>>,
     dropoff: Option<Vector3<f64>>,
+    /// Where the dropoff was first seen: its place, which a chased bucket moves about (SPEC §7:
+    /// within the chase range of it), so the centre of CHASE's geofence.
+    dropoff_place: Option<Vector3<f64>>,
     #[serde(with = "crate::keyframe::pod::option")]
     rc: Option<RcSample>,
     #[serde(with = "crate::keyframe::pod::option")]
@@ -168,13 +175,15 @@ impl Pipeline {
         let servo_map = ServoMap::from_config(&cfg.servo);
         let home_counts = home_servo_counts(&servo_map, &arm, cfg.servo.gripper_open_deg);
         let mission = &cfg.mission;
+        // TRANSIT judges arrival at the points it flies: at least the lowest set point.
+        let transit_target = lifted(Vector3::from(mission.transit_target_m));
         let mut pipeline = Self {
             period_s,
             failsafe_cfg: fs,
             rc_cfg: cfg.rc.clone(),
             tune_bounds: cfg.tune,
             marker_offset: Vector3::from(cfg.vehicle.marker_offset_m),
-            transit_target: Vector3::from(mission.transit_target_m),
+            transit_target,
             chase_half_range_m: mission.chase_half_range_m,
             servo_map,
             gripper_open_deg: cfg.servo.gripper_open_deg,
@@ -184,7 +193,7 @@ impl Pipeline {
             monitor: FailsafeMonitor::new(&fs),
             mode: ModeLogic::new(s_to_ns(fs.rc_mode_debounce_s)),
             transit: TransitFsm::new(
-                Vector3::from(mission.transit_target_m),
+                transit_target,
                 s_to_ns(mission.stay_s),
                 mission.reached_distance_m,
                 mission.reached_speed_mps,
@@ -202,6 +211,7 @@ impl Pipeline {
             pose: None,
             pickup: None,
             dropoff: None,
+            dropoff_place: None,
             rc: None,
             servo: None,
             mission: None,
@@ -271,9 +281,14 @@ impl Pipeline {
         self.last_now = Some(now);
         self.cycle += 1;
         let mut faults = 0u16;
-        if inputs.overflowed > 0 {
+        // Samples beyond what a cycle takes are dropped (the oldest: see `newest`) and counted
+        // with those the service could not pass.
+        let dropped = [inputs.poses.len(), inputs.rc.len(), inputs.servo.len()]
+            .iter()
+            .fold(inputs.overflowed, |n, len| n.saturating_add(len.saturating_sub(MAX_SAMPLES_PER_CYCLE) as u64));
+        if dropped > 0 {
             let overflow = &mut self.rejected[Rejection::InputOverflow as usize];
-            *overflow = overflow.saturating_add(inputs.overflowed);
+            *overflow = overflow.saturating_add(dropped);
             faults |= FaultBit::InputOverflow.mask();
         }
 
@@ -283,6 +298,7 @@ impl Pipeline {
         let mode_change = self.take_rc(now, inputs.rc);
         self.take_servo(now, inputs.servo);
         let new_pose_dt = self.take_poses(now, inputs.poses);
+        self.fence_new_places();
 
         let pose_fresh = !self.pose_gate.tracking_lost()
             && self.pose.is_some_and(|p| self.age_s(now, p.stamp_ns) <= self.failsafe_cfg.pose_timeout_s);
@@ -356,7 +372,7 @@ impl Pipeline {
     /// mode change that resulted, if any.
     fn take_rc(&mut self, now: u64, samples: &[RcSample]) -> ModeChange {
         let mut change = ModeChange::None;
-        for s in samples.iter().take(MAX_SAMPLES_PER_CYCLE) {
+        for s in newest(samples) {
             let r = self.rc_gate.check(now, s);
             if self.count(r, 1) {
                 self.rc = Some(*s);
@@ -370,7 +386,7 @@ impl Pipeline {
     }
 
     fn take_servo(&mut self, now: u64, samples: &[ServoStatus]) {
-        for s in samples.iter().take(MAX_SAMPLES_PER_CYCLE) {
+        for s in newest(samples) {
             let r = self.servo_gate.check(now, s);
             if self.count(r, 2) {
                 self.servo = Some(*s);
@@ -383,7 +399,7 @@ impl Pipeline {
     /// several, as the controller's derivative spans them all).
     fn take_poses(&mut self, now: u64, samples: &[PoseSample]) -> Option<f64> {
         let mut new_dt: Option<f64> = None;
-        for s in samples.iter().take(MAX_SAMPLES_PER_CYCLE) {
+        for s in newest(samples) {
             let r = self.pose_gate.check(now, s);
             if self.count(r, 0) {
                 if let Some(dt) = self.absorb_pose(s) {
@@ -410,8 +426,23 @@ impl Pipeline {
         if let Some(d) = place(s.body(Body::Dropoff)) {
             self.dropoff_velocity.update(s.stamp_ns, d);
             self.dropoff = Some(d);
+            self.dropoff_place.get_or_insert(d);
         }
         dt
+    }
+
+    /// The dropoff's velocity for the mission: zero once the dropoff has not been seen for the
+    /// pose timeout (its last velocity would carry the vehicle on after a bucket no one sees),
+    /// and never faster than the outer loop flies (one glitching frame must not saturate the
+    /// tilt through the feed-forward).
+    fn dropoff_velocity_now(&self, now: u64) -> Vector3<f64> {
+        let timeout_s = self.failsafe_cfg.pose_timeout_s;
+        match self.dropoff_velocity.last_stamp() {
+            Some(stamp) if self.age_s(now, stamp) <= timeout_s => {
+                self.outer.bounded_feedforward(self.dropoff_velocity.velocity())
+            }
+            _ => Vector3::zeros(),
+        }
     }
 
     fn input_faults(&self, pose_fresh: bool, rc_fresh: bool, servo_fresh: bool) -> u16 {
@@ -471,31 +502,59 @@ impl Pipeline {
     fn start_mission(&mut self) {
         let Some(pose) = self.pose else { return };
         let event = self.mode.event();
-        let hold = pose.position;
-        let mut places = [hold; 6];
-        places[1] = self.transit_target;
-        if let Some(p) = self.pickup {
-            places[2] = p;
-        }
-        if let Some(d) = self.dropoff {
-            let reach = Vector3::new(self.chase_half_range_m, 0.0, 0.0);
-            places[3] = d;
-            places[4] = d - reach;
-            places[5] = d + reach;
-        }
-        let relevant: &[Vector3<f64>] = match event {
-            Event::Hover => &places[..1],
-            Event::Transit => &places[..2],
-            Event::PickPlace => &places[..4],
-            Event::Chase => &places[..],
-        };
-        let geofence = Geofence::around(relevant, self.failsafe_cfg.geofence_margin_m);
-        self.mission = Some(ActiveMission { event, hold_point: hold, heading: pose.yaw, geofence });
+        // The hold point is flown (HOVER, TRANSIT), so it is a point the set points may take.
+        let hold = lifted(pose.position);
+        let (geofence, fenced) = self.mission_geofence(event, hold);
+        self.mission = Some(ActiveMission { event, hold_point: hold, heading: pose.yaw, geofence, fenced });
         self.mission_pending = false;
         match event {
             Event::Transit => self.transit.start(hold),
             Event::PickPlace | Event::Chase => self.pick_place.start(),
             Event::Hover => {}
+        }
+    }
+
+    /// The geofence of SPEC §8, a box `geofence_margin_m` outside the mission's places: the
+    /// hold point; TRANSIT's target; PICK_PLACE's pickup and dropoff; CHASE's pickup and the
+    /// dropoff's travel (the chase range either way along x of its place, and where it is).
+    /// Also says which of pickup and dropoff it holds (one not seen yet is not).
+    fn mission_geofence(&self, event: Event, hold: Vector3<f64>) -> (Geofence, [bool; 2]) {
+        let mut places = [hold; 5];
+        let mut fenced = [false; 2];
+        match event {
+            Event::Hover => {}
+            Event::Transit => places[1] = self.transit_target,
+            Event::PickPlace | Event::Chase => {
+                if let Some(p) = self.pickup {
+                    places[1] = p;
+                    fenced[0] = true;
+                }
+                if let Some(d) = self.dropoff {
+                    places[2] = d;
+                    fenced[1] = true;
+                }
+                if let (Event::Chase, Some(place)) = (event, self.dropoff_place) {
+                    let reach = Vector3::new(self.chase_half_range_m, 0.0, 0.0);
+                    places[3] = place - reach;
+                    places[4] = place + reach;
+                }
+            }
+        }
+        (Geofence::around(&places, self.failsafe_cfg.geofence_margin_m), fenced)
+    }
+
+    /// Grows the mission's geofence to hold a place seen for the first time since the mission
+    /// started (else its set points would stay clamped inside the box of the places it had).
+    fn fence_new_places(&mut self) {
+        let Some(m) = &self.mission else { return };
+        let seen = [self.pickup.is_some(), self.dropoff.is_some()];
+        if !matches!(m.event, Event::PickPlace | Event::Chase) || (0..2).all(|i| m.fenced[i] || !seen[i]) {
+            return;
+        }
+        let (fence, fenced) = self.mission_geofence(m.event, m.hold_point);
+        if let Some(m) = &mut self.mission {
+            m.geofence = Geofence { min: m.geofence.min.inf(&fence.min), max: m.geofence.max.sup(&fence.max) };
+            m.fenced = fenced;
         }
     }
 
@@ -656,7 +715,7 @@ impl Pipeline {
                         attitude: pose.attitude,
                         pickup,
                         dropoff,
-                        dropoff_velocity: self.dropoff_velocity.velocity(),
+                        dropoff_velocity: self.dropoff_velocity_now(now),
                         arm: self.arm.state(),
                         effector_measured: effector,
                         chasing: mission.event == Event::Chase,
@@ -675,9 +734,7 @@ impl Pipeline {
     }
 
     fn safe_setpoint(&self, mission: &ActiveMission, sp: Vector3<f64>) -> Vector3<f64> {
-        let mut sp = mission.geofence.clamp(sp, GEOFENCE_INSET_M);
-        sp.z = sp.z.max(MIN_SETPOINT_HEIGHT_M);
-        sp
+        lifted(mission.geofence.clamp(sp, GEOFENCE_INSET_M))
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -845,6 +902,17 @@ impl Pipeline {
     }
 }
 
+/// `p` raised to the lowest set point.
+fn lifted(mut p: Vector3<f64>) -> Vector3<f64> {
+    p.z = p.z.max(MIN_SETPOINT_HEIGHT_M);
+    p
+}
+
+/// The newest [`MAX_SAMPLES_PER_CYCLE`] of `samples` (which come oldest first).
+fn newest<T>(samples: &[T]) -> &[T] {
+    &samples[samples.len().saturating_sub(MAX_SAMPLES_PER_CYCLE)..]
+}
+
 /// Servo counts of the arm at home with the gripper open.
 fn home_servo_counts(map: &ServoMap, arm: &ArmFsm, gripper_open_deg: f64) -> [u16; SERVO_COUNT] {
     let j = arm.home_joints();
@@ -937,6 +1005,189 @@ mod tests {
             assert_eq!(fb.gripper_load, 0.0);
             assert!(fb.joints_rad.is_some(), "a faulty gripper leaves the joints' read-back alone");
         }
+    }
+
+    const CYCLE_NS: u64 = 10 * MS;
+
+    /// A flight in a test: every 10 ms one pose (the quad where it is put, each place where it
+    /// is or untracked) and one RC frame (its switches as set).
+    struct Flight {
+        p: Pipeline,
+        now: u64,
+        seq: u64,
+        quad: Vector3<f64>,
+        pickup: Option<Vector3<f64>>,
+        dropoff: Option<Vector3<f64>>,
+        auto: bool,
+        event: Event,
+    }
+
+    impl Flight {
+        fn new(quad: Vector3<f64>, event: Event) -> Self {
+            Self { p: pipeline(), now: 1_000 * MS, seq: 0, quad, pickup: None, dropoff: None, auto: false, event }
+        }
+
+        fn pose(&self) -> PoseSample {
+            let body = |at: Option<Vector3<f64>>| crate::msg::RigidBody {
+                tracking_valid: u8::from(at.is_some()),
+                position_m: at.unwrap_or_else(Vector3::zeros).into(),
+                orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+                ..Default::default()
+            };
+            let mut pose =
+                PoseSample { stamp_ns: self.now, seq: self.seq, frame_number: self.seq, ..Default::default() };
+            // The marker set sits off the centre the pipeline estimates.
+            *pose.body_mut(Body::Quad) = body(Some(self.quad + self.p.marker_offset));
+            *pose.body_mut(Body::Pickup) = body(self.pickup);
+            *pose.body_mut(Body::Dropoff) = body(self.dropoff);
+            pose
+        }
+
+        fn cycle(&mut self) -> Outputs {
+            self.now += CYCLE_NS;
+            self.seq += 1;
+            let rc = RcSample {
+                stamp_ns: self.now,
+                seq: self.seq,
+                channels_us: [PWM_NEUTRAL_US; crate::msg::RC_CHANNELS],
+                mode: if self.auto { crate::msg::RcMode::Auto } else { crate::msg::RcMode::Manual } as u8,
+                event: self.event as u8,
+                ..Default::default()
+            };
+            let pose = self.pose();
+            *self.p.step(self.now, &Inputs { poses: &[pose], rc: &[rc], ..Inputs::default() })
+        }
+
+        fn cycles(&mut self, n: usize) -> Outputs {
+            for _ in 1..n {
+                self.cycle();
+            }
+            self.cycle()
+        }
+
+        fn engage(&mut self) {
+            self.auto = true;
+            self.cycles(20);
+            assert!(self.p.mission.is_some(), "the mission started");
+        }
+
+        fn mission(&self) -> ActiveMission {
+            self.p.mission.expect("a mission")
+        }
+    }
+
+    const PICKUP: Vector3<f64> = Vector3::new(1.5, 0.0, 0.75);
+    const DROPOFF: Vector3<f64> = Vector3::new(-0.5, 1.0, 0.0);
+
+    fn near(a: Vector3<f64>, b: Vector3<f64>) -> bool {
+        (a - b).norm() < 1e-9
+    }
+
+    #[test]
+    fn places_first_seen_after_the_mission_started_join_its_geofence() {
+        let mut f = Flight::new(Vector3::new(0.0, 0.0, 1.0), Event::PickPlace);
+        f.engage();
+        assert_eq!(f.mission().fenced, [false, false]);
+        f.pickup = Some(PICKUP);
+        f.dropoff = Some(DROPOFF);
+        let out = f.cycle();
+        let m = f.mission();
+        assert_eq!(m.fenced, [true, true]);
+        assert!(m.geofence.contains(&PICKUP) && m.geofence.contains(&DROPOFF), "{:?}", m.geofence);
+        // Flown unclamped to the block, not held inside the hold point's box.
+        let pick = f.p.pick_place.pick_setpoint(PICKUP);
+        assert!(near(Vector3::from(out.telemetry.setpoint_m), pick), "{:?} for {pick:?}", out.telemetry.setpoint_m);
+        // Later cycles leave the box as it is.
+        f.cycles(5);
+        assert_eq!(f.mission().geofence, m.geofence);
+    }
+
+    #[test]
+    fn a_pick_place_geofence_is_the_box_around_its_places_only() {
+        let mut f = Flight::new(Vector3::new(0.0, 0.0, 1.0), Event::PickPlace);
+        f.pickup = Some(PICKUP);
+        f.dropoff = Some(DROPOFF);
+        // TRANSIT's target is not one of PICK_PLACE's places.
+        f.p.transit_target = Vector3::new(5.0, 5.0, 5.0);
+        f.engage();
+        let fence = f.mission().geofence;
+        assert!(near(fence.min, Vector3::new(-1.5, -1.0, -1.0)), "{fence:?}");
+        assert!(near(fence.max, Vector3::new(2.5, 2.0, 2.0)), "{fence:?}");
+    }
+
+    #[test]
+    fn chases_geofence_is_centred_on_the_buckets_place_not_where_it_is_at_the_start() {
+        let mut f = Flight::new(Vector3::new(0.0, 0.0, 1.0), Event::Chase);
+        f.pickup = Some(PICKUP);
+        f.dropoff = Some(DROPOFF);
+        f.cycles(10);
+        // The bucket has moved 0.8 m along x when the pilot selects AUTO.
+        f.dropoff = Some(DROPOFF + Vector3::new(0.8, 0.0, 0.0));
+        f.cycles(10);
+        f.engage();
+        let fence = f.mission().geofence;
+        let range = f.p.chase_half_range_m;
+        let margin = f.p.failsafe_cfg.geofence_margin_m;
+        assert!((fence.min.x - (DROPOFF.x - range - margin)).abs() < 1e-9, "{fence:?}");
+        assert!(fence.max.x >= DROPOFF.x + 0.8 + margin, "{fence:?}");
+    }
+
+    #[test]
+    fn transit_from_a_hold_point_below_the_lowest_set_point_still_completes_its_legs() {
+        let mut f = Flight::new(Vector3::new(0.0, 0.0, 0.2), Event::Transit);
+        f.engage();
+        assert_eq!(f.mission().hold_point.z, MIN_SETPOINT_HEIGHT_M);
+        // The quad flies where it is told, at up to 2 m/s.
+        for _ in 0..2_000 {
+            let out = f.cycle();
+            let step = Vector3::from(out.telemetry.setpoint_m) - f.quad;
+            f.quad += step * (0.02 / step.norm()).min(1.0);
+            if f.p.transit_legs() >= 2 {
+                return;
+            }
+        }
+        panic!("{} legs flown, stuck at {:?}", f.p.transit_legs(), f.quad);
+    }
+
+    #[test]
+    fn the_dropoffs_velocity_is_bounded_and_forgotten_once_the_dropoff_is_not_seen() {
+        let mut f = Flight::new(Vector3::new(0.0, 0.0, 1.0), Event::Chase);
+        for i in 0..100 {
+            f.dropoff = Some(DROPOFF + Vector3::new(0.005 * f64::from(i), 0.0, 0.0));
+            f.cycle();
+        }
+        let v = f.p.dropoff_velocity_now(f.now);
+        assert!((v - Vector3::new(0.5, 0.0, 0.0)).norm() < 0.01, "{v:?}");
+        // One frame 10 m off.
+        f.dropoff = Some(DROPOFF + Vector3::new(10.0, 0.0, 0.0));
+        f.cycle();
+        let v = f.p.dropoff_velocity_now(f.now);
+        assert!(v.norm() <= 1.5 + 1e-9 && v.x > 1.0, "{v:?}");
+        // Not seen for the pose timeout: no velocity to follow.
+        f.dropoff = None;
+        f.cycles(4);
+        assert!(f.p.dropoff_velocity_now(f.now).norm() > 1.0, "within the timeout");
+        f.cycles(2);
+        assert_eq!(f.p.dropoff_velocity_now(f.now), Vector3::zeros());
+    }
+
+    #[test]
+    fn more_samples_than_a_cycle_takes_keep_the_newest_and_count_the_rest() {
+        let mut f = Flight::new(Vector3::new(0.0, 0.0, 1.0), Event::Hover);
+        f.cycle();
+        let extra = 8;
+        let poses: Vec<PoseSample> = (0..MAX_SAMPLES_PER_CYCLE + extra)
+            .map(|_| {
+                f.seq += 1;
+                f.now += MS;
+                f.quad.x += 0.001;
+                f.pose()
+            })
+            .collect();
+        let out = *f.p.step(f.now, &Inputs { poses: &poses, overflowed: 3, ..Inputs::default() });
+        assert_eq!(f.p.pose.map(|p| p.stamp_ns), Some(f.now), "the newest pose is the one used");
+        assert_eq!(f.p.rejected()[Rejection::InputOverflow as usize], extra as u64 + 3);
+        assert_ne!(out.telemetry.faults & FaultBit::InputOverflow.mask(), 0);
     }
 
     #[test]

@@ -12,7 +12,8 @@ pub enum FailsafeState {
     Nominal = 0,
     /// AUTO without a pose: level, hold altitude.
     PositionLostHold = 1,
-    /// AUTO without a pose for longer than the hold time: level, descend slowly.
+    /// AUTO without a pose for longer than the hold time: level, descend slowly (until a pose
+    /// that is back puts it below the landed height: then `Landed`).
     PositionLostDescend = 2,
     /// AUTO without RC: hold position.
     RcLostHold = 3,
@@ -205,13 +206,23 @@ impl FailsafeMonitor {
             return if self.rc_lost() { FailsafeState::RcLostManual } else { FailsafeState::Nominal };
         }
         let auto_since = *self.auto_since.get_or_insert(now);
+        // Landed wins over everything: the thrust stays cut until the pilot takes MANUAL (a
+        // vehicle on the ground may well lose its markers; that must not spin it up again).
+        if self.landed {
+            return FailsafeState::Landed;
+        }
         if let Some(lost) = self.pose_lost_since {
             let since = lost.max(auto_since);
-            return if now.saturating_sub(since) < self.position_lost_hold_ns {
-                FailsafeState::PositionLostHold
-            } else {
-                FailsafeState::PositionLostDescend
-            };
+            if now.saturating_sub(since) < self.position_lost_hold_ns {
+                return FailsafeState::PositionLostHold;
+            }
+            // SPEC §8: "descend slowly and land". Without a pose the height is unknown; once a
+            // pose is back (still proving itself) and below the landed height, it has landed.
+            if obs.height_m.is_some_and(|h| h < self.landed_height_m) {
+                self.landed = true;
+                return FailsafeState::Landed;
+            }
+            return FailsafeState::PositionLostDescend;
         }
         if let Some(rc_lost) = self.rc_lost_since {
             if !self.landing && now.saturating_sub(rc_lost.max(auto_since)) < self.rc_lost_hold_ns {
@@ -326,6 +337,54 @@ mod tests {
         let mut m = monitor();
         m.update(5000 * MS, &obs(true, false, true));
         assert_eq!(m.update(4000 * MS, &obs(true, false, true)), PositionLostHold);
+    }
+
+    fn at_height(auto: bool, pose: bool, rc: bool, height_m: f64) -> Observations {
+        Observations { height_m: pose.then_some(height_m), ..obs(auto, pose, rc) }
+    }
+
+    #[test]
+    fn landed_stays_landed_when_the_pose_drops_out_on_the_ground() {
+        use FailsafeState::*;
+        run(&[
+            (0, obs(true, true, true), Nominal),
+            (10, obs(true, true, false), RcLostHold),
+            (2010, obs(true, true, false), RcLostLand),
+            (3000, at_height(true, true, false, 0.05), Landed),
+            // Markers hidden on the ground: the thrust stays cut.
+            (3100, obs(true, false, false), Landed),
+            (5000, obs(true, false, true), Landed),
+            (6000, at_height(true, true, true, 0.05), Landed),
+            (6100, obs(false, false, true), Nominal),
+        ]);
+    }
+
+    #[test]
+    fn a_descent_without_position_ends_landed_once_a_pose_shows_it_on_the_ground() {
+        use FailsafeState::*;
+        run(&[
+            (0, obs(true, true, true), Nominal),
+            (100, obs(true, false, true), PositionLostHold),
+            (1100, obs(true, false, true), PositionLostDescend),
+            (3000, obs(true, false, true), PositionLostDescend),
+            // The pose is back, still proving itself, above the landed height: descending.
+            (3010, at_height(true, true, true, 0.5), PositionLostDescend),
+            (3020, at_height(true, true, true, 0.05), Landed),
+            // The 0.5 s of good pose do not take it off again, nor does the pose going.
+            (4000, at_height(true, true, true, 0.05), Landed),
+            (4100, obs(true, false, true), Landed),
+            (4200, obs(false, true, true), Nominal),
+        ]);
+    }
+
+    #[test]
+    fn a_pose_back_low_while_still_holding_is_not_landed() {
+        use FailsafeState::*;
+        run(&[
+            (0, obs(true, false, true), PositionLostHold),
+            (500, at_height(true, true, true, 0.05), PositionLostHold),
+            (1000, at_height(true, true, true, 0.05), Nominal),
+        ]);
     }
 
     #[test]

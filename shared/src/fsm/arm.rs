@@ -354,6 +354,12 @@ impl ArmFsm {
                     self.enter(ArmState::Reset, now);
                     return (event, self.home, self.open_deg, status);
                 }
+                // A new target out of reach: RESET, as in REACH (SPEC §6), rather than closing
+                // the jaws on where the old one was.
+                if self.ik(target, solved).is_err() {
+                    self.enter(ArmState::Reset, now);
+                    return (ArmEvent::Unreachable, self.home, self.open_deg, status);
+                }
                 (ArmEvent::None, target, self.close_deg, status)
             }
             ArmState::Retract => {
@@ -674,6 +680,17 @@ mod tests {
         let fb = ArmFeedback::without_joints(55.0, 0.0);
         let out = b.fsm.step(300 * MS, &ArmCommand::Carry { aim: None }, &fb);
         assert_eq!(out.state, ArmState::Reset, "{out:?}");
+    }
+
+    #[test]
+    fn a_target_out_of_reach_while_grasping_resets_the_arm() {
+        let mut b = Bench::new();
+        grasp(&mut b);
+        // The jaws still closing (in motion) when the target moves out of reach.
+        let out = b.step(40, ArmCommand::Pick { target: Vector3::new(0.5, 0.0, -0.2) }, 20.0, 10.0);
+        assert_eq!((out.state, out.event), (ArmState::Reset, ArmEvent::Unreachable));
+        assert_eq!(out.gripper_deg, 0.0, "opens the gripper");
+        assert!(!out.unreachable, "the goal is home, which is reachable");
     }
 
     #[test]
