@@ -389,6 +389,27 @@ fn a_hangup_mid_flight_stops_everything_cleanly_like_ctrl_c() {
     assert_clean(&inst, &s);
 }
 
+/// A systemd stop of a unit running `up` (KillMode=control-group) sends SIGTERM to `up` and to
+/// each of its children at once: their exits are the stop's, not failures, and the run ends as
+/// cleanly as on Ctrl-C.
+#[test]
+fn sigterm_to_up_and_every_child_at_once_ends_the_run_cleanly() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("unitstop");
+    let (child, _) = flying_up(&inst, "20", "control");
+    let children: Vec<u32> = processes_of(&inst).into_iter().map(|(pid, _)| pid).collect();
+    assert!(children.len() >= 6, "the simulator, 4 drivers and control: {:?}", processes_of(&inst));
+    common::kill(child.id(), libc::SIGTERM);
+    for pid in children {
+        common::kill(pid, libc::SIGTERM);
+    }
+    let (code, s, stderr) = finish(child);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert_eq!(s["result"], "ok", "{stderr}");
+    assert!(s["run_seconds"].as_f64().unwrap() < 20.0, "ended by the stop, not --duration: {}", s["run_seconds"]);
+    assert_clean(&inst, &s);
+}
+
 #[test]
 fn a_killed_mocap_driver_is_restarted_and_the_pose_stream_resumes() {
     let _one = common::one_up_at_a_time();

@@ -144,7 +144,10 @@ pub fn run() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("quadpipe: {e}");
+            // Not `eprintln!`: a terminal closed (`up` stopped by SIGHUP) must not turn the
+            // failure's exit code into a panic's.
+            use std::io::Write;
+            let _ = writeln!(std::io::stderr(), "quadpipe: {e}");
             ExitCode::from(e.exit_code())
         }
     }

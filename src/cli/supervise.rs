@@ -257,8 +257,31 @@ impl Supervised {
     /// still there (not even a zombie): stuck in the kernel, uninterruptible.
     pub fn outlived_its_sigkill(&mut self, timeout: Duration) -> Option<u32> {
         let killed_at = self.sigkilled_at?;
-        let child = self.child.as_mut()?;
-        (killed_at.elapsed() >= timeout && matches!(child.try_wait(), Ok(None))).then(|| child.id())
+        let pid = self.child.as_ref()?.id();
+        (killed_at.elapsed() >= timeout && !self.has_exited()).then_some(pid)
+    }
+
+    /// Whether the running process has exited (true when none runs), found without reaping it:
+    /// its zombie keeps its pid, and so its process group's number, this child's until `reap`
+    /// or `stop` reaps it, so that `stop` never signals a group whose number another process may
+    /// have taken since (which a `try_wait` here, reaping it early, would allow).
+    pub fn has_exited(&self) -> bool {
+        let Some(child) = self.child.as_ref() else { return true };
+        let pid: libc::id_t = child.id();
+        loop {
+            // SAFETY: waitid(2) of our own child into a zeroed siginfo_t we own; WNOWAIT leaves
+            // it waitable, WNOHANG does not block.
+            let mut info: libc::siginfo_t = unsafe { std::mem::zeroed() };
+            let r = unsafe { libc::waitid(libc::P_PID, pid, &mut info, libc::WEXITED | libc::WNOHANG | libc::WNOWAIT) };
+            if r == 0 {
+                // SAFETY: waitid filled `info` (si_pid stays 0 while the child runs).
+                return unsafe { info.si_pid() } != 0;
+            }
+            if std::io::Error::last_os_error().kind() != std::io::ErrorKind::Interrupted {
+                // Not waitable (ECHILD): it is not running as this child any more.
+                return true;
+            }
+        }
     }
 
     /// SIGTERM (and SIGCONT, so that a stopped child handles it), then SIGKILL after `timeout`
@@ -271,7 +294,10 @@ impl Supervised {
         let child = self.child.as_mut()?;
         let deadline = Instant::now() + timeout;
         let group = child.id();
-        // Reaped already (a `try_wait` elsewhere): its pid may be another process's by now.
+        // Exited already: reaped here and now. Nothing reaps it earlier (`has_exited` leaves the
+        // zombie), so until this moment its pid was still its own, and the group's number stays
+        // taken while any member is left: the group step below cannot reach another's group
+        // (no more than after the other branches' reaping, with which it has just returned).
         let (status, exit) = if let Ok(Some(status)) = child.try_wait() {
             (Some(status), describe_status(&status))
         } else if let Some(killed_at) = self.sigkilled_at {
@@ -364,14 +390,17 @@ pub fn describe_status(s: &ExitStatus) -> String {
 }
 
 /// Waits for one child's READY (or its exit) for at most `timeout`; other events that arrive
-/// meanwhile are handed to `other`.
+/// meanwhile are handed to `other`, which answers the start's failure if one is (another
+/// child's exit, say). An exit that comes once a shutdown was requested is the shutdown's (the
+/// children may get the signal together with `up`: a systemd stop signals the whole unit), so
+/// the start is then interrupted rather than failed.
 pub fn wait_ready(
     events: &Receiver<ChildEvent>,
     name: &str,
     generation: u32,
     timeout: Duration,
     stop: &std::sync::atomic::AtomicBool,
-    other: &mut dyn FnMut(ChildEvent),
+    other: &mut dyn FnMut(ChildEvent) -> Option<String>,
 ) -> Result<(), String> {
     let deadline = Instant::now() + timeout;
     loop {
@@ -381,10 +410,17 @@ pub fn wait_ready(
         let left = deadline.saturating_duration_since(Instant::now()).min(Duration::from_millis(20));
         match events.recv_timeout(left) {
             Ok(ChildEvent::Ready { name: n, generation: g }) if n == name && g == generation => return Ok(()),
+            Ok(ChildEvent::Exited { .. }) if quadpipe_shared::process::stopping(stop) => {
+                return Err(INTERRUPTED.to_string());
+            }
             Ok(ChildEvent::Exited { name: n, generation: g, .. }) if n == name && g == generation => {
                 return Err(format!("{name} exited before it was ready (see its log)"));
             }
-            Ok(e) => other(e),
+            Ok(e) => {
+                if let Some(failed) = other(e) {
+                    return Err(failed);
+                }
+            }
             Err(_) if Instant::now() >= deadline => return Err(format!("{name} was not ready within {timeout:?}")),
             Err(_) => {}
         }
@@ -405,6 +441,19 @@ pub struct Log {
 impl Log {
     pub fn new(dir: &Path, echo: bool) -> Self {
         Self { echo, dir: dir.to_path_buf(), files: Default::default(), terminal: Terminal::stderr() }
+    }
+
+    /// A log for unit tests: its lines go nowhere (its files, under a directory that does not
+    /// exist, fall back to /dev/null).
+    #[cfg(test)]
+    pub fn discarding() -> Self {
+        let terminal = Terminal::new(std::io::sink(), super::terminal::QUEUE_LINES);
+        Self {
+            echo: false,
+            dir: PathBuf::from("/nonexistent/quadpipe-unit-tests"),
+            files: Default::default(),
+            terminal,
+        }
     }
 
     /// Waits (at most `timeout`) until the terminal has every line queued for it.

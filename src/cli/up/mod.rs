@@ -11,7 +11,7 @@ mod summary;
 mod watch;
 
 use super::supervise::{ChildEvent, Log, Supervised, INTERRUPTED};
-use super::{print_json, CliError, ConfigArg};
+use super::{CliError, ConfigArg};
 use quadpipe_shared::config::Config;
 use quadpipe_shared::cpus::{confine_this_process, cpus_allowed_now_except};
 use quadpipe_shared::host_steal::{self, StealMeter};
@@ -19,7 +19,7 @@ use quadpipe_shared::ipc;
 use quadpipe_shared::msg::Event;
 use quadpipe_shared::process;
 use quadpipe_shared::values::{self, Claimed, Number, UNTIL_STOPPED};
-use restart::Restarting;
+use restart::{EndedBy, Restarting};
 use serde_json::{json, Value};
 use stalls::ControlStall;
 use std::collections::BTreeMap;
@@ -27,7 +27,7 @@ use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use summary::{collect_fault_reports, print_table, run_failure, with_times_of_the_flight};
+use summary::{collect_fault_reports, print_json, print_table, run_failure, with_times_of_the_flight};
 use watch::{status_line, Taps, Watch};
 
 #[derive(clap::Args, Debug, Clone)]
@@ -299,6 +299,8 @@ struct Run<'a> {
     /// Drivers that ended and were not restarted (`supervisor.restart`, or exit 2), each with
     /// why: the run goes on without them and fails at its end.
     not_restarted: Vec<String>,
+    /// The flight is over: exits still queued are judged, but no driver is started again.
+    ending: bool,
 }
 
 impl<'a> Run<'a> {
@@ -335,6 +337,7 @@ impl<'a> Run<'a> {
             stall_kills: BTreeMap::new(),
             given_up: Default::default(),
             not_restarted: Vec::new(),
+            ending: false,
         }
     }
 
@@ -445,18 +448,19 @@ impl<'a> Run<'a> {
                 Some(e) => Ok(e),
                 None => self.events.1.recv_timeout(Duration::from_millis(20)),
             };
-            match event {
-                Ok(ChildEvent::Exited { name, generation, at, at_ns }) => {
-                    failure = self.on_exit(&name, generation, (at, at_ns), &mut control_death);
+            match event.ok().and_then(|e| self.on_event(e, &mut control_death)) {
+                Some(EndedBy::Failure(e)) => failure = Some(e),
+                Some(EndedBy::Stop) => {
+                    note(&self.log, "interrupted: stopping");
+                    break;
                 }
-                Ok(ChildEvent::Ready { name, generation }) => self.note_back(&name, generation),
-                Ok(e) => self.handle_bookkeeping(e),
-                Err(_) => {}
+                None => {}
             }
         }
-        for name in self.restarting.keys() {
-            note(&self.log, &format!("stopping while {name} was still restarting"));
+        if failure.is_none() && !interrupted {
+            failure = self.judge_queued_events(&mut control_death);
         }
+        self.fail_pending_restarts();
         // Stopped (Ctrl-C, --duration) during control's grace period: still a failed run.
         if let (None, Some((_, _, desc))) = (&failure, &control_death) {
             failure = Some(format!("control died ({desc})"));
@@ -529,3 +533,27 @@ pub(super) const STUCK: &str = "in uninterruptible sleep, which no signal ends u
 
 /// What to do with a stopped process.
 pub(super) const CONTINUE_OR_KILL: &str = "`kill -CONT PID` lets it go on, `kill -KILL PID` ends it";
+
+/// A `Run` for unit tests of its decisions: the default configuration, no process started,
+/// each of `children` known as started once (no process behind it: its exit reads "unknown").
+#[cfg(test)]
+fn test_run(children: &[&str]) -> Run<'static> {
+    let cfg: &'static Config = Box::leak(Box::new(Config::load_default().expect("the default config loads")));
+    let args: &'static UpArgs = Box::leak(Box::default());
+    let log = Arc::new(Mutex::new(Log::discarding()));
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let hover = Event::from_name("hover").expect("hover is a mission");
+    let mut run = Run::new(cfg, args, hover, "unit", Path::new("/nonexistent/quadpipe-unit-tests"), &log, stop);
+    for name in children {
+        let mut child = Supervised::new(name, Vec::new(), None);
+        child.generation = 1;
+        run.children.insert(name.to_string(), child);
+    }
+    run
+}
+
+/// The exit of `name`'s first process, as its stdout's reader reports it.
+#[cfg(test)]
+fn exited(name: &str) -> ChildEvent {
+    ChildEvent::Exited { name: name.to_string(), generation: 1, at: Instant::now(), at_ns: process::monotonic_ns() }
+}

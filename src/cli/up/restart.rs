@@ -2,7 +2,7 @@
 //! allows, backing off.
 
 use super::{note, Run};
-use crate::cli::supervise::describe_status;
+use crate::cli::supervise::{describe_status, ChildEvent};
 use quadpipe_shared::process;
 use std::time::{Duration, Instant};
 
@@ -18,12 +18,78 @@ pub(super) enum RestartStage {
     BackingOff { starts_at: Instant },
     Starting {
         generation: u32,
-        /// When it is given up as hung (then killed, which counts as dying before READY).
+        /// When it is given up as hung (then killed, which counts as dying before READY); `None`
+        /// once it was killed for that, when a READY it sent meanwhile no longer counts.
         ready_by: Option<Instant>,
     },
 }
 
+/// Why the flight ends on a child's event.
+pub(super) enum EndedBy {
+    /// The run failed.
+    Failure(String),
+    /// A child exited once a shutdown was requested: the shutdown's doing, not judged.
+    Stop,
+}
+
 impl Run<'_> {
+    /// One event of the flight (or one queued when it ended): an exit is judged (`on_exit`),
+    /// unless a shutdown was requested meanwhile. The children may get the signal together with
+    /// `up` (a systemd stop signals the whole unit, `up` and its children), and a child's exit
+    /// then is the stop's: `stop_all` reaps it and records its status.
+    pub(super) fn on_event(
+        &mut self,
+        event: ChildEvent,
+        control_death: &mut Option<(Instant, u64, String)>,
+    ) -> Option<EndedBy> {
+        match event {
+            ChildEvent::Exited { .. } if process::stopping(&self.stop) => Some(EndedBy::Stop),
+            ChildEvent::Exited { name, generation, at, at_ns } => {
+                self.on_exit(&name, generation, (at, at_ns), control_death).map(EndedBy::Failure)
+            }
+            ChildEvent::Ready { name, generation } => {
+                self.note_back(&name, generation);
+                None
+            }
+            e => {
+                self.handle_bookkeeping(e);
+                None
+            }
+        }
+    }
+
+    /// Once the flight is over (`--duration`), before `stop_all` signals anyone: the events
+    /// already queued, in order. Their exits came before the stop began (a crash of control or
+    /// the simulator in the flight's last milliseconds), and are judged as during the flight,
+    /// except that a driver is not started again only to be stopped: its restart stays due,
+    /// which fails the run (`fail_pending_restarts`). Returns the run's failure, if any.
+    pub(super) fn judge_queued_events(&mut self, control_death: &mut Option<(Instant, u64, String)>) -> Option<String> {
+        self.ending = true;
+        while let Some(event) = self.backlog.pop_front().or_else(|| self.events.1.try_recv().ok()) {
+            match self.on_event(event, control_death) {
+                Some(EndedBy::Failure(failure)) => return Some(failure),
+                Some(EndedBy::Stop) => return None,
+                None => {}
+            }
+        }
+        None
+    }
+
+    /// At the end: a driver whose restart had not started yet (its back-off not over, or due
+    /// as the run ended) is a driver left ended, which fails the run, naming it. One started
+    /// again but not ready yet is only logged.
+    pub(super) fn fail_pending_restarts(&mut self) {
+        for (name, r) in &self.restarting {
+            note(&self.log, &format!("stopping while {name} was still restarting"));
+            if matches!(r.stage, RestartStage::BackingOff { .. }) {
+                let exit = self.children.get(name).and_then(|c| c.exits.last()).map_or("unknown", String::as_str);
+                let ended = format!("{name} ended ({exit}) and its restart had not started when the run ended");
+                note(&self.log, &ended);
+                self.not_restarted.push(ended);
+            }
+        }
+    }
+
     /// A child exited: control starts its grace period, the simulator fails the run, a driver
     /// restarts (or fails the run when it may not). Returns the run's failure, if any.
     pub(super) fn on_exit(
@@ -98,13 +164,25 @@ impl Run<'_> {
     fn restart(&mut self, name: &str, attempt: u32) -> Result<(), String> {
         let max = self.cfg.supervisor.max_restarts;
         let window = Duration::from_secs_f64(self.cfg.supervisor.restart_window_s);
-        let gave_up = || format!("{name} failed more than {max} times in {window:?}: giving up");
         let child = self.children.get_mut(name).ok_or_else(|| format!("unknown child {name}"))?;
-        if attempt > max || !child.may_restart(max, window) {
-            return Err(gave_up());
+        if attempt > max {
+            let tries = attempt - 1;
+            return Err(format!(
+                "{name} failed more than {max} times in a row: it crashed, and each of the {tries} restarts since died \
+                 or hung before it was ready: giving up"
+            ));
+        }
+        if !child.may_restart(max, window) {
+            return Err(format!("{name} failed more than {max} times in {window:?}: giving up"));
         }
         let restarts = child.restarts.len();
         let delay = self.cfg.supervisor.restart_delay(restarts - 1);
+        if self.ending {
+            note(&self.log, &format!("{name} is not restarted: the run is ending"));
+            let stage = RestartStage::BackingOff { starts_at: Instant::now() + delay };
+            self.restarting.insert(name.to_string(), Restarting { stage, attempt });
+            return Ok(());
+        }
         if delay.is_zero() {
             note(&self.log, &format!("restarting {name} (restart {restarts} within {window:?})"));
             return self.start_again(name, attempt);
@@ -153,11 +231,11 @@ impl Run<'_> {
     }
 
     pub(super) fn note_back(&mut self, name: &str, generation: u32) {
-        if self
-            .restarting
-            .get(name)
-            .is_some_and(|r| matches!(r.stage, RestartStage::Starting { generation: g, .. } if g == generation))
-        {
+        // Not one killed for its ready timeout, whose READY came too late (its exit is on its
+        // way, and counts as one more failure of this crash).
+        if self.restarting.get(name).is_some_and(
+            |r| matches!(r.stage, RestartStage::Starting { generation: g, ready_by: Some(_) } if g == generation),
+        ) {
             self.restarting.remove(name);
             if let Some(since) = self.flying_since {
                 self.back_s.entry(name.to_string()).or_default().push(since.elapsed().as_secs_f64());
@@ -183,5 +261,106 @@ impl Run<'_> {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{EndedBy, RestartStage, Restarting};
+    use crate::cli::supervise::ChildEvent;
+    use crate::cli::up::{exited, test_run};
+    use std::sync::atomic::Ordering;
+    use std::time::{Duration, Instant};
+
+    fn backing_off(attempt: u32) -> Restarting {
+        Restarting { stage: RestartStage::BackingOff { starts_at: Instant::now() + Duration::from_secs(1) }, attempt }
+    }
+
+    #[test]
+    fn an_exit_once_a_shutdown_was_requested_is_the_stops_and_not_judged() {
+        let mut run = test_run(&["sim", "control", "mocap"]);
+        run.stop.store(true, Ordering::Relaxed);
+        let mut control_death = None;
+        for name in ["mocap", "control", "sim"] {
+            assert!(matches!(run.on_event(exited(name), &mut control_death), Some(EndedBy::Stop)), "{name}");
+        }
+        assert!(control_death.is_none(), "control's exit is not its death");
+        assert!(run.not_restarted.is_empty() && run.restarting.is_empty(), "{:?}", run.not_restarted);
+        // Not reaped: `stop_all` does that, and records how each ended.
+        assert!(run.children.values().all(|c| c.exits.is_empty()));
+    }
+
+    #[test]
+    fn exits_queued_when_the_flight_ends_are_judged_before_the_stop() {
+        let mut run = test_run(&["sim", "control", "mocap"]);
+        run.events.0.send(ChildEvent::Summary { name: "mocap".into(), json: serde_json::json!({}) }).unwrap();
+        run.events.0.send(exited("sim")).unwrap();
+        let failure = run.judge_queued_events(&mut None);
+        assert!(failure.as_deref().is_some_and(|f| f.starts_with("the simulator died")), "{failure:?}");
+        assert!(run.summaries.contains_key("mocap"), "the events before it were handled in order");
+
+        let mut run = test_run(&["sim", "control", "mocap"]);
+        run.backlog.push_back(exited("control"));
+        let mut control_death = None;
+        assert_eq!(run.judge_queued_events(&mut control_death), None);
+        assert!(control_death.is_some(), "control's exit counts as its death (which fails the run)");
+
+        // A driver is not started again only to be stopped: its restart stays due.
+        let mut run = test_run(&["mocap"]);
+        run.events.0.send(exited("mocap")).unwrap();
+        assert_eq!(run.judge_queued_events(&mut None), None);
+        assert_eq!(run.children["mocap"].generation, 1, "not started again");
+        assert!(matches!(run.restarting["mocap"].stage, RestartStage::BackingOff { .. }));
+        run.fail_pending_restarts();
+        assert!(run.not_restarted.first().is_some_and(|f| f.starts_with("mocap ended (unknown)")));
+
+        // Once a shutdown was requested, exits are the stop's.
+        let mut run = test_run(&["sim"]);
+        run.events.0.send(exited("sim")).unwrap();
+        run.stop.store(true, Ordering::Relaxed);
+        assert_eq!(run.judge_queued_events(&mut None), None);
+    }
+
+    #[test]
+    fn a_restart_not_started_at_the_end_fails_the_run_naming_it_and_one_under_way_does_not() {
+        let mut run = test_run(&["mocap", "rc"]);
+        run.children.get_mut("mocap").unwrap().exits.push("exit code 1".into());
+        run.restarting.insert("mocap".into(), backing_off(1));
+        let ready_by = Some(Instant::now() + Duration::from_secs(60));
+        run.restarting
+            .insert("rc".into(), Restarting { stage: RestartStage::Starting { generation: 2, ready_by }, attempt: 1 });
+        run.fail_pending_restarts();
+        assert_eq!(run.not_restarted.len(), 1, "{:?}", run.not_restarted);
+        assert!(run.not_restarted[0].starts_with("mocap ended (exit code 1) and its restart had not started"));
+    }
+
+    #[test]
+    fn a_restart_killed_for_its_ready_timeout_is_not_taken_back_by_a_ready_that_came_too_late() {
+        let mut run = test_run(&["mocap", "rc"]);
+        run.flying_since = Some(Instant::now());
+        let starting = |ready_by| Restarting { stage: RestartStage::Starting { generation: 1, ready_by }, attempt: 3 };
+        run.restarting.insert("mocap".into(), starting(Some(Instant::now())));
+        run.restarting.insert("rc".into(), starting(Some(Instant::now() + Duration::from_secs(60))));
+        run.kill_hung_restarts();
+        run.note_back("mocap", 1);
+        run.note_back("rc", 1);
+        assert!(run.restarting.contains_key("mocap"), "killed for its timeout: not back");
+        assert!(!run.back_s.contains_key("mocap"));
+        assert!(!run.restarting.contains_key("rc") && run.back_s["rc"].len() == 1, "ready in time: back");
+        // Its exit then is one more failure of the same crash, which here uses up the attempts.
+        let failure = run.on_exit("mocap", 1, (Instant::now(), 0), &mut None);
+        assert!(failure.as_deref().is_some_and(|f| f.contains("failed more than 3 times in a row")), "{failure:?}");
+    }
+
+    #[test]
+    fn each_restart_cap_says_which_it_was() {
+        let mut run = test_run(&["mocap"]);
+        let in_a_row = run.restart("mocap", 4).unwrap_err();
+        let says = "mocap failed more than 3 times in a row: it crashed, and each of the 3 restarts since died or hung";
+        assert!(in_a_row.starts_with(says), "{in_a_row}");
+        assert!(!in_a_row.contains("10s"), "{in_a_row}");
+        run.children.get_mut("mocap").unwrap().restarts = vec![Instant::now(); 3];
+        let in_window = run.restart("mocap", 1).unwrap_err();
+        assert_eq!(in_window, "mocap failed more than 3 times in 10s: giving up");
     }
 }

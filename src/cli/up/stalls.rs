@@ -26,14 +26,11 @@ impl Run<'_> {
     /// is killed, and its exit then counts as its death.
     pub(super) fn kill_stalled_control(&mut self, silent: Duration, watch: &mut Watch) {
         let Some(control) = self.children.get_mut("control") else { return };
-        let Some(child) = control.child.as_mut() else { return };
         // One that has exited meanwhile died of something else (its exit is on its way).
-        if !matches!(child.try_wait(), Ok(None)) {
-            return;
-        }
+        let Some(pid) = control.child.as_ref().map(|c| c.id()).filter(|_| !control.has_exited()) else { return };
         let stall = ControlStall {
             silent_s: silent.as_secs_f64(),
-            process_state: process::describe_process_state(process::process_state(child.id())),
+            process_state: process::describe_process_state(process::process_state(pid)),
             last_heard_ns: watch.telemetry_heard.map_or_else(process::monotonic_ns, |(_, stamp)| stamp),
         };
         note(&self.log, &format!("control {}: killing it, so that it cannot take the sticks back", stall.describe()));
@@ -70,13 +67,13 @@ impl Run<'_> {
                 continue;
             }
             let Some(c) = self.children.get_mut(name) else { continue };
-            let (Some(child), Some(watchdog)) = (c.child.as_mut(), c.watchdog.as_ref()) else { continue };
+            let (Some(pid), Some(watchdog)) = (c.child.as_ref().map(|c| c.id()), c.watchdog.as_ref()) else { continue };
             let hungry = watchdog.hungry_for(now);
             // One that has exited meanwhile died of something else (its exit is on its way).
-            if hungry < stall || !matches!(child.try_wait(), Ok(None)) {
+            if hungry < stall || c.has_exited() {
                 continue;
             }
-            let state = process::describe_process_state(process::process_state(child.id()));
+            let state = process::describe_process_state(process::process_state(pid));
             note(
                 &self.log,
                 &format!(

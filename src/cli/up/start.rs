@@ -20,10 +20,21 @@ impl Run<'_> {
         self.await_ready(name, generation)
     }
 
+    /// Waits for `name`'s READY. The exit of a child started before it fails the start at once,
+    /// naming that child (rather than waiting out the ready timeout and blaming `name`).
     fn await_ready(&mut self, name: &str, generation: u32) -> Result<(), String> {
         let timeout = Duration::from_secs_f64(self.cfg.supervisor.ready_timeout_s);
         let mut early = Vec::new();
-        let r = wait_ready(&self.events.1, name, generation, timeout, &self.stop, &mut |e| early.push(e));
+        let children = &self.children;
+        let r = wait_ready(&self.events.1, name, generation, timeout, &self.stop, &mut |e| {
+            if let ChildEvent::Exited { name: n, generation: g, .. } = &e {
+                if n != name && children.get(n).is_some_and(|c| c.generation == *g) {
+                    return Some(format!("{n} exited while {name} was starting (see its log)"));
+                }
+            }
+            early.push(e);
+            None
+        });
         for e in early {
             match e {
                 ChildEvent::Summary { .. } => self.handle_bookkeeping(e),
@@ -134,6 +145,33 @@ impl Run<'_> {
         // Collect the summaries the children printed on their way out.
         while let Ok(e) = self.events.1.recv_timeout(Duration::from_millis(200)) {
             self.handle_bookkeeping(e);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::cli::supervise::INTERRUPTED;
+    use crate::cli::up::{exited, test_run};
+    use std::time::{Duration, Instant};
+
+    #[test]
+    fn the_exit_of_a_child_started_before_fails_the_start_at_once_naming_it() {
+        let mut run = test_run(&["sim", "mocap"]);
+        run.events.0.send(exited("sim")).unwrap();
+        let began = Instant::now();
+        let failed = run.await_ready("mocap", 1).unwrap_err();
+        assert_eq!(failed, "sim exited while mocap was starting (see its log)");
+        assert!(began.elapsed() < Duration::from_secs(2), "not after the ready timeout: {:?}", began.elapsed());
+    }
+
+    #[test]
+    fn an_exit_once_a_shutdown_was_requested_interrupts_the_start() {
+        for name in ["mocap", "sim"] {
+            let mut run = test_run(&["sim", "mocap"]);
+            run.events.0.send(exited(name)).unwrap();
+            run.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            assert_eq!(run.await_ready("mocap", 1).unwrap_err(), INTERRUPTED, "{name}");
         }
     }
 }

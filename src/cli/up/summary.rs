@@ -3,6 +3,7 @@
 use super::{Run, Watch};
 use quadpipe_shared::ipc;
 use serde_json::{json, Value};
+use std::io::Write;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
@@ -150,62 +151,78 @@ pub(super) fn run_failure(ended_by: Option<String>, flyaway: bool, not_restarted
     })
 }
 
+/// The summary as one line of JSON on stdout, a failed write dropped as in [`print_table`].
+pub(super) fn print_json(s: &Value) {
+    let _ = writeln!(std::io::stdout().lock(), "{s}");
+}
+
+/// The summary as a table on stdout. A write that fails (the terminal closed: `up` stops
+/// cleanly on SIGHUP) is dropped: the summary is in the run directory's up.json anyway.
 pub(super) fn print_table(s: &Value) {
-    println!(
+    let _ = write_table(&mut std::io::stdout().lock(), s);
+}
+
+/// The summary as a table.
+fn write_table(out: &mut impl Write, s: &Value) -> std::io::Result<()> {
+    writeln!(
+        out,
         "quadpipe up: {} ({}), {:.1} s, result: {}",
         s["mission"].as_str().unwrap_or("?"),
         s["profile"].as_str().unwrap_or("?"),
         s["run_seconds"].as_f64().unwrap_or(0.0),
         s["result"].as_str().unwrap_or("?")
-    );
+    )?;
     if s["cycles"].is_null() {
         let why = match s["control_died"]["status"].as_str() {
             Some(status) => format!("it ended: {status}"),
             None => "it did not start, or did not get to its end".to_string(),
         };
-        println!("  control printed no summary ({why}): its latency histograms are lost");
+        writeln!(out, "  control printed no summary ({why}): its latency histograms are lost")?;
     } else {
-        print_latency_table(s);
+        write_latency_table(out, s)?;
     }
     if let Some(services) = s["services"].as_object() {
         for (name, v) in services {
-            println!("  {name:<20} {v}");
+            writeln!(out, "  {name:<20} {v}")?;
         }
     }
     if let Some(m) = s.get("mission_result") {
-        println!("  mission: {m}");
+        writeln!(out, "  mission: {m}")?;
     }
     if let Some(d) = s.get("control_died") {
-        println!("  control died: {d}");
+        writeln!(out, "  control died: {d}")?;
     }
     if let Some(summary) = s.get("record").and_then(|r| r["summary"].as_str()) {
-        println!("  recorded {summary}");
+        writeln!(out, "  recorded {summary}")?;
     }
     for (name, p) in s["processes"].as_object().into_iter().flatten() {
         let starts = p["starts"].as_u64().unwrap_or(0);
         if starts > 1 || p["restarting"] == true {
             let end = if p["restarting"] == true { ", still restarting at the end" } else { "" };
-            println!("  {name}: started {starts} times{end}; exits {}", p["exits"]);
+            writeln!(out, "  {name}: started {starts} times{end}; exits {}", p["exits"])?;
         }
         if let Some(left) = p["left_behind"].as_str() {
-            println!("  {name}: {left}");
+            writeln!(out, "  {name}: {left}")?;
         }
     }
     if let Some(line) = s["host_steal"]["summary"].as_str() {
-        println!("  {line}");
+        writeln!(out, "  {line}")?;
     }
-    println!("  logs, histograms and summaries: {}", s["run_dir"].as_str().unwrap_or("?"));
+    writeln!(out, "  logs, histograms and summaries: {}", s["run_dir"].as_str().unwrap_or("?"))?;
+    Ok(())
 }
 
-fn print_latency_table(s: &Value) {
-    println!(
+fn write_latency_table(out: &mut impl Write, s: &Value) -> std::io::Result<()> {
+    writeln!(
+        out,
         "  {:<14} {:>8} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7}",
         "stage", "count", "p50 us", "p99 us", "p99.9 us", "max us", "deadline", "misses"
-    );
+    )?;
     for stage in ["wake_lateness", "compute", "cycle", "pose_age", "end_to_end"] {
         let h = &s[stage];
         let us = |k: &str| h[k].as_f64().unwrap_or(0.0) / 1000.0;
-        println!(
+        writeln!(
+            out,
             "  {:<14} {:>8} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>7}",
             stage,
             h["count"],
@@ -215,14 +232,38 @@ fn print_latency_table(s: &Value) {
             us("max_ns"),
             us("deadline_ns"),
             h["deadline_misses"]
-        );
+        )?;
     }
-    println!("  cycles {}, cycles with a missed deadline {}", s["cycles"], s["deadline_misses"]);
+    writeln!(out, "  cycles {}, cycles with a missed deadline {}", s["cycles"], s["deadline_misses"])?;
+    Ok(())
 }
 
 #[cfg(test)]
 mod tests {
-    use super::run_failure;
+    use super::{run_failure, write_table};
+
+    /// A terminal that closed: every write fails.
+    struct Closed;
+
+    impl std::io::Write for Closed {
+        fn write(&mut self, _: &[u8]) -> std::io::Result<usize> {
+            Err(std::io::Error::from_raw_os_error(libc::EIO))
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Err(std::io::Error::from_raw_os_error(libc::EIO))
+        }
+    }
+
+    #[test]
+    fn the_table_is_written_and_a_closed_terminal_is_an_error_not_a_panic() {
+        let summary = serde_json::json!({ "mission": "hover", "result": "ok", "run_dir": "runs/x" });
+        let mut table = Vec::new();
+        write_table(&mut table, &summary).unwrap();
+        let table = String::from_utf8(table).unwrap();
+        assert!(table.starts_with("quadpipe up: hover (?), 0.0 s, result: ok\n"), "{table}");
+        assert!(table.ends_with("logs, histograms and summaries: runs/x\n"), "{table}");
+        assert_eq!(write_table(&mut Closed, &summary).unwrap_err().raw_os_error(), Some(libc::EIO));
+    }
 
     #[test]
     fn a_flyaway_fails_the_run_beside_a_driver_left_ended_and_what_ended_the_run_is_told_alone() {
