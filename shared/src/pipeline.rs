@@ -137,6 +137,11 @@ pub struct Pipeline {
     /// Where the dropoff was first seen: its place, which a chased bucket moves about (SPEC §7:
     /// within the chase range of it), so the centre of CHASE's geofence.
     dropoff_place: Option<Vector3<f64>>,
+    /// When the pickup / the dropoff was last taken from a pose, for the jump check.
+    place_stamps: [Option<u64>; 2],
+    /// Place positions dropped for a jump over `pose_max_jump_m` in one frame (SPEC §8's check,
+    /// applied to each place as the pose gate applies it to the quad).
+    place_jumps: u64,
     #[serde(with = "crate::keyframe::pod::option")]
     rc: Option<RcSample>,
     #[serde(with = "crate::keyframe::pod::option")]
@@ -212,6 +217,8 @@ impl Pipeline {
             pickup: None,
             dropoff: None,
             dropoff_place: None,
+            place_stamps: [None; 2],
+            place_jumps: 0,
             rc: None,
             servo: None,
             mission: None,
@@ -417,18 +424,39 @@ impl Pipeline {
         let position = Vector3::from(quad.position_m) - attitude * self.marker_offset;
         let dt = self.velocity.update(s.stamp_ns, position);
         self.pose = Some(PoseEstimate { stamp_ns: s.stamp_ns, position, attitude, yaw: yaw_of(&attitude) });
-        let place = |b: &crate::msg::RigidBody| {
-            (b.is_tracked() && b.position_m.iter().all(|v| v.is_finite())).then(|| Vector3::from(b.position_m))
-        };
-        if let Some(p) = place(s.body(Body::Pickup)) {
+        if let Some(p) = self.place_from(s, Body::Pickup, 0, self.pickup) {
             self.pickup = Some(p);
         }
-        if let Some(d) = place(s.body(Body::Dropoff)) {
+        if let Some(d) = self.place_from(s, Body::Dropoff, 1, self.dropoff) {
             self.dropoff_velocity.update(s.stamp_ns, d);
             self.dropoff = Some(d);
             self.dropoff_place.get_or_insert(d);
         }
         dt
+    }
+
+    /// A place's position in pose `s` (already through the pose gate, so fresh and advancing):
+    /// when tracked, finite, and not further than `pose_max_jump_m` from the last one taken
+    /// within the pose timeout (after a longer gap it may have been moved: taken again).
+    fn place_from(&mut self, s: &PoseSample, body: Body, i: usize, last: Option<Vector3<f64>>) -> Option<Vector3<f64>> {
+        let b = s.body(body);
+        if !b.is_tracked() || !b.position_m.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let position = Vector3::from(b.position_m);
+        let recent = self.place_stamps[i]
+            .is_some_and(|stamp| seconds_between(stamp, s.stamp_ns) <= self.failsafe_cfg.pose_timeout_s);
+        if recent && last.is_some_and(|l| (position - l).norm() > self.failsafe_cfg.pose_max_jump_m) {
+            self.place_jumps += 1;
+            return None;
+        }
+        self.place_stamps[i] = Some(s.stamp_ns);
+        Some(position)
+    }
+
+    /// Place positions dropped so far for jumping (see `place_from`).
+    pub fn place_jumps(&self) -> u64 {
+        self.place_jumps
     }
 
     /// The dropoff's velocity for the mission: zero once the dropoff has not been seen for the
@@ -1158,8 +1186,8 @@ mod tests {
         }
         let v = f.p.dropoff_velocity_now(f.now);
         assert!((v - Vector3::new(0.5, 0.0, 0.0)).norm() < 0.01, "{v:?}");
-        // One frame 10 m off.
-        f.dropoff = Some(DROPOFF + Vector3::new(10.0, 0.0, 0.0));
+        // One frame 0.25 m off (under the jump check's 0.3 m): 25 m/s raw.
+        f.dropoff = f.dropoff.map(|d| d + Vector3::new(0.25, 0.0, 0.0));
         f.cycle();
         let v = f.p.dropoff_velocity_now(f.now);
         assert!(v.norm() <= 1.5 + 1e-9 && v.x > 1.0, "{v:?}");
@@ -1169,6 +1197,31 @@ mod tests {
         assert!(f.p.dropoff_velocity_now(f.now).norm() > 1.0, "within the timeout");
         f.cycles(2);
         assert_eq!(f.p.dropoff_velocity_now(f.now), Vector3::zeros());
+    }
+
+    #[test]
+    fn a_place_that_jumps_in_one_frame_is_not_taken_until_the_jump_has_lasted_the_pose_timeout() {
+        let mut f = Flight::new(Vector3::new(0.0, 0.0, 1.0), Event::PickPlace);
+        f.pickup = Some(PICKUP);
+        f.dropoff = Some(DROPOFF);
+        f.cycles(5);
+        let moved = DROPOFF + Vector3::new(0.0, 1.0, 0.0);
+        // A glitch of one frame, 1 m off: dropped, counted; the next frame is where it was.
+        f.dropoff = Some(moved);
+        f.cycle();
+        assert_eq!((f.p.dropoff, f.p.place_jumps()), (Some(DROPOFF), 1));
+        f.dropoff = Some(DROPOFF);
+        f.cycle();
+        assert_eq!(f.p.dropoff, Some(DROPOFF));
+        // Moved for good (put down elsewhere): taken once nothing nearer has come for the timeout.
+        f.dropoff = Some(moved);
+        let timeout_cycles = (f.p.failsafe_cfg.pose_timeout_s * 1e9 / CYCLE_NS as f64).ceil() as usize;
+        f.cycles(timeout_cycles);
+        assert_eq!(f.p.dropoff, Some(DROPOFF), "still held within the timeout");
+        f.cycles(2);
+        assert_eq!(f.p.dropoff, Some(moved));
+        assert_eq!(f.p.pickup, Some(PICKUP), "the other place unaffected");
+        assert_eq!(f.p.place_jumps(), 1 + timeout_cycles as u64);
     }
 
     #[test]

@@ -372,6 +372,7 @@ fn summary_json(control: &ControlLoop, status: &rt::RtStatus, skipped: u64, run_
         .map(|r| (r.name().to_string(), json!(rejected[*r as usize])))
         .collect();
     out.insert("rejected".into(), Value::Object(rejected));
+    out.insert("place_jumps".into(), json!(control.pipeline.place_jumps()));
     let tel = control.pipeline.outputs().telemetry;
     out.insert("final_state".into(), mission_state_json(&tel));
     Value::Object(out)
