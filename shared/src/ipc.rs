@@ -416,6 +416,7 @@ pub fn drain<T: Payload>(subscriber: &Subscriber<Svc, T, ()>, buf: &mut [T], max
 /// their restarts and test publishers together); beyond them, the one heard from least recently
 /// is retired to make room.
 pub const TRACKED_PUBLISHERS: usize = 16;
+const _: () = assert!(TRACKED_PUBLISHERS > 0, "a new publisher always gets a slot");
 
 /// Per-publisher sequence accounting of one subscription: what was received, and how many
 /// samples a publisher sent that never arrived (gaps in its sequence numbers).
@@ -425,8 +426,6 @@ pub struct SeqTracker {
     /// Publishers retired to make room, and the samples missing from their sequences.
     retired_publishers: u64,
     retired_lost: u64,
-    /// Samples whose publisher could not be tracked at all (none while `TRACKED_PUBLISHERS` > 0).
-    pub untracked: u64,
     pub received: u64,
     /// Samples received but not passed on (more than a cycle takes).
     pub overflowed: u64,
@@ -466,10 +465,7 @@ impl SeqTracker {
             return;
         }
         // A free slot (last seen 0), else the publisher heard from least recently.
-        let Some(slot) = (0..TRACKED_PUBLISHERS).min_by_key(|&i| self.publishers[i].map_or(0, |p| p.last_seen)) else {
-            self.untracked += 1;
-            return;
-        };
+        let slot = (0..TRACKED_PUBLISHERS).min_by_key(|&i| self.publishers[i].map_or(0, |p| p.last_seen)).unwrap_or(0);
         if let Some(retired) = self.publishers[slot].take() {
             self.retired_publishers += 1;
             self.retired_lost += retired.lost();
@@ -766,7 +762,6 @@ mod tests {
         tracker.note_from(restarted_driver, 4);
         assert_eq!(tracker.lost(), 17 + 1 + 2, "every inject run's loss, the driver's, the restarted driver's");
         assert_eq!(tracker.publishers(), 19, "the driver, never retired, counted once");
-        assert_eq!(tracker.untracked, 0);
         assert_eq!(tracker.received, 1 + 17 * 3 + 2);
     }
 

@@ -338,7 +338,6 @@ fn summary_json(control: &ControlLoop, status: &rt::RtStatus, skipped: u64, run_
             "lost": tracker.lost(),
             "overflowed": tracker.overflowed,
             "publishers": tracker.publishers(),
-            "untracked": tracker.untracked,
         });
         if let Some(n) = accepted.get(i) {
             entry["accepted"] = json!(n);
