@@ -67,7 +67,8 @@ pub struct Stats {
     /// Frames sent per [`FcSource`]: control, RC passthrough, neutral.
     pub frames_by_source: [u64; 3],
     pub source_changes: u64,
-    /// Frames not sent because the port was still busy.
+    /// Frames not sent because the port stayed busy until the next one was due (a busy port
+    /// is retried every tick, and a frame that goes out late is not dropped).
     pub frames_dropped: u64,
     /// Writes that failed: each took the line down until it was reopened.
     pub write_errors: u64,
@@ -233,7 +234,12 @@ impl FcDriver {
         match port.write_frame(&bytes) {
             Ok(Written::Sent) => {}
             Ok(Written::Dropped) => {
-                self.stats.frames_dropped += 1;
+                // Left due, so that the next tick tries again; dropped once its successor is due.
+                let period_ns = self.settings.frame_period_ns;
+                if now_ns >= self.next_frame_ns.saturating_add(period_ns) {
+                    self.stats.frames_dropped += 1;
+                    self.next_frame_ns = last_on_grid(self.next_frame_ns, period_ns, now_ns);
+                }
                 return;
             }
             Err(e) => {
@@ -292,6 +298,13 @@ fn next_on_grid(due_ns: u64, period_ns: u64, now_ns: u64) -> u64 {
     }
 }
 
+/// The latest frame time on the `period` grid at or before `now_ns` (`due_ns` itself when
+/// that is not yet past).
+fn last_on_grid(due_ns: u64, period_ns: u64, now_ns: u64) -> u64 {
+    let periods = now_ns.saturating_sub(due_ns) / period_ns.max(1);
+    due_ns.saturating_add(periods.saturating_mul(period_ns))
+}
+
 fn log_change(now_ns: u64, from: Option<FcSource>, to: &Selection) {
     let from = from.map_or("start", FcSource::name);
     eprintln!(
@@ -327,5 +340,13 @@ mod tests {
         assert_eq!(next_on_grid(100, 10, 100), 110);
         assert_eq!(next_on_grid(100, 10, 125), 135);
         assert_eq!(next_on_grid(0, 10, 5_000), 5_010);
+    }
+
+    #[test]
+    fn the_last_grid_time_is_the_due_one_or_the_latest_passed() {
+        assert_eq!(last_on_grid(100, 10, 95), 100);
+        assert_eq!(last_on_grid(100, 10, 109), 100);
+        assert_eq!(last_on_grid(100, 10, 110), 110);
+        assert_eq!(last_on_grid(100, 10, 137), 130);
     }
 }

@@ -5,7 +5,8 @@
 //! hardware (an inverter, or a UART with TX inversion), not here. A pty ignores baud rate and
 //! parity. Writes are non-blocking: a frame the port takes only in part is finished before the
 //! next one starts, so the flight controller never sees a torn frame; a frame that finds the
-//! port still busy is dropped (counted), since a newer one follows within a period.
+//! port still busy is not written (the loop tries again at its next tick, and counts the frame
+//! dropped only once the next one is due).
 
 use crate::watchdog::Sticks;
 use quadpipe_shared::msg::PWM_NEUTRAL_US;

@@ -14,6 +14,7 @@ use quadpipe_shared::test_support::{InstanceResidue, ReplugPath, ServingThread};
 use quadpipe_sim::emulate::sbus::SbusReceiver;
 use quadpipe_sim::world::Sticks;
 use serialport::{SerialPort, TTYPort};
+use std::io::{Read, Write};
 use std::time::Duration;
 
 const MS: u64 = 1_000_000;
@@ -335,4 +336,109 @@ fn a_flight_controller_unplugged_and_plugged_back_in_gets_frames_again() {
     assert_eq!((stats.line.line_failures, stats.line.reopened, stats.write_errors), (1, 1, 1), "{stats:?}");
     assert!(stats.frames_without_line >= 1, "{stats:?}");
     assert!(bench.fc.frames() > 0);
+}
+
+/// Writes to `port` until it takes no more; true when it ended full (not after `limit` bytes).
+fn fill(port: &mut TTYPort, limit: usize) -> bool {
+    let junk = [0u8; 4096];
+    let mut written = 0;
+    while written < limit {
+        match port.write(&junk) {
+            Ok(0) => return true,
+            Ok(n) => written += n,
+            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => return true,
+            Err(e) => panic!("filling the pty: {e}"),
+        }
+    }
+    false
+}
+
+fn set_nonblocking(port: &TTYPort) {
+    use std::os::fd::AsRawFd;
+    let fd = port.as_raw_fd();
+    // SAFETY: fcntl on a descriptor the port owns; F_GETFL/F_SETFL take and return ints.
+    let flags = unsafe { libc::fcntl(fd, libc::F_GETFL) };
+    // SAFETY: as above.
+    assert!(flags >= 0 && unsafe { libc::fcntl(fd, libc::F_SETFL, flags | libc::O_NONBLOCK) } >= 0);
+}
+
+/// Reads whatever the flight controller's end holds; true when it ended empty.
+fn drain(master: &mut TTYPort) -> bool {
+    let mut buf = [0u8; 8192];
+    for _ in 0..10_000 {
+        match master.read(&mut buf) {
+            Ok(0) => return true,
+            Ok(_) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::TimedOut || e.kind() == std::io::ErrorKind::WouldBlock => {
+                return true
+            }
+            Err(e) => panic!("draining the pty: {e}"),
+        }
+    }
+    false
+}
+
+/// A port busy for 100 ms at 100 Hz costs about ten frames: each is retried every tick while
+/// it is due, and counted dropped once, when the next one is due instead.
+#[test]
+fn a_busy_port_counts_each_frame_it_drops_once() {
+    let inst = format!("t{}fcbusy", std::process::id());
+    let _residue = InstanceResidue(inst.clone());
+    let cfg = Config::load_default().unwrap();
+    let settings = Settings::from_config(&cfg);
+    let period_ns = settings.frame_period_ns;
+    let (mut master, slave) = TTYPort::pair().unwrap();
+    master.set_timeout(Duration::from_millis(1)).unwrap();
+    let path = slave.name().unwrap();
+    let driver = start_driver(&inst, &settings, &path);
+    let bus = Bus::open(&inst, "test").unwrap();
+    let out_sub: iceoryx2::port::subscriber::Subscriber<Svc, FcOutput, ()> = bus.subscriber(&ipc::FC_OUTPUT).unwrap();
+    let outputs = |sub: &iceoryx2::port::subscriber::Subscriber<Svc, FcOutput, ()>| {
+        let mut n = 0;
+        while let Ok(Some(_)) = sub.receive() {
+            n += 1;
+        }
+        n
+    };
+    let end = monotonic_ns() + DEADLINE_NS;
+    while outputs(&out_sub) == 0 && monotonic_ns() < end {
+        assert!(drain(&mut master));
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    assert!(monotonic_ns() < end, "no frame before the port was made busy");
+
+    // Another writer fills the line and the flight controller stops reading: the driver's
+    // writes find the port busy until the line is drained 100 ms later.
+    let mut filler = slave.try_clone_native().unwrap();
+    filler.set_timeout(Duration::ZERO).unwrap();
+    set_nonblocking(&filler);
+    assert!(fill(&mut filler, 16 << 20), "the pty never filled");
+    let busy_from = monotonic_ns();
+    let _ = outputs(&out_sub);
+    let mut sent_while_busy = 0;
+    while monotonic_ns() < busy_from + 100 * MS {
+        // Kept full: the pty moves bytes on to the reader's side a little at a time.
+        fill(&mut filler, 16 << 20);
+        sent_while_busy += outputs(&out_sub);
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let busy_ns = monotonic_ns() - busy_from;
+    let end = monotonic_ns() + DEADLINE_NS;
+    while outputs(&out_sub) == 0 && monotonic_ns() < end {
+        assert!(drain(&mut master));
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    assert!(monotonic_ns() < end, "no frame after the port was drained");
+
+    drop((filler, slave));
+    let stats = driver.stop();
+    let periods = busy_ns / period_ns;
+    assert!(
+        stats.frames_dropped >= 1 && stats.frames_dropped <= periods + 2,
+        "{} frames dropped in {:.1} ms busy at {:.1} ms a frame ({sent_while_busy} sent meanwhile): {stats:?}",
+        stats.frames_dropped,
+        busy_ns as f64 / 1e6,
+        period_ns as f64 / 1e6
+    );
+    assert_eq!(stats.write_errors, 0, "{stats:?}");
 }

@@ -10,6 +10,10 @@
 //!   channels in two frames, at the frame that completes the configured set, so the sticks
 //!   are never a frame late. The other channels carry their newest value (an aux channel of
 //!   the second frame is the previous pair's), or 1500 µs until one arrives.
+//! - A late read: when one read completes several cycles (the reader was held up and the
+//!   bytes of several frame periods waited for it), only the newest is emitted. They all
+//!   arrived by the time the read returned, which is the only time known for any of them, so
+//!   the older ones could go out only as stale sticks stamped as new (counted as superseded).
 //! - Lost frames: the header holds the receiver's fade (lost-frame) counter (byte 0 of an
 //!   internal remote, both bytes of an external one). When it changes, the receiver reports
 //!   lost frames, and the cycle that frame belongs to is not emitted; a receiver that lost the
@@ -33,6 +37,8 @@ pub struct AssemblyStats {
     pub rejected_frames: u64,
     /// Complete cycles emitted.
     pub cycles: u64,
+    /// Complete cycles not emitted because a newer one completed in the same read.
+    pub superseded_cycles: u64,
     /// Complete cycles withheld because the receiver reported lost frames.
     pub lost_cycles: u64,
 }
@@ -66,16 +72,19 @@ impl Assembler {
     }
 
     /// The line is known to have been quiet since `now_ns` (the port was just opened and its
-    /// input flushed): the first bytes after a gap from here start a frame.
+    /// input flushed): the first bytes after a gap from here start a frame, and a cycle begun
+    /// before is abandoned, so that its channels are never sent as part of the next one.
     pub fn quiet_since(&mut self, now_ns: u64) {
         self.last_data_ns = Some(now_ns);
+        self.fresh = 0;
+        self.cycle_lost = false;
     }
 
-    /// Takes the bytes of one read, which returned at `now_ns`; calls `on_cycle` with the
-    /// channel values (µs, index = Spektrum channel id) of each cycle they complete.
-    pub fn push_read(&mut self, now_ns: u64, bytes: &[u8], mut on_cycle: impl FnMut([u16; RC_CHANNELS])) {
+    /// Takes the bytes of one read, which returned at `now_ns`; returns the channel values (µs,
+    /// index = Spektrum channel id) of the newest cycle they complete.
+    pub fn push_read(&mut self, now_ns: u64, bytes: &[u8]) -> Option<[u16; RC_CHANNELS]> {
         if bytes.is_empty() {
-            return;
+            return None;
         }
         let after_gap = self.last_data_ns.is_some_and(|last| now_ns.saturating_sub(last) >= MIN_INTER_FRAME_GAP_NS);
         self.last_data_ns = Some(now_ns);
@@ -83,15 +92,20 @@ impl Assembler {
             self.sync.gap();
         }
         self.stats.bytes += bytes.len() as u64;
+        let mut newest = None;
         for &byte in bytes {
             if let Some(frame) = self.sync.push(byte) {
                 if let Some(channels) = self.take_frame(&frame) {
-                    on_cycle(channels);
+                    if newest.replace(channels).is_some() {
+                        self.stats.superseded_cycles += 1;
+                    }
                 }
             }
         }
+        self.stats.cycles += u64::from(newest.is_some());
         self.stats.frames = self.sync.frames();
         self.stats.rejected_frames = self.sync.rejected();
+        newest
     }
 
     fn take_frame(&mut self, frame: &SpektrumFrame) -> Option<[u16; RC_CHANNELS]> {
@@ -111,7 +125,6 @@ impl Assembler {
             self.stats.lost_cycles += 1;
             return None;
         }
-        self.stats.cycles += 1;
         let mut out = [PWM_NEUTRAL_US; RC_CHANNELS];
         for (i, slot) in out.iter_mut().enumerate() {
             if let Some(us) = self.channels.get(i) {
@@ -144,9 +157,7 @@ mod tests {
     }
 
     fn collect(a: &mut Assembler, now_ns: u64, bytes: &[u8]) -> Vec<[u16; 8]> {
-        let mut out = Vec::new();
-        a.push_read(now_ns, bytes, |c| out.push(c));
-        out
+        a.push_read(now_ns, bytes).into_iter().collect()
     }
 
     const US: [u16; 8] = [1100, 1600, 1400, 1550, 2000, 1625, 1234, 1800];
@@ -168,6 +179,38 @@ mod tests {
         let got = collect(&mut a, 11 * MS + 100_000, &bytes[FRAME_LEN..]);
         assert_eq!(got.len(), 1);
         assert_near(&got[0], &US);
+    }
+
+    #[test]
+    fn a_late_read_of_two_cycles_emits_only_the_newest() {
+        let mut a = Assembler::new(Resolution::Bits11, &REQUIRED);
+        a.quiet_since(0);
+        let newer = [1700, 1300, 1600, 1450, 1000, 1375, 1234, 1800];
+        let mut bytes = pair(System::Dsmx11ms2048, 0, &US).to_vec();
+        bytes.extend_from_slice(&pair(System::Dsmx11ms2048, 0, &newer));
+        let got = collect(&mut a, 22 * MS, &bytes);
+        assert_eq!(got.len(), 1, "{got:?}");
+        assert_near(&got[0][..7], &newer[..7]);
+        assert_eq!((a.stats().cycles, a.stats().superseded_cycles), (1, 1), "{:?}", a.stats());
+    }
+
+    #[test]
+    fn a_cycle_begun_before_an_outage_is_not_finished_after_it() {
+        let mut a = Assembler::new(Resolution::Bits11, &[0, 1, 2, 3, 7, 5]);
+        a.quiet_since(0);
+        let before = pair(System::Dsmx11ms2048, 0, &US);
+        assert!(collect(&mut a, 11 * MS, &before[..FRAME_LEN]).is_empty());
+        // The line went down and was reopened a second later.
+        let reopened_ns = 11 * MS + 1_000_000_000;
+        a.quiet_since(reopened_ns);
+        let newer = [1700, 1300, 1600, 1450, 1000, 1375, 1234, 1900];
+        let after = pair(System::Dsmx11ms2048, 0, &newer);
+        let got = collect(&mut a, reopened_ns + 11 * MS, &after[FRAME_LEN..]);
+        assert!(got.is_empty(), "a cycle of channels from before the outage: {got:?}");
+        // Every configured channel since the outage: a cycle of the new values only.
+        let got = collect(&mut a, reopened_ns + 22 * MS, &after[..FRAME_LEN]);
+        assert_eq!(got.len(), 1);
+        assert_near(&got[0], &newer);
     }
 
     #[test]
@@ -243,7 +286,7 @@ mod tests {
                 *b = (x >> 16) as u8;
             }
             t += 3 * MS;
-            a.push_read(t, &junk, |_| {});
+            a.push_read(t, &junk);
         }
         t += 20 * MS;
         assert!(collect(&mut a, t, &pair(System::Dsmx11ms2048, 0, &US)).len() <= 1);

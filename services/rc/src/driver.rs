@@ -1,5 +1,5 @@
 //! The driver loop: the satellite's serial bytes → `rc/input` samples, one per complete
-//! cycle of channels.
+//! cycle of channels (the newest, when a late read completes several).
 
 use crate::assemble::{Assembler, AssemblyStats};
 use quadpipe_shared::config::RcConfig;
@@ -20,7 +20,8 @@ use std::time::Duration;
 /// as soon as bytes are there.
 pub const READ_TIMEOUT: Duration = Duration::from_millis(20);
 const LOG_INTERVAL_NS: u64 = 1_000_000_000;
-/// Bytes taken per read; a late read catches up on several frames at once.
+/// Bytes taken per read; a late read catches up on several frames at once (and publishes the
+/// newest cycle among them).
 const READ_CHUNK: usize = 256;
 
 #[derive(Debug, thiserror::Error)]
@@ -176,8 +177,11 @@ impl RcDriver {
             Ok(n) => {
                 let now_ns = monotonic_ns();
                 let bytes = self.buf.get(..n).unwrap_or(&[]);
-                let out = &mut self.out;
-                self.assembler.push_read(now_ns, bytes, |channels| out.publish(channels, now_ns));
+                // One stamp per read: of the cycles it completes only the newest goes out, so
+                // that control never takes an older one as the newest.
+                if let Some(channels) = self.assembler.push_read(now_ns, bytes) {
+                    self.out.publish(channels, now_ns);
+                }
                 self.report_rejected(now_ns);
             }
             Err(e) if e.kind() == io::ErrorKind::TimedOut => {}

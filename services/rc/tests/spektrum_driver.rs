@@ -5,11 +5,15 @@
 use quadpipe_rc::{open, RcDriver, Stats};
 use quadpipe_shared::config::{Config, RcConfig};
 use quadpipe_shared::devices::rc_event_channel_us;
+use quadpipe_shared::failsafe::RcGate;
 use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::msg::{Event, RcMode, RcSample};
+use quadpipe_shared::process::monotonic_ns;
+use quadpipe_shared::proto::spektrum::{encode_frames, System, FRAME_LEN};
 use quadpipe_shared::test_support::{InstanceResidue, ReplugPath, ServingThread};
 use quadpipe_sim::emulate::spektrum::SpektrumTransmitter;
 use serialport::{SerialPort, TTYPort};
+use std::io::Write;
 use std::time::{Duration, Instant};
 
 const DEADLINE: Duration = Duration::from_secs(5);
@@ -156,6 +160,54 @@ fn decodes_2048_resolution_frames_into_rc_input() {
 #[test]
 fn decodes_1024_resolution_frames_into_rc_input() {
     decodes_transmitter_frames(1024, "rc1024");
+}
+
+/// The frame pair a 2048-resolution DSMX receiver sends for these channels.
+fn frame_pair(channels: &[u16; 8]) -> [u8; 2 * FRAME_LEN] {
+    let mut frames = [[0u8; FRAME_LEN]; 2];
+    assert_eq!(encode_frames(System::Dsmx11ms2048, 0, channels, &mut frames).unwrap(), 2);
+    let mut bytes = [0u8; 2 * FRAME_LEN];
+    bytes[..FRAME_LEN].copy_from_slice(&frames[0]);
+    bytes[FRAME_LEN..].copy_from_slice(&frames[1]);
+    bytes
+}
+
+/// A driver held up for more than a frame period finds two cycles in one read: what it
+/// publishes advances in stamp, so control's gate takes the newest sticks instead of keeping
+/// the older ones and counting the newer as frozen.
+#[test]
+fn a_late_read_of_two_cycles_publishes_the_newest_and_control_accepts_it() {
+    let (mut master, slave) = TTYPort::pair().unwrap();
+    let inst = instance("rclate");
+    let _residue = InstanceResidue(inst.clone());
+    let cfg = rc_config(2048);
+    let driver = start_driver(&inst, &cfg, &slave.name().unwrap());
+    let bus = Bus::open(&inst, "test").unwrap();
+    let sub: Sub = bus.subscriber(&ipc::RC).unwrap();
+
+    let older = channels(&cfg, [1300, 1400, 1600, 1450], 1000, Event::Hover);
+    let newer = channels(&cfg, [1700, 1600, 1400, 1550], 1000, Event::Hover);
+    let mut late_read = frame_pair(&older).to_vec();
+    late_read.extend_from_slice(&frame_pair(&newer));
+    let mut samples: Vec<RcSample> = Vec::new();
+    let end = Instant::now() + DEADLINE;
+    while samples.len() < 5 && Instant::now() < end {
+        master.write_all(&late_read).unwrap();
+        std::thread::sleep(Duration::from_millis(u64::from(System::Dsmx11ms2048.frame_period_ms())));
+        while let Ok(Some(sample)) = sub.receive() {
+            samples.push(*sample.payload());
+        }
+    }
+    drop(slave);
+    let stats = driver.stop();
+    assert!(samples.len() >= 5, "{} samples in {DEADLINE:?}: {stats:?}", samples.len());
+    let mut gate = RcGate::new(&Config::load_default().unwrap().failsafe);
+    for s in &samples {
+        assert_eq!(gate.check(monotonic_ns(), s), Ok(()), "{s:?} after {samples:?}");
+    }
+    let last = samples.last().unwrap();
+    assert!(last.channels_us.iter().zip(newer).all(|(a, b)| near(*a, b)), "{last:?}");
+    assert!(stats.assembly.superseded_cycles >= 1, "{stats:?}");
 }
 
 #[test]
