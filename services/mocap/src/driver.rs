@@ -1,6 +1,7 @@
 //! The driver loop: NatNet frames from the configured server → `mocap/pose` samples.
 
 use crate::ahead::FrameClock;
+use crate::order::{FrameOrder, Verdict};
 use crate::receiver::{frame_number, NatNetReceiver, Outcome, RejectReason, WorldBodies};
 use quadpipe_shared::config::MocapConfig;
 use quadpipe_shared::devices::{pose_sample, role_ids};
@@ -76,6 +77,16 @@ pub struct Stats {
     /// Frames of data from the server that decoded.
     pub frames: u64,
     pub published: u64,
+    /// Of `frames`, dropped for repeating the frame number of the last one taken.
+    pub duplicate_frames: u64,
+    /// Of `frames`, dropped for a frame number older than the last one taken.
+    pub out_of_order_frames: u64,
+    /// Frame numbers going back that were taken as the server restarting (`order::Verdict`).
+    pub server_restarts: u64,
+    /// Frame numbers skipped between frames taken: frames the server sent that never arrived.
+    pub missed_frames: u64,
+    /// Of `frames`, stamped when read because the kernel gave no arrival time.
+    pub stamped_at_read: u64,
     pub rejected_wrong_source: u64,
     pub rejected_malformed: u64,
     pub rejected_other_message: u64,
@@ -111,12 +122,16 @@ struct Logs {
     suffix: RateLimit,
     publish: RateLimit,
     socket: RateLimit,
+    dropped: RateLimit,
+    restart: RateLimit,
+    /// Frames stamped when read are reported once.
+    stamped_at_read: bool,
 }
 
 impl Logs {
     fn new() -> Self {
         let r = RateLimit::new(LOG_INTERVAL_NS);
-        Logs { rejected: [r; 3], suffix: r, publish: r, socket: r }
+        Logs { rejected: [r; 3], suffix: r, publish: r, socket: r, dropped: r, restart: r, stamped_at_read: false }
     }
 }
 
@@ -127,6 +142,7 @@ pub struct MocapDriver {
     /// The `FrameClock::loan_at` that `loan` was taken for.
     loaned_for: Option<u64>,
     clock: FrameClock,
+    order: FrameOrder,
     publisher: iceoryx2::port::publisher::Publisher<Svc, PoseSample, ()>,
     settings: Settings,
     seq: u64,
@@ -145,6 +161,7 @@ impl MocapDriver {
             loan: None,
             loaned_for: None,
             clock: FrameClock::new(settings.loan_ahead_ns),
+            order: FrameOrder::new(),
             publisher: bus.publisher(&ipc::POSE)?,
             settings: settings.clone(),
             seq: 0,
@@ -224,8 +241,15 @@ impl MocapDriver {
     pub fn handle(&mut self, outcome: &Outcome) {
         match outcome {
             Outcome::Idle => {}
-            Outcome::Frame { stamp_ns, frame, .. } => {
+            Outcome::Frame { stamp_ns, stamped_on_arrival, frame, .. } => {
                 self.stats.frames += 1;
+                if !stamped_on_arrival {
+                    self.stats.stamped_at_read += 1;
+                    self.report_stamped_at_read();
+                }
+                if !self.take_in_order(frame.frame_number) {
+                    return;
+                }
                 self.clock.on_frame(*stamp_ns);
                 if let Err(e) = frame.suffix {
                     self.stats.suffix_errors += 1;
@@ -241,6 +265,53 @@ impl MocapDriver {
                 self.report_rejection(*source, *reason, error.as_ref());
             }
         }
+    }
+
+    /// Whether a frame with this frame number is newer than the last one taken (or the server
+    /// restarted); counts and reports those dropped.
+    fn take_in_order(&mut self, frame_number: i32) -> bool {
+        let last = self.order.last();
+        let verdict = self.order.take(frame_number);
+        match verdict {
+            Verdict::Next { missed } => {
+                self.stats.missed_frames = self.stats.missed_frames.saturating_add(missed);
+                return true;
+            }
+            Verdict::Restart { from } => {
+                self.stats.server_restarts += 1;
+                if let Some(held) = self.logs.restart.allow(monotonic_ns()) {
+                    eprintln!(
+                        "quadpipe-mocap: NatNet frame number went back from {from} to {frame_number}: taken as the server restarting ({} so far, {held} not shown)",
+                        self.stats.server_restarts
+                    );
+                }
+                return true;
+            }
+            Verdict::Duplicate => self.stats.duplicate_frames += 1,
+            Verdict::OutOfOrder => self.stats.out_of_order_frames += 1,
+        }
+        if let Some(held) = self.logs.dropped.allow(monotonic_ns()) {
+            eprintln!(
+                "quadpipe-mocap: dropped NatNet frame {frame_number}: not newer than frame {} ({} duplicate and {} out of order so far, {held} not shown)",
+                last.unwrap_or_default(),
+                self.stats.duplicate_frames,
+                self.stats.out_of_order_frames
+            );
+        }
+        false
+    }
+
+    fn report_stamped_at_read(&mut self) {
+        if std::mem::replace(&mut self.logs.stamped_at_read, true) {
+            return;
+        }
+        let why = match self.rx.timestamp_error() {
+            Some(e) => format!("SO_TIMESTAMPNS could not be set: {e}"),
+            None => "the kernel gave a datagram no receive timestamp".to_string(),
+        };
+        eprintln!(
+            "quadpipe-mocap: warning: {why}; frames are stamped when read, so a driver held up makes poses look younger than they are (counted in stamped_at_read; reported once)"
+        );
     }
 
     fn publish(&mut self, sample: &PoseSample) {

@@ -1,6 +1,7 @@
 //! quadpipe-mocap: the OptiTrack motion-capture driver. Receives NatNet 4.1 frames of data
 //! over unicast UDP, only from the configured server address, converts the rigid bodies to
-//! the world frame (z up) and publishes one `mocap/pose` sample per frame.
+//! the world frame (z up) and publishes one `mocap/pose` sample per new frame, stamped with the
+//! time its datagram arrived (a repeated or late frame number is dropped: [`order`]).
 //!
 //! NatNet used: the frame of data (message 7) and its rigid bodies (id, position, quaternion,
 //! mean marker error, tracking-valid flag), decoded by `quadpipe_shared::proto::natnet`.
@@ -12,6 +13,7 @@
 
 pub mod ahead;
 pub mod driver;
+pub mod order;
 pub mod receiver;
 
 pub use driver::{bind, DriverError, MocapDriver, Settings, Stats};

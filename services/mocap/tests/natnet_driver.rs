@@ -1,11 +1,12 @@
 //! The mocap driver against the simulator's NatNet server over real loopback UDP sockets, and
 //! against hand-made datagrams: conversion, role mapping, the source filter, hostile input.
 
-use quadpipe_mocap::{bind, MocapDriver, Settings, Stats};
+use quadpipe_mocap::{bind, MocapDriver, Outcome, Settings, Stats};
 use quadpipe_shared::config::Config;
 use quadpipe_shared::devices::role_ids;
 use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::msg::{Body, PoseSample};
+use quadpipe_shared::process::{monotonic_ns, sleep_until_ns};
 use quadpipe_shared::proto::natnet::{encode_frame, parse_frame, FrameSuffix, RigidBody};
 use quadpipe_shared::test_support::{InstanceResidue, ServingThread};
 use quadpipe_sim::emulate::natnet::NatNetServer;
@@ -395,4 +396,117 @@ fn at_a_steady_frame_rate_the_pose_sample_is_loaned_before_its_frame_arrives() {
     assert!(stats.published_loaned_ahead >= 30, "{stats:?}");
     let off = stream_at_a_steady_rate("mcnoahead", 0, 20, Duration::from_millis(5));
     assert_eq!(off.published_loaned_ahead, 0, "{off:?}");
+}
+
+#[test]
+fn frames_queued_while_the_driver_is_held_up_keep_the_times_they_arrived() {
+    let inst = instance("mcstamp");
+    let _residue = InstanceResidue(inst.clone());
+    let mut server = NatNetServer::bind(localhost()).unwrap();
+    let socket = bind(localhost()).unwrap();
+    let dest = socket.local_addr().unwrap();
+    let bus = Bus::open(&inst, "mocap").unwrap();
+    let sub = bus.subscriber(&ipc::POSE).unwrap();
+    let mut driver = MocapDriver::new(&settings(server.local_addr(), dest, true), socket, &bus).unwrap();
+
+    // Three frames 8 ms apart, all queued before the driver reads any (it is "held up").
+    const PERIOD_NS: u64 = 8_000_000;
+    let start = monotonic_ns();
+    let mut sent_ns = Vec::new();
+    for i in 0..3 {
+        sleep_until_ns(start + i * PERIOD_NS);
+        sent_ns.push(monotonic_ns());
+        server.send_frame(&world_frame(20 + i), dest, true).unwrap();
+    }
+    let mut samples: Vec<(PoseSample, u64)> = Vec::new();
+    for _ in 0..20 {
+        if samples.len() == 3 {
+            break;
+        }
+        driver.poll_once();
+        let read_ns = monotonic_ns();
+        while let Ok(Some(sample)) = sub.receive() {
+            samples.push((*sample.payload(), read_ns));
+        }
+    }
+    assert_eq!(samples.len(), 3, "{:?}", driver.stats());
+    for (i, (sample, read_ns)) in samples.iter().enumerate() {
+        assert_eq!(sample.frame_number, 20 + i as u64);
+        assert!(sample.stamp_ns <= *read_ns, "frame {i} stamped {} ns after it was read", sample.stamp_ns - read_ns);
+        assert!(sample.stamp_ns + 1_000_000 >= sent_ns[i], "frame {i} stamped before it was sent");
+    }
+    for pair in samples.windows(2) {
+        let gap_ns = pair[1].0.stamp_ns - pair[0].0.stamp_ns;
+        assert!(gap_ns >= 5_000_000, "frames sent 8 ms apart stamped {gap_ns} ns apart");
+    }
+    assert_eq!(driver.stats().stamped_at_read, 0, "{:?}", driver.stats());
+}
+
+#[test]
+fn a_frame_with_no_arrival_time_is_stamped_when_read_and_counted() {
+    let inst = instance("mcnostamp");
+    let _residue = InstanceResidue(inst.clone());
+    let socket = bind(localhost()).unwrap();
+    let dest = socket.local_addr().unwrap();
+    let bus = Bus::open(&inst, "mocap").unwrap();
+    let sub = bus.subscriber(&ipc::POSE).unwrap();
+    let mut driver = MocapDriver::new(&settings(localhost(), dest, true), socket, &bus).unwrap();
+    let frame = parse_frame(&datagram(4, &[])).unwrap();
+    driver.handle(&Outcome::Frame { stamp_ns: 1_000, stamped_on_arrival: false, source: localhost(), frame });
+    let stats = driver.stats();
+    assert_eq!((stats.published, stats.stamped_at_read), (1, 1), "{stats:?}");
+    let (got, _) = wait_for(&sub, |s| s.frame_number == 4);
+    assert_eq!(got.expect("frame 4").stamp_ns, 1_000);
+}
+
+#[test]
+fn a_repeated_or_late_datagram_is_counted_not_published() {
+    let inst = instance("mcdup");
+    let _residue = InstanceResidue(inst.clone());
+    let server = UdpSocket::bind(localhost()).unwrap();
+    let socket = bind(localhost()).unwrap();
+    let dest = socket.local_addr().unwrap();
+    let driver = start_driver(&inst, settings(server.local_addr().unwrap(), dest, true), socket);
+    let bus = Bus::open(&inst, "test").unwrap();
+    let sub = bus.subscriber(&ipc::POSE).unwrap();
+    let quad = [RigidBody { id: 1, tracking_valid: true, ..RigidBody::default() }];
+
+    // The same datagram twice (a stuck server, a duplicating network), then a late one.
+    for n in [5, 5, 6, 4, 7] {
+        server.send_to(&datagram(n, &quad), dest).unwrap();
+    }
+    let (got, seen) = wait_for(&sub, |s| s.frame_number == 7);
+    assert!(got.is_some(), "frame 7 got through");
+    let numbers: Vec<u64> = seen.iter().map(|s| s.frame_number).collect();
+    assert_eq!(numbers, [5, 6, 7], "{seen:?}");
+    let seqs: Vec<u64> = seen.iter().map(|s| s.seq).collect();
+    assert_eq!(seqs, [1, 2, 3]);
+    let stats = driver.stop();
+    assert_eq!((stats.frames, stats.published), (5, 3), "{stats:?}");
+    assert_eq!((stats.duplicate_frames, stats.out_of_order_frames), (1, 1), "{stats:?}");
+}
+
+#[test]
+fn a_server_that_restarts_its_frame_numbers_is_followed_and_gaps_are_counted() {
+    let inst = instance("mcrestart");
+    let _residue = InstanceResidue(inst.clone());
+    let server = UdpSocket::bind(localhost()).unwrap();
+    let socket = bind(localhost()).unwrap();
+    let dest = socket.local_addr().unwrap();
+    let driver = start_driver(&inst, settings(server.local_addr().unwrap(), dest, true), socket);
+    let bus = Bus::open(&inst, "test").unwrap();
+    let sub = bus.subscriber(&ipc::POSE).unwrap();
+    let quad = [RigidBody { id: 1, tracking_valid: true, ..RigidBody::default() }];
+
+    // Frames 501 and 502 never arrive; then the server restarts at 1.
+    for n in [500, 503, 1, 2] {
+        server.send_to(&datagram(n, &quad), dest).unwrap();
+    }
+    let (got, seen) = wait_for(&sub, |s| s.frame_number == 2);
+    assert!(got.is_some(), "frame 2 after the restart got through: {seen:?}");
+    let numbers: Vec<u64> = seen.iter().map(|s| s.frame_number).collect();
+    assert_eq!(numbers, [500, 503, 1, 2]);
+    let stats = driver.stop();
+    assert_eq!((stats.published, stats.server_restarts, stats.missed_frames), (4, 1, 2), "{stats:?}");
+    assert_eq!((stats.duplicate_frames, stats.out_of_order_frames), (0, 0), "{stats:?}");
 }
