@@ -17,7 +17,8 @@ use quadpipe_shared::config::ServoConfig;
 use quadpipe_shared::process::monotonic_ns;
 use quadpipe_shared::proto::dynamixel::{
     encode_ping, encode_read, encode_sync_read, encode_sync_write, encode_write, max_encoded_len, DecoderStats,
-    EncodeError, Packet, PingInfo, StatusError, StreamDecoder, DEFAULT_CAPACITY, MAX_DEVICE_ID,
+    EncodeError, ErrorNumber, Packet, PingInfo, StatusError, StreamDecoder, CRC_LEN, DEFAULT_CAPACITY, MAX_DEVICE_ID,
+    PREFIX_LEN,
 };
 use quadpipe_shared::proto::xl320::{
     ServoFlags, ServoReading, FLAGS_ADDRESS, FLAGS_LEN, READING_ADDRESS, READING_LEN, REG_GOAL_POSITION,
@@ -36,16 +37,18 @@ const SEND_TIMEOUT: Duration = Duration::from_millis(50);
 const PURGE_READS: usize = 8;
 /// Bits per byte on the wire (start, 8 data, stop).
 const BITS_PER_BYTE: u64 = 10;
+/// Parameters of a PING's status packet: model number and firmware version.
+const PING_REPLY_PARAMS: usize = 3;
 
 /// How long to wait and how often to try.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Timing {
-    /// Wait for one status packet, counted from the end of the instruction (or from the
-    /// previous status packet of a sync read).
+    /// Wait for one status packet beyond its own time on the wire, counted from the end of
+    /// the instruction (or from the previous status packet of a sync read).
     pub reply_timeout_ns: u64,
     /// Tries of an exchange before it fails: 1 + the configured retries.
     pub tries: u32,
-    /// The line's bit rate, for the time an instruction takes to leave.
+    /// The line's bit rate, for the time an instruction takes to leave and a reply to come.
     pub baud: u32,
 }
 
@@ -60,6 +63,19 @@ impl Timing {
 
     fn transmit_ns(&self, bytes: usize) -> u64 {
         bytes as u64 * BITS_PER_BYTE * 1_000_000_000 / u64::from(self.baud)
+    }
+
+    /// How long one status packet answering `op` takes on the wire (without byte stuffing,
+    /// which a reading rarely needs); 0 for an instruction without an answer.
+    fn reply_transmit_ns(&self, op: Op) -> u64 {
+        let params = match op {
+            Op::Ping => PING_REPLY_PARAMS,
+            Op::Read { length, .. } | Op::SyncRead { length, .. } => usize::from(length),
+            Op::Write { .. } => 0,
+            Op::SyncWrite { .. } => return 0,
+        };
+        // The prefix, the instruction and error bytes, the data and the CRC.
+        self.transmit_ns(PREFIX_LEN + 2 + params + CRC_LEN)
     }
 }
 
@@ -137,6 +153,10 @@ pub struct ServoBus<P> {
     tx: [u8; TX_CAPACITY],
     rx: [u8; DEFAULT_CAPACITY],
     stats: BusStats,
+    /// When the instructions sent so far have left the line (CLOCK_MONOTONIC ns): the port
+    /// takes bytes faster than the baud carries them, so a read after a sync write waits for
+    /// both to go out.
+    line_free_ns: u64,
 }
 
 impl<P: Port> ServoBus<P> {
@@ -150,6 +170,7 @@ impl<P: Port> ServoBus<P> {
             tx: [0; TX_CAPACITY],
             rx: [0; DEFAULT_CAPACITY],
             stats: BusStats::default(),
+            line_free_ns: 0,
         }
     }
 
@@ -189,6 +210,7 @@ impl<P: Port> ServoBus<P> {
     pub fn reopen(&mut self) -> std::io::Result<()> {
         self.port.reopen(&self.name, self.timing.baud)?;
         self.decoder = StreamDecoder::new();
+        self.line_free_ns = 0;
         Ok(())
     }
 
@@ -300,8 +322,10 @@ impl<P: Port> ServoBus<P> {
 
     /// SYNC_READ of `length` bytes at `address` from `ids`: `on_reply(slot, result, data)` for
     /// every servo that answers (`slot` indexes `ids`; `data` is empty for a refusal). Waits
-    /// until all have answered or one reply timeout passes without a new answer. Returns the
-    /// answered slots as a bit mask (bit `slot`). No retries: read the missing ones singly.
+    /// until all have answered or one reply timeout (beyond a reply's time on the wire) passes
+    /// without a new answer; only started if, with every servo answering, it ends before
+    /// `deadline_ns`. Returns the answered slots as a bit mask (bit `slot`). No retries: read
+    /// the missing ones singly.
     pub fn sync_read(
         &mut self,
         address: u16,
@@ -320,14 +344,14 @@ impl<P: Port> ServoBus<P> {
         }
         let n =
             encode_sync_read(address, length, ids, &mut self.tx).map_err(|source| BusError::Encode { op, source })?;
-        if monotonic_ns().saturating_add(self.wait_ns(n)) > deadline_ns {
+        if self.try_ends_ns(op, n, ids.len()) > deadline_ns {
             let id = ids.first().copied().unwrap_or_default();
             return Err(BusError::OutOfTime { id, op });
         }
         let all = u32::MAX >> (32 - ids.len());
         let mut answered = 0u32;
         self.send(op, n, true)?;
-        let complete = self.await_replies(op, n, |packet| {
+        let complete = self.await_replies(op, |packet| {
             let Some(slot) = ids.iter().position(|&id| id == packet.id) else {
                 return Verdict::Unrelated;
             };
@@ -363,7 +387,9 @@ impl<P: Port> ServoBus<P> {
 
     /// Sends the `n`-byte instruction in `tx` to `id` and waits for its status packet, trying
     /// again while the budget lasts. `accept` turns an error-free status packet from `id` into
-    /// the result, or `None` when it is not the awaited answer.
+    /// the result, or `None` when it is not the awaited answer. A refusal with the CRC error
+    /// (the instruction arrived corrupted) is tried again like a lost reply; any other refusal
+    /// is final.
     fn exchange<T>(
         &mut self,
         id: u8,
@@ -373,13 +399,17 @@ impl<P: Port> ServoBus<P> {
         mut accept: impl FnMut(&Packet<'_>) -> Option<T>,
     ) -> Result<(T, Answer), BusError> {
         let mut tries = 0;
+        let mut crc_refusal = None;
         loop {
-            let no_reply = BusError::NoReply { id, op, timeout_ns: self.timing.reply_timeout_ns, tries };
+            let failed = match crc_refusal {
+                Some(error) => BusError::Refused { id, op, error },
+                None => BusError::NoReply { id, op, timeout_ns: self.timing.reply_timeout_ns, tries },
+            };
             if tries >= budget.tries {
-                return Err(no_reply);
+                return Err(failed);
             }
-            if monotonic_ns().saturating_add(self.wait_ns(n)) > budget.deadline_ns {
-                return Err(if tries == 0 { BusError::OutOfTime { id, op } } else { no_reply });
+            if self.try_ends_ns(op, n, 1) > budget.deadline_ns {
+                return Err(if tries == 0 { BusError::OutOfTime { id, op } } else { failed });
             }
             // A late answer to the previous try is as good as an answer to this one.
             let purge = tries == 0 && !budget.late_ok;
@@ -389,7 +419,7 @@ impl<P: Port> ServoBus<P> {
             tries += 1;
             self.send(op, n, purge)?;
             let mut outcome: Option<Result<(T, Answer), StatusError>> = None;
-            self.await_replies(op, n, |packet| {
+            self.await_replies(op, |packet| {
                 let Some(error) = packet.error else {
                     return Verdict::Unrelated;
                 };
@@ -415,17 +445,29 @@ impl<P: Port> ServoBus<P> {
                 }
                 Some(Err(error)) => {
                     self.stats.refused += 1;
-                    return Err(BusError::Refused { id, op, error });
+                    if error.kind() != Some(ErrorNumber::Crc) {
+                        return Err(BusError::Refused { id, op, error });
+                    }
+                    crc_refusal = Some(error);
                 }
-                None => self.stats.timeouts += 1,
+                None => {
+                    self.stats.timeouts += 1;
+                    crc_refusal = None;
+                }
             }
         }
     }
 
-    /// The longest a try of an `n`-byte instruction waits: its time on the wire plus one
-    /// reply timeout.
-    fn wait_ns(&self, n: usize) -> u64 {
-        self.timing.transmit_ns(n).saturating_add(self.timing.reply_timeout_ns)
+    /// When a try of the `n`-byte instruction `op` sent now ends at the latest if `replies`
+    /// status packets all come: the instruction, after what is still going out, then the
+    /// replies' time on the wire and one reply timeout.
+    fn try_ends_ns(&self, op: Op, n: usize, replies: usize) -> u64 {
+        let replies_ns = self.timing.reply_transmit_ns(op).saturating_mul(replies as u64);
+        monotonic_ns()
+            .max(self.line_free_ns)
+            .saturating_add(self.timing.transmit_ns(n))
+            .saturating_add(replies_ns)
+            .saturating_add(self.timing.reply_timeout_ns)
     }
 
     /// Puts the `n`-byte instruction in `tx` on the line, first dropping leftovers if `purge`.
@@ -434,7 +476,9 @@ impl<P: Port> ServoBus<P> {
             self.purge().map_err(|source| BusError::Io { op, source })?;
         }
         let bytes = self.tx.get(..n).unwrap_or_default();
+        let start_ns = monotonic_ns().max(self.line_free_ns);
         self.port.send(bytes, SEND_TIMEOUT).map_err(|source| BusError::Io { op, source })?;
+        self.line_free_ns = start_ns.saturating_add(self.timing.transmit_ns(n));
         self.stats.sent += 1;
         Ok(())
     }
@@ -464,22 +508,17 @@ impl<P: Port> ServoBus<P> {
         Ok(n)
     }
 
-    /// Feeds status packets to `judge` until it says `Done` (true) or a reply timeout passes
-    /// without `Progress` (false). The first wait also covers the `n`-byte instruction's time
-    /// on the wire.
-    fn await_replies(
-        &mut self,
-        op: Op,
-        n: usize,
-        mut judge: impl FnMut(&Packet<'_>) -> Verdict,
-    ) -> Result<bool, BusError> {
-        let timeout = self.timing.reply_timeout_ns;
-        let mut deadline = monotonic_ns().saturating_add(self.wait_ns(n));
+    /// Feeds status packets to `judge` until it says `Done` (true) or a reply timeout beyond
+    /// the next reply's time on the wire passes without `Progress` (false). The first wait
+    /// starts once the instruction just sent has left the line.
+    fn await_replies(&mut self, op: Op, mut judge: impl FnMut(&Packet<'_>) -> Verdict) -> Result<bool, BusError> {
+        let next_reply_ns = self.timing.reply_transmit_ns(op).saturating_add(self.timing.reply_timeout_ns);
+        let mut deadline = monotonic_ns().max(self.line_free_ns).saturating_add(next_reply_ns);
         loop {
             while let Some(packet) = self.decoder.next_packet() {
                 match judge(&packet) {
                     Verdict::Unrelated => self.stats.unrelated += 1,
-                    Verdict::Progress => deadline = monotonic_ns().saturating_add(timeout),
+                    Verdict::Progress => deadline = monotonic_ns().saturating_add(next_reply_ns),
                     Verdict::Done => return Ok(true),
                 }
             }
@@ -546,6 +585,12 @@ mod tests {
         out[..n].to_vec()
     }
 
+    fn refusal(id: u8, number: ErrorNumber) -> Vec<u8> {
+        let mut out = [0u8; 64];
+        let n = encode_status(id, StatusError::new(false, Some(number)), &[], &mut out).unwrap();
+        out[..n].to_vec()
+    }
+
     fn bus(answers: Vec<Vec<u8>>) -> ServoBus<IoPort<Scripted>> {
         let port = IoPort(Scripted { answers: answers.into(), ..Scripted::default() });
         let timing = Timing { reply_timeout_ns: 2_000_000, tries: 2, baud: 1_000_000 };
@@ -598,6 +643,25 @@ mod tests {
         bus.port.0.inbox.extend(status(2, &READING));
         let (reading, _) = bus.read_reading(2, Budget::tries(1).late_ok()).expect("the late answer");
         assert_eq!(reading.position, 512);
+    }
+
+    #[test]
+    fn a_crc_error_refusal_is_tried_again_like_a_lost_reply() {
+        let mut retried = bus(vec![refusal(1, ErrorNumber::Crc), status(1, &READING)]);
+        let (reading, _) = retried.read_reading(1, retried.default_budget()).expect("answered on the retry");
+        assert_eq!(reading.position, 512);
+        assert_eq!((retried.stats().refused, retried.stats().retries), (1, 1));
+
+        let mut garbled = bus(vec![refusal(1, ErrorNumber::Crc), refusal(1, ErrorNumber::Crc)]);
+        let error = garbled.read_reading(1, garbled.default_budget()).expect_err("refused on every try");
+        let crc = |e: &BusError| matches!(e, BusError::Refused { id: 1, error, .. } if error.kind() == Some(ErrorNumber::Crc));
+        assert!(crc(&error), "{error:?}");
+        assert_eq!(garbled.into_port().0.written, 2);
+
+        let mut refused = bus(vec![refusal(1, ErrorNumber::Access)]);
+        let error = refused.read_reading(1, refused.default_budget()).expect_err("an access error is final");
+        assert!(matches!(error, BusError::Refused { id: 1, .. }), "{error:?}");
+        assert_eq!(refused.into_port().0.written, 1);
     }
 
     #[test]

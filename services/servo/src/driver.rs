@@ -18,21 +18,26 @@
 //! comes back with the alert set has its flags read in the same cycle. What the periodic read
 //! adds is `moving` and the error clearing, for which 50 ms (at 100 Hz) is soon enough, and it
 //! keeps a second round trip (four more status packets, about 1 ms at 1 Mbps with the
-//! XL-320's default return delay) out of most cycles.
+//! XL-320's default return delay) out of most cycles. When that read does not fit in the
+//! cycle, the alert alone is published, as [`ALERT_DETAIL_UNKNOWN`], and the read is tried
+//! again in every cycle until it fits.
 //!
 //! Apart from the sync read of step 2, which always runs (after a late wake-up an overrun is
 //! better than publishing every servo as not responding), no step may start a try whose
 //! timeout would end after the cycle's deadline, so a dead servo costs the cycle its spare
 //! time, never the next cycle. A servo is declared lost after
-//! `1 + retries` failed tries in a row (counted across cycles when a cycle ran out of time);
-//! its fields then keep their last values with `responding = 0`.
+//! `1 + retries` failed tries in a row (counted across cycles when a cycle ran out of time; any
+//! good answer, to the sync read too, starts the count again); its fields then keep their last
+//! values with `responding = 0`. When no single read of the first servo the sync read missed
+//! fits in the cycle, that sync read counts as its one failed try: otherwise a reply timeout
+//! near the period would keep a dead servo in the sync read, costing a timeout every cycle.
 
 use crate::bus::{Budget, ServoBus};
-use crate::error::BusError;
+use crate::error::{BusError, Op};
 use crate::port::Port;
 use quadpipe_shared::config::ServoConfig;
 use quadpipe_shared::msg::{ServoGoal, ServoState, SERVO_COUNT};
-use quadpipe_shared::proto::dynamixel::PingInfo;
+use quadpipe_shared::proto::dynamixel::{PingInfo, StatusError};
 use quadpipe_shared::proto::xl320::{
     ServoFlags, ServoReading, FLAGS_ADDRESS, FLAGS_LEN, POSITION_MAX, READING_ADDRESS, READING_LEN,
 };
@@ -41,6 +46,11 @@ use quadpipe_shared::proto::xl320::{
 pub const SERVO_NAMES: [&str; SERVO_COUNT] = ["joint 1", "joint 2", "joint 3", "gripper"];
 /// Cycles between reads of the moving / hardware-error flags when no alert asks sooner.
 pub const FLAGS_EVERY: u32 = 5;
+/// Published as a servo's `hardware_error` while its status packets carry the hardware alert
+/// but its hardware error status (address 50) has not been read since, e.g. because that read
+/// never fits in the cycle. Any non-zero `hardware_error` is a fault to the core (SPEC §8).
+/// The XL-320 names bits 0..=2 only; bit 7 is the alert's own bit in the status packet.
+pub const ALERT_DETAIL_UNKNOWN: u8 = 0x80;
 
 const ALL: u8 = (1 << SERVO_COUNT) - 1;
 
@@ -112,6 +122,8 @@ struct Servo {
     health: Health,
     /// Failed tries in a row.
     misses: u32,
+    /// The hardware error status as last read (address 50).
+    hardware_error: u8,
     /// What torque enable was last sent; `None` forces a write.
     torque_written: Option<bool>,
 }
@@ -127,6 +139,8 @@ pub struct Driver {
     rejecting_goals: bool,
     torque: [bool; SERVO_COUNT],
     flags_pending: u8,
+    /// Servos whose last answer carried the alert, with no flags read since.
+    alert_unread: u8,
     cycles_to_flags: u32,
     probe_next: usize,
     port_ok: bool,
@@ -146,7 +160,13 @@ impl Driver {
     pub fn new(cfg: &ServoConfig) -> Self {
         Self {
             ids: cfg.ids,
-            servos: cfg.ids.map(|id| Servo { id, health: Health::Answering, misses: 0, torque_written: None }),
+            servos: cfg.ids.map(|id| Servo {
+                id,
+                health: Health::Answering,
+                misses: 0,
+                hardware_error: 0,
+                torque_written: None,
+            }),
             tries: cfg.retries.saturating_add(1),
             states: [ServoState::default(); SERVO_COUNT],
             goals: None,
@@ -154,6 +174,7 @@ impl Driver {
             rejecting_goals: false,
             torque: [true; SERVO_COUNT],
             flags_pending: ALL,
+            alert_unread: 0,
             cycles_to_flags: 0,
             probe_next: 0,
             port_ok: true,
@@ -224,10 +245,11 @@ impl Driver {
             .write_outputs(bus)
             .and_then(|()| self.read_readings(bus, deadline_ns, &mut fresh, events))
             .and_then(|()| self.probe_lost(bus, deadline_ns, &mut fresh, events))
-            .and_then(|()| self.read_flags(bus, deadline_ns, &fresh, events));
+            .and_then(|()| self.read_flags(bus, deadline_ns, &fresh));
         self.note_port(result, events);
-        for (i, state) in self.states.iter_mut().enumerate() {
-            state.responding = u8::from(fresh.read & bit(i) != 0);
+        for i in 0..SERVO_COUNT {
+            self.states[i].responding = u8::from(fresh.read & bit(i) != 0);
+            self.publish_hardware_error(i, events);
         }
         self.states
     }
@@ -291,11 +313,21 @@ impl Driver {
         let list = list.get(..len).unwrap_or_default();
         let slots = slots.get(..len).unwrap_or_default();
         let states = &mut self.states;
+        let mut refusals = [None::<StatusError>; SERVO_COUNT];
         // Not bound by the deadline: after a late wake-up an overrun of the cycle is better
         // than publishing every servo as not responding.
         let result = bus.sync_read(READING_ADDRESS, READING_LEN, list, u64::MAX, |slot, result, data| {
-            let (Some(&i), Ok(answer)) = (slots.get(slot), result) else {
+            let Some(&i) = slots.get(slot) else {
                 return;
+            };
+            let answer = match result {
+                Ok(answer) => answer,
+                Err(error) => {
+                    if let Some(refusal) = refusals.get_mut(i) {
+                        *refusal = Some(error);
+                    }
+                    return;
+                }
             };
             if let (Some(reading), Some(state)) = (ServoReading::from_params(data), states.get_mut(i)) {
                 apply_reading(state, &reading);
@@ -309,6 +341,11 @@ impl Driver {
             Ok(_) | Err(BusError::OutOfTime { .. }) => {}
             Err(e) => keep_line_failures(Err(e))?,
         }
+        for &i in slots {
+            if fresh.read & bit(i) != 0 {
+                self.servos[i].misses = 0;
+            }
+        }
         // The servos after the first missing one first: see the module documentation.
         let missing = |k: &usize| fresh.read & bit(*k) == 0;
         let first = slots.iter().copied().find(|k| missing(k));
@@ -320,7 +357,16 @@ impl Driver {
         let budget = Budget::tries(self.tries).until(deadline_ns).late_ok();
         for i in order.into_iter().filter(|&i| i < SERVO_COUNT) {
             self.counters.fallback_reads += 1;
-            self.read_one(bus, i, budget, fresh, events)?;
+            let tried = self.read_one(bus, i, budget, fresh, events)?;
+            if !tried && Some(i) == first {
+                let id = self.ids[i];
+                let op = Op::SyncRead { address: READING_ADDRESS, length: READING_LEN };
+                let error = match refusals[i] {
+                    Some(error) => BusError::Refused { id, op, error },
+                    None => BusError::NoReply { id, op, timeout_ns: bus.timing().reply_timeout_ns, tries: 1 },
+                };
+                self.missed(i, error, fresh, events);
+            }
         }
         Ok(())
     }
@@ -346,7 +392,8 @@ impl Driver {
         Ok(())
     }
 
-    /// A single READ of servo `i`'s reading; the servo's health follows the outcome.
+    /// A single READ of servo `i`'s reading; the servo's health follows the outcome. False when
+    /// no try fitted in the cycle.
     fn read_one<P: Port>(
         &mut self,
         bus: &mut ServoBus<P>,
@@ -354,7 +401,7 @@ impl Driver {
         budget: Budget,
         fresh: &mut Fresh,
         events: &mut dyn FnMut(DriverEvent<'_>),
-    ) -> Result<(), BusError> {
+    ) -> Result<bool, BusError> {
         let id = self.ids[i];
         match bus.read_reading(id, budget) {
             Ok((reading, answer)) => {
@@ -373,50 +420,52 @@ impl Driver {
                     self.counters.back += 1;
                     events(DriverEvent::Back { servo: i, id });
                 }
-                Ok(())
+                Ok(true)
             }
             Err(e) if is_line_failure(&e) => Err(e),
             Err(BusError::OutOfTime { .. }) => {
                 self.counters.skipped_reads += 1;
-                Ok(())
+                Ok(false)
             }
             Err(error) => {
-                let tries = match error {
-                    BusError::NoReply { tries, .. } => tries,
-                    _ => 1,
-                };
-                let servo = &mut self.servos[i];
-                servo.misses = servo.misses.saturating_add(tries);
-                if servo.health == Health::Answering && servo.misses >= self.tries {
-                    servo.health = Health::Lost;
-                    fresh.lost_now |= bit(i);
-                    self.counters.lost += 1;
-                    let tries = servo.misses;
-                    // The tries may have been spread over cycles; say how many there were.
-                    let error = match error {
-                        BusError::NoReply { id, op, timeout_ns, .. } => BusError::NoReply { id, op, timeout_ns, tries },
-                        other => other,
-                    };
-                    events(DriverEvent::Lost { servo: i, id, tries, error: &error });
-                }
-                Ok(())
+                self.missed(i, error, fresh, events);
+                Ok(true)
             }
         }
     }
 
-    fn read_flags<P: Port>(
-        &mut self,
-        bus: &mut ServoBus<P>,
-        deadline_ns: u64,
-        fresh: &Fresh,
-        events: &mut dyn FnMut(DriverEvent<'_>),
-    ) -> Result<(), BusError> {
+    /// Servo `i` failed `error` (a timeout counting each of its tries); lost once the misses
+    /// in a row reach the tries allowed.
+    fn missed(&mut self, i: usize, error: BusError, fresh: &mut Fresh, events: &mut dyn FnMut(DriverEvent<'_>)) {
+        let tries = match error {
+            BusError::NoReply { tries, .. } => tries,
+            _ => 1,
+        };
+        let servo = &mut self.servos[i];
+        servo.misses = servo.misses.saturating_add(tries);
+        if servo.health == Health::Answering && servo.misses >= self.tries {
+            servo.health = Health::Lost;
+            fresh.lost_now |= bit(i);
+            self.counters.lost += 1;
+            let tries = servo.misses;
+            // The tries may have been spread over cycles; say how many there were.
+            let error = match error {
+                BusError::NoReply { id, op, timeout_ns, .. } => BusError::NoReply { id, op, timeout_ns, tries },
+                other => other,
+            };
+            events(DriverEvent::Lost { servo: i, id: self.ids[i], tries, error: &error });
+        }
+    }
+
+    fn read_flags<P: Port>(&mut self, bus: &mut ServoBus<P>, deadline_ns: u64, fresh: &Fresh) -> Result<(), BusError> {
         if self.cycles_to_flags == 0 {
             self.flags_pending = ALL;
             self.cycles_to_flags = FLAGS_EVERY;
         }
         self.cycles_to_flags -= 1;
         self.flags_pending |= fresh.alerts | fresh.back_now;
+        // An answer without the alert says the servo reports no hardware error (any more).
+        self.alert_unread = (self.alert_unread & !fresh.read) | fresh.alerts;
         let want = self.flags_pending & fresh.read;
         if want == 0 {
             return Ok(());
@@ -456,17 +505,25 @@ impl Driver {
         }
         for (i, flags) in got.iter().enumerate() {
             if let Some(flags) = flags {
-                self.apply_flags(i, flags, events);
+                self.apply_flags(i, flags);
             }
         }
         Ok(())
     }
 
-    fn apply_flags(&mut self, i: usize, flags: &ServoFlags, events: &mut dyn FnMut(DriverEvent<'_>)) {
+    fn apply_flags(&mut self, i: usize, flags: &ServoFlags) {
         self.flags_pending &= !bit(i);
+        self.alert_unread &= !bit(i);
+        self.states[i].moving = u8::from(flags.moving);
+        self.servos[i].hardware_error = flags.hardware_error.0;
+    }
+
+    /// The hardware error status as read or, while an alert has not been read out,
+    /// [`ALERT_DETAIL_UNKNOWN`].
+    fn publish_hardware_error(&mut self, i: usize, events: &mut dyn FnMut(DriverEvent<'_>)) {
+        let read = self.servos[i].hardware_error;
+        let bits = if read == 0 && self.alert_unread & bit(i) != 0 { ALERT_DETAIL_UNKNOWN } else { read };
         let state = &mut self.states[i];
-        state.moving = u8::from(flags.moving);
-        let bits = flags.hardware_error.0;
         if state.hardware_error != bits {
             state.hardware_error = bits;
             events(DriverEvent::HardwareError { servo: i, id: self.ids[i], bits });

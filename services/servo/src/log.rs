@@ -1,7 +1,7 @@
 //! The driver's stderr: one line per state change, and a counters line at most every 5 s.
 
 use crate::bus::BusStats;
-use crate::driver::{DriverCounters, DriverEvent, SERVO_NAMES};
+use crate::driver::{DriverCounters, DriverEvent, ALERT_DETAIL_UNKNOWN, SERVO_NAMES};
 use crate::error::OnPort;
 use quadpipe_shared::msg::{ServoState, SERVO_COUNT};
 use quadpipe_shared::proto::dynamixel::DecoderStats;
@@ -149,6 +149,12 @@ impl fmt::Display for Shown<'_> {
             DriverEvent::HardwareError { servo, id, bits: 0 } => {
                 write!(f, "{}: hardware error cleared", ServoName { servo, id })
             }
+            DriverEvent::HardwareError { servo, id, bits: ALERT_DETAIL_UNKNOWN } => write!(
+                f,
+                "{} reports a hardware error whose status could not be read yet (published as {:#04x})",
+                ServoName { servo, id },
+                ALERT_DETAIL_UNKNOWN
+            ),
             DriverEvent::HardwareError { servo, id, bits } => {
                 write!(f, "{} reports hardware error {bits:#04x} ({})", ServoName { servo, id }, HardwareBits(bits))
             }

@@ -2,8 +2,9 @@
 
 mod common;
 
+use common::line::{fake_bus, READING};
 use common::{eventually, relaxed_servo_config, SimBus};
-use quadpipe_servo::{Budget, BusError};
+use quadpipe_servo::{Budget, BusError, Timing};
 use quadpipe_shared::proto::xl320::MODEL_NUMBER;
 use quadpipe_sim::emulate::servo_bus::FIRMWARE_VERSION;
 
@@ -127,4 +128,24 @@ fn a_refused_write_names_the_error() {
     let budget = Budget::tries(2);
     let error = bus.write(2, 37, &[0, 0], budget).expect_err("present position is read-only");
     assert_eq!(error.to_string(), "servo 2 refused a WRITE at 37: access error (0x07)");
+}
+
+#[test]
+fn a_reply_is_awaited_for_its_own_time_on_the_wire() {
+    // At 57600 baud a 6-byte READ's 17-byte answer takes 2.95 ms on the wire, after the
+    // servo's 0.5 ms return delay: more than the shipped 3 ms reply timeout alone.
+    let mut servo = common::config().servo.clone();
+    servo.baud = 57_600;
+    assert_eq!(servo.reply_timeout_ms, 3.0, "the shipped timeout");
+    let (mut bus, _) = fake_bus(servo.ids, Timing::from_config(&servo));
+    let info = bus.ping(1).expect("servo 1 is found");
+    assert_eq!(info.model_number, quadpipe_shared::proto::xl320::MODEL_NUMBER);
+    let (reading, _) = bus.read_reading(1, Budget::tries(1)).expect("servo 1's reading arrives");
+    assert_eq!(reading.position, u16::from_le_bytes([READING[0], READING[1]]));
+    let mut got = 0;
+    let mask = bus
+        .sync_read(37, 6, &servo.ids, u64::MAX, |_, result, _| got += u32::from(result.is_ok()))
+        .expect("the line works");
+    assert_eq!((mask, got), (0b1111, 4), "every servo's answer, one after the other");
+    assert_eq!(bus.stats().timeouts, 0);
 }

@@ -2,14 +2,16 @@
 
 mod common;
 
+use common::line::{fake_bus, Reply};
 use common::{eventually, relaxed_servo_config, SimBus, PATIENCE};
-use quadpipe_servo::driver::{Driver, DriverEvent};
+use quadpipe_servo::driver::{Driver, DriverEvent, ALERT_DETAIL_UNKNOWN};
 use quadpipe_servo::serve::{serve, ServeError, ServeSummary};
 use quadpipe_servo::{ServoBus, Timing};
 use quadpipe_shared::config::ServoConfig;
 use quadpipe_shared::ipc;
 use quadpipe_shared::msg::{ServoGoal, ServoState, ServoStatus, SERVO_COUNT};
 use quadpipe_shared::process::monotonic_ns;
+use quadpipe_shared::proto::dynamixel::{ErrorNumber, StatusError};
 use quadpipe_shared::test_support::ReplugPath;
 use serialport::TTYPort;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -191,6 +193,103 @@ fn a_hardware_error_is_reported_in_the_same_cycle() {
         (states[2].hardware_error == 0x01).then_some(())
     });
     assert!(log.contains(&Seen::HardwareError(2, 0x01)), "{log:?}");
+}
+
+#[test]
+fn a_hardware_error_is_reported_when_its_status_read_does_not_fit_in_the_cycle() {
+    let sim = SimBus::start();
+    let mut cfg = relaxed_servo_config();
+    // At 10 Hz a flags read that may wait 100 ms for its answer never fits in a cycle.
+    cfg.reply_timeout_ms = 100.0;
+    let mut log = Vec::new();
+    let mut driver = Cycling::new(&sim, &cfg, &mut log);
+    driver.cycle(None, &mut log);
+    driver.cycle(None, &mut log);
+    sim.set_hardware_error(Some((2, 0x01)));
+    let states = eventually("the hardware error to reach the emulator", || {
+        let states = driver.cycle(None, &mut log);
+        (states[2].hardware_error != 0).then_some(states)
+    });
+    assert_eq!(states.map(|s| s.hardware_error), [0, 0, ALERT_DETAIL_UNKNOWN, 0], "{log:?}");
+    assert!(log.contains(&Seen::HardwareError(2, ALERT_DETAIL_UNKNOWN)), "{log:?}");
+    // Given the time, the status is read out.
+    let states = driver.cycle_until(None, monotonic_ns() + 2_000_000_000, &mut log);
+    assert_eq!(states[2].hardware_error, 0x01, "{log:?}");
+    assert!(log.contains(&Seen::HardwareError(2, 0x01)), "{log:?}");
+}
+
+#[test]
+fn a_silent_servo_is_lost_even_when_no_single_read_of_it_fits_in_the_cycle() {
+    let sim = SimBus::start();
+    let mut cfg = relaxed_servo_config();
+    // At 10 Hz, once the sync read has waited 60 ms for the silent servo, no read fits.
+    cfg.reply_timeout_ms = 60.0;
+    let mut log = Vec::new();
+    let mut driver = Cycling::new(&sim, &cfg, &mut log);
+    sim.unplug(Some(1));
+    for _ in 0..=cfg.retries {
+        driver.cycle(None, &mut log);
+    }
+    let lost: Vec<_> = log.iter().filter(|e| matches!(e, Seen::Lost(..))).collect();
+    assert_eq!(
+        lost,
+        [&Seen::Lost(
+            1,
+            format!("servo 2 did not answer a SYNC_READ of 6 bytes at 37 within 60 ms (3 tries) on {}", sim.path)
+        )],
+        "{log:?}"
+    );
+    // Out of the sync read, it no longer silences the servos after it.
+    let states = driver.cycle(None, &mut log);
+    assert_eq!(responding(&states), [1, 0, 1, 1], "{log:?}");
+}
+
+#[test]
+fn misses_are_counted_in_a_row() {
+    let mut cfg = relaxed_servo_config();
+    cfg.retries = 1;
+    let (mut bus, replies) = fake_bus(cfg.ids, Timing::from_config(&cfg));
+    let set_reply = |reply: Reply| replies.lock().unwrap_or_else(|e| e.into_inner())[1] = reply;
+    let mut log = Vec::new();
+    let mut driver = Driver::new(&cfg);
+    driver.start(&mut bus, &mut record(&mut log, "fake")).expect("the line works");
+    let period_ns = (1e9 / cfg.rate_hz) as u64;
+    let mut cycle =
+        |log: &mut Vec<Seen>| driver.cycle(&mut bus, None, monotonic_ns() + period_ns, &mut record(log, "fake"));
+
+    let refused = Reply::Refuse(StatusError::new(false, Some(ErrorNumber::ResultFail)));
+    set_reply(refused);
+    assert_eq!(responding(&cycle(&mut log)), [1, 0, 1, 1]);
+    set_reply(Reply::Answer);
+    for _ in 0..20 {
+        assert_eq!(responding(&cycle(&mut log)), [1, 1, 1, 1]);
+    }
+    set_reply(refused);
+    assert_eq!(responding(&cycle(&mut log)), [1, 0, 1, 1]);
+    assert!(!log.iter().any(|e| matches!(e, Seen::Lost(..))), "two refusals far apart are not two in a row: {log:?}");
+    // Two in a row are.
+    cycle(&mut log);
+    assert!(matches!(log.last(), Some(Seen::Lost(1, _))), "{log:?}");
+}
+
+#[test]
+fn servos_on_a_57600_baud_line_are_read_every_cycle() {
+    // The shipped 3 ms reply timeout at 57600 baud: each answer to a read of the reading spends
+    // 2.95 ms on the wire after the servo's 0.5 ms return delay.
+    let mut cfg = common::config().servo.clone();
+    cfg.baud = 57_600;
+    cfg.rate_hz = 20.0;
+    let (mut bus, _) = fake_bus(cfg.ids, Timing::from_config(&cfg));
+    let mut log = Vec::new();
+    let mut driver = Driver::new(&cfg);
+    driver.start(&mut bus, &mut record(&mut log, "fake")).expect("the line works");
+    assert_eq!(log, (0..4).map(Seen::Found).collect::<Vec<_>>());
+    let period_ns = (1e9 / cfg.rate_hz) as u64;
+    for cycle in 0..10 {
+        let states = driver.cycle(&mut bus, None, monotonic_ns() + period_ns, &mut record(&mut log, "fake"));
+        assert_eq!(responding(&states), [1, 1, 1, 1], "cycle {cycle}: {log:?}");
+    }
+    assert_eq!(bus.stats().timeouts, 0, "{:?}", bus.stats());
 }
 
 /// The driver loop (`serve`) in a thread of its own.

@@ -3,6 +3,8 @@
 
 #![allow(dead_code)]
 
+pub mod line;
+
 use quadpipe_servo::port;
 use quadpipe_servo::{ServoBus, Timing};
 use quadpipe_shared::config::ServoConfig;
