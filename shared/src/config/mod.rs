@@ -122,14 +122,18 @@ impl Config {
         relative_to(&self.system_file, &self.system.world)
     }
 
+    /// Loads the world the system file names, checked on its own and against the system file.
     pub fn load_world(&self) -> Result<WorldConfig, ConfigError> {
-        load_world(&self.world_file()).map_err(|e| match e {
+        let file = self.world_file();
+        let world = load_world(&file).map_err(|e| match e {
             ConfigError::Unreadable { file, reason } => ConfigError::Unreadable {
                 reason: format!("{reason} (the file named by `world` in {})", self.system_file.display()),
                 file,
             },
             other => other,
-        })
+        })?;
+        validate::world_of_system(&file, &world, &self.system_file, &self.system)?;
+        Ok(world)
     }
 
     /// Control period in nanoseconds.
@@ -392,15 +396,35 @@ mod tests {
     /// What loading the shipped configuration with `edits` (each `from` → `to`, once, in the
     /// system file) says as it refuses it.
     fn refusal(edits: &[(&str, &str)]) -> String {
-        let (path, mut text) = shipped_system();
+        refusal_with(edits, "tuned", &[])
+    }
+
+    /// `text` with each `from` → `to`, each `from` found there once.
+    fn edited(mut text: String, edits: &[(&str, &str)]) -> String {
         for (from, to) in edits {
-            assert_eq!(text.matches(from).count(), 1, "the shipped config has {from:?} once");
+            assert_eq!(text.matches(from).count(), 1, "the shipped file has {from:?} once");
             text = text.replacen(from, to, 1);
         }
-        let profile_file = profile_path(&path, "tuned");
-        let profile_text = std::fs::read_to_string(&profile_file).unwrap();
-        match Config::from_texts(&path, &text, &profile_file, &profile_text) {
-            Ok(_) => panic!("{edits:?} was accepted"),
+        text
+    }
+
+    /// The shipped system file with `edits` and the shipped profile `profile` with
+    /// `profile_edits`, loaded.
+    fn load_edited(
+        edits: &[(&str, &str)],
+        profile: &str,
+        profile_edits: &[(&str, &str)],
+    ) -> Result<Config, ConfigError> {
+        let (path, text) = shipped_system();
+        let profile_file = profile_path(&path, profile);
+        let profile_text = edited(std::fs::read_to_string(&profile_file).unwrap(), profile_edits);
+        Config::from_texts(&path, &edited(text, edits), &profile_file, &profile_text)
+    }
+
+    /// What loading as [`load_edited`] says as it refuses it.
+    fn refusal_with(edits: &[(&str, &str)], profile: &str, profile_edits: &[(&str, &str)]) -> String {
+        match load_edited(edits, profile, profile_edits) {
+            Ok(_) => panic!("{edits:?} with {profile} and {profile_edits:?} was accepted"),
             Err(e) => e.to_string(),
         }
     }
@@ -510,6 +534,181 @@ mod tests {
             );
             assert_says(&said, &["default.toml", &named]);
         }
+    }
+
+    const FC_RATE: &str = "channels = [0, 1, 2, 3]\nrate_hz = 100.0";
+    const SERVO_RATE: &str = "rate_hz = 100.0\nreply_timeout_ms";
+
+    #[test]
+    fn an_sbus_rate_whose_frames_would_not_fit_their_period_is_refused_saying_why() {
+        for bad in ["301.0", "333.0", "500.0"] {
+            let said = refusal(&[(FC_RATE, &format!("channels = [0, 1, 2, 3]\nrate_hz = {bad}"))]);
+            let named = format!("key `fc.rate_hz` = {}: must be a number from 10 to 300:", bad.trim_end_matches(".0"));
+            assert_says(&said, &["default.toml", &named, "25 bytes at 100000 baud 8E2", "3.0 ms on the line"]);
+        }
+        assert!(load_edited(&[(FC_RATE, "channels = [0, 1, 2, 3]\nrate_hz = 300.0")], "tuned", &[]).is_ok());
+    }
+
+    #[test]
+    fn a_servo_baud_too_slow_for_one_cycles_packets_is_refused_naming_the_rates_that_fit() {
+        let said = refusal(&[("baud = 1000000", "baud = 9600")]);
+        assert_says(
+            &said,
+            &[
+                "default.toml",
+                "key `servo.baud` = 9600: must carry a cycle's 112 bytes (the goal write 26, the readings' sync \
+                 read 18, the servos' replies 68) within 95% of a period of `servo.rate_hz` (9.50 ms at 100 Hz), \
+                 but takes 116.67 ms",
+                "fitting: 1000000 (or a lower `servo.rate_hz`)",
+            ],
+        );
+        // 112 bytes at 115200 baud are 9.72 ms.
+        let said = refusal(&[("baud = 1000000", "baud = 115200")]);
+        assert_says(&said, &["key `servo.baud` = 115200", "takes 9.72 ms"]);
+    }
+
+    #[test]
+    fn a_servo_reply_timeout_that_does_not_fit_the_period_is_refused_with_the_most_that_does() {
+        let said = refusal(&[("reply_timeout_ms = 3.0", "reply_timeout_ms = 9.0")]);
+        // 9.5 ms of bus time less 112 bytes at 1 Mbaud (1.12 ms).
+        assert_says(
+            &said,
+            &["default.toml", "key `servo.reply_timeout_ms` = 9: must be at most 8.38 ms", "(9.50 ms at 100 Hz)"],
+        );
+        assert!(load_edited(&[("reply_timeout_ms = 3.0", "reply_timeout_ms = 8.3")], "tuned", &[]).is_ok());
+    }
+
+    #[test]
+    fn a_servo_rate_too_slow_for_the_servo_timeout_is_refused() {
+        let said = refusal(&[(SERVO_RATE, "rate_hz = 15.0\nreply_timeout_ms")]);
+        assert_says(
+            &said,
+            &["key `servo.rate_hz` = 15: must be at least 2 / `failsafe.servo_timeout_s` (0.1 s) = 20 Hz"],
+        );
+        let said = refusal(&[("servo_timeout_s = 0.1", "servo_timeout_s = 0.01")]);
+        assert_says(
+            &said,
+            &["key `servo.rate_hz` = 100: must be at least 2 / `failsafe.servo_timeout_s` (0.01 s) = 200 Hz"],
+        );
+    }
+
+    #[test]
+    fn a_close_angle_whose_reached_tolerance_covers_the_block_window_is_refused() {
+        let said = refusal(&[("gripper_close_deg = 55.0", "gripper_close_deg = 46.0")]);
+        assert_says(
+            &said,
+            &[
+                "tuned.toml",
+                "key `gripper.block_window_deg` = [31.0, 44.0]: must end at most 43, \
+                 `gripper.reached_tolerance_deg` (3) below `servo.gripper_close_deg` (46)",
+            ],
+        );
+        let said = refusal(&[("gripper_close_deg = 55.0", "gripper_close_deg = 28.0")]);
+        assert_says(&said, &["key `gripper.block_window_deg` = [31.0, 44.0]: must end at most 25"]);
+        let window = "block_window_deg = [0.0, 52.0]";
+        let said = refusal_with(&[], "paper", &[(window, "block_window_deg = [0.0, 360.0]")]);
+        assert_says(&said, &["paper.toml", "key `gripper.block_window_deg` = [0.0, 360.0]: must end at most 52"]);
+        assert!(load_edited(&[("gripper_close_deg = 55.0", "gripper_close_deg = 47.0")], "tuned", &[]).is_ok());
+    }
+
+    #[test]
+    fn an_open_angle_not_on_the_open_side_of_the_close_one_is_refused() {
+        for open in ["55.0", "60.0"] {
+            let said = refusal(&[("gripper_open_deg = 0.0", &format!("gripper_open_deg = {open}"))]);
+            let named = format!(
+                "key `servo.gripper_open_deg` = {}: must be below `servo.gripper_close_deg` (55)",
+                open.trim_end_matches(".0")
+            );
+            assert_says(&said, &["default.toml", &named]);
+        }
+        let said = refusal(&[("gripper_open_deg = 0.0", "gripper_open_deg = 53.0")]);
+        assert_says(
+            &said,
+            &[
+                "tuned.toml",
+                "key `gripper.reached_tolerance_deg` = 3: must not exceed `servo.gripper_close_deg` − \
+              `servo.gripper_open_deg` (55 − 53)",
+            ],
+        );
+    }
+
+    #[test]
+    fn an_angle_the_servo_calibration_takes_outside_the_position_counts_is_refused() {
+        let said = refusal(&[("gripper_close_deg = 55.0", "gripper_close_deg = 150.0")]);
+        assert_says(
+            &said,
+            &[
+                "default.toml",
+                "key `servo.gripper_close_deg` = 150: must map to a position count from 0 to 1023, but \
+                 `servo.zero_counts[3]` (512) and `servo.direction[3]` (1) of the gripper servo take it to 1024; \
+                 through them counts 0 to 1023 are -150.0° to 149.7°",
+            ],
+        );
+        let zeros = "zero_counts = [512.0, 512.0, 512.0, 512.0]";
+        let said = refusal(&[(zeros, "zero_counts = [512.0, 512.0, 512.0, 900.0]")]);
+        assert_says(&said, &["key `servo.gripper_close_deg` = 55", "`servo.zero_counts[3]` (900)", "take it to 1088"]);
+        let said = refusal(&[(zeros, "zero_counts = [512.0, 512.0, 900.0, 512.0]")]);
+        assert_says(
+            &said,
+            &["key `arm.joint_max_deg` = 85", "`servo.zero_counts[2]` (900)", "joint 3 servo take it to 1190"],
+        );
+        let said = refusal(&[
+            ("direction = [1.0, 1.0, 1.0, 1.0]", "direction = [-1.0, 1.0, 1.0, 1.0]"),
+            (zeros, "zero_counts = [200.0, 512.0, 512.0, 512.0]"),
+        ]);
+        assert_says(&said, &["key `arm.joint_max_deg` = 85", "joint 1 servo take it to -90"]);
+    }
+
+    #[test]
+    fn a_home_or_grasp_point_the_arm_cannot_reach_is_refused() {
+        let said = refusal(&[("home_m = [0.0, 0.0, -0.1]", "home_m = [0.0, 0.0, -0.5]")]);
+        assert_says(
+            &said,
+            &[
+                "default.toml",
+                "key `arm.home_m` = [0.0, 0.0, -0.5]: must be a point the arm can reach (unreachable",
+                "straight below its base it reaches z from",
+            ],
+        );
+        let said = refusal(&[("home_m = [0.0, 0.0, -0.1]", "home_m = [0.3, 0.0, -0.1]")]);
+        assert_says(&said, &["key `arm.home_m` = [0.3, 0.0, -0.1]: must be a point the arm can reach"]);
+        for profile in SHIPPED_PROFILES {
+            let said = refusal_with(&[], profile, &[("grasp_depth_m = -0.2", "grasp_depth_m = -0.5")]);
+            let file = format!("{profile}.toml");
+            assert_says(&said, &[&file, "key `pick.grasp_depth_m` = -0.5: must put the grasp point", "(unreachable"]);
+        }
+    }
+
+    #[test]
+    fn the_reach_named_in_a_refusal_is_what_the_arm_reaches() {
+        let cfg = Config::load_default().unwrap();
+        let geometry = crate::kinematics::DeltaGeometry::from_config(&cfg.arm);
+        let said = validate::axis_reach(&geometry);
+        let (low, high) = said.split_once(" from ").unwrap().1.trim_end_matches(" m").split_once(" to ").unwrap();
+        let (low, high): (f64, f64) = (low.parse().unwrap(), high.parse().unwrap());
+        assert!(low < -0.2 && -0.1 < high && high < 0.0, "{said}");
+        for z in [low, high, (low + high) / 2.0] {
+            assert!(geometry.is_reachable(nalgebra::Vector3::new(0.0, 0.0, z)), "{z} in {said}");
+        }
+        for z in [low - 0.002, high + 0.002] {
+            assert!(!geometry.is_reachable(nalgebra::Vector3::new(0.0, 0.0, z)), "{z} in {said}");
+        }
+    }
+
+    #[test]
+    fn a_world_whose_physics_rate_is_not_the_control_rate_is_refused_naming_both_files() {
+        for profile in SHIPPED_PROFILES {
+            assert!(load_edited(&[], profile, &[]).unwrap().load_world().is_ok(), "{profile}");
+        }
+        let cfg = load_edited(&[("\nrate_hz = 1000.0\n", "\nrate_hz = 500.0\n")], "tuned", &[]).unwrap();
+        let said = cfg.load_world().unwrap_err().to_string();
+        assert_says(
+            &said,
+            &[
+                "standard.toml: key `physics_rate_hz` = 1000: must equal `control_loop.rate_hz` (500) of ",
+                "default.toml: the simulator runs one control cycle a physics tick",
+            ],
+        );
     }
 
     #[test]

@@ -391,7 +391,9 @@ pub struct GripperConfig {
     /// Load (XL-320 units) at or above which the jaws count as stalled on something.
     pub load_threshold: f64,
     /// A stall inside this jaw-angle window is the block; a stall at a smaller angle (wider
-    /// jaws) is the pole base. `[0, 360]` disables the check, as in the paper.
+    /// jaws) is the pole base. From 0 up to `reached_tolerance_deg` below the close angle
+    /// disables the check, as in the paper. It must end that far below the close angle, where
+    /// stalled jaws no longer read as having reached it.
     pub block_window_deg: [f64; 2],
     /// The stall must hold this long before `block grabbed`.
     pub dwell_s: f64,

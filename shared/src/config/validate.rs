@@ -2,6 +2,10 @@
 
 use super::error::{Checker, ConfigError};
 use super::schema::*;
+use crate::kinematics::{DeltaGeometry, ServoMap, MAX_COUNT, RAD_PER_COUNT};
+use crate::proto::dynamixel::{encode_status, encode_sync_read, encode_sync_write, max_encoded_len, StatusError};
+use crate::proto::xl320::{POSITION_CENTER, READING_ADDRESS, READING_LEN, REG_GOAL_POSITION};
+use nalgebra::Vector3;
 use std::path::Path;
 
 type R = Result<(), ConfigError>;
@@ -36,7 +40,8 @@ const RC_CHANNEL_NOTE: &str = "0-based, of the 8 channels an RC sample carries";
 const NATNET_ID_NOTE: &str = "NatNet carries rigid-body ids as 32-bit signed integers";
 
 const SERVO_IDS: Whole = Whole::range("servo.ids", 0, 252, "Dynamixel ids; 253 and up are reserved");
-const SERVO_BAUD: Whole = Whole::one_of("servo.baud", &[9600, 57600, 115_200, 1_000_000], "the XL-320's rates");
+const SERVO_BAUD_RATES: [i128; 4] = [9600, 57600, 115_200, 1_000_000];
+const SERVO_BAUD: Whole = Whole::one_of("servo.baud", &SERVO_BAUD_RATES, "the XL-320's rates");
 const SERVO_RETRIES: Whole = Whole::range("servo.retries", 0, 10, "");
 const MOCAP_QUAD_ID: Whole = Whole::range("mocap.quad_id", 0, NATNET_ID_MAX, NATNET_ID_NOTE);
 const MOCAP_PICKUP_ID: Whole = Whole::range("mocap.pickup_id", 0, NATNET_ID_MAX, NATNET_ID_NOTE);
@@ -69,6 +74,21 @@ const LOOP_PRIORITY: Whole = Whole::range("control_loop.priority", 1, 99, "SCHED
 const MAX_RESTARTS: Whole = Whole::range("supervisor.max_restarts", 0, 1000, "");
 const FAILURES_BEFORE_BACKOFF: Whole = Whole::range("pick.failures_before_backoff", 1, 1000, "");
 const BLOCK_COUNT: Whole = Whole::range("block.count", 0, 10_000, "");
+
+/// S.BUS, the flight controller's only output (services/fc/src/output.rs): 25-byte frames at
+/// 100000 baud, 8E2 (start, 8 data, parity, 2 stop bits: 12 a byte).
+const SBUS_BAUD: f64 = 100_000.0;
+const SBUS_FRAME_BITS: f64 = crate::proto::sbus::FRAME_LEN as f64 * 12.0;
+/// The fastest `fc.rate_hz`: a frame on the line for at most 9/10 of its period, so that a gap
+/// is left for the receiver to find the next frame's start by.
+const SBUS_MAX_RATE_HZ: f64 = SBUS_BAUD * 9.0 / 10.0 / SBUS_FRAME_BITS;
+
+/// The share of each period the servo driver gives its bus (services/servo/src/serve.rs).
+const SERVO_BUS_SHARE: f64 = 0.95;
+/// Bits a byte on the servo line (start, 8 data, stop), as the servo driver counts them.
+const SERVO_BITS_PER_BYTE: f64 = 10.0;
+/// The fewest servo status samples a `failsafe.servo_timeout_s` must hold.
+const SERVO_SAMPLES_PER_TIMEOUT: f64 = 2.0;
 
 /// Every whole-number key of the system file, the profiles and the world.
 const WHOLE: [&Whole; 23] = [
@@ -181,6 +201,11 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
     if a.home_m[2] >= 0.0 {
         return Err(c.invalid("home_m", format!("{:?}", a.home_m), "z must be negative (below the base)"));
     }
+    let geometry = DeltaGeometry::from_config(a);
+    if let Err(e) = geometry.ik(Vector3::from(a.home_m)) {
+        let allowed = format!("must be a point the arm can reach ({e}){}", axis_reach(&geometry));
+        return Err(c.invalid("home_m", format!("{:?}", a.home_m), allowed));
+    }
 
     let c = at(file, "servo");
     let sv = &s.servo;
@@ -207,6 +232,14 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
     }
     c.range("gripper_open_deg", sv.gripper_open_deg, -150.0, 150.0)?;
     c.range("gripper_close_deg", sv.gripper_close_deg, -150.0, 150.0)?;
+    if sv.gripper_open_deg >= sv.gripper_close_deg {
+        let allowed = format!(
+            "must be below `servo.gripper_close_deg` ({}): the jaws close toward larger angles",
+            sv.gripper_close_deg
+        );
+        return Err(c.invalid("gripper_open_deg", sv.gripper_open_deg, allowed));
+    }
+    calibration_reaches(file, a, sv)?;
     SERVO_BAUD.check(file, sv.baud)?;
     c.range("rate_hz", sv.rate_hz, 1.0, 1000.0)?;
     c.range("reply_timeout_ms", sv.reply_timeout_ms, 0.1, 1000.0)?;
@@ -266,7 +299,17 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
         &["thrust", "roll", "pitch", "yaw"],
         "each stick needs its own S.BUS channel",
     )?;
-    c.range("rate_hz", s.fc.rate_hz, 10.0, 500.0)?;
+    if !(10.0..=SBUS_MAX_RATE_HZ).contains(&s.fc.rate_hz) {
+        let frame_ms = SBUS_FRAME_BITS / SBUS_BAUD * 1e3;
+        let allowed = format!(
+            "must be a number from 10 to {SBUS_MAX_RATE_HZ}: an S.BUS frame ({} bytes at 100000 baud 8E2, 12 bits a \
+             byte) is {frame_ms:.1} ms on the line, and must leave a tenth of its period as the gap before the next \
+             (above {:.0} Hz frames would queue in the UART, ever later)",
+            crate::proto::sbus::FRAME_LEN,
+            1e3 / frame_ms
+        );
+        return Err(c.invalid("rate_hz", s.fc.rate_hz, allowed));
+    }
 
     let c = at(file, "failsafe");
     let f = &s.failsafe;
@@ -378,6 +421,122 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
         return Err(c.invalid("device_wait_s", sp.device_wait_s, allowed));
     }
     c.range("stop_timeout_s", sp.stop_timeout_s, 0.1, 600.0)?;
+    // Last, as it spans [servo] and [failsafe]; after the stall check, which names its own keys.
+    servo_timing(file, s)
+}
+
+/// Degrees per XL-320 position count.
+fn deg_per_count() -> f64 {
+    RAD_PER_COUNT.to_degrees()
+}
+
+/// Every angle a servo is sent to (the joints' whole range, which inverse kinematics keeps
+/// to; the gripper's open and close angles) must map to a position count: a goal that does not
+/// is dropped, and the servo silently keeps its last one.
+fn calibration_reaches(file: &Path, a: &ArmConfig, sv: &ServoConfig) -> R {
+    let map = ServoMap::from_config(sv);
+    let angles = [
+        ("arm", "joint_min_deg", a.joint_min_deg, [0, 1, 2].as_slice()),
+        ("arm", "joint_max_deg", a.joint_max_deg, &[0, 1, 2]),
+        ("servo", "gripper_open_deg", sv.gripper_open_deg, &[3]),
+        ("servo", "gripper_close_deg", sv.gripper_close_deg, &[3]),
+    ];
+    for (table, key, deg, servos) in angles {
+        for &i in servos {
+            if map.counts(i, deg.to_radians()).is_some() {
+                continue;
+            }
+            let (zero, dir) = (sv.zero_counts[i], sv.direction[i]);
+            let count = zero + deg / (deg_per_count() * dir);
+            let ends = [0.0, f64::from(MAX_COUNT)].map(|c| (c - zero) * deg_per_count() * dir);
+            let (low, high) = (ends[0].min(ends[1]), ends[0].max(ends[1]));
+            let servo = ["joint 1", "joint 2", "joint 3", "gripper"][i];
+            let sent = if i < 3 { " (inverse kinematics may send a joint anywhere between its limits)" } else { "" };
+            let allowed = format!(
+                "must map to a position count from 0 to {MAX_COUNT}, but `servo.zero_counts[{i}]` ({zero}) and \
+                 `servo.direction[{i}]` ({dir}) of the {servo} servo take it to {count:.0}{sent}; through them \
+                 counts 0 to {MAX_COUNT} are {low:.1}° to {high:.1}°"
+            );
+            return Err(at(file, table).invalid(key, deg, allowed));
+        }
+    }
+    Ok(())
+}
+
+/// The heights the arm reaches straight below its base (1 mm apart), for a message.
+pub(crate) fn axis_reach(geometry: &DeltaGeometry) -> String {
+    let reached: Vec<f64> = (1..=3000)
+        .map(|mm| -f64::from(mm) / 1000.0)
+        .filter(|z| geometry.is_reachable(Vector3::new(0.0, 0.0, *z)))
+        .collect();
+    match (reached.last(), reached.first()) {
+        (Some(low), Some(high)) => format!("; straight below its base it reaches z from {low:.3} to {high:.3} m"),
+        _ => "; it reaches no point straight below its base".to_string(),
+    }
+}
+
+/// Bytes of one servo driver cycle when every servo answers, as services/servo/src/driver.rs
+/// sends them: the goals' sync write, the readings' sync read, and each servo's reply.
+fn servo_cycle_bytes(sv: &ServoConfig) -> [(&'static str, usize); 3] {
+    const ROOM: usize = max_encoded_len(4 + 4 * 3);
+    let mut out = [0u8; ROOM];
+    let goals = sv.ids.map(|id| (id, POSITION_CENTER.to_le_bytes()));
+    let goal_write = encode_sync_write(REG_GOAL_POSITION.address, &goals, &mut out).unwrap_or(ROOM);
+    let sync_read = encode_sync_read(READING_ADDRESS, READING_LEN, &sv.ids, &mut out).unwrap_or(ROOM);
+    let readings = [0u8; READING_LEN as usize];
+    let replies: usize =
+        sv.ids.iter().map(|&id| encode_status(id, StatusError(0), &readings, &mut out).unwrap_or(ROOM)).sum();
+    [("the goal write", goal_write), ("the readings' sync read", sync_read), ("the servos' replies", replies)]
+}
+
+/// The servo driver's cycle must fit its period: the bus time at `servo.baud`, and with it one
+/// reply waited out for `servo.reply_timeout_ms`. Its status must come often enough for
+/// `failsafe.servo_timeout_s`, which resets the arm without it.
+fn servo_timing(file: &Path, s: &SystemFile) -> R {
+    let c = at(file, "servo");
+    let sv = &s.servo;
+    let timeout_s = s.failsafe.servo_timeout_s;
+    let min_rate_hz = SERVO_SAMPLES_PER_TIMEOUT / timeout_s;
+    if sv.rate_hz < min_rate_hz {
+        let allowed = format!(
+            "must be at least {SERVO_SAMPLES_PER_TIMEOUT} / `failsafe.servo_timeout_s` ({timeout_s} s) = \
+             {min_rate_hz} Hz: the arm is reset as a servo missing when no status came for that long, so it must \
+             hold {SERVO_SAMPLES_PER_TIMEOUT} status samples at least"
+        );
+        return Err(c.invalid("rate_hz", sv.rate_hz, allowed));
+    }
+    let bus_ms = SERVO_BUS_SHARE * 1e3 / sv.rate_hz;
+    let packets = servo_cycle_bytes(sv);
+    let bytes: usize = packets.iter().map(|(_, n)| n).sum();
+    let wire_ms = |baud: f64| bytes as f64 * SERVO_BITS_PER_BYTE * 1e3 / baud;
+    let cycle_ms = wire_ms(f64::from(sv.baud));
+    let told: Vec<String> = packets.iter().map(|(what, n)| format!("{what} {n}")).collect();
+    let share =
+        format!("{:.0}% of a period of `servo.rate_hz` ({bus_ms:.2} ms at {} Hz)", SERVO_BUS_SHARE * 100.0, sv.rate_hz);
+    if cycle_ms > bus_ms {
+        let fitting: Vec<String> =
+            SERVO_BAUD_RATES.iter().filter(|&&b| wire_ms(b as f64) <= bus_ms).map(|b| b.to_string()).collect();
+        let fitting = if fitting.is_empty() {
+            "none of the XL-320's rates does: lower `servo.rate_hz`".to_string()
+        } else {
+            format!("{} (or a lower `servo.rate_hz`)", fitting.join(", "))
+        };
+        let allowed = format!(
+            "must carry a cycle's {bytes} bytes ({}) within {share}, but takes {cycle_ms:.2} ms for them; fitting: \
+             {fitting}",
+            told.join(", ")
+        );
+        return Err(c.invalid("baud", sv.baud, allowed));
+    }
+    if cycle_ms + sv.reply_timeout_ms > bus_ms {
+        let allowed = format!(
+            "must be at most {:.2} ms: a cycle whose one late reply is waited out, its {bytes} bytes ({cycle_ms:.2} \
+             ms at {} baud) and the reply timeout, must fit within {share}",
+            bus_ms - cycle_ms,
+            sv.baud
+        );
+        return Err(c.invalid("reply_timeout_ms", sv.reply_timeout_ms, allowed));
+    }
     Ok(())
 }
 
@@ -430,9 +589,35 @@ pub fn profile(file: &Path, p: &ProfileConfig, s: &SystemFile) -> R {
     c.range("block_window_deg", g.block_window_deg[1], -360.0, 360.0)?;
     c.ordered("block_window_deg", g.block_window_deg[0], "block_window_deg", g.block_window_deg[1])?;
     c.range("dwell_s", g.dwell_s, 0.0, 10.0)?;
+    // Jaws within the tolerance of the angle they were sent to have reached it: no block.
+    let (open, close) = (s.servo.gripper_open_deg, s.servo.gripper_close_deg);
+    let tolerance = g.reached_tolerance_deg;
+    if close - open < tolerance {
+        let allowed = format!(
+            "must not exceed `servo.gripper_close_deg` − `servo.gripper_open_deg` ({close} − {open}): jaws still \
+             open would read as closed, a miss before they move"
+        );
+        return Err(c.invalid("reached_tolerance_deg", tolerance, allowed));
+    }
+    if g.block_window_deg[1] > close - tolerance {
+        let allowed = format!(
+            "must end at most {}, `gripper.reached_tolerance_deg` ({tolerance}) below `servo.gripper_close_deg` \
+             ({close}): jaws stalled on a block nearer the close angle read as having reached it, no block",
+            close - tolerance
+        );
+        return Err(c.invalid("block_window_deg", format!("{:?}", g.block_window_deg), allowed));
+    }
     let c = at(file, "pick");
     let k = &p.pick;
     c.range("grasp_depth_m", k.grasp_depth_m, -3.0, -0.001)?;
+    let geometry = DeltaGeometry::from_config(&s.arm);
+    if let Err(e) = geometry.ik(Vector3::new(0.0, 0.0, k.grasp_depth_m)) {
+        let allowed = format!(
+            "must put the grasp point, straight below the arm's base, where the arm can reach ({e}){}",
+            axis_reach(&geometry)
+        );
+        return Err(c.invalid("grasp_depth_m", k.grasp_depth_m, allowed));
+    }
     c.range("grasp_above_marker_m", k.grasp_above_marker_m, -0.5, 0.5)?;
     c.range("approach_above_m", k.approach_above_m, 0.0, 0.5)?;
     c.range("start_radius_m", k.start_radius_m, 0.001, 2.0)?;
@@ -450,6 +635,19 @@ pub fn profile(file: &Path, p: &ProfileConfig, s: &SystemFile) -> R {
     c.range("rim_height_m", r.rim_height_m, 0.0, 3.0)?;
     c.range("radius_m", r.radius_m, 0.001, 2.0)?;
     c.range("dwell_s", r.dwell_s, 0.0, 10.0)?;
+    Ok(())
+}
+
+/// The world against the system file that names it.
+pub fn world_of_system(file: &Path, w: &WorldConfig, system_file: &Path, s: &SystemFile) -> R {
+    let rate_hz = s.control_loop.rate_hz;
+    if w.physics_rate_hz != rate_hz {
+        let allowed = format!(
+            "must equal `control_loop.rate_hz` ({rate_hz}) of {}: the simulator runs one control cycle a physics tick",
+            system_file.display()
+        );
+        return Err(at(file, "").invalid("physics_rate_hz", w.physics_rate_hz, allowed));
+    }
     Ok(())
 }
 
