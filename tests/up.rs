@@ -804,3 +804,58 @@ fn bad_config_stops_up_before_anything_starts() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("control_loop.rate_hz"));
     assert!(processes_of(&instance("bad")).is_empty());
 }
+
+/// A scratch system file naming a profile that is not there, for `name`.
+fn config_naming_a_missing_profile(name: &str) -> PathBuf {
+    let dir = common::temp_config_dir(name);
+    let file = dir.join("default.toml");
+    let text = std::fs::read_to_string(&file).unwrap();
+    assert!(text.contains("\nprofile = \"tuned\"\n"), "the shipped system file names its profile");
+    std::fs::write(&file, text.replace("\nprofile = \"tuned\"\n", "\nprofile = \"missing\"\n")).unwrap();
+    file
+}
+
+#[test]
+fn every_child_loads_the_profile_up_was_given_not_the_one_the_system_file_names() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("profileall");
+    let file = config_naming_a_missing_profile("profileall");
+    let profile = repo_root().join("config/profiles/tuned.toml");
+    let mut args = up_args(&inst, "hover", "1");
+    args.extend(["--config".into(), file.display().to_string(), "--profile".into(), profile.display().to_string()]);
+    let (code, s, stderr) = finish(spawn_up(&args));
+    assert!(!stderr.contains("exited before it was ready"), "{stderr}");
+    assert_eq!(code, Some(0), "{s}\n{stderr}");
+    for child in ["sim", "servo", "rc", "fc", "mocap", "control"] {
+        let log = std::fs::read_to_string(run_dir(&inst).join(format!("{child}.log"))).unwrap_or_default();
+        assert!(!log.contains("key `profile`"), "{child} looked for the system file's profile: {log}");
+    }
+    assert_clean(&inst, &s);
+}
+
+#[test]
+fn a_system_file_naming_a_missing_profile_stops_up_before_anything_starts() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("profilemissing");
+    let file = config_naming_a_missing_profile("profilemissing");
+    let run_dir = run_dir(&inst);
+    let _ = std::fs::remove_dir_all(&run_dir);
+    let out = quadpipe(&[
+        "up",
+        "--config",
+        file.to_str().unwrap(),
+        "--duration",
+        "1",
+        "--instance",
+        &inst,
+        "--run-dir",
+        run_dir.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    for needle in ["default.toml", "key `profile` = \"missing\"", "missing.toml does not exist"] {
+        assert!(err.contains(needle), "missing {needle:?} in {err}");
+    }
+    assert!(!run_dir.exists(), "nothing started, no run directory");
+    assert!(processes_of(&inst).is_empty());
+}

@@ -1,5 +1,5 @@
-//! The command line every service process shares: `--config FILE` and `--instance NAME`, and
-//! what an argument error exits with (2; help and version exit 0).
+//! The command line every service process shares: `--config FILE`, `--instance NAME` and
+//! `--profile`, and what an argument error exits with (2; help and version exit 0).
 
 use crate::config::{default_config_path, Config};
 use crate::ipc;
@@ -17,6 +17,10 @@ pub struct ServiceArgs {
     /// iceoryx2 instance [default: $QUADPIPE_INSTANCE, or main].
     #[arg(long, value_name = "NAME")]
     pub instance: Option<String>,
+    /// Controller profile, a name in config/profiles/ or a .toml path [default: the one the
+    /// system file names]. `quadpipe up` gives every service the one it loaded.
+    #[arg(long)]
+    pub profile: Option<String>,
 }
 
 impl ServiceArgs {
@@ -31,17 +35,17 @@ impl ServiceArgs {
         Ok(instance)
     }
 
-    /// Loads the configuration (with `profile` overriding the file's) and checks the instance:
+    /// Loads the configuration (with `--profile` overriding the file's) and checks the instance:
     /// everything that must hold before anything starts.
-    pub fn load(&self, profile: Option<&str>) -> Result<(Config, String), String> {
-        let cfg = Config::load_with_profile(&self.config_path(), profile).map_err(|e| e.to_string())?;
+    pub fn load(&self) -> Result<(Config, String), String> {
+        let cfg = Config::load_with_profile(&self.config_path(), self.profile.as_deref()).map_err(|e| e.to_string())?;
         Ok((cfg, self.instance()?))
     }
 
     /// [`load`](Self::load) for a service other than control, which then moves this process
     /// off control's CPU (config `control_loop.cpu`; a refusal is a warning on stderr).
     pub fn load_off_control_cpu(&self, name: &str) -> Result<(Config, String), String> {
-        let (cfg, instance) = self.load(None)?;
+        let (cfg, instance) = self.load()?;
         crate::cpus::keep_off_control_cpu_or_warn(name, &cfg);
         Ok((cfg, instance))
     }

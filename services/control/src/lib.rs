@@ -39,9 +39,6 @@ use std::time::{Duration, Instant};
 pub struct Args {
     #[command(flatten)]
     pub service: ServiceArgs,
-    /// Controller profile (overrides the config's `profile`).
-    #[arg(long)]
-    pub profile: Option<String>,
     /// Stop after this many seconds, at most 86400 [default: run until SIGINT/SIGTERM].
     #[arg(long, value_parser = values::Number::run_seconds().hint(values::UNTIL_STOPPED))]
     pub duration: Option<f64>,
@@ -128,7 +125,7 @@ struct Snapshot {
 }
 
 fn serve(args: &Args) -> Result<(), (u8, String)> {
-    let (cfg, instance) = args.service.load(args.profile.as_deref()).map_err(|e| (process::EXIT_CONFIG, e))?;
+    let (cfg, instance) = args.service.load().map_err(|e| (process::EXIT_CONFIG, e))?;
     // --duration's parser bounds it; the run directory is made now, before anything starts.
     if let Some(dir) = &args.run_dir {
         values::create_dir("--run-dir", dir).map_err(|e| (process::EXIT_CONFIG, e))?;

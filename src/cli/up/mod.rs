@@ -341,8 +341,19 @@ impl<'a> Run<'a> {
         }
     }
 
+    /// What every child is given: the configuration `up` loaded and checked (its `--profile` too,
+    /// so that none of them falls back on the one the system file names), and the instance.
     fn common_args(&self) -> Vec<String> {
-        vec!["--config".into(), self.cfg.system_file.display().to_string(), "--instance".into(), self.instance.clone()]
+        let mut args = vec![
+            "--config".into(),
+            self.cfg.system_file.display().to_string(),
+            "--instance".into(),
+            self.instance.clone(),
+        ];
+        if let Some(profile) = &self.args.profile {
+            args.extend(["--profile".into(), profile.clone()]);
+        }
+        args
     }
 
     fn non_control_cpus(&self) -> Option<Vec<usize>> {

@@ -85,9 +85,6 @@ impl Run<'_> {
         }
         let mut control_args = self.common_args();
         control_args.extend(["--run-dir".into(), self.run_dir.display().to_string(), "--quiet".into()]);
-        if let Some(p) = &self.args.profile {
-            control_args.extend(["--profile".into(), p.clone()]);
-        }
         if self.args.no_rt {
             control_args.push("--no-rt".into());
         }
