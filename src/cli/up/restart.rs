@@ -6,6 +6,9 @@ use crate::cli::supervise::{describe_status, ChildEvent};
 use quadpipe_shared::process;
 use std::time::{Duration, Instant};
 
+/// How long the end of a flight waits for the exit of a child found exited to be queued.
+const UNQUEUED_EXIT_WAIT: Duration = Duration::from_millis(250);
+
 /// One driver's restart after a crash, until it says READY.
 pub(super) struct Restarting {
     pub(super) stage: RestartStage,
@@ -63,16 +66,54 @@ impl Run<'_> {
     /// the simulator in the flight's last milliseconds), and are judged as during the flight,
     /// except that a driver is not started again only to be stopped: its restart stays due,
     /// which fails the run (`fail_pending_restarts`). Returns the run's failure, if any.
+    ///
+    /// A child found exited whose exit is not queued yet (it ended in the last moment, and its
+    /// stdout's reader has not seen the pipe close) is waited for, up to `UNQUEUED_EXIT_WAIT`,
+    /// and then judged as exited there and then (a process it started may hold the pipe open).
     pub(super) fn judge_queued_events(&mut self, control_death: &mut Option<(Instant, u64, String)>) -> Option<String> {
         self.ending = true;
-        while let Some(event) = self.backlog.pop_front().or_else(|| self.events.1.try_recv().ok()) {
+        let give_up_at = Instant::now() + UNQUEUED_EXIT_WAIT;
+        loop {
+            let event = match self.backlog.pop_front().or_else(|| self.events.1.try_recv().ok()) {
+                Some(event) => event,
+                None => {
+                    let unqueued = self.exited_unjudged();
+                    if unqueued.is_empty() {
+                        return None;
+                    }
+                    let left = give_up_at.saturating_duration_since(Instant::now());
+                    match self.events.1.recv_timeout(left) {
+                        Ok(event) => event,
+                        Err(_) => {
+                            let (name, generation) = unqueued[0].clone();
+                            note(
+                                &self.log,
+                                &format!(
+                                    "{name} has exited, and its output did not close within {UNQUEUED_EXIT_WAIT:?}"
+                                ),
+                            );
+                            let (at, at_ns) = (Instant::now(), process::monotonic_ns());
+                            ChildEvent::Exited { name, generation, at, at_ns }
+                        }
+                    }
+                }
+            };
             match self.on_event(event, control_death) {
                 Some(EndedBy::Failure(failure)) => return Some(failure),
                 Some(EndedBy::Stop) => return None,
                 None => {}
             }
         }
-        None
+    }
+
+    /// Children whose process has exited but has not been reaped (its exit not judged yet),
+    /// with the generation that exited.
+    fn exited_unjudged(&self) -> Vec<(String, u32)> {
+        self.children
+            .iter()
+            .filter(|(_, c)| c.child.is_some() && c.has_exited())
+            .map(|(name, c)| (name.clone(), c.generation))
+            .collect()
     }
 
     /// At the end: a driver whose restart had not started yet (its back-off not over, or due
@@ -319,6 +360,26 @@ mod tests {
         run.events.0.send(exited("sim")).unwrap();
         run.stop.store(true, Ordering::Relaxed);
         assert_eq!(run.judge_queued_events(&mut None), None);
+    }
+
+    #[test]
+    fn an_exit_in_the_flights_last_moment_not_queued_yet_is_still_judged() {
+        let spawn = |script: &str| std::process::Command::new("sh").args(["-c", script]).spawn().expect("sh starts");
+        let mut run = test_run(&["sim", "mocap"]);
+        run.children.get_mut("sim").unwrap().child = Some(spawn("exit 3"));
+        run.children.get_mut("mocap").unwrap().child = Some(spawn("sleep 30"));
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while !run.children["sim"].has_exited() {
+            assert!(Instant::now() < deadline, "sh -c 'exit 3' did not end");
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        // No reader thread: its exit never comes as an event.
+        let failure = run.judge_queued_events(&mut None);
+        assert_eq!(failure.as_deref(), Some("the simulator died (exit code 3)"));
+        assert!(run.children["sim"].child.is_none(), "reaped");
+        assert!(run.children["mocap"].child.is_some(), "one still running is left to the stop");
+        run.children.get_mut("mocap").unwrap().kill();
+        assert!(run.children.get_mut("mocap").unwrap().reap().is_some());
     }
 
     #[test]
