@@ -373,3 +373,38 @@ fn bad_gains_limits_and_coordinates_exit_2_saying_what_is_allowed() {
     let out = quadpipe(&["kin", "fk", "-0.26657", "-0.26657", "-0.26657"]);
     assert!(out.status.success(), "a negative angle is an angle: {out:?}");
 }
+
+#[test]
+fn tune_refuses_an_instance_name_iceoryx2_cannot_take_as_the_other_commands_do() {
+    let said_by = |out: &std::process::Output| String::from_utf8_lossy(&out.stderr).into_owned();
+    let spy = quadpipe(&["spy", "--instance", "a b", "--seconds", "1"]);
+    assert_eq!(spy.status.code(), Some(2), "{spy:?}");
+    let refusal = said_by(&spy);
+    assert!(refusal.contains("instance name \"a b\""), "{refusal}");
+    let tune = quadpipe(&["tune", "--pid", "thrust", "--kp", "1", "--timeout", "0.2", "--instance", "a b"]);
+    assert_eq!(tune.status.code(), Some(2), "{tune:?}");
+    assert_eq!(said_by(&tune), refusal, "the message spy gives");
+    let from_env = std::process::Command::new(common::quadpipe_bin())
+        .args(["tune", "--pid", "thrust", "--kp", "1", "--timeout", "0.2"])
+        .env("QUADPIPE_INSTANCE", "a b")
+        .current_dir(common::repo_root())
+        .output()
+        .unwrap();
+    assert_eq!(from_env.status.code(), Some(2), "{from_env:?}");
+    assert_eq!(said_by(&from_env), refusal, "the message spy gives");
+}
+
+#[test]
+fn bench_loop_refuses_a_rate_at_which_the_configs_spin_would_fill_half_the_period() {
+    let cfg = quadpipe_shared::Config::load_default().unwrap();
+    assert_eq!(cfg.control_loop.spin_us, 500.0, "the shipped spin");
+    let out = quadpipe(&["bench", "loop", "--rate", "10000", "--seconds", "1", "--no-rt"]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    for needle in
+        ["--rate 10000", "control_loop.spin_us", "= 500", "from 0 to 50 ", "from 10 to 1000 Hz", "default.toml"]
+    {
+        assert!(err.contains(needle), "missing {needle:?} in {err}");
+    }
+    assert!(!err.contains("cycles of each loop"), "refused before it measured anything: {err}");
+}

@@ -7,6 +7,7 @@ use quadpipe_control::bench;
 use quadpipe_shared::cpus::{confine_this_thread, cpus_allowed_now_except};
 use quadpipe_shared::host_steal::StealMeter;
 use quadpipe_shared::values::{Number, Whole};
+use quadpipe_shared::{Config, ConfigError};
 use serde_json::Value;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
@@ -100,7 +101,11 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
     match &args.what {
         BenchKind::Loop { seconds, rate, run: RealtimeRun { no_rt, json, config } } => {
             let cfg = config.load(None)?;
-            // A rate given is checked by --rate's parser, the config's by the config's loading.
+            // A rate given is checked by --rate's parser and against the config's spin here, the
+            // config's own by the config's loading.
+            if let Some(rate) = rate {
+                spin_fits_rate(&cfg, *rate)?;
+            }
             let rate = &rate.unwrap_or(cfg.control_loop.rate_hz);
             let stop = quadpipe_shared::process::shutdown_flag();
             eprintln!(
@@ -244,7 +249,28 @@ fn with_progress<T>(total: u64, control_cpu: usize, work: impl FnOnce(&AtomicU64
 }
 
 /// `bench loop`'s schedule rates: those of the control loop (config control_loop.rate_hz).
-const LOOP_RATE: Number = Number::from_to("Hz", 10.0, quadpipe_shared::config::MAX_LOOP_RATE_HZ);
+const LOOP_RATE: Number = Number::from_to("Hz", MIN_LOOP_RATE_HZ, quadpipe_shared::config::MAX_LOOP_RATE_HZ);
+const MIN_LOOP_RATE_HZ: f64 = 10.0;
+
+/// The rule the config holds `control_loop.spin_us` to at its own rate, at `--rate`: at most half
+/// the period, so that a SCHED_FIFO loop does not spin through every period.
+fn spin_fits_rate(cfg: &Config, rate: f64) -> Result<(), CliError> {
+    let spin_us = cfg.control_loop.spin_us;
+    let half_period_us = 0.5e6 / rate;
+    if spin_us <= half_period_us {
+        return Ok(());
+    }
+    let max_rate = (0.5e6 / spin_us).min(quadpipe_shared::config::MAX_LOOP_RATE_HZ);
+    Err(CliError::Config(ConfigError::Option {
+        option: "--rate".into(),
+        value: rate.to_string(),
+        allowed: format!(
+            "{}: key `control_loop.spin_us` = {spin_us} must be a number from 0 to {half_period_us} at that rate (half \
+             its period); with it --rate must be a number from {MIN_LOOP_RATE_HZ} to {max_rate} Hz",
+            cfg.system_file.display()
+        ),
+    }))
+}
 
 /// The host's steal over a benchmark's run into its JSON (`host_steal_ms_by_cpu`), and a
 /// warning for each CPU that lost a burst's worth of it: that run's tail is partly the host's.

@@ -75,8 +75,9 @@ pub fn run(args: &TuneArgs) -> Result<(), CliError> {
     if cmd.fields == 0 {
         return Err(CliError::Usage("give at least one of --kp --ki --kd --min --max".into()));
     }
-    quadpipe_shared::cpus::keep_tool_off_control_cpu("quadpipe tune", args.config.as_deref())?;
     let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
+    ipc::validate_instance(&instance).map_err(|e| CliError::Usage(e.to_string()))?;
+    quadpipe_shared::cpus::keep_tool_off_control_cpu("quadpipe tune", args.config.as_deref())?;
     let _residue = ipc::InstanceResidue(instance.clone());
     let bus = Bus::open(&instance, "quadpipe-tune").map_err(|e| CliError::Failed(e.to_string()))?;
     let publisher = bus.publisher(&ipc::TUNE).map_err(|e| CliError::Failed(e.to_string()))?;
