@@ -150,7 +150,17 @@ fn messages_until(socket: &UnixDatagram, until: &str, within: Duration) -> Vec<S
     let mut buf = [0u8; 4096];
     while let Some(left) = deadline.checked_duration_since(Instant::now()).filter(|d| !d.is_zero()) {
         socket.set_read_timeout(Some(left)).unwrap();
-        let Ok(n) = socket.recv(&mut buf) else { break };
+        let n = match socket.recv(&mut buf) {
+            Ok(n) => n,
+            // A receive with a timeout is not restarted after a signal (signal(7)), nor after
+            // this process was stopped and continued: try again for the time left.
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => break,
+            Err(e) => {
+                seen.push(format!("(receive failed: {e})"));
+                break;
+            }
+        };
         let message = String::from_utf8_lossy(&buf[..n]).into_owned();
         let done = message.starts_with(until);
         seen.push(message);
