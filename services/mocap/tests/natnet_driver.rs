@@ -31,6 +31,30 @@ fn localhost() -> SocketAddr {
 
 type Running = ServingThread<Stats>;
 
+/// What the tests against a hand-made server hold, dropped last: the test's bus, and the
+/// instance's residue check.
+struct TestBus {
+    _bus: Bus,
+    _residue: InstanceResidue,
+}
+
+/// The driver on instance `suffix`, listening for a hand-made server's datagrams: the test's
+/// bus, the server's socket, the driver's address, the running driver and a pose subscriber.
+fn against_a_server(
+    suffix: &str,
+    up_axis_is_y: bool,
+) -> (TestBus, UdpSocket, SocketAddr, Running, iceoryx2::port::subscriber::Subscriber<ipc::Svc, PoseSample, ()>) {
+    let inst = instance(suffix);
+    let residue = InstanceResidue(inst.clone());
+    let server = UdpSocket::bind(localhost()).unwrap();
+    let socket = bind(localhost()).unwrap();
+    let dest = socket.local_addr().unwrap();
+    let driver = start_driver(&inst, settings(server.local_addr().unwrap(), dest, up_axis_is_y), socket);
+    let bus = Bus::open(&inst, "test").unwrap();
+    let sub = bus.subscriber(&ipc::POSE).unwrap();
+    (TestBus { _bus: bus, _residue: residue }, server, dest, driver, sub)
+}
+
 fn start_driver(instance: &str, settings: Settings, socket: UdpSocket) -> Running {
     let instance = instance.to_string();
     ServingThread::start(
@@ -155,14 +179,7 @@ fn publishes_the_rigid_bodies_the_emulator_sent_in_the_world_frame() {
 
 #[test]
 fn converts_motive_y_up_to_world_z_up_and_maps_roles_by_id() {
-    let inst = instance("mcyup");
-    let _residue = InstanceResidue(inst.clone());
-    let server = UdpSocket::bind(localhost()).unwrap();
-    let socket = bind(localhost()).unwrap();
-    let dest = socket.local_addr().unwrap();
-    let driver = start_driver(&inst, settings(server.local_addr().unwrap(), dest, true), socket);
-    let bus = Bus::open(&inst, "test").unwrap();
-    let sub = bus.subscriber(&ipc::POSE).unwrap();
+    let (_bus, server, dest, driver, sub) = against_a_server("mcyup", true);
 
     // Wire order differs from role order, and an unknown id rides along.
     let body =
@@ -192,14 +209,7 @@ fn converts_motive_y_up_to_world_z_up_and_maps_roles_by_id() {
 
 #[test]
 fn z_up_streams_pass_through_unrotated() {
-    let inst = instance("mczup");
-    let _residue = InstanceResidue(inst.clone());
-    let server = UdpSocket::bind(localhost()).unwrap();
-    let socket = bind(localhost()).unwrap();
-    let dest = socket.local_addr().unwrap();
-    let driver = start_driver(&inst, settings(server.local_addr().unwrap(), dest, false), socket);
-    let bus = Bus::open(&inst, "test").unwrap();
-    let sub = bus.subscriber(&ipc::POSE).unwrap();
+    let (_bus, server, dest, driver, sub) = against_a_server("mczup", false);
     let quad = RigidBody {
         id: 1,
         position: [1.0, 2.0, 3.0],
@@ -249,14 +259,7 @@ fn ignores_datagrams_from_another_source_port_and_malformed_ones() {
 
 #[test]
 fn hostile_datagrams_from_the_server_are_counted_never_published() {
-    let inst = instance("mchost");
-    let _residue = InstanceResidue(inst.clone());
-    let server = UdpSocket::bind(localhost()).unwrap();
-    let socket = bind(localhost()).unwrap();
-    let dest = socket.local_addr().unwrap();
-    let driver = start_driver(&inst, settings(server.local_addr().unwrap(), dest, true), socket);
-    let bus = Bus::open(&inst, "test").unwrap();
-    let sub = bus.subscriber(&ipc::POSE).unwrap();
+    let (_bus, server, dest, driver, sub) = against_a_server("mchost", true);
 
     let valid = datagram(3, &[RigidBody { id: 1, tracking_valid: true, ..RigidBody::default() }]);
     let mut hostile: Vec<Vec<u8>> = Vec::new();
@@ -461,14 +464,7 @@ fn a_frame_with_no_arrival_time_is_stamped_when_read_and_counted() {
 
 #[test]
 fn a_repeated_or_late_datagram_is_counted_not_published() {
-    let inst = instance("mcdup");
-    let _residue = InstanceResidue(inst.clone());
-    let server = UdpSocket::bind(localhost()).unwrap();
-    let socket = bind(localhost()).unwrap();
-    let dest = socket.local_addr().unwrap();
-    let driver = start_driver(&inst, settings(server.local_addr().unwrap(), dest, true), socket);
-    let bus = Bus::open(&inst, "test").unwrap();
-    let sub = bus.subscriber(&ipc::POSE).unwrap();
+    let (_bus, server, dest, driver, sub) = against_a_server("mcdup", true);
     let quad = [RigidBody { id: 1, tracking_valid: true, ..RigidBody::default() }];
 
     // The same datagram twice (a stuck server, a duplicating network), then a late one.
@@ -488,14 +484,7 @@ fn a_repeated_or_late_datagram_is_counted_not_published() {
 
 #[test]
 fn a_server_that_restarts_its_frame_numbers_is_followed_and_gaps_are_counted() {
-    let inst = instance("mcrestart");
-    let _residue = InstanceResidue(inst.clone());
-    let server = UdpSocket::bind(localhost()).unwrap();
-    let socket = bind(localhost()).unwrap();
-    let dest = socket.local_addr().unwrap();
-    let driver = start_driver(&inst, settings(server.local_addr().unwrap(), dest, true), socket);
-    let bus = Bus::open(&inst, "test").unwrap();
-    let sub = bus.subscriber(&ipc::POSE).unwrap();
+    let (_bus, server, dest, driver, sub) = against_a_server("mcrestart", true);
     let quad = [RigidBody { id: 1, tracking_valid: true, ..RigidBody::default() }];
 
     // Frames 501 and 502 never arrive; then the server restarts at 1.
