@@ -116,7 +116,8 @@ fn open_devices(cfg: &Config, args: &Args) -> Result<Devices, Failure> {
         "pid": std::process::id(),
     });
     Ok(Devices {
-        servo: ServoBusEmulator::new(servo_master, cfg.servo.ids).map_err(runtime("servo bus emulator"))?,
+        servo: ServoBusEmulator::seeded(servo_master, cfg.servo.ids, args.seed)
+            .map_err(runtime("servo bus emulator"))?,
         rc: SpektrumTransmitter::new(rc_master, cfg.rc.resolution).map_err(runtime("RC emulator"))?,
         fc: SbusReceiver::new(fc_master, cfg.fc.channels).map_err(runtime("flight-controller emulator"))?,
         natnet,

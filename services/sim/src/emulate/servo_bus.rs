@@ -36,7 +36,8 @@
 //!
 //! # Bus noise
 //!
-//! [`ServoBusEmulator::set_noise`] puts garbage on the line, from one fixed-seed generator:
+//! [`ServoBusEmulator::set_noise`] puts garbage on the line, from a generator seeded from the
+//! run's seed (its own stream of it: see [`NOISE_STREAM`]):
 //! bursts of 1..=8 random bytes at random idle moments (on average one every 4 ms of world
 //! time; one burst in eight starts with a fake `FF FF FD 00` header), one reply in 25 has a
 //! byte flipped or inserted, and one instruction in 50 is lost as if its CRC had failed. At most
@@ -66,8 +67,13 @@ use crate::world::{ServoReadback, World};
 
 /// The firmware version the emulated servos report (address 2 and the PING answer).
 pub const FIRMWARE_VERSION: u8 = 22;
-/// The noise generator's seed: the same noise pattern on every run.
-const NOISE_SEED: u64 = 0x0051_2030_0000_0320;
+/// The noise generator's ChaCha stream of the run's seed; the world draws from stream 0 of the
+/// same seed. A separate stream because the emulator's draws depend on bus traffic and wall-clock
+/// timing: drawing from the world's generator would make the world's draws depend on the bus.
+/// Both stay fixed by the one seed, and the world's sequence is the same with or without noise.
+const NOISE_STREAM: u64 = 0x0051_2030_0000_0320;
+/// The seed [`ServoBusEmulator::new`] uses: `quadpipe-sim --seed`'s default.
+pub const DEFAULT_SEED: u64 = 1;
 /// Bytes taken from the pty per read.
 const READ_CHUNK: usize = 256;
 /// Reads per poll, so that a flood cannot hold the simulator's loop.
@@ -115,8 +121,14 @@ struct Bus {
 }
 
 impl ServoBusEmulator {
-    /// `port` is the pty master; `ids` the Dynamixel ids of world servos 0..3.
+    /// [`Self::seeded`] with [`DEFAULT_SEED`].
     pub fn new(port: TTYPort, ids: [u8; SERVO_COUNT]) -> io::Result<Self> {
+        Self::seeded(port, ids, DEFAULT_SEED)
+    }
+
+    /// `port` is the pty master; `ids` the Dynamixel ids of world servos 0..3; `seed` the run's
+    /// seed, which fixes the bus noise.
+    pub fn seeded(port: TTYPort, ids: [u8; SERVO_COUNT], seed: u64) -> io::Result<Self> {
         set_nonblocking(port.as_raw_fd())?;
         Ok(Self {
             port,
@@ -124,7 +136,7 @@ impl ServoBusEmulator {
             bus: Bus {
                 servos: ids.map(Servo::new),
                 out: OutQueue::new(),
-                noise: Noise::new(),
+                noise: Noise::new(seed),
                 stats: EmulatorStats::default(),
                 lost_instructions: 0,
             },
@@ -647,8 +659,10 @@ impl Noise {
     const LOSE_ONE_IN: u32 = 50;
     const FAKE_HEADER_ONE_IN: u32 = 8;
 
-    fn new() -> Self {
-        Self { on: false, rng: ChaCha8Rng::seed_from_u64(NOISE_SEED), next_burst_ns: 0 }
+    fn new(seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(NOISE_STREAM);
+        Self { on: false, rng, next_burst_ns: 0 }
     }
 
     fn loses_instruction(&mut self) -> bool {
@@ -960,5 +974,63 @@ mod tests {
         let noise = rig.emulator.stats().noise_bytes;
         // One second of world time: about 250 bursts of at most 15 bytes.
         assert!((100..=4000).contains(&noise), "{noise} noise bytes");
+    }
+
+    /// Two seconds of noise at 1 kHz polling, with a reply and an instruction each millisecond.
+    fn noise_sequence(seed: u64) -> Vec<u8> {
+        let mut noise = Noise::new(seed);
+        noise.on = true;
+        let mut drawn = Vec::new();
+        let mut burst = [0u8; Noise::MAX_BURST];
+        for ms in 0..2000u64 {
+            let n = noise.idle_burst(crate::world::START_NS + ms * 1_000_000, &mut burst);
+            drawn.extend_from_slice(&burst[..n]);
+            drawn.push(noise.loses_instruction() as u8);
+            match noise.corruption(20) {
+                Some(Corruption::Flip { at, mask }) => drawn.extend([1, at as u8, mask]),
+                Some(Corruption::Insert { at, byte }) => drawn.extend([2, at as u8, byte]),
+                None => drawn.push(0),
+            }
+        }
+        drawn
+    }
+
+    #[test]
+    fn noise_is_fixed_by_the_run_seed() {
+        assert_eq!(noise_sequence(1), noise_sequence(1));
+        assert_eq!(noise_sequence(7), noise_sequence(7));
+        assert_ne!(noise_sequence(1), noise_sequence(2));
+        assert_ne!(noise_sequence(0), noise_sequence(u64::MAX));
+    }
+
+    #[test]
+    fn noise_is_not_the_worlds_stream() {
+        for seed in [0, 1, 42] {
+            let mut noise = Noise::new(seed);
+            let mut world_stream = ChaCha8Rng::seed_from_u64(seed);
+            let ours: [u64; 4] = std::array::from_fn(|_| noise.rng.gen());
+            let worlds: [u64; 4] = std::array::from_fn(|_| world_stream.gen());
+            assert_ne!(ours, worlds, "seed {seed}");
+        }
+    }
+
+    #[test]
+    fn emulators_with_the_same_seed_make_the_same_noise() {
+        let noise_bytes = |seed: u64| {
+            let mut rig = rig();
+            let (master, slave) = TTYPort::pair().expect("pty pair");
+            let ids = Config::load_default().expect("shipped config").servo.ids;
+            rig.emulator = ServoBusEmulator::seeded(master, ids, seed).expect("emulator");
+            rig.slave = slave;
+            rig.emulator.set_noise(true);
+            for _ in 0..1000 {
+                rig.world.tick();
+                rig.emulator.poll(&mut rig.world);
+            }
+            rig.emulator.stats().noise_bytes
+        };
+        assert_eq!(noise_bytes(3), noise_bytes(3));
+        let counts: Vec<u64> = (1..=4).map(noise_bytes).collect();
+        assert!(counts.windows(2).any(|w| w[0] != w[1]), "different seeds, different noise: {counts:?}");
     }
 }
