@@ -711,6 +711,66 @@ mod tests {
         );
     }
 
+    /// What checking the shipped world with `world_edits`, against the shipped system file with
+    /// `edits`, says as it refuses it (the checks of [`Config::load_world`], on the edited text).
+    fn world_refusal(edits: &[(&str, &str)], world_edits: &[(&str, &str)]) -> String {
+        let cfg = load_edited(edits, "tuned", &[]).unwrap();
+        let file = cfg.world_file();
+        let text = edited(std::fs::read_to_string(&file).unwrap(), world_edits);
+        let world = parse_checked::<WorldConfig>(&file, &text, &|w| validate::world(&file, w)).unwrap();
+        match validate::world_of_system(&file, &world, &cfg.system_file, &cfg.system) {
+            Ok(()) => panic!("{world_edits:?} in the world with {edits:?} was accepted"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn a_world_whose_servos_answer_slower_than_twice_a_servo_timeout_is_refused_naming_both_files() {
+        let said = world_refusal(&[], &[("status_rate_hz = 100.0", "status_rate_hz = 15.0")]);
+        assert_says(
+            &said,
+            &[
+                "standard.toml: key `servo.status_rate_hz` = 15: must be at least 2 / `failsafe.servo_timeout_s` \
+                 (0.1 s) of ",
+                "default.toml = 20 Hz: the flight core counts a servo missing",
+            ],
+        );
+        let said = world_refusal(
+            &[("servo_timeout_s = 0.1", "servo_timeout_s = 0.05")],
+            &[("status_rate_hz = 100.0", "status_rate_hz = 30.0")],
+        );
+        assert_says(
+            &said,
+            &["key `servo.status_rate_hz` = 30: must be at least 2 / `failsafe.servo_timeout_s` (0.05 s)", "= 40 Hz"],
+        );
+    }
+
+    #[test]
+    fn a_world_whose_mocap_is_slower_than_twice_a_pose_timeout_is_refused_naming_both_files() {
+        let said = world_refusal(&[], &[("\nrate_hz = 120.0\n", "\nrate_hz = 30.0\n")]);
+        assert_says(
+            &said,
+            &[
+                "standard.toml: key `mocap.rate_hz` = 30: must be at least 2 / `failsafe.pose_timeout_s` (0.05 s) of ",
+                "default.toml = 40 Hz: the flight core counts the pose missing",
+            ],
+        );
+        let said = world_refusal(&[("pose_timeout_s = 0.05", "pose_timeout_s = 0.01")], &[]);
+        assert_says(&said, &["key `mocap.rate_hz` = 120: must be at least 2 / `failsafe.pose_timeout_s` (0.01 s)"]);
+    }
+
+    #[test]
+    fn a_world_whose_rc_frames_are_slower_than_twice_an_rc_timeout_is_refused_naming_both_files() {
+        let said = world_refusal(&[], &[("\nrate_hz = 50.0\n", "\nrate_hz = 15.0\n")]);
+        assert_says(
+            &said,
+            &[
+                "standard.toml: key `rc_script.rate_hz` = 15: must be at least 2 / `failsafe.rc_timeout_s` (0.1 s) of ",
+                "default.toml = 20 Hz: the flight core counts the RC missing",
+            ],
+        );
+    }
+
     #[test]
     fn a_number_key_of_the_wrong_type_names_the_file_the_dotted_key_and_a_number() {
         let said = refusal(&[("\nrate_hz = 1000.0\n", "\nrate_hz = \"fast\"\n")]);

@@ -87,8 +87,9 @@ const SBUS_MAX_RATE_HZ: f64 = SBUS_BAUD * 9.0 / 10.0 / SBUS_FRAME_BITS;
 const SERVO_BUS_SHARE: f64 = 0.95;
 /// Bits a byte on the servo line (start, 8 data, stop), as the servo driver counts them.
 const SERVO_BITS_PER_BYTE: f64 = 10.0;
-/// The fewest servo status samples a `failsafe.servo_timeout_s` must hold.
-const SERVO_SAMPLES_PER_TIMEOUT: f64 = 2.0;
+/// The fewest samples a failsafe timeout (`failsafe.servo_timeout_s`, `pose_timeout_s`,
+/// `rc_timeout_s`) must hold, from the real drivers and the simulated world alike.
+const SAMPLES_PER_TIMEOUT: f64 = 2.0;
 
 /// Every whole-number key of the system file, the profiles and the world.
 const WHOLE: [&Whole; 23] = [
@@ -496,12 +497,12 @@ fn servo_timing(file: &Path, s: &SystemFile) -> R {
     let c = at(file, "servo");
     let sv = &s.servo;
     let timeout_s = s.failsafe.servo_timeout_s;
-    let min_rate_hz = SERVO_SAMPLES_PER_TIMEOUT / timeout_s;
+    let min_rate_hz = SAMPLES_PER_TIMEOUT / timeout_s;
     if sv.rate_hz < min_rate_hz {
         let allowed = format!(
-            "must be at least {SERVO_SAMPLES_PER_TIMEOUT} / `failsafe.servo_timeout_s` ({timeout_s} s) = \
+            "must be at least {SAMPLES_PER_TIMEOUT} / `failsafe.servo_timeout_s` ({timeout_s} s) = \
              {min_rate_hz} Hz: the arm is reset as a servo missing when no status came for that long, so it must \
-             hold {SERVO_SAMPLES_PER_TIMEOUT} status samples at least"
+             hold {SAMPLES_PER_TIMEOUT} status samples at least"
         );
         return Err(c.invalid("rate_hz", sv.rate_hz, allowed));
     }
@@ -647,6 +648,24 @@ pub fn world_of_system(file: &Path, w: &WorldConfig, system_file: &Path, s: &Sys
             system_file.display()
         );
         return Err(at(file, "").invalid("physics_rate_hz", w.physics_rate_hz, allowed));
+    }
+    let f = &s.failsafe;
+    let fed = [
+        ("mocap", "rate_hz", w.mocap.rate_hz, "pose_timeout_s", f.pose_timeout_s, "the pose missing"),
+        ("servo", "status_rate_hz", w.servo.status_rate_hz, "servo_timeout_s", f.servo_timeout_s, "a servo missing"),
+        ("rc_script", "rate_hz", w.rc_script.rate_hz, "rc_timeout_s", f.rc_timeout_s, "the RC missing"),
+    ];
+    for (table, key, rate_hz, timeout_key, timeout_s, verdict) in fed {
+        let min_rate_hz = SAMPLES_PER_TIMEOUT / timeout_s;
+        if rate_hz < min_rate_hz {
+            let allowed = format!(
+                "must be at least {SAMPLES_PER_TIMEOUT} / `failsafe.{timeout_key}` ({timeout_s} s) of {} = \
+                 {min_rate_hz} Hz: the flight core counts {verdict} when no sample came for that long, so it must \
+                 hold {SAMPLES_PER_TIMEOUT} samples at least",
+                system_file.display()
+            );
+            return Err(at(file, table).invalid(key, rate_hz, allowed));
+        }
     }
     Ok(())
 }
