@@ -256,7 +256,7 @@ const MIN_LOOP_RATE_HZ: f64 = 10.0;
 /// the period, so that a SCHED_FIFO loop does not spin through every period.
 fn spin_fits_rate(cfg: &Config, rate: f64) -> Result<(), CliError> {
     let spin_us = cfg.control_loop.spin_us;
-    let half_period_us = 0.5e6 / rate;
+    let half_period_us = quadpipe_shared::config::max_spin_us(rate);
     if spin_us <= half_period_us {
         return Ok(());
     }

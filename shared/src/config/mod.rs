@@ -22,6 +22,12 @@ use std::path::{Path, PathBuf};
 /// The fastest `control_loop.rate_hz` a configuration may ask for.
 pub const MAX_LOOP_RATE_HZ: f64 = 10_000.0;
 
+/// The most `control_loop.spin_us` may be at `rate_hz`: half the period, so that a SCHED_FIFO
+/// loop never spins through every period (the config's rule, and `bench loop --rate`'s).
+pub fn max_spin_us(rate_hz: f64) -> f64 {
+    0.5e6 / rate_hz
+}
+
 /// Names of the controller profiles that ship in `config/profiles/`.
 pub const SHIPPED_PROFILES: [&str; 2] = ["paper", "tuned"];
 

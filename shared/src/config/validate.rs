@@ -357,7 +357,7 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
         };
         return Err(at(file, "mocap").invalid("priority", m.priority, allowed));
     }
-    c.range("spin_us", l.spin_us, 0.0, 0.5e6 / l.rate_hz)?;
+    c.range("spin_us", l.spin_us, 0.0, super::max_spin_us(l.rate_hz))?;
     c.range("warm_up_us", l.warm_up_us, 0.0, 0.5e6 / l.rate_hz)?;
     c.ordered("warm_up_us", l.warm_up_us, "spin_us", l.spin_us)?;
     c.range("rehearse_us", l.rehearse_us, 0.0, 0.5e6 / l.rate_hz)?;
