@@ -8,8 +8,9 @@
 /// late datagram: 3 s at 120 Hz, 1 s at 360 Hz, where a datagram late on the network is late by
 /// a few frames at most. A server that restarts before it got this far is recognised instead by
 /// [`RESTART_RUN`] frames in a row that are behind the last one taken but count up among
-/// themselves, which a repeated or reordered datagram does not do; so the driver never locks
-/// itself out for longer than that run.
+/// themselves, which a repeated datagram does not do, nor a reordered one: a late datagram is
+/// one of the frames the last jumps skipped (see `skipped`), and is never counted in the run. So
+/// the driver never locks itself out for longer than that run.
 pub const RESTART_BACKWARDS: i64 = 360;
 pub const RESTART_RUN: u32 = 3;
 
@@ -32,6 +33,9 @@ pub struct FrameOrder {
     /// The frames dropped in a row since the last one taken: the newest of them and how many
     /// counted up in a row.
     behind: Option<(i64, u32)>,
+    /// Which of the 64 frame numbers below `last` were skipped and have not arrived since: bit
+    /// `i` is frame `last - 1 - i`.
+    skipped: u64,
 }
 
 impl FrameOrder {
@@ -52,9 +56,17 @@ impl FrameOrder {
             return Verdict::Next { missed: 0 };
         };
         if number > last {
+            let step = number - last;
+            self.skipped = shifted_in(self.skipped, step);
             self.last = Some(number);
             self.behind = None;
-            return Verdict::Next { missed: u64::try_from(number - last - 1).unwrap_or(0) };
+            return Verdict::Next { missed: u64::try_from(step - 1).unwrap_or(0) };
+        }
+        if let Some(bit) = u32::try_from(last - number - 1).ok().filter(|&b| b < u64::BITS) {
+            if self.skipped & (1 << bit) != 0 {
+                self.skipped &= !(1 << bit);
+                return Verdict::OutOfOrder;
+            }
         }
         let run = match self.behind {
             Some((newest, run)) if number > newest => run + 1,
@@ -63,6 +75,7 @@ impl FrameOrder {
         if last - number >= RESTART_BACKWARDS || run >= RESTART_RUN {
             self.last = Some(number);
             self.behind = None;
+            self.skipped = 0;
             return Verdict::Restart { from: last };
         }
         self.behind = Some((number, run));
@@ -72,6 +85,17 @@ impl FrameOrder {
             Verdict::OutOfOrder
         }
     }
+}
+
+/// The skipped-frames mask after the last frame moves up by `step` (≥ 1): the old bits move
+/// `step` further down, the frame that was last is not skipped, those between it and the new last
+/// are.
+fn shifted_in(skipped: u64, step: i64) -> u64 {
+    let Ok(step) = u32::try_from(step) else { return u64::MAX };
+    let moved = skipped.checked_shl(step).unwrap_or(0);
+    let between = step - 1;
+    let newly_skipped = if between >= u64::BITS { u64::MAX } else { (1u64 << between) - 1 };
+    moved | newly_skipped
 }
 
 #[cfg(test)]
@@ -128,6 +152,31 @@ mod tests {
         let mut order = FrameOrder::new();
         order.take(i32::MAX);
         assert_eq!(order.take(0), Verdict::Restart { from: i64::from(i32::MAX) });
+    }
+
+    #[test]
+    fn late_frames_that_fill_a_gap_are_dropped_not_taken_as_a_restart() {
+        let mut order = FrameOrder::new();
+        for n in 1..=4 {
+            order.take(n);
+        }
+        assert_eq!(order.take(8), Verdict::Next { missed: 3 });
+        for late in [5, 6, 7] {
+            assert_eq!(order.take(late), Verdict::OutOfOrder, "frame {late}, late");
+        }
+        assert_eq!(order.take(9), Verdict::Next { missed: 0 });
+        assert_eq!(order.last(), Some(9));
+
+        // Skipped by an earlier jump, arriving after later frames: still late, not a restart.
+        assert_eq!(order.take(12), Verdict::Next { missed: 2 });
+        assert_eq!(order.take(13), Verdict::Next { missed: 0 });
+        for late in [10, 11] {
+            assert_eq!(order.take(late), Verdict::OutOfOrder, "frame {late}, late");
+        }
+        // A late frame seen once already is a repeat: it counts toward a restart run again.
+        assert_eq!(order.take(10), Verdict::OutOfOrder);
+        assert_eq!(order.take(11), Verdict::OutOfOrder);
+        assert_eq!(order.take(12), Verdict::Restart { from: 13 });
     }
 
     #[test]
