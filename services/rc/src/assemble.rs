@@ -14,6 +14,9 @@
 //!   bytes of several frame periods waited for it), only the newest is emitted. They all
 //!   arrived by the time the read returned, which is the only time known for any of them, so
 //!   the older ones could go out only as stale sticks stamped as new (counted as superseded).
+//! - Silence: a line quiet for longer than two of the slowest frame periods (DSM2's 22 ms)
+//!   lost frames, whether or not the receiver got to count them; a cycle begun before it is
+//!   abandoned, so that channels from before the silence never go out as part of one after it.
 //! - Lost frames: the header holds the receiver's fade (lost-frame) counter (byte 0 of an
 //!   internal remote, both bytes of an external one). When it changes, the receiver reports
 //!   lost frames, and the cycle that frame belongs to is not emitted; a receiver that lost the
@@ -42,6 +45,9 @@ pub struct AssemblyStats {
     /// Complete cycles withheld because the receiver reported lost frames.
     pub lost_cycles: u64,
 }
+
+/// The longest a line carrying frames stays quiet: two of DSM2's 22 ms frame periods.
+const MAX_QUIET_NS: u64 = 2 * 22_000_000;
 
 pub struct Assembler {
     sync: SpektrumSync,
@@ -86,10 +92,15 @@ impl Assembler {
         if bytes.is_empty() {
             return None;
         }
-        let after_gap = self.last_data_ns.is_some_and(|last| now_ns.saturating_sub(last) >= MIN_INTER_FRAME_GAP_NS);
+        let quiet_ns = self.last_data_ns.map(|last| now_ns.saturating_sub(last));
+        let after_gap = quiet_ns.is_some_and(|q| q >= MIN_INTER_FRAME_GAP_NS);
+        let after_silence = quiet_ns.is_some_and(|q| q > MAX_QUIET_NS);
         self.last_data_ns = Some(now_ns);
         if after_gap {
             self.sync.gap();
+        }
+        if after_silence {
+            self.fresh = 0;
         }
         self.stats.bytes += bytes.len() as u64;
         let mut newest = None;
@@ -211,6 +222,28 @@ mod tests {
         let got = collect(&mut a, reopened_ns + 22 * MS, &after[..FRAME_LEN]);
         assert_eq!(got.len(), 1);
         assert_near(&got[0], &newer);
+    }
+
+    #[test]
+    fn a_cycle_begun_before_the_line_fell_silent_is_not_finished_after_it() {
+        let mut a = Assembler::new(Resolution::Bits11, &[0, 1, 2, 3, 7, 5]);
+        a.quiet_since(0);
+        let before = pair(System::Dsmx11ms2048, 0, &US);
+        assert!(collect(&mut a, 11 * MS, &before[..FRAME_LEN]).is_empty());
+        // Nothing for 100 ms on a line that stayed open, the fade counter unchanged.
+        let newer = [1700, 1300, 1600, 1450, 1000, 1375, 1234, 1900];
+        let after = pair(System::Dsmx11ms2048, 0, &newer);
+        let got = collect(&mut a, 111 * MS, &after[FRAME_LEN..]);
+        assert!(got.is_empty(), "a cycle of channels from before the silence: {got:?}");
+        let got = collect(&mut a, 122 * MS, &after[..FRAME_LEN]);
+        assert_eq!(got.len(), 1);
+        assert_near(&got[0], &newer);
+        // DSM2's 22 ms between the frames of a pair is no silence.
+        let slow = pair(System::Dsm2_22ms1024, 0, &US);
+        let mut a = Assembler::new(Resolution::Bits10, &[0, 1, 2, 3, 7, 5]);
+        a.quiet_since(0);
+        assert!(collect(&mut a, 22 * MS, &slow[..FRAME_LEN]).is_empty());
+        assert_eq!(collect(&mut a, 44 * MS, &slow[FRAME_LEN..]).len(), 1);
     }
 
     #[test]
