@@ -1,5 +1,6 @@
 //! `quadpipe spy` against a publisher of the test's own: what it counts, the gaps it finds, the
-//! topics it leaves alone, and that it stops cleanly when its reader goes away.
+//! topics it leaves alone, that it stops cleanly when its reader goes away, and that an instance
+//! with nothing running is a failure.
 
 mod common;
 
@@ -8,6 +9,7 @@ use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::msg::PoseSample;
 use serde_json::Value;
 use std::io::{BufRead, BufReader};
+use std::os::fd::{FromRawFd, OwnedFd};
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
@@ -50,6 +52,31 @@ fn with_pose_publisher<R>(inst: &str, body: impl FnOnce() -> R) -> (R, u64) {
         publisher.join().unwrap();
         (result, seen.load(Ordering::Acquire))
     })
+}
+
+/// Runs `body` once [`publish_poses`]'s topic exists on `inst` (so that a spy started then finds
+/// it at its first look).
+fn once_poses_published<R>(inst: &str, body: impl FnOnce() -> R) -> R {
+    let (result, _) = with_pose_publisher(inst, || {
+        common::until("the pose topic exists", Duration::from_secs(10), || {
+            ipc::services(inst).is_ok_and(|services| !services.is_empty())
+        });
+        body()
+    });
+    result
+}
+
+/// The write end of a pipe whose read end is closed: every write to it fails (EPIPE), as to a
+/// terminal that is gone.
+fn closed_pipe() -> Stdio {
+    let mut fds = [0; 2];
+    // SAFETY: pipe2(2) fills `fds` with two new descriptors (close-on-exec, so that no other
+    // test's child inherits the read end), owned from here on by the `OwnedFd`s.
+    assert_eq!(unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC) }, 0);
+    // SAFETY: both are open and owned by nothing else.
+    let (read, write) = unsafe { (OwnedFd::from_raw_fd(fds[0]), OwnedFd::from_raw_fd(fds[1])) };
+    drop(read);
+    Stdio::from(write)
 }
 
 #[test]
@@ -130,6 +157,38 @@ fn spy_echoes_one_topic_and_stops_cleanly_when_its_reader_goes_away() {
 }
 
 #[test]
+fn spy_of_an_instance_with_nothing_running_fails_naming_it() {
+    let inst = instance("spynone");
+    for format in [&[][..], &["--json"]] {
+        let out = quadpipe(&[&["spy", "--instance", &inst, "--seconds", "0.3"][..], format].concat());
+        assert_eq!(out.status.code(), Some(1), "{format:?}: {out:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(&format!("no topic of instance {inst:?} appeared")), "{format:?}: {err}");
+        if !format.is_empty() {
+            // What it found is still reported.
+            let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+            assert!(v["topics"].as_object().unwrap().values().all(|t| t["open"] == false), "{v}");
+        }
+    }
+    ipc::remove_instance_residue(&inst);
+}
+
+#[test]
+fn spy_with_its_stderr_gone_ends_with_its_own_exit_code() {
+    let inst = instance("spygone");
+    let status = once_poses_published(&inst, || {
+        Command::new(quadpipe_bin())
+            .args(["spy", "--instance", &inst, "--seconds", "0.3"])
+            .stdout(Stdio::null())
+            .stderr(closed_pipe())
+            .status()
+            .unwrap()
+    });
+    assert_eq!(status.code(), Some(0), "{status:?}");
+    ipc::remove_instance_residue(&inst);
+}
+
+#[test]
 fn spy_names_the_topics_when_asked_to_echo_an_unknown_one() {
     let out = quadpipe(&["spy", "--echo", "pose", "--seconds", "1"]);
     assert_eq!(out.status.code(), Some(2));
@@ -150,16 +209,9 @@ fn spy_keeps_off_the_control_loops_cpu_of_its_configuration() {
         assert!(edited.contains(&format!("\ncpu = {control_cpu}\n")), "no control_loop.cpu line to edit");
         std::fs::write(&system, edited).unwrap();
         let inst = instance(&format!("spycpu{control_cpu}"));
-        let out = quadpipe(&[
-            "spy",
-            "--instance",
-            &inst,
-            "--seconds",
-            "0.2",
-            "--json",
-            "--config",
-            &system.to_string_lossy(),
-        ]);
+        let out = once_poses_published(&inst, || {
+            quadpipe(&["spy", "--instance", &inst, "--seconds", "0.2", "--json", "--config", &system.to_string_lossy()])
+        });
         assert!(out.status.success(), "{out:?}");
         let v: Value = serde_json::from_slice(&out.stdout).unwrap();
         let cpus: Vec<usize> = serde_json::from_value(v["cpus"].clone()).unwrap();

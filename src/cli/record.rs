@@ -18,6 +18,7 @@ use quadpipe_shared::process::{shutdown_flag, stopping};
 use quadpipe_shared::values::{Claimed, Number, UNTIL_STOPPED};
 use quadpipe_shared::Config;
 use serde_json::{json, Value};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
@@ -53,6 +54,8 @@ pub struct RecordReport {
     pub config_not_from_control: Option<String>,
     /// The first failure; a write failure ends the writing (the file is then short).
     pub error: Option<String>,
+    /// Why no file is left (`quadpipe record` removes one that holds no record).
+    pub no_file: Option<String>,
     write_failed: bool,
     /// Control started again (its cycles began at 0 again): the recording ended with its first
     /// run, at the cycle given.
@@ -85,7 +88,8 @@ impl RecordReport {
         json!({
             "config": config,
             "config_not_from_control": self.config_not_from_control,
-            "file": self.path.display().to_string(),
+            "file": self.no_file.is_none().then(|| self.path.display().to_string()),
+            "no_file": self.no_file,
             "records": self.records,
             "first_seq": self.first_seq,
             "lost": self.lost,
@@ -186,8 +190,13 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
     let cfg = args.config.load(args.profile.as_deref())?;
     let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
     ipc::validate_instance(&instance).map_err(|e| CliError::Usage(format!("--instance: {e}")))?;
-    quadpipe_shared::cpus::keep_off_control_cpu_or_warn("quadpipe record", &cfg);
+    // Not `keep_off_control_cpu_or_warn`: its `eprintln!` would panic with the terminal gone.
+    if let Err(e) = quadpipe_shared::cpus::keep_off_control_cpu(cfg.control_loop.cpu) {
+        let _ = writeln!(std::io::stderr(), "quadpipe record: warning: {e}");
+    }
     // SIGHUP too: a dropped terminal session ends the recording cleanly (the file gets its footer).
+    // So every line is written with `writeln!`, its failure ignored: `eprintln!` to a terminal
+    // that is gone would panic, leaving an unfinished file and a panic's exit code.
     let stop = shutdown_flag();
     let _residue = ipc::InstanceResidue(instance.clone());
     let recorder = Recorder::start(&instance, out, &cfg).map_err(|e| {
@@ -201,7 +210,8 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
             CliError::Failed(e)
         }
     })?;
-    eprintln!(
+    let _ = writeln!(
+        std::io::stderr(),
         "record: recording {} of instance {instance:?} to {} ({}); control must run with --record",
         ipc::RECORD.name,
         args.out.display(),
@@ -232,15 +242,21 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
         None => None,
     };
     match (&report.config_not_from_control, &held) {
-        (Some(why), Some(_)) => eprintln!(
-            "record: warning: {why}; the recording holds the configuration given ({}, profile {})",
-            cfg.system_file.display(),
-            cfg.profile_name
-        ),
-        (Some(why), None) => eprintln!("record: warning: {why}"),
+        (Some(why), Some(_)) => {
+            let _ = writeln!(
+                std::io::stderr(),
+                "record: warning: {why}; the recording holds the configuration given ({}, profile {})",
+                cfg.system_file.display(),
+                cfg.profile_name
+            );
+        }
+        (Some(why), None) => {
+            let _ = writeln!(std::io::stderr(), "record: warning: {why}");
+        }
         (None, Some(held)) if held.system != cfg.system || held.profile != cfg.profile => {
             let differences = config::differences(held, &cfg);
-            eprintln!(
+            let _ = writeln!(
+                std::io::stderr(),
                 "record: the recording holds control's configuration ({}, profile {}), not the one given ({}, \
                  profile {}){}",
                 held.system_file.display(),
@@ -260,14 +276,24 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
         (None, _) => {}
     }
     report.config_differs = held.as_ref().and_then(|held| config_differs(&report, held, &args.out));
+    let nothing_recorded = format!(
+        "nothing recorded: no control of instance {instance:?} published on {} (start it with --record)",
+        ipc::RECORD.name
+    );
     if report.records == 0 {
         // Nothing was recorded: leave no file that looks like a recording.
-        let _ = std::fs::remove_file(&args.out);
+        match std::fs::remove_file(&args.out) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {}
+            _ => {
+                report.no_file = Some(nothing_recorded.clone());
+                report.bytes = 0;
+            }
+        }
     }
     if args.json {
-        println!("{}", report.to_json());
+        let _ = writeln!(std::io::stdout(), "{}", report.to_json());
     } else if report.records > 0 {
-        eprintln!("record: {}", report.describe());
+        let _ = writeln!(std::io::stderr(), "record: {}", report.describe());
     }
     if let (Some(divergence), Some(held)) = (&report.config_differs, &held) {
         let advice = match report.config {
@@ -276,7 +302,8 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
                 "give `quadpipe record` control's --config and --profile, and run the same build of quadpipe as control"
             }
         };
-        eprintln!(
+        let _ = writeln!(
+            std::io::stderr(),
             "record: warning: this recording will not replay with the configuration it holds ({}, profile \
              {}): {divergence}; {advice}{}",
             held.system_file.display(),
@@ -285,17 +312,15 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
         );
     }
     if let Some(last) = report.control_restarted_after {
-        eprintln!(
+        let _ = writeln!(
+            std::io::stderr(),
             "record: control started again after cycle {last}: this recording holds its run until then; \
              start `quadpipe record` again for the next"
         );
     }
     match (&report.error, report.records) {
         (Some(e), _) => Err(CliError::Failed(format!("recording {}: {e}", args.out.display()))),
-        (None, 0) => Err(CliError::Failed(format!(
-            "nothing recorded: no control of instance {instance:?} published on {} (start it with --record)",
-            ipc::RECORD.name
-        ))),
+        (None, 0) => Err(CliError::Failed(nothing_recorded)),
         (None, _) => Ok(()),
     }
 }

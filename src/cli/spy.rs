@@ -20,7 +20,9 @@ pub struct SpyArgs {
     /// iceoryx2 instance to watch [default: $QUADPIPE_INSTANCE or main].
     #[arg(long)]
     instance: Option<String>,
-    /// Stop after this many seconds, at most 86400 [default: at Ctrl-C].
+    /// Stop after this many seconds, at most 86400 [default: at Ctrl-C]. Topics not there yet
+    /// are looked for until then (the spy may start before the flight); if none of the
+    /// instance's has appeared by then, the spy fails (exit 1).
     #[arg(long, value_parser = Number::run_seconds().hint(UNTIL_STOPPED))]
     seconds: Option<f64>,
     /// Print every sample of this topic (e.g. mocap/pose) as it arrives.
@@ -175,7 +177,9 @@ pub fn run(args: &SpyArgs) -> Result<(), CliError> {
     let started = monotonic_ns();
     let end = args.seconds.map(|s| started.saturating_add(quadpipe_shared::s_to_ns(s)));
     if !args.json {
-        eprintln!("spy: watching instance {instance:?}{}", if end.is_some() { "" } else { " (Ctrl-C to stop)" });
+        // Not `eprintln!`: a terminal gone (`spy 2>&1 | head`) must not make it panic.
+        let until = if end.is_some() { "" } else { " (Ctrl-C to stop)" };
+        let _ = writeln!(std::io::stderr(), "spy: watching instance {instance:?}{until}");
     }
     let mut previous: Vec<u64> = vec![0; topics.len()];
     let mut last_report = started;
@@ -217,26 +221,31 @@ pub fn run(args: &SpyArgs) -> Result<(), CliError> {
     }
     let now = monotonic_ns();
     let stats: Vec<TopicStats> = topics.iter().map(|t| t.stats()).collect();
-    if stats.iter().all(|s| !s.open) {
-        eprintln!("spy: no topic of instance {instance:?} exists: is `quadpipe up --instance {instance}` running?");
-    }
     let seconds = (now - started) as f64 / 1e9;
     let failures: Vec<String> = failures.iter().map(|(topic, e)| format!("{topic}: {e}")).collect();
     for f in &failures {
-        eprintln!("spy: could not watch {f}");
+        let _ = writeln!(std::io::stderr(), "spy: could not watch {f}");
     }
-    if reader_gone {
-        return Ok(());
+    if !reader_gone {
+        let end_of_run = if args.json {
+            Some(summary_json(&instance, &stats, seconds, now, &failures).to_string())
+        } else if args.echo.is_some() {
+            None
+        } else {
+            let rates: Vec<f64> = stats.iter().map(|s| s.rate_while_watched(now)).collect();
+            Some(table(&stats, &rates, now, &format!("whole run, {seconds:.1} s")))
+        };
+        if let Some(end_of_run) = end_of_run {
+            let _ = writeln!(stdout, "{end_of_run}");
+        }
     }
-    let end_of_run = if args.json {
-        summary_json(&instance, &stats, seconds, now, &failures).to_string()
-    } else if args.echo.is_some() {
-        return Ok(());
-    } else {
-        let rates: Vec<f64> = stats.iter().map(|s| s.rate_while_watched(now)).collect();
-        table(&stats, &rates, now, &format!("whole run, {seconds:.1} s"))
-    };
-    let _ = writeln!(stdout, "{end_of_run}");
+    // Nothing of the instance was running: that is what the spy found, and it is not a success.
+    if stats.iter().all(|s| !s.open) {
+        return Err(CliError::Failed(format!(
+            "no topic of instance {instance:?} appeared in {seconds:.1} s: is `quadpipe up --instance {instance}` \
+             running?"
+        )));
+    }
     Ok(())
 }
 
