@@ -3,8 +3,14 @@
 
 mod common;
 
-use common::{quadpipe, temp_config_dir};
+use common::{quadpipe, quadpipe_within, temp_config_dir};
 use serde_json::Value;
+use std::time::{Duration, Instant};
+
+/// How long a command refused before anything starts may take: were the refusal gone, the
+/// command would start its services for as long as it was asked (for ever, or 1e30 s), and
+/// the test fails at this instead.
+const REFUSED_WITHIN: Duration = Duration::from_secs(30);
 
 /// What a command given the configuration `file` says as it refuses it (exit 2).
 fn refused_config(file: &std::path::Path) -> String {
@@ -133,7 +139,9 @@ fn up_with_a_missing_world_file_exits_2_before_anything_starts() {
         "--config",
         file.to_str().unwrap(),
         "--instance",
-        "tnoworld",
+        &common::instance("noworld"),
+        "--duration",
+        "1",
         "--run-dir",
         run_dir.to_str().unwrap(),
     ]);
@@ -152,7 +160,8 @@ fn bad_arguments_exit_2() {
     assert_eq!(quadpipe(&["kin", "ik", "0", "zero", "-0.1"]).status.code(), Some(2));
     assert_eq!(quadpipe(&["sim", "--profile", "nonesuch"]).status.code(), Some(2));
     assert_eq!(quadpipe(&["kin", "fk", "nan", "0", "0"]).status.code(), Some(2));
-    let bad_run_dir = ["up", "--instance", "tbadrundir", "--run-dir", "/proc/no-such-dir/run"];
+    let instance = common::instance("badrundir");
+    let bad_run_dir = ["up", "--instance", &instance, "--duration", "1", "--run-dir", "/proc/no-such-dir/run"];
     assert_eq!(quadpipe(&bad_run_dir).status.code(), Some(2));
     assert_eq!(quadpipe(&["report", "no-such.mcap", "--out", "plot.png"]).status.code(), Some(2), "the plot is SVG");
     let out = quadpipe(&["report", "no-such.mcap", "--out", "/proc/no-such-dir/plot.svg"]);
@@ -162,9 +171,15 @@ fn bad_arguments_exit_2() {
 
 #[test]
 fn a_negative_number_after_a_space_is_checked_as_the_options_value() {
-    for args in [&["sim", "--duration", "-5"][..], &["up", "--duration", "-5"], &["service", "sim", "--duration", "-1"]]
-    {
-        let out = quadpipe(args);
+    let instance = common::instance("negduration");
+    let _residue = quadpipe_shared::ipc::InstanceResidue(instance.clone());
+    let on_its_own = ["--instance", &instance];
+    for args in [
+        &["sim", "--duration", "-5"][..],
+        &["up", "--duration", "-5", "--instance", &instance],
+        &["service", "sim", "--duration", "-1", "--instance", &instance],
+    ] {
+        let out = quadpipe_within(args, REFUSED_WITHIN);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {out:?}");
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(
@@ -172,9 +187,9 @@ fn a_negative_number_after_a_space_is_checked_as_the_options_value() {
             "{args:?}: {err}"
         );
     }
-    let out = quadpipe(&["service", "sim", "--duration", "0"]);
+    let out = quadpipe_within(&[&["service", "sim", "--duration", "0"][..], &on_its_own[..]].concat(), REFUSED_WITHIN);
     assert_eq!(out.status.code(), Some(2), "the simulator alone checks it too: {out:?}");
-    let out = quadpipe(&["up", "--duration", "1e30"]);
+    let out = quadpipe_within(&[&["up", "--duration", "1e30"][..], &on_its_own[..]].concat(), REFUSED_WITHIN);
     assert_eq!(out.status.code(), Some(2), "{out:?}");
     assert!(String::from_utf8_lossy(&out.stderr).contains("until Ctrl-C"), "says what to do instead: {out:?}");
 }
@@ -310,25 +325,27 @@ fn one_trial_of_a_batch_flies_again_alone_the_same() {
 
 #[test]
 fn huge_durations_and_unwritable_outputs_exit_2_before_anything_starts() {
+    let instance = common::instance("huge");
+    let _residue = quadpipe_shared::ipc::InstanceResidue(instance.clone());
     for args in [
-        &["service", "sim", "--duration", "1e12"][..],
-        &["service", "control", "--duration", "1e300"],
-        &["spy", "--seconds", "1e30"],
+        &["service", "sim", "--duration", "1e12", "--instance", &instance][..],
+        &["service", "control", "--duration", "1e300", "--instance", &instance],
+        &["spy", "--seconds", "1e30", "--instance", &instance],
     ] {
-        let out = quadpipe(args);
+        let out = quadpipe_within(args, REFUSED_WITHIN);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {out:?}");
         assert!(String::from_utf8_lossy(&out.stderr).contains("at most 86400"), "{args:?}: {out:?}");
     }
     for args in [
-        &["up", "--record", "/proc/x.mcap", "--duration", "1", "--instance", "trecproc"][..],
+        &["up", "--record", "/proc/x.mcap", "--duration", "1", "--instance", &instance][..],
         &["sim", "--record", "/proc/x.mcap"],
-        &["service", "control", "--run-dir", "/proc/x"],
+        &["service", "control", "--run-dir", "/proc/x", "--duration", "1", "--instance", &instance],
     ] {
-        let out = quadpipe(args);
+        let out = quadpipe_within(args, REFUSED_WITHIN);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {out:?}");
         assert!(String::from_utf8_lossy(&out.stderr).contains("cannot create it"), "{args:?}: {out:?}");
     }
-    assert!(quadpipe_shared::ipc::residual_files("trecproc").is_empty(), "up started something");
+    assert!(quadpipe_shared::ipc::residual_files(&instance).is_empty(), "up started something");
     let out = quadpipe(&["sim", "--seed", "-1"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{out:?}");
@@ -384,12 +401,13 @@ fn tune_refuses_an_instance_name_iceoryx2_cannot_take_as_the_other_commands_do()
     let tune = quadpipe(&["tune", "--pid", "thrust", "--kp", "1", "--timeout", "0.2", "--instance", "a b"]);
     assert_eq!(tune.status.code(), Some(2), "{tune:?}");
     assert_eq!(said_by(&tune), refusal, "the message spy gives");
-    let from_env = std::process::Command::new(common::quadpipe_bin())
-        .args(["tune", "--pid", "thrust", "--kp", "1", "--timeout", "0.2"])
-        .env("QUADPIPE_INSTANCE", "a b")
-        .current_dir(common::repo_root())
-        .output()
-        .unwrap();
+    let from_env = common::output_within(
+        std::process::Command::new(common::quadpipe_bin())
+            .args(["tune", "--pid", "thrust", "--kp", "1", "--timeout", "0.2"])
+            .env("QUADPIPE_INSTANCE", "a b")
+            .current_dir(common::repo_root()),
+        REFUSED_WITHIN,
+    );
     assert_eq!(from_env.status.code(), Some(2), "{from_env:?}");
     assert_eq!(said_by(&from_env), refusal, "the message spy gives");
 }
@@ -407,4 +425,44 @@ fn bench_loop_refuses_a_rate_at_which_the_configs_spin_would_fill_half_the_perio
         assert!(err.contains(needle), "missing {needle:?} in {err}");
     }
     assert!(!err.contains("cycles of each loop"), "refused before it measured anything: {err}");
+}
+
+/// The message a closure panicked with.
+fn panic_message(run: impl FnOnce() + std::panic::UnwindSafe) -> String {
+    let payload = std::panic::catch_unwind(run).expect_err("it panics");
+    payload.downcast_ref::<String>().cloned().or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string())).unwrap()
+}
+
+/// Whether a process whose command line holds `needle` runs.
+fn running_with(needle: &str) -> bool {
+    std::fs::read_dir("/proc").into_iter().flatten().flatten().any(|entry| {
+        let cmdline = std::fs::read(entry.path().join("cmdline")).unwrap_or_default();
+        entry.file_name().to_str().is_some_and(|pid| pid.parse::<u32>().is_ok())
+            && String::from_utf8_lossy(&cmdline).replace('\0', " ").contains(needle)
+    })
+}
+
+#[test]
+fn a_command_past_its_deadline_is_killed_and_fails_the_test_naming_it() {
+    let instance = common::instance("deadline");
+    let _residue = quadpipe_shared::ipc::InstanceResidue(instance.clone());
+    let started = Instant::now();
+    let said = panic_message(|| {
+        quadpipe_within(&["spy", "--seconds", "60", "--instance", &instance], Duration::from_millis(500));
+    });
+    assert!(started.elapsed() < Duration::from_secs(10), "given up at its deadline: {:?}", started.elapsed());
+    assert!(
+        said.contains(&format!("`quadpipe spy --seconds 60 --instance {instance}` did not finish within 0.5 s")),
+        "{said}"
+    );
+    assert!(!running_with(&instance), "spy was killed");
+
+    // And so is what it started.
+    let marker = format!("{}.{}", 59, std::process::id());
+    let said = panic_message(|| {
+        let script = format!("sleep {marker} & sleep {marker}; wait");
+        common::output_within(std::process::Command::new("sh").args(["-c", &script]), Duration::from_millis(300));
+    });
+    assert!(said.contains("did not finish within 0.3 s"), "{said}");
+    common::until("the shell's sleeps killed", Duration::from_secs(5), || !running_with(&format!("sleep {marker}")));
 }

@@ -4,7 +4,7 @@
 use quadpipe_control::idle_hold;
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Command, Output, Stdio};
 use std::sync::mpsc::{self, Receiver};
 use std::time::{Duration, Instant};
 
@@ -12,9 +12,106 @@ pub fn quadpipe_bin() -> &'static str {
     env!("CARGO_BIN_EXE_quadpipe")
 }
 
-/// Runs `quadpipe ARGS` from the repository root and waits for it.
+/// How long [`quadpipe`] waits for a command: far longer than any test's takes, so that only
+/// one that would never end (a bound or a refusal gone) reaches it, and fails the test rather
+/// than hanging it.
+pub const QUADPIPE_DEADLINE: Duration = Duration::from_secs(120);
+
+/// Runs `quadpipe ARGS` from the repository root and waits for it, at most
+/// [`QUADPIPE_DEADLINE`].
 pub fn quadpipe(args: &[&str]) -> Output {
-    Command::new(quadpipe_bin()).args(args).current_dir(repo_root()).output().expect("quadpipe runs")
+    quadpipe_within(args, QUADPIPE_DEADLINE)
+}
+
+/// Runs `quadpipe ARGS` from the repository root and waits at most `within` for it (see
+/// [`output_within`]).
+pub fn quadpipe_within(args: &[&str], within: Duration) -> Output {
+    output_within(Command::new(quadpipe_bin()).args(args).current_dir(repo_root()), within)
+}
+
+/// What `command` printed and how it exited, as `Command::output` gives them, waiting at most
+/// `within`: past that it is killed with every process it started, and the test fails naming
+/// the command.
+pub fn output_within(command: &mut Command, within: Duration) -> Output {
+    let program = Path::new(command.get_program()).file_name().unwrap_or(command.get_program());
+    let shown =
+        std::iter::once(program).chain(command.get_args()).map(|a| a.to_string_lossy()).collect::<Vec<_>>().join(" ");
+    let deadline = Instant::now() + within;
+    let mut child = command
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("`{shown}` does not start: {e}"));
+    let stdout = read_to_end(child.stdout.take().expect("piped"));
+    let stderr = read_to_end(child.stderr.take().expect("piped"));
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("wait for the child") {
+            break status;
+        }
+        if Instant::now() >= deadline {
+            kill_with_descendants(child.id());
+            let _ = child.wait();
+            let said = stderr.recv_timeout(Duration::from_secs(1)).unwrap_or_default();
+            panic!(
+                "`{shown}` did not finish within {} s: killed it and what it started; its stderr: {}",
+                within.as_secs_f64(),
+                String::from_utf8_lossy(&said)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    // A process it started and left running would hold the pipes open.
+    let left = |what| format!("`{shown}` exited ({status}) but its {what} stayed open past the deadline");
+    let left_for = || deadline.saturating_duration_since(Instant::now()).max(Duration::from_secs(1));
+    let stdout = stdout.recv_timeout(left_for()).unwrap_or_else(|_| panic!("{}", left("stdout")));
+    let stderr = stderr.recv_timeout(left_for()).unwrap_or_else(|_| panic!("{}", left("stderr")));
+    Output { status, stdout, stderr }
+}
+
+/// All of `stream`, as a reader thread receives it at its end.
+fn read_to_end(mut stream: impl Read + Send + 'static) -> Receiver<Vec<u8>> {
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        let mut all = Vec::new();
+        let _ = stream.read_to_end(&mut all);
+        let _ = tx.send(all);
+    });
+    rx
+}
+
+/// SIGKILLs `pid` and every process below it. It is stopped first, so that it starts no more
+/// while its tree is read: killed first, its children would be reparented out of sight.
+pub fn kill_with_descendants(pid: u32) {
+    kill(pid, libc::SIGSTOP);
+    let mut tree = vec![pid];
+    let mut next = 0;
+    while let Some(&parent) = tree.get(next) {
+        let children = children_of(parent);
+        for &child in &children {
+            kill(child, libc::SIGSTOP);
+        }
+        tree.extend(children);
+        next += 1;
+    }
+    for &p in &tree {
+        kill(p, libc::SIGKILL);
+    }
+}
+
+/// The processes whose parent is `pid` now, from /proc.
+pub fn children_of(pid: u32) -> Vec<u32> {
+    std::fs::read_dir("/proc")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|entry| {
+            let child = entry.file_name().to_str()?.parse::<u32>().ok()?;
+            let stat = std::fs::read_to_string(entry.path().join("stat")).ok()?;
+            let parent = stat.rsplit_once(')')?.1.split_whitespace().nth(1)?.parse::<u32>().ok()?;
+            (parent == pid).then_some(child)
+        })
+        .collect()
 }
 
 pub fn repo_root() -> PathBuf {

@@ -221,21 +221,29 @@ fn a_receiver_reporting_lost_frames_publishes_nothing() {
 
     // Every frame pair reports a new loss while carrying full throttle.
     let fading = channels(&cfg, [1900, 1500, 1500, 1500], 1000, Event::Hover);
+    let not_a_lost_cycle = |sample: &RcSample| {
+        assert!(!near(sample.channels_us[0], 1900), "a cycle with lost frames was published: {sample:?}");
+    };
     for _ in 0..20 {
         tx.lose_frames(1);
         tx.send(&fading).unwrap();
         std::thread::sleep(tx.frame_period());
         while let Ok(Some(sample)) = sub.receive() {
-            assert!(
-                !near(sample.channels_us[0], 1900),
-                "a cycle with lost frames was published: {:?}",
-                sample.payload()
-            );
+            not_a_lost_cycle(sample.payload());
         }
     }
-    // The link recovers: the same channels now get through.
-    let got = transmit_until(tx, sub, &fading, |s| near(s.channels_us[0], 1900));
+    // Then other sticks, with no new loss: once they are out, the driver has taken every byte
+    // of the lost frames before them, and whatever it published for those is checked here on
+    // the way, rather than taken for the recovery below.
+    let settled = channels(&cfg, [1700, 1500, 1500, 1500], 1000, Event::Hover);
+    let got = transmit_until(tx, sub, &settled, |s| {
+        not_a_lost_cycle(s);
+        near(s.channels_us[0], 1700)
+    });
     assert!(got.is_some(), "published again once no frames are lost");
+    // And the sticks of the lost frames get through too.
+    let got = transmit_until(tx, sub, &fading, |s| near(s.channels_us[0], 1900));
+    assert!(got.is_some(), "full throttle once no frames are lost");
     let stats = rig.stop();
     assert!(stats.assembly.lost_cycles >= 10, "{stats:?}");
 }
