@@ -581,3 +581,184 @@ fn quadpipe_record_with_no_control_recording_fails_and_leaves_no_file() {
     assert_eq!(quadpipe_shared::ipc::residual_files(&inst), Vec::<String>::new());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `quadpipe report FILE --json` (the plot beside it): its exit code and JSON.
+fn report_json(file: &Path) -> (Option<i32>, Value) {
+    let svg = file.with_extension("svg").display().to_string();
+    let out = quadpipe(&["report", &file.display().to_string(), "--out", &svg, "--json"]);
+    let json = serde_json::from_slice(&out.stdout).unwrap_or(Value::Null);
+    (out.status.code(), json)
+}
+
+/// The report's figures without the names of the files.
+fn figures(report: &Value) -> Value {
+    let mut figures = report.clone();
+    for key in ["file", "plot"] {
+        figures.as_object_mut().unwrap().remove(key);
+    }
+    figures
+}
+
+/// A 20 s lockstep hover recorded by `quadpipe sim`: 20 000 cycles, a keyframe after each 1000th.
+fn hover_recording(dir: &Path) -> PathBuf {
+    let file = dir.join("hover.mcap");
+    let out = quadpipe(&["sim", "--mission", "hover", "--duration", "20", "--record", &file.display().to_string()]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    file
+}
+
+/// The MCAP records (opcode, whole record) of `bytes` after the magic, up to the footer.
+fn mcap_records(bytes: &[u8]) -> Vec<(u8, &[u8])> {
+    let (mut at, mut records) = (8, Vec::new());
+    while at < bytes.len() - 8 {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        records.push((bytes[at], &bytes[at..at + 9 + len]));
+        at += 9 + len;
+    }
+    records
+}
+
+/// A copy of `bytes` with its schemas, channels and messages in one chunk of `compression` (as
+/// `mcap filter` or Python's mcap.Writer write them; the records themselves not compressed), and
+/// no summary.
+fn chunked(bytes: &[u8], compression: &str) -> Vec<u8> {
+    let (mut out, mut inner) = (bytes[..8].to_vec(), Vec::new());
+    for (op, record) in mcap_records(bytes) {
+        match op {
+            0x03..=0x05 => inner.extend_from_slice(record),
+            0x0f => break,
+            _ => out.extend_from_slice(record),
+        }
+    }
+    let mut chunk = Vec::new();
+    chunk.extend_from_slice(&0u64.to_le_bytes()); // message start time
+    chunk.extend_from_slice(&u64::MAX.to_le_bytes()); // message end time
+    chunk.extend_from_slice(&(inner.len() as u64).to_le_bytes());
+    chunk.extend_from_slice(&0u32.to_le_bytes()); // uncompressed CRC: not checked
+    chunk.extend_from_slice(&(compression.len() as u32).to_le_bytes());
+    chunk.extend_from_slice(compression.as_bytes());
+    chunk.extend_from_slice(&(inner.len() as u64).to_le_bytes());
+    chunk.extend_from_slice(&inner);
+    out.push(0x06);
+    out.extend_from_slice(&(chunk.len() as u64).to_le_bytes());
+    out.extend_from_slice(&chunk);
+    // Data end (CRC 0: not checked), then a footer with no summary, then the magic.
+    out.extend_from_slice(&[0x0f, 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]);
+    out.extend_from_slice(&[0x02, 20, 0, 0, 0, 0, 0, 0, 0]);
+    out.extend_from_slice(&[0; 20]);
+    out.extend_from_slice(&bytes[bytes.len() - 8..]);
+    out
+}
+
+/// `bytes` with cycle `seq`'s record changed in one field, its sample count of poses, so that it
+/// no longer decodes; the MCAP framing (the message record's length) intact.
+fn with_cycle_damaged(bytes: &[u8], seq: u32) -> Vec<u8> {
+    use quadpipe_shared::record::CycleRecord;
+    let mut bytes = bytes.to_vec();
+    let (at, _) = message_of_cycle(&bytes, seq);
+    let data = at + 9 + 2 + 4 + 8 + 8;
+    let field = |name: usize| data + name;
+    let counts = field(std::mem::offset_of!(CycleRecord, counts));
+    let left_out = field(std::mem::offset_of!(CycleRecord, left_out));
+    let count = u32::from_le_bytes(bytes[counts..counts + 4].try_into().unwrap());
+    let left = u32::from_le_bytes(bytes[left_out..left_out + 4].try_into().unwrap());
+    // One pose more or fewer than the record holds.
+    let changed = if count > left { left } else { left + 1 };
+    bytes[counts..counts + 4].copy_from_slice(&changed.to_le_bytes());
+    bytes
+}
+
+#[test]
+fn a_damaged_cycle_record_is_passed_over_by_report_and_replay_resumes_at_the_next_keyframe() {
+    let dir = scratch("damaged");
+    let file = hover_recording(&dir);
+    let whole = std::fs::read(&file).unwrap();
+    let (code, full) = report_json(&file);
+    assert_eq!((code, full["cycles"].as_u64(), full["damaged"].as_u64()), (Some(0), Some(20_000), Some(0)), "{full}");
+
+    let damaged = dir.join("damaged-5000.mcap");
+    std::fs::write(&damaged, with_cycle_damaged(&whole, 5000)).unwrap();
+    let (code, rep) = report_json(&damaged);
+    assert_eq!(code, Some(0), "{rep}");
+    assert_eq!((rep["cycles"].as_u64(), rep["damaged"].as_u64()), (Some(19_999), Some(1)), "{rep}");
+    assert_eq!((rep["file_complete"].as_bool(), rep["seconds"].as_f64()), (Some(true), full["seconds"].as_f64()));
+    assert!(rep["first_damage"].as_str().is_some_and(|why| why.contains("cycle record 5000")), "{rep}");
+    let text = quadpipe(&["report", &damaged.display().to_string(), "--out", &dir.join("t.svg").display().to_string()]);
+    let said = String::from_utf8_lossy(&text.stdout);
+    assert!(said.contains("1 damaged records passed over") && !said.contains("ends early"), "{said}");
+    let (code, r) = replay(&damaged);
+    assert_eq!(code, Some(0), "{r}");
+    assert_eq!(r["gaps"], json!([{ "first": 5000, "last": 5000, "resumed_after_keyframe": 5999, "damaged": true }]));
+    // 0..5000 and 6000..20 000 checked, 5001..6000 not (no state to step them from).
+    assert_eq!((r["cycles"].as_u64(), r["skipped_after_gaps"].as_u64()), (Some(19_000), Some(999)), "{r}");
+    assert_eq!((&r["identical"], &r["complete"], &r["damaged_records"]), (&json!(true), &json!(false), &json!(1)));
+    assert_eq!(r["keyframes_checked"], 19, "{r}");
+
+    // The first record damaged: the replay starts from the first keyframe, and says why.
+    let damaged = dir.join("damaged-0.mcap");
+    std::fs::write(&damaged, with_cycle_damaged(&whole, 0)).unwrap();
+    let (code, rep) = report_json(&damaged);
+    assert_eq!((code, rep["cycles"].as_u64(), rep["damaged"].as_u64()), (Some(0), Some(19_999), Some(1)), "{rep}");
+    let (code, r) = replay(&damaged);
+    assert_eq!(code, Some(0), "{r}");
+    assert_eq!((r["starts_at_cycle"].as_u64(), r["from_keyframe"].as_u64()), (Some(0), Some(999)), "{r}");
+    assert_eq!((r["cycles"].as_u64(), r["gaps"][0]["damaged"].as_bool()), (Some(19_000), Some(true)), "{r}");
+
+    // Cut off: what it holds replays, and is not said to be the whole flight.
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &whole[..whole.len() * 2 / 3]).unwrap();
+    let (code, r) = replay(&cut);
+    assert_eq!((code, &r["identical"], &r["complete"]), (Some(0), &json!(true), &json!(false)), "{r}");
+    let out = quadpipe(&["replay", &cut.display().to_string()]);
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(said.contains("ends early") && said.contains("checked (of what the file holds) identical"), "{said}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_recording_rewritten_in_uncompressed_chunks_reads_as_the_original_and_a_compressed_one_is_refused() {
+    let dir = scratch("chunked");
+    let file = hover_recording(&dir);
+    let whole = std::fs::read(&file).unwrap();
+    let chunked_file = dir.join("chunked.mcap");
+    std::fs::write(&chunked_file, chunked(&whole, "")).unwrap();
+    let (code, rep) = report_json(&chunked_file);
+    assert_eq!(code, Some(0), "{rep}");
+    let (_, original) = report_json(&file);
+    // A file without a summary reads as whole all the same: it ends with its footer.
+    assert_eq!(figures(&rep), figures(&original));
+    let (code, r) = replay(&chunked_file);
+    assert_eq!(code, Some(0), "{r}");
+    assert_eq!((&r["identical"], &r["complete"]), (&json!(true), &json!(true)), "{r}");
+    assert_eq!((r["cycles"].as_u64(), r["keyframes_checked"].as_u64()), (Some(20_000), Some(20)), "{r}");
+
+    let zstd = dir.join("zstd.mcap");
+    std::fs::write(&zstd, chunked(&whole, "zstd")).unwrap();
+    for tool in ["replay", "report"] {
+        let out = quadpipe(&[tool, &zstd.display().to_string()]);
+        let said = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{tool}: {said}");
+        assert!(said.contains("zstd.mcap") && said.contains("\"zstd\"") && said.contains("mcap convert"), "{said}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn report_and_replay_refuse_an_mcap_file_that_is_no_quadpipe_recording_alike() {
+    let dir = scratch("foreign");
+    let file = dir.join("foreign.mcap");
+    let mut w =
+        mcap::WriteOptions::new().create(std::io::BufWriter::new(std::fs::File::create(&file).unwrap())).unwrap();
+    let channel = w.add_channel(0, "camera/image", "raw", &Default::default()).unwrap();
+    let header = mcap::records::MessageHeader { channel_id: channel, sequence: 0, log_time: 1, publish_time: 1 };
+    w.write_to_known_channel(&header, b"pixels").unwrap();
+    w.finish().unwrap();
+    drop(w);
+    for tool in ["replay", "report"] {
+        let out = quadpipe(&[tool, &file.display().to_string()]);
+        let said = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{tool}: {said}");
+        assert!(said.contains("foreign.mcap") && said.contains("not a quadpipe flight recording"), "{tool}: {said}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

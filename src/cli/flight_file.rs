@@ -180,7 +180,7 @@ fn kept(r: &CycleRecord) -> [usize; 4] {
     std::array::from_fn(|i| (r.counts[i].saturating_sub(r.left_out[i]) as usize).min(caps[i]))
 }
 
-fn encode(r: &CycleRecord, out: &mut Vec<u8>) {
+pub(crate) fn encode(r: &CycleRecord, out: &mut Vec<u8>) {
     use bytemuck::{bytes_of, cast_slice};
     let k = kept(r);
     out.clear();
@@ -237,6 +237,13 @@ pub enum Item<'a> {
     /// A keyframe this build cannot hold (a larger one, from another build) or a damaged one:
     /// why. The reading goes on.
     UnreadableKeyframe(String),
+    /// A record whose framing is intact but which does not parse, or a cycle record that does
+    /// not decode (`cycle`: its message's sequence, the low 32 bits of the cycle it says it is
+    /// of): why. The reading goes on.
+    Damaged {
+        cycle: Option<u32>,
+        why: String,
+    },
 }
 
 /// A recording, read record by record from disk (never whole: an hour of flight is ~2.6 GB).
@@ -249,6 +256,25 @@ pub struct FlightFile {
 const PARSED: [u8; 4] = [op::SCHEMA, op::CHANNEL, op::MESSAGE, op::METADATA];
 /// No record this reader parses is near this long (the configuration is a few KiB).
 const MAX_PARSED_BODY: u64 = 16 << 20;
+/// A chunk is read whole; standard writers make them of a few MiB.
+const MAX_CHUNK_BODY: u64 = 256 << 20;
+
+/// A record of a [`PARSED`] kind, or why it does not parse.
+fn parse(op: u8, body: &[u8]) -> Result<Record<'_>, String> {
+    mcap::parse_record(op, body).map_err(|e| format!("a damaged record (opcode {op:#04x}): {e}"))
+}
+
+/// A chunk record's compression and records (MCAP spec: message start and end times, the
+/// uncompressed size and CRC, the compression as a u32-length string, the records as a
+/// u64-length byte array).
+fn chunk_records(body: &[u8]) -> Option<(&str, &[u8])> {
+    let compression_len = u32::from_le_bytes(body.get(28..32)?.try_into().ok()?) as usize;
+    let compression_end = 32usize.checked_add(compression_len)?;
+    let compression = std::str::from_utf8(body.get(32..compression_end)?).ok()?;
+    let records_len = u64::from_le_bytes(body.get(compression_end..compression_end + 8)?.try_into().ok()?);
+    let records = body.get(compression_end + 8..)?;
+    (records.len() as u64 == records_len).then_some((compression, records))
+}
 
 impl FlightFile {
     pub fn open(path: &Path) -> Result<Self, String> {
@@ -273,11 +299,13 @@ impl FlightFile {
         }
     }
 
-    /// Calls `each` with every record of a [`PARSED`] kind, in file order, until it answers
-    /// false or fails (its error is returned). The framing (an opcode byte, a little-endian u64
+    /// Calls `each` with every record of a [`PARSED`] kind, in file order, those inside an
+    /// uncompressed chunk as if they were top level, until it answers false or fails (its error
+    /// is returned). A record whose framing is intact but whose body does not parse is passed on
+    /// as `Err(why)` and the reading goes on. The framing (an opcode byte, a little-endian u64
     /// length, the body) is read here rather than by the mcap crate's readers, which, told to
     /// accept a file without its end, spin on junk.
-    fn scan(&self, mut each: impl FnMut(Record<'_>) -> Result<bool, String>) -> Result<Cut, String> {
+    fn scan(&self, mut each: impl FnMut(Result<Record<'_>, String>) -> Result<bool, String>) -> Result<Cut, String> {
         let io_err = |e: std::io::Error| format!("cannot read {}: {e}", self.path.display());
         let mut r = self.reader()?;
         let mut body = Vec::new();
@@ -292,44 +320,90 @@ impl FlightFile {
             if op == op::FOOTER {
                 return Ok(Cut::End);
             }
-            if !PARSED.contains(&op) {
+            if op != op::CHUNK && !PARSED.contains(&op) {
                 if std::io::copy(&mut (&mut r).take(len), &mut std::io::sink()).map_err(io_err)? < len {
                     return Ok(Cut::Truncated("the file ends inside a record".into()));
                 }
                 continue;
             }
-            if len > MAX_PARSED_BODY {
+            let most = if op == op::CHUNK { MAX_CHUNK_BODY } else { MAX_PARSED_BODY };
+            if len > most {
                 return Ok(Cut::Damaged(format!("a record (opcode {op:#04x}) claims {len} bytes")));
             }
             body.resize(len as usize, 0);
             if read_full(&mut r, &mut body).map_err(io_err)? < body.len() {
                 return Ok(Cut::Truncated("the file ends inside a record".into()));
             }
-            let record = match mcap::parse_record(op, &body) {
-                Ok(record) => record,
-                Err(e) => return Ok(Cut::Damaged(format!("a damaged record (opcode {op:#04x}): {e}"))),
+            let go_on = match op {
+                op::CHUNK => self.scan_chunk(&body, &mut each)?,
+                _ => each(parse(op, &body))?,
             };
-            if !each(record)? {
+            if !go_on {
                 return Ok(Cut::Stopped);
             }
         }
     }
 
+    /// Passes the records of a chunk to `each` as [`Self::scan`] does; answers whether to go on.
+    /// A compressed chunk is refused: this reader has no decompressor.
+    fn scan_chunk(
+        &self,
+        body: &[u8],
+        each: &mut impl FnMut(Result<Record<'_>, String>) -> Result<bool, String>,
+    ) -> Result<bool, String> {
+        let Some((compression, records)) = chunk_records(body) else {
+            return each(Err("a damaged chunk record (its header does not parse)".into()));
+        };
+        if !compression.is_empty() {
+            return Err(format!(
+                "{}: its records are in chunks compressed with {compression:?}, which quadpipe does not \
+                 decompress; `mcap convert {} OUT.mcap --compression none` (or `mcap recover ... \
+                 --compression none`) writes an uncompressed copy it reads",
+                self.path.display(),
+                self.path.display()
+            ));
+        }
+        let mut at = 0;
+        while at < records.len() {
+            let Some((op, record)) = records.get(at..at + 9).and_then(|head| {
+                let len = u64::from_le_bytes(head[1..].try_into().ok()?);
+                let end = (at + 9).checked_add(usize::try_from(len).ok()?)?;
+                Some((head[0], records.get(at + 9..end)?))
+            }) else {
+                return each(Err("a damaged chunk: a record in it claims more bytes than the chunk holds".into()));
+            };
+            at += 9 + record.len();
+            if PARSED.contains(&op) && !each(parse(op, record))? {
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    }
+
     pub fn config(&self) -> Result<ConfigTexts, String> {
         let mut found = None;
+        let mut damage = None;
         self.scan(|record| match record {
-            Record::Metadata(m) if m.name == CONFIG_METADATA => {
+            Ok(Record::Metadata(m)) if m.name == CONFIG_METADATA => {
                 found = Some(config_from_metadata(&m.metadata));
                 Ok(false)
             }
             // Written before any message: a message first means there is none.
-            Record::Message { .. } => Ok(false),
-            _ => Ok(true),
+            Ok(Record::Message { .. }) => Ok(false),
+            Ok(_) => Ok(true),
+            Err(why) => {
+                damage.get_or_insert(why);
+                Ok(true)
+            }
         })?;
-        match found {
-            Some(Some(texts)) => Ok(texts),
-            Some(None) => Err(format!("{}: metadata {CONFIG_METADATA} is incomplete", self.path.display())),
-            None => {
+        match (found, damage) {
+            (Some(Some(texts)), _) => Ok(texts),
+            (Some(None), _) => Err(format!("{}: metadata {CONFIG_METADATA} is incomplete", self.path.display())),
+            (None, Some(why)) => Err(format!(
+                "{}: no {CONFIG_METADATA} metadata could be read ({why}): damaged, or not a quadpipe flight recording",
+                self.path.display()
+            )),
+            (None, None) => {
                 Err(format!("{}: no {CONFIG_METADATA} metadata: not a quadpipe flight recording", self.path.display()))
             }
         }
@@ -337,17 +411,18 @@ impl FlightFile {
 
     /// Calls `each` with every cycle record in file order, until it answers false. A channel
     /// of cycle records whose schema is not this build's layout is an error (nothing of it is
-    /// decoded); a record that does not decode ends the reading as damage.
+    /// decoded); a damaged record is passed over.
+    #[cfg(test)]
     pub fn for_each_cycle(&self, mut each: impl FnMut(&CycleRecord) -> bool) -> Result<Cut, String> {
         self.for_each(|item| match item {
             Item::Cycle(record) => each(record),
-            Item::Keyframe(_) | Item::UnreadableKeyframe(_) => true,
+            Item::Keyframe(_) | Item::UnreadableKeyframe(_) | Item::Damaged { .. } => true,
         })
     }
 
-    /// [`Self::for_each_cycle`], with the keyframes between the records. (A keyframe of
-    /// another build is passed on: [`Keyframe::pipeline`] refuses it; one that does not fit
-    /// this build's [`Keyframe`] is passed on as unreadable.)
+    /// [`Self::for_each_cycle`], with the keyframes between the records and the damaged records
+    /// passed over. (A keyframe of another build is passed on: [`Keyframe::pipeline`] refuses
+    /// it; one that does not fit this build's [`Keyframe`] is passed on as unreadable.)
     pub fn for_each(&self, mut each: impl FnMut(Item<'_>) -> bool) -> Result<Cut, String> {
         let expected_schema = schema_text();
         let mut schemas = BTreeMap::new();
@@ -355,8 +430,9 @@ impl FlightFile {
         // Keyframe schemas and channels, and whether each is laid out as this build's.
         let mut keyframe_schemas = BTreeMap::new();
         let mut keyframe_channels = BTreeMap::new();
-        let mut damage = None;
-        let cut = self.scan(|record| match record {
+        self.scan(|record| match record {
+            Err(why) => Ok(each(Item::Damaged { cycle: None, why })),
+            Ok(record) => match record {
             Record::Schema { header, data } if header.name == KEYFRAME_SCHEMA_NAME => {
                 let ours = header.encoding == KEYFRAME_ENCODING && *data == *KEYFRAME_SCHEMA.as_bytes();
                 keyframe_schemas.insert(header.id, ours);
@@ -400,14 +476,14 @@ impl FlightFile {
             }
             Record::Message { header, data } if channels.contains(&header.channel_id) => match decode(&data) {
                 Some(record) => Ok(each(Item::Cycle(&record))),
-                None => {
-                    damage = Some(format!("cycle record {} ({} bytes) does not decode", header.sequence, data.len()));
-                    Ok(false)
-                }
+                None => Ok(each(Item::Damaged {
+                    cycle: Some(header.sequence),
+                    why: format!("cycle record {} ({} bytes) does not decode", header.sequence, data.len()),
+                })),
             },
             _ => Ok(true),
-        })?;
-        Ok(damage.map_or(cut, Cut::Damaged))
+            },
+        })
     }
 }
 
@@ -434,7 +510,8 @@ pub enum Cut {
     Stopped,
     /// The file ends early (its writer died): how.
     Truncated(String),
-    /// A record is damaged: which.
+    /// The framing is damaged (a record claims more bytes than any holds), so nothing after it
+    /// can be found: which.
     Damaged(String),
 }
 
@@ -449,7 +526,7 @@ pub(crate) fn items_in_order(path: &Path) -> Vec<String> {
             items.push(match item {
                 Item::Cycle(r) => format!("r{}", r.seq),
                 Item::Keyframe(k) => format!("k{}", k.seq),
-                Item::UnreadableKeyframe(why) => why,
+                Item::UnreadableKeyframe(why) | Item::Damaged { why, .. } => why,
             });
             true
         })

@@ -105,8 +105,15 @@ pub struct Replayed {
     /// under way), and after gaps, each until the next keyframe.
     pub skipped: u64,
     pub skipped_after_gaps: u64,
-    /// Records the file lacks (a recorder that fell behind), each gap where the replay resumed.
+    /// Records the file lacks (a recorder that fell behind) or holds damaged, each gap where the
+    /// replay resumed.
     pub gaps: Vec<Gap>,
+    /// Records passed over as damaged, and why the first was.
+    pub damaged: u64,
+    pub first_damage: Option<String>,
+    /// The file's first keyframe was written by another build of quadpipe: how the builds
+    /// differ (outputs that diverge are then the builds', not the flight's).
+    pub other_build: Option<String>,
     /// Why the first keyframe that could not be used was refused.
     pub keyframe_error: Option<String>,
     /// The first keyframe refused was refused because its core was built from another
@@ -124,6 +131,8 @@ pub struct Gap {
     pub first: u64,
     pub last: u64,
     pub resumed_after: Option<u64>,
+    /// A damaged record came where these were: they are damaged rather than missing.
+    pub damaged: bool,
 }
 
 /// Which configuration a replay's core is built from.
@@ -170,10 +179,14 @@ pub fn replay_file_built(
             skipped: 0,
             skipped_after_gaps: 0,
             gaps: Vec::new(),
-            keyframe_error: None,
+            damaged: 0,
+            first_damage: None,
+            other_build: first_keyframe_of_other_build(file)?,
             keyframe_of_other_config: None,
+            keyframe_error: None,
             span_ns: None,
         },
+        damage_pending: false,
     };
     let cut = file.for_each(|item| match item {
         Item::Cycle(record) => replayer.record(record),
@@ -182,9 +195,33 @@ pub fn replay_file_built(
             replayer.out.keyframe_error.get_or_insert(why);
             true
         }
+        Item::Damaged { cycle, why } => replayer.damaged(cycle, why),
     })?;
     replayer.out.cut = cut;
     Ok(replayer.out)
+}
+
+/// Cycle records read at most for the first keyframe (one comes a second).
+const FIRST_KEYFRAME_WITHIN: u64 = 100_000;
+
+/// How the build that wrote the file's first keyframe differs from this one, if it does: a core
+/// replayed from cycle 0 meets no keyframe before its first divergence, which may be the builds'.
+fn first_keyframe_of_other_build(file: &FlightFile) -> Result<Option<String>, String> {
+    let (mut records, mut other_build) = (0, None);
+    file.for_each(|item| match item {
+        Item::Keyframe(keyframe) => {
+            if let Err(KeyframeError::OtherBuild(how)) = keyframe.verify() {
+                other_build = Some(how);
+            }
+            false
+        }
+        Item::Cycle(_) => {
+            records += 1;
+            records < FIRST_KEYFRAME_WITHIN
+        }
+        Item::UnreadableKeyframe(_) | Item::Damaged { .. } => true,
+    })?;
+    Ok(other_build)
 }
 
 struct Replayer<'a> {
@@ -198,6 +235,8 @@ struct Replayer<'a> {
     /// The cycle the file's next record should be (after the last record, or a keyframe that
     /// showed records missing).
     next_record: Option<u64>,
+    /// A damaged record came since the last record: the next gap is of damaged records.
+    damage_pending: bool,
 }
 
 impl Replayer<'_> {
@@ -318,15 +357,33 @@ impl Replayer<'_> {
 
     fn gap(&mut self, first: u64, last: u64) {
         let resumed_in_vain = !self.waiting && self.out.replay.as_ref().is_some_and(|r| r.cycles() == 0);
+        let damaged = std::mem::take(&mut self.damage_pending);
         match self.out.gaps.last_mut() {
             // Resumed from a keyframe, and the records after it are missing too: one gap.
             Some(gap) if resumed_in_vain && gap.last.checked_add(1) == Some(first) => {
                 gap.last = last;
                 gap.resumed_after = None;
+                gap.damaged |= damaged;
             }
-            _ => self.out.gaps.push(Gap { first, last, resumed_after: None }),
+            _ => self.out.gaps.push(Gap { first, last, resumed_after: None, damaged }),
         }
         self.waiting = true;
+    }
+
+    /// Takes a record that could not be read: a cycle record lost shows as a gap at the next
+    /// record (from its cycle, when it is the file's first), and the replay resumes at the next
+    /// keyframe as after any gap.
+    fn damaged(&mut self, cycle: Option<u32>, why: String) -> bool {
+        self.out.damaged += 1;
+        self.out.first_damage.get_or_insert(why);
+        if let Some(cycle) = cycle {
+            self.damage_pending = true;
+            if self.next_record.is_none() {
+                self.next_record = Some(u64::from(cycle));
+                self.out.first_seq = Some(u64::from(cycle));
+            }
+        }
+        true
     }
 
     /// Counts a record not checked.
@@ -383,6 +440,10 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
     if let (None, Some(d)) = (&replayed.replay, &replayed.divergence) {
         return Err(CliError::Failed(format!("{}: {d}", args.file.display())));
     }
+    let damage = replayed.first_damage.as_deref().map(|why| match replayed.damaged {
+        1 => format!("1 damaged record passed over ({why})"),
+        n => format!("{n} damaged records passed over (the first: {why})"),
+    });
     let Some(replay) = &replayed.replay else {
         let first = replayed.first_seq;
         // The shipped profile whose core the keyframes are of, with the system file replay would load.
@@ -397,11 +458,16 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
                 "keyframes_match_profile": matching,
                 "config_given": given,
                 "config_differences": compared.as_deref().map(differences_json),
+                "damaged": replayed.damaged,
+                "first_damage": replayed.first_damage,
                 "replayed": false,
             }));
         }
         let Some(first) = first else {
-            return Err(CliError::Failed(format!("{}: no cycle records to replay", args.file.display())));
+            return Err(CliError::Failed(match damage {
+                Some(damage) => format!("{}: no cycle record could be read: {damage}", args.file.display()),
+                None => format!("{}: no cycle records to replay", args.file.display()),
+            }));
         };
         let why = match (&replayed.keyframe_error, replayed.keyframe_of_other_config) {
             (_, Some((theirs, ours))) => {
@@ -430,9 +496,16 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
             (Some(e), None) => format!("holds no keyframe this build can start from ({e})"),
             (None, None) => "holds no keyframe to start from (control sends one a second while recording)".into(),
         };
+        // Started at cycle 0 unless that record could not be read.
+        let start = match (first, &damage) {
+            (0, Some(damage)) => format!("its record of cycle 0 cannot be read ({damage})"),
+            _ => format!(
+                "it starts at cycle {first}, not 0 (a recorder started after control, or one that lost the first \
+                 records)"
+            ),
+        };
         return Err(CliError::Failed(format!(
-            "{}: it starts at cycle {first}, not 0 (a recorder started after control, or one that lost the \
-             first records), and {why}, so it cannot be replayed (`quadpipe report` reads it)",
+            "{}: {start}, and {why}, so it cannot be replayed (`quadpipe report` reads it)",
             args.file.display()
         )));
     };
@@ -448,7 +521,7 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
         print_text(&summary, divergence, settings);
     }
     match (divergence, replayed.cycles) {
-        (Some(d), _) => Err(CliError::Failed(format!("replay diverged: {d}"))),
+        (Some(d), _) => Err(CliError::Failed(divergence_message(d, replayed.other_build.as_deref()))),
         (None, _) if matches!(replayed.cut, Cut::Damaged(_)) => {
             Err(CliError::Failed(format!("{}: a damaged record ends the replay", args.file.display())))
         }
@@ -459,6 +532,17 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
             None => format!("{}: no cycle records to replay", args.file.display()),
         })),
         (None, _) => Ok(()),
+    }
+}
+
+/// What `replay` says of a divergence: the build's doing, when another build wrote the file.
+fn divergence_message(d: &Divergence, other_build: Option<&str>) -> String {
+    match other_build {
+        Some(how) => format!(
+            "replay diverged: {d}; the recording was made by another build of quadpipe ({how}), so the \
+             builds may differ here rather than the flight: replay it with the build that recorded it"
+        ),
+        None => format!("replay diverged: {d}"),
     }
 }
 
@@ -511,11 +595,17 @@ fn summary(
         "keyframes_checked": replayed.keyframes_checked,
         // Records the file lacks, and the keyframe the replay went on from after each.
         "gaps": replayed.gaps.iter().map(|g| json!({
-            "first": g.first, "last": g.last, "resumed_after_keyframe": g.resumed_after,
+            "first": g.first, "last": g.last, "resumed_after_keyframe": g.resumed_after, "damaged": g.damaged,
         })).collect::<Vec<_>>(),
         "keyframe_error": replayed.keyframe_error,
-        // Every record in the file checked: none before a start from a keyframe, none missing.
-        "complete": replayed.skipped == 0 && replayed.gaps.is_empty(),
+        // Records passed over because they could not be read, and why the first could not.
+        "damaged_records": replayed.damaged,
+        "first_damage": replayed.first_damage,
+        // The build that wrote the file's keyframes, where it is not this one.
+        "other_build": replayed.other_build,
+        // Every record of the whole flight checked: none before a start from a keyframe, none
+        // missing or damaged, and the file not cut off.
+        "complete": replayed.skipped == 0 && replayed.gaps.is_empty() && replayed.damaged == 0 && *cut == Cut::End,
         "identical": divergence.is_none() && replayed.cycles > 0 && !matches!(cut, Cut::Damaged(_)),
         "divergence": divergence,
         // Unknown when the replay stopped at a divergence, before the end.
@@ -561,16 +651,23 @@ fn print_text(s: &Value, divergence: Option<&Divergence>, settings: Option<(usiz
             Some(k) => format!("resumed from the keyframe after cycle {k}"),
             None => "no keyframe after them: the rest not checked".into(),
         };
-        println!(
-            "  records of cycles {}-{} are missing (the recorder lost them): {resumed}",
-            gap["first"], gap["last"]
-        );
+        let lost = match gap["damaged"] == true {
+            true => "are damaged (not read)",
+            false => "are missing (the recorder lost them)",
+        };
+        println!("  records of cycles {}-{} {lost}: {resumed}", gap["first"], gap["last"]);
     }
     if s["skipped_after_gaps"].as_u64() > Some(0) {
         println!("  {} records after missing ones not checked", s["skipped_after_gaps"]);
     }
     if let Some(why) = s["keyframe_error"].as_str() {
         println!("  a keyframe could not be used: {why}");
+    }
+    if let Some(why) = s["first_damage"].as_str() {
+        println!("  {} damaged records passed over (the first: {why})", s["damaged_records"]);
+    }
+    if let Some(how) = s["other_build"].as_str() {
+        println!("  the recording was made by another build of quadpipe ({how})");
     }
     if let Some(why) = s["truncated"].as_str() {
         println!("  the file ends early ({why}): replayed what it holds");
@@ -582,9 +679,10 @@ fn print_text(s: &Value, divergence: Option<&Divergence>, settings: Option<(usiz
         None if s["identical"] == true && s["complete"] == true => {
             println!("  every output identical to the recording, bit for bit")
         }
-        None if s["identical"] == true => {
-            println!("  every output of the {} cycles checked identical to the recording, bit for bit", s["cycles"])
-        }
+        None if s["identical"] == true => println!(
+            "  every output of the {} cycles checked (of what the file holds) identical to the recording, bit for bit",
+            s["cycles"]
+        ),
         None => {}
         Some(d) => {
             println!("  DIVERGED: {d}");
@@ -824,7 +922,7 @@ mod tests {
         let file = write("gap", &cfg, &kept, &keyframes);
         let r = replay_file(&file, &cfg, None).unwrap();
         assert!(r.divergence.is_none(), "{:?}", r.divergence.map(|d| d.to_string()));
-        assert_eq!(r.gaps, [Gap { first: 1500, last: 1699, resumed_after: Some(1999) }]);
+        assert_eq!(r.gaps, [Gap { first: 1500, last: 1699, resumed_after: Some(1999), damaged: false }]);
         // 0..1500 and 2000..3500 checked, 1700..2000 not; the keyframes after 999 and 2999 checked.
         assert_eq!((r.cycles, r.skipped, r.skipped_after_gaps, r.keyframes_checked), (3000, 0, 300, 2));
 
@@ -833,7 +931,7 @@ mod tests {
         let file = write("gap-at-end", &cfg, &kept, &keyframes);
         let r = replay_file(&file, &cfg, None).unwrap();
         assert!(r.divergence.is_none());
-        assert_eq!(r.gaps, [Gap { first: 3100, last: 3199, resumed_after: None }]);
+        assert_eq!(r.gaps, [Gap { first: 3100, last: 3199, resumed_after: None, damaged: false }]);
         assert_eq!((r.cycles, r.skipped_after_gaps, r.keyframes_checked), (3100, 300, 3));
 
         // The keyframe's own record lost too: it shows the gap, and the replay goes on at once.
@@ -841,7 +939,7 @@ mod tests {
         let file = write("gap-keyframe", &cfg, &kept, &keyframes);
         let r = replay_file(&file, &cfg, None).unwrap();
         assert!(r.divergence.is_none());
-        assert_eq!(r.gaps, [Gap { first: 1500, last: 1999, resumed_after: Some(1999) }]);
+        assert_eq!(r.gaps, [Gap { first: 1500, last: 1999, resumed_after: Some(1999), damaged: false }]);
         assert_eq!((r.cycles, r.skipped_after_gaps, r.keyframes_checked), (3000, 0, 2));
 
         // Two gaps, the second before the first was resumed: both are named.
@@ -850,8 +948,8 @@ mod tests {
         let file = write("two-gaps", &cfg, &kept, &keyframes);
         let r = replay_file(&file, &cfg, None).unwrap();
         let expected = [
-            Gap { first: 1500, last: 1599, resumed_after: Some(1999) },
-            Gap { first: 1800, last: 1800, resumed_after: Some(1999) },
+            Gap { first: 1500, last: 1599, resumed_after: Some(1999), damaged: false },
+            Gap { first: 1800, last: 1800, resumed_after: Some(1999), damaged: false },
         ];
         assert_eq!(r.gaps, expected);
 
@@ -860,7 +958,7 @@ mod tests {
         let kept: Vec<_> = records.iter().filter(|r| !(500..=1500).contains(&r.seq)).copied().collect();
         let file = write("stall", &cfg, &kept, &keyframes);
         let r = replay_file(&file, &cfg, None).unwrap();
-        assert_eq!(r.gaps, [Gap { first: 500, last: 1500, resumed_after: Some(1999) }]);
+        assert_eq!(r.gaps, [Gap { first: 500, last: 1500, resumed_after: Some(1999), damaged: false }]);
         assert_eq!((r.cycles, r.skipped_after_gaps), (2000, 499));
 
         // Records lost before a joined file's first start: it still starts from its keyframe.
@@ -891,5 +989,54 @@ mod tests {
         let r = replay_file(&file, &cfg, None).unwrap();
         assert!(r.keyframe_error.is_some_and(|e| e.contains("not a keyframe this build can hold")));
         assert_eq!((r.cycles, r.keyframes_checked, r.cut), (2500, 1, Cut::End));
+    }
+
+    #[test]
+    fn a_divergence_before_the_first_keyframe_of_a_file_from_another_build_names_the_build() {
+        let cfg = Config::load_default().unwrap();
+        let (mut records, keyframes) = flight(&cfg, 1500);
+        // As a core built from other sources would have sent it.
+        records[500].pwm.thrust_us ^= 1;
+        let file = write("same-build-diverges", &cfg, &records, &keyframes);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert!(matches!(r.divergence, Some(Divergence::Outputs { seq: 500, .. })), "{:?}", r.divergence);
+        assert_eq!(r.other_build, None);
+        assert_eq!(
+            divergence_message(r.divergence.as_ref().unwrap(), None),
+            "replay diverged: cycle 500: pwm differ from the recording"
+        );
+
+        let mut theirs = keyframes;
+        for k in &mut theirs {
+            k.fingerprint[31] ^= 0x01;
+            k.checksum = k.content_checksum();
+        }
+        let file = write("other-build-diverges", &cfg, &records, &theirs);
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert!(matches!(r.divergence, Some(Divergence::Outputs { seq: 500, .. })), "{:?}", r.divergence);
+        let how = r.other_build.clone().unwrap_or_default();
+        assert!(how.contains("this is"), "{how}");
+        let said = divergence_message(r.divergence.as_ref().unwrap(), r.other_build.as_deref());
+        assert!(said.starts_with("replay diverged: cycle 500: ") && said.contains("made by another build"), "{said}");
+    }
+
+    #[test]
+    fn a_damaged_cycle_record_is_a_gap_the_replay_resumes_after_at_the_next_keyframe() {
+        let cfg = Config::load_default().unwrap();
+        let (records, keyframes) = flight(&cfg, 2500);
+        let file = write("damaged-record", &cfg, &records, &keyframes);
+        let mut bytes = std::fs::read(&file.path).unwrap();
+        // Cycle 1500's record one byte short of its samples, its MCAP length intact.
+        let mut encoded = Vec::new();
+        crate::cli::flight_file::encode(&records[1500], &mut encoded);
+        let at = bytes.windows(encoded.len()).position(|w| w == encoded.as_slice()).unwrap();
+        let counts = at + std::mem::offset_of!(CycleRecord, counts);
+        bytes[counts] = bytes[counts].wrapping_add(1);
+        std::fs::write(&file.path, &bytes).unwrap();
+        let r = replay_file(&file, &cfg, None).unwrap();
+        assert!(r.divergence.is_none(), "{:?}", r.divergence.map(|d| d.to_string()));
+        assert_eq!(r.gaps, [Gap { first: 1500, last: 1500, resumed_after: Some(1999), damaged: true }]);
+        assert_eq!((r.cycles, r.skipped_after_gaps, r.damaged, r.cut), (2000, 499, 1, Cut::End));
+        assert!(r.first_damage.is_some_and(|why| why.contains("cycle record 1500")));
     }
 }

@@ -3,7 +3,7 @@
 //! the outer loop flew (how far each stick travelled), the picks and releases; and a plot (SVG)
 //! of position against set point, the PWM sent and the position error over the flight.
 
-use super::flight_file::{Cut, FlightFile};
+use super::flight_file::{Cut, FlightFile, Item};
 use super::{print_json, CliError};
 use plotters::prelude::*;
 use quadpipe_shared::failsafe::FailsafeState;
@@ -30,6 +30,112 @@ pub struct ReportArgs {
 /// Points a plotted series keeps at most (more only thickens the lines).
 const MAX_POINTS: usize = 4000;
 
+/// The points to plot, one every `stride` cycles from the first: when the buffer fills, every
+/// other point goes and the stride doubles, so that it spans the whole flight in bounded memory.
+#[derive(Debug, Default)]
+struct Thinned {
+    points: Vec<Point>,
+    stride: u64,
+    /// Points offered so far.
+    offered: u64,
+    /// The latest point offered, kept so that the plot ends where the flight did.
+    latest: Option<Point>,
+}
+
+impl Thinned {
+    fn add(&mut self, point: Point) {
+        self.stride = self.stride.max(1);
+        if self.offered % self.stride == 0 {
+            if self.points.len() == 2 * MAX_POINTS {
+                let mut i = 0;
+                self.points.retain(|_| {
+                    i += 1;
+                    i % 2 == 1
+                });
+                self.stride *= 2;
+            }
+            if self.offered % self.stride == 0 {
+                self.points.push(point);
+            }
+        }
+        self.offered += 1;
+        self.latest = Some(point);
+    }
+
+    /// The points to plot, the latest last, at most `MAX_POINTS + 1`.
+    fn plotted(&self) -> Vec<Point> {
+        let step = self.points.len().div_ceil(MAX_POINTS).max(1);
+        let mut points: Vec<Point> = self.points.iter().step_by(step).copied().collect();
+        if let Some(latest) = self.latest.filter(|l| points.last().is_none_or(|p| p.t_s < l.t_s)) {
+            points.push(latest);
+        }
+        points
+    }
+}
+
+/// Sub-buckets per power of two of [`Distances`]: a distance is known to 1 part in 2^12.
+const SUB_BUCKETS: usize = 1 << 11;
+/// Powers of two [`Distances`] spans, from 2^-20 m (~1 µm) to 2^10 m; ones outside count at
+/// the ends (the maximum is kept exact).
+const OCTAVES: usize = 30;
+const LOWEST_OCTAVE: i32 = -20;
+
+/// Distances (≥ 0, finite) in bounded memory: their count, maximum, and a log-linear histogram
+/// to read percentiles from, each to within 1 part in 4096 of the value (or 1 µm, below 1 µm).
+#[derive(Debug)]
+struct Distances {
+    count: u64,
+    max: f64,
+    min: f64,
+    buckets: Box<[u64]>,
+}
+
+impl Default for Distances {
+    fn default() -> Self {
+        Distances { count: 0, max: 0.0, min: f64::INFINITY, buckets: vec![0; SUB_BUCKETS * OCTAVES].into_boxed_slice() }
+    }
+}
+
+impl Distances {
+    fn bucket(d: f64) -> usize {
+        let lowest = 2f64.powi(LOWEST_OCTAVE);
+        if d < lowest {
+            return 0;
+        }
+        // d = 2^e · m, m in [1, 2).
+        let e = d.log2().floor() as i32;
+        let octave = (e - LOWEST_OCTAVE).clamp(0, OCTAVES as i32 - 1);
+        let m = d / 2f64.powi(LOWEST_OCTAVE + octave);
+        let sub = (((m - 1.0) * SUB_BUCKETS as f64) as usize).min(SUB_BUCKETS - 1);
+        octave as usize * SUB_BUCKETS + sub
+    }
+
+    /// The middle of bucket `i`.
+    fn value_of(i: usize) -> f64 {
+        let (octave, sub) = (i / SUB_BUCKETS, i % SUB_BUCKETS);
+        2f64.powi(LOWEST_OCTAVE + octave as i32) * (1.0 + (sub as f64 + 0.5) / SUB_BUCKETS as f64)
+    }
+
+    fn add(&mut self, d: f64) {
+        self.count += 1;
+        self.max = self.max.max(d);
+        self.min = self.min.min(d);
+        self.buckets[Self::bucket(d)] += 1;
+    }
+
+    /// The distance of rank `round((count − 1) · p)` in ascending order, as the middle of its
+    /// bucket (within the smallest and largest seen).
+    fn percentile(&self, p: f64) -> Option<f64> {
+        let rank = ((self.count.checked_sub(1)? as f64) * p).round() as u64;
+        let mut seen = 0;
+        let i = self.buckets.iter().position(|n| {
+            seen += n;
+            seen > rank
+        })?;
+        Some(Self::value_of(i).clamp(self.min, self.max))
+    }
+}
+
 /// One plotted instant.
 #[derive(Debug, Clone, Copy)]
 struct Point {
@@ -49,10 +155,13 @@ struct Flight {
     quad_cycles: BTreeMap<&'static str, u64>,
     failsafe_cycles: BTreeMap<&'static str, u64>,
     /// Position error norms of the cycles where the outer loop flew, m.
-    errors: Vec<f64>,
+    errors: Distances,
     last: Option<CycleRecord>,
-    points: Vec<Point>,
+    points: Thinned,
     sticks: StickActivity,
+    /// Records passed over because they could not be read, and why the first could not.
+    damaged: u64,
+    first_damage: Option<String>,
 }
 
 /// The PWM sent per stick while the outer loop flew: how far it travelled (the sum of its
@@ -144,10 +253,10 @@ impl Flight {
         // outer loop does not fly.
         let flew = t.position_error_m != [0.0; 3];
         if flew && error_m.is_finite() {
-            self.errors.push(error_m);
+            self.errors.add(error_m);
         }
         self.sticks.add(flew.then_some([r.pwm.thrust_us, r.pwm.pitch_us, r.pwm.roll_us, r.pwm.yaw_us]));
-        self.points.push(Point {
+        self.points.add(Point {
             t_s: r.now_ns.saturating_sub(first) as f64 / 1e9,
             position: t.position_m,
             setpoint: t.setpoint_m,
@@ -166,9 +275,7 @@ impl Flight {
         let seconds = |m: &BTreeMap<&'static str, u64>| -> BTreeMap<String, f64> {
             m.iter().map(|(k, n)| (k.to_string(), *n as f64 * period_s)).collect()
         };
-        let mut errors = self.errors.clone();
-        errors.sort_by(f64::total_cmp);
-        let pct = |p: f64| errors.get(((errors.len() as f64 - 1.0) * p).round() as usize).copied();
+        let errors = &self.errors;
         let last = self.last.map(|r| r.telemetry);
         json!({
             "file": file.display().to_string(),
@@ -176,13 +283,15 @@ impl Flight {
             "cycles": self.cycles,
             "seconds": self.seconds(),
             "file_complete": *cut == Cut::End,
+            "damaged": self.damaged,
+            "first_damage": self.first_damage,
             "quad_state_seconds": seconds(&self.quad_cycles),
             "failsafe_seconds": seconds(&self.failsafe_cycles),
             "setpoint_distance_m": {
-                "cycles": errors.len(),
-                "p50": pct(0.5),
-                "p99": pct(0.99),
-                "max": errors.last(),
+                "cycles": errors.count,
+                "p50": errors.percentile(0.5),
+                "p99": errors.percentile(0.99),
+                "max": (errors.count > 0).then_some(errors.max),
             },
             "stick_activity": self.sticks.to_json(period_s),
             "picks": last.map(|t| t.picks),
@@ -200,15 +309,30 @@ pub fn run(args: &ReportArgs) -> Result<(), CliError> {
     // the recording is read; one the claim created is removed if no plot is drawn.
     let claimed = Claimed::file("--out", &plot).map_err(CliError::Usage)?;
     let file = FlightFile::open(&args.file).map_err(CliError::Usage)?;
+    file.config().map_err(CliError::Usage)?;
     let mut flight = Flight::default();
     let cut = file
-        .for_each_cycle(|r| {
-            flight.add(r);
+        .for_each(|item| {
+            match item {
+                Item::Cycle(r) => flight.add(r),
+                Item::Damaged { why, .. } => {
+                    flight.damaged += 1;
+                    flight.first_damage.get_or_insert(why);
+                }
+                Item::Keyframe(_) | Item::UnreadableKeyframe(_) => {}
+            }
             true
         })
         .map_err(CliError::Usage)?;
     if flight.cycles == 0 {
-        return Err(CliError::Failed(format!("{}: no cycle records to report on", args.file.display())));
+        return Err(CliError::Failed(match &flight.first_damage {
+            Some(why) => format!(
+                "{}: no cycle record could be read: {} damaged (the first: {why})",
+                args.file.display(),
+                flight.damaged
+            ),
+            None => format!("{}: no cycle records to report on", args.file.display()),
+        }));
     }
     draw(&flight, &plot).map_err(|e| CliError::Failed(format!("cannot draw {}: {e}", plot.display())))?;
     claimed.keep();
@@ -222,14 +346,29 @@ pub fn run(args: &ReportArgs) -> Result<(), CliError> {
 }
 
 fn print_text(s: &Value, cut: &Cut) {
-    println!(
+    for line in text(s, cut) {
+        println!("{line}");
+    }
+}
+
+/// The report as text, a line each.
+fn text(s: &Value, cut: &Cut) -> Vec<String> {
+    let mut lines = Vec::new();
+    lines.push(format!(
         "quadpipe report: {}: {} cycles, {:.1} s",
         s["file"].as_str().unwrap_or(""),
         s["cycles"],
         s["seconds"].as_f64().unwrap_or(0.0)
-    );
-    if let Cut::Truncated(why) | Cut::Damaged(why) = cut {
-        println!("  the file ends early ({why}): reported what it holds");
+    ));
+    match cut {
+        Cut::Truncated(why) => lines.push(format!("  the file ends early ({why}): reported what it holds")),
+        Cut::Damaged(why) => {
+            lines.push(format!("  DAMAGED: {why}, so nothing after it can be read: reported what came before"))
+        }
+        Cut::End | Cut::Stopped => {}
+    }
+    if let Some(why) = s["first_damage"].as_str() {
+        lines.push(format!("  {} damaged records passed over (the first: {why})", s["damaged"]));
     }
     for (title, key) in [("mission state", "quad_state_seconds"), ("failsafe", "failsafe_seconds")] {
         let parts: Vec<String> = s[key]
@@ -238,17 +377,17 @@ fn print_text(s: &Value, cut: &Cut) {
             .flatten()
             .map(|(k, v)| format!("{k} {:.1} s", v.as_f64().unwrap_or(0.0)))
             .collect();
-        println!("  {title}: {}", parts.join(", "));
+        lines.push(format!("  {title}: {}", parts.join(", ")));
     }
     let e = &s["setpoint_distance_m"];
     let m = |k: &str| e[k].as_f64().map_or("-".to_string(), |v| format!("{v:.3}"));
-    println!(
+    lines.push(format!(
         "  distance to the set point while flying, m: p50 {} p99 {} max {} ({} cycles)",
         m("p50"),
         m("p99"),
         m("max"),
         e["cycles"]
-    );
+    ));
     let sticks = &s["stick_activity"]["sticks"];
     let parts: Vec<String> = STICKS
         .iter()
@@ -257,9 +396,13 @@ fn print_text(s: &Value, cut: &Cut) {
             format!("{name} {:.0} µs/s ({}–{})", k["travel_us_per_s"].as_f64().unwrap_or(0.0), k["p1_us"], k["p99_us"])
         })
         .collect();
-    println!("  stick travel while flying (p1–p99 µs): {}", parts.join(", "));
-    println!("  picks {} releases {}", s["picks"], s["releases"]);
-    println!("  plot: {}", s["plot"].as_str().unwrap_or(""));
+    match s["stick_activity"]["cycles"].as_u64() {
+        Some(0) | None => lines.push("  stick travel while flying: none (the outer loop never flew)".into()),
+        Some(_) => lines.push(format!("  stick travel while flying (p1–p99 µs): {}", parts.join(", "))),
+    }
+    lines.push(format!("  picks {} releases {}", s["picks"], s["releases"]));
+    lines.push(format!("  plot: {}", s["plot"].as_str().unwrap_or("")));
+    lines
 }
 
 type DrawResult = Result<(), Box<dyn std::error::Error>>;
@@ -288,8 +431,7 @@ fn time_chart<'a, 'b>(
 }
 
 fn draw(flight: &Flight, path: &Path) -> DrawResult {
-    let stride = flight.points.len().div_ceil(MAX_POINTS).max(1);
-    let points: Vec<Point> = flight.points.iter().step_by(stride).copied().collect();
+    let points = flight.points.plotted();
     let t_end = points.last().map_or(1.0, |p| p.t_s).max(1e-3);
     let root = SVGBackend::new(path, (1200, 1000)).into_drawing_area();
     root.fill(&WHITE)?;
@@ -341,7 +483,7 @@ fn draw(flight: &Flight, path: &Path) -> DrawResult {
 
 #[cfg(test)]
 mod tests {
-    use super::StickActivity;
+    use super::*;
 
     #[test]
     fn stick_activity_sums_the_travel_between_flown_cycles_and_reads_percentiles() {
@@ -359,5 +501,62 @@ mod tests {
         let json = a.to_json(0.001);
         // Over the one interval between flown cycles (the gap breaks the second).
         assert_eq!(json["sticks"]["pitch"]["travel_us_per_s"].as_f64(), Some(10.0 / 0.001));
+    }
+
+    fn point(cycle: u64) -> Point {
+        Point { t_s: cycle as f64 * 1e-3, position: [0.0; 3], setpoint: [0.0; 3], pwm: [1500.0; 4], error_m: 0.1 }
+    }
+
+    #[test]
+    fn the_points_kept_to_plot_stay_bounded_and_span_the_whole_flight_evenly() {
+        let mut thinned = Thinned::default();
+        // An hour at 1 kHz, and a little.
+        let cycles = 3_600_007;
+        for cycle in 0..cycles {
+            thinned.add(point(cycle));
+            assert!(thinned.points.len() <= 2 * MAX_POINTS, "{} points after {cycle} cycles", thinned.points.len());
+        }
+        let plotted = thinned.plotted();
+        assert!(plotted.len() > MAX_POINTS / 2 && plotted.len() <= MAX_POINTS + 1, "{}", plotted.len());
+        assert_eq!(plotted[0].t_s, 0.0);
+        assert_eq!(plotted.last().map(|p| p.t_s), Some((cycles - 1) as f64 * 1e-3));
+        // Evenly spaced (but for the last, the flight's end).
+        let step = plotted[1].t_s - plotted[0].t_s;
+        assert!(plotted[..plotted.len() - 1].windows(2).all(|w| ((w[1].t_s - w[0].t_s) - step).abs() < 1e-6));
+        // A short flight keeps every cycle.
+        let mut short = Thinned::default();
+        (0..100).for_each(|cycle| short.add(point(cycle)));
+        assert_eq!(short.plotted().len(), 100);
+    }
+
+    #[test]
+    fn the_distance_percentiles_are_the_sorted_distances_to_1_part_in_4096_and_the_max_exact() {
+        let mut distances = Distances::default();
+        // Spread over six decades, in no order.
+        let mut all: Vec<f64> =
+            (0..200_001u64).map(|i| 1e-5 * 10f64.powf(((i * 7919) % 200_001) as f64 / 33_333.5)).collect();
+        all.push(0.0);
+        all.iter().for_each(|d| distances.add(*d));
+        all.sort_by(f64::total_cmp);
+        for p in [0.0, 0.01, 0.5, 0.99, 1.0] {
+            let exact = all[((all.len() as f64 - 1.0) * p).round() as usize];
+            let read = distances.percentile(p).unwrap();
+            assert!((read - exact).abs() <= (exact / 4096.0).max(1e-6), "p{p}: {read} against {exact}");
+        }
+        assert_eq!((distances.count, distances.max), (all.len() as u64, *all.last().unwrap()));
+        assert_eq!(Distances::default().percentile(0.5), None);
+    }
+
+    #[test]
+    fn a_flight_that_never_flew_reports_no_stick_figures_rather_than_nulls() {
+        let mut flight = Flight::default();
+        for seq in 0..50 {
+            flight.add(&CycleRecord { seq, now_ns: seq * 1_000_000, ..Default::default() });
+        }
+        let summary = flight.to_json(Path::new("f.mcap"), Path::new("f.svg"), &Cut::End);
+        let said = text(&summary, &Cut::End).join("\n");
+        assert!(!said.contains("null"), "{said}");
+        assert!(said.contains("stick travel while flying: none"), "{said}");
+        assert!(said.contains("p50 - p99 - max - (0 cycles)"), "{said}");
     }
 }
