@@ -40,6 +40,8 @@ fn send(
 }
 
 /// On, wait `for_s` (the stop flag cuts it short), off; `block-slip` is the on command alone.
+/// With `for_s` 0 the off follows the on at once: the simulator keeps a fault for at least one
+/// sample period of the device it silences, which makes it the one sample `--for 0` means.
 pub(crate) fn run(ports: &mut DevicePorts, ctx: &RunContext, fault: DeviceFault) -> Result<InjectReport, InjectError> {
     let mut report = ctx.report();
     if !wait_until(ctx.start_ns, ctx.stop, &mut || {}) {

@@ -8,15 +8,16 @@ use crate::emulate::sbus::SbusReceiver;
 use crate::emulate::servo_bus::ServoBusEmulator;
 use crate::emulate::spektrum::SpektrumTransmitter;
 use crate::trial::world_geofence;
-use crate::world::{World, WorldSetup};
+use crate::world::{World, WorldFaults, WorldSetup};
 use clap::Parser;
+use device_faults::{Applied, HeldFaults, InForce, SamplePeriods, SenderCensus};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use quadpipe_shared::config::Config;
 use quadpipe_shared::devices;
 use quadpipe_shared::failsafe::Geofence;
 use quadpipe_shared::ipc::{self, Bus, Svc};
-use quadpipe_shared::msg::{DeviceFault, Event, FaultCommand, RcMode, SimTruth};
+use quadpipe_shared::msg::{Event, FaultCommand, RcMode, SimTruth, SERVO_COUNT};
 use quadpipe_shared::process::{self, monotonic_ns, sleep_until_ns, stopping};
 use quadpipe_shared::service::{parse_args, ServiceArgs};
 use quadpipe_shared::values;
@@ -25,6 +26,8 @@ use std::ffi::OsString;
 use std::net::{SocketAddr, UdpSocket};
 use std::path::PathBuf;
 use std::process::ExitCode;
+
+pub mod device_faults;
 
 #[derive(Parser, Debug)]
 #[command(name = "quadpipe-sim", version, about = "The standard simulated world in real time, as the real devices")]
@@ -137,30 +140,66 @@ fn write_devices_file(path: &std::path::Path, description: &serde_json::Value) -
 struct Ports {
     truth: Publisher<Svc, SimTruth, ()>,
     faults: Subscriber<Svc, FaultCommand, ()>,
+    senders: SenderCensus,
 }
 
-/// Device faults in force that the world itself does not hold.
-#[derive(Debug, Clone, Copy, Default)]
-struct DeviceFaults {
-    rc_loss: bool,
+/// How often the simulator looks for injectors gone without switching their faults off.
+const SENDER_CHECK_NS: u64 = 1_000_000_000;
+
+/// The device faults held, and those the world and the devices show.
+struct Faults {
+    held: HeldFaults,
+    shown: InForce,
+    next_sender_check_ns: u64,
 }
 
-fn apply_fault(cmd: &FaultCommand, world: &mut World, devices: &mut Devices, faults: &mut DeviceFaults) {
-    let on = cmd.active != 0;
-    let Some(fault) = DeviceFault::from_u8(cmd.fault) else {
-        eprintln!("quadpipe-sim: ignoring fault command with unknown kind {}", cmd.fault);
-        return;
-    };
-    let w = world.faults_mut();
-    match fault {
-        DeviceFault::MocapDropout => w.mocap_dropout = on,
-        DeviceFault::MocapUntracked => w.mocap_untracked = on,
-        DeviceFault::ServoUnplug => w.servo_unplugged = on.then_some(cmd.param as usize).filter(|i| *i < 4),
-        DeviceFault::BusNoise => devices.servo.set_noise(on),
-        DeviceFault::RcLoss => faults.rc_loss = on,
-        DeviceFault::BlockSlip => w.block_slip = on,
+/// Takes every waiting fault command: at most a subscriber's buffer of them, all there can be
+/// when the tick begins (those sent while it takes them wait for the next). Returns whether a
+/// block slips.
+fn take_fault_commands(subscriber: &Subscriber<Svc, FaultCommand, ()>, held: &mut HeldFaults, now_ns: u64) -> bool {
+    let mut slip = false;
+    for _ in 0..ipc::SIM_FAULT.buffer {
+        let Ok(Some(sample)) = subscriber.receive() else { break };
+        let applied = held.apply(sample.origin().value(), sample.payload(), now_ns);
+        slip |= applied == Applied::Slip { on: true };
+        eprintln!("quadpipe-sim: {applied}");
     }
-    eprintln!("quadpipe-sim: fault {} {}", fault.name(), if on { "on" } else { "off" });
+    slip
+}
+
+/// Ends the holds of injectors that are gone (killed, so that their off never comes).
+fn release_gone_senders(senders: &SenderCensus, held: &mut HeldFaults) {
+    match senders.live() {
+        Ok(live) => {
+            for fault in held.release_all_but(&live) {
+                eprintln!("quadpipe-sim: fault {fault} released: the injector holding it is gone");
+            }
+        }
+        Err(e) => eprintln!("quadpipe-sim: cannot tell whether fault injectors are alive: {e}"),
+    }
+}
+
+/// Shows the faults in force on the world and the devices.
+fn show_faults(in_force: &InForce, world: &mut World, devices: &mut Devices) {
+    let waiting = show_world_faults(in_force, world.faults_mut());
+    if let (false, Some(unplugged)) = (waiting.is_empty(), world.faults_mut().servo_unplugged) {
+        eprintln!(
+            "quadpipe-sim: servo-unplug of servos {waiting:?} waits: the world unplugs one servo at a time (servo \
+             {unplugged} is)"
+        );
+    }
+    devices.servo.set_noise(in_force.bus_noise);
+}
+
+/// Shows the faults the world holds; returns the servos held unplugged that it cannot show yet.
+fn show_world_faults(in_force: &InForce, w: &mut WorldFaults) -> Vec<usize> {
+    w.mocap_dropout = in_force.mocap_dropout;
+    w.mocap_untracked = in_force.mocap_untracked;
+    // The world unplugs one servo at a time: the one unplugged stays so while it is held, and
+    // another held takes its place when it is plugged back.
+    let held = |servo: usize| in_force.servo_unplugged[servo];
+    w.servo_unplugged = w.servo_unplugged.filter(|s| held(*s)).or_else(|| (0..SERVO_COUNT).find(|s| held(*s)));
+    (0..SERVO_COUNT).filter(|s| held(*s) && w.servo_unplugged != Some(*s)).collect()
 }
 
 fn serve(args: &Args) -> Result<(), Failure> {
@@ -179,6 +218,7 @@ fn serve(args: &Args) -> Result<(), Failure> {
     let ports = Ports {
         truth: bus.publisher(&ipc::SIM_TRUTH).map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?,
         faults: bus.subscriber(&ipc::SIM_FAULT).map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?,
+        senders: SenderCensus::open(&bus).map_err(|e| (process::EXIT_RUNTIME, e))?,
     };
     let mut devices = open_devices(&cfg, args)?;
     let mut world = World::new(&WorldSetup {
@@ -226,8 +266,15 @@ fn run_world(
     let up_axis_y = cfg.mocap.up_axis == "y";
     let fence: Geofence = world_geofence(cfg, world_cfg, mission);
     let max_vz = cfg.failsafe.max_vertical_speed_mps;
-    let mut faults = DeviceFaults::default();
-    let mut fault_buf = [FaultCommand::default(); 8];
+    let mut faults = Faults {
+        held: HeldFaults::new(SamplePeriods {
+            mocap_ns: quadpipe_shared::s_to_ns(1.0 / world_cfg.mocap.rate_hz),
+            servo_ns: quadpipe_shared::s_to_ns(1.0 / cfg.servo.rate_hz),
+            rc_ns: rc_period,
+        }),
+        shown: InForce::default(),
+        next_sender_check_ns: 0,
+    };
     let mut flyaway = false;
     let mut send_errors = 0u64;
     let mut truth_seq = 0u64;
@@ -255,9 +302,17 @@ fn run_world(
         let now = monotonic_ns();
         watchdog.feed(now);
 
-        let (n, _) = ipc::drain(&ports.faults, &mut fault_buf, 64);
-        for cmd in &fault_buf[..n] {
-            apply_fault(cmd, world, devices, &mut faults);
+        if take_fault_commands(&ports.faults, &mut faults.held, world.now_ns()) {
+            world.faults_mut().block_slip = true;
+        }
+        if faults.held.holds_any() && now >= faults.next_sender_check_ns {
+            faults.next_sender_check_ns = now + SENDER_CHECK_NS;
+            release_gone_senders(&ports.senders, &mut faults.held);
+        }
+        let in_force = faults.held.in_force(world.now_ns());
+        if in_force != faults.shown {
+            show_faults(&in_force, world, devices);
+            faults.shown = in_force;
         }
         if let Some(frame) = world.poll_mocap() {
             if devices.natnet.send_frame(&frame, devices.natnet_dest, up_axis_y).is_err() {
@@ -266,7 +321,7 @@ fn run_world(
         }
         if now >= next_rc {
             next_rc += rc_period;
-            if !faults.rc_loss && devices.rc.send(&world.rc_channels()).is_err() {
+            if !faults.shown.rc_loss && devices.rc.send(&world.rc_channels()).is_err() {
                 send_errors += 1;
             }
         }
@@ -326,4 +381,45 @@ fn run_world(
         "fc_frames": devices.fc.frames(),
         "servo_bus": format!("{:?}", devices.servo.stats()),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::device_faults::Lasting;
+    use super::*;
+    use quadpipe_shared::msg::DeviceFault;
+
+    #[test]
+    fn every_fault_command_waiting_at_a_tick_is_taken() {
+        let instance = format!("rtf{}", std::process::id() % 100_000);
+        let _residue = ipc::InstanceResidue(instance.clone());
+        let bus = Bus::open(&instance, "quadpipe-sim").expect("the bus opens");
+        let subscriber = bus.subscriber(&ipc::SIM_FAULT).expect("a subscriber");
+        let publisher = bus.publisher(&ipc::SIM_FAULT).expect("a publisher");
+        let command = |fault: DeviceFault| FaultCommand { fault: fault as u8, active: 1, ..FaultCommand::default() };
+        let waiting = ipc::SIM_FAULT.buffer;
+        for _ in 1..waiting {
+            assert_eq!(ipc::publish(&publisher, &command(DeviceFault::RcLoss)), Ok(1));
+        }
+        assert_eq!(ipc::publish(&publisher, &command(DeviceFault::BlockSlip)), Ok(1));
+        let mut held = HeldFaults::new(SamplePeriods::default());
+        assert!(take_fault_commands(&subscriber, &mut held, 0), "the block slip, last, was taken");
+        assert_eq!(held.holds_of(Lasting::RcLoss) as usize, waiting - 1);
+    }
+
+    #[test]
+    fn servos_held_unplugged_together_are_shown_one_after_the_other() {
+        let mut world = WorldFaults::default();
+        let mut in_force = InForce { servo_unplugged: [false, false, true, false], ..InForce::default() };
+        assert_eq!(show_world_faults(&in_force, &mut world), Vec::<usize>::new());
+        assert_eq!(world.servo_unplugged, Some(2));
+        in_force.servo_unplugged[1] = true;
+        assert_eq!(show_world_faults(&in_force, &mut world), [1], "servo 2 stays unplugged, 1 waits");
+        assert_eq!(world.servo_unplugged, Some(2));
+        in_force.servo_unplugged[2] = false;
+        assert_eq!(show_world_faults(&in_force, &mut world), Vec::<usize>::new());
+        assert_eq!(world.servo_unplugged, Some(1));
+        assert_eq!(show_world_faults(&InForce::default(), &mut world), Vec::<usize>::new());
+        assert_eq!(world, WorldFaults::default());
+    }
 }
