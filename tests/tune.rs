@@ -38,12 +38,46 @@ fn tune_applies_good_gains_and_rejects_bad_ones_with_the_reason() {
     assert_eq!(v["applied"], false);
     assert!(v["result"].as_str().unwrap().contains("outside the bounds"), "{v}");
 
-    let inverted = quadpipe(&["tune", "--pid", "thrust", "--min", "1600", "--max", "1400", "--instance", &inst]);
+    let inverted =
+        quadpipe(&["tune", "--pid", "thrust", "--min", "1900", "--max", "1100", "--instance", &inst, "--json"]);
     assert_eq!(inverted.status.code(), Some(1));
+    let v: Value = serde_json::from_slice(&inverted.stdout).unwrap();
+    assert_eq!(v["result"], "rejected: min_us 1900 is above max_us 1100", "{v}");
+
+    // Inside [tune]'s 1000..2000, but above the thrust PID's base.
+    let above_base = quadpipe(&["tune", "--pid", "thrust", "--min", "1600", "--instance", &inst, "--json"]);
+    assert_eq!(above_base.status.code(), Some(1));
+    let v: Value = serde_json::from_slice(&above_base.stdout).unwrap();
+    let reason = v["result"].as_str().unwrap();
+    assert!(reason.contains("min_us 1600 is above the thrust PID's base"), "{v}");
+    assert!(!reason.contains("outside the bounds"), "{v}");
+
+    // Several at once, some landing in the same control cycle: each hears its own answer.
+    let concurrent: Vec<_> = ["pitch", "roll"]
+        .iter()
+        .cycle()
+        .take(8)
+        .enumerate()
+        .map(|(i, pid)| {
+            let (gain, value) = if i % 4 < 2 { ("--kp", "600") } else { ("--ki", "200") };
+            Command::new(quadpipe_bin())
+                .args(["tune", "--pid", pid, gain, value, "--instance", &inst])
+                .current_dir(repo_root())
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for child in concurrent {
+        let out = child.wait_with_output().unwrap();
+        assert!(out.status.success(), "{out:?}");
+        assert!(String::from_utf8_lossy(&out.stdout).contains(": applied;"), "{out:?}");
+    }
 
     let out = up.wait_with_output().unwrap();
     assert!(out.status.success());
     let s: Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(s["rejected"]["tune_invalid"], 2, "{}", s["rejected"]);
+    assert_eq!(s["rejected"]["tune_invalid"], 3, "{}", s["rejected"]);
     assert_eq!(s["mission_result"]["flyaway"], false);
 }

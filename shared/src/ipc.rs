@@ -9,7 +9,7 @@ use crate::config::ConfigSample;
 use crate::keyframe::Keyframe;
 use crate::msg::{
     FaultCommand, FcOutput, PoseSample, PwmCommand, RcSample, ServoGoal, ServoStatus, SimTruth, Stamped, Telemetry,
-    TuneCommand,
+    TuneAnswer, TuneCommand,
 };
 use crate::newest::NewestSamples;
 use crate::record::CycleRecord;
@@ -75,6 +75,11 @@ pub const PWM: Topic<PwmCommand> = Topic::new("control/pwm", 16, 1);
 pub const SERVO_GOAL: Topic<ServoGoal> = Topic::new("control/servo_goal", 16, 1);
 pub const TELEMETRY: Topic<Telemetry> = Topic::new("control/telemetry", 64, 1);
 pub const TUNE: Topic<TuneCommand> = Topic::new("control/tune", 8, 0);
+/// Control's answer to each tune command it takes (up to `MAX_TUNES_PER_CYCLE` a cycle). The
+/// buffer holds 32 cycles of the most a cycle answers, so that a requester polling every few
+/// milliseconds among a burst of other requesters' answers loses none; a requester subscribes
+/// before it sends, so it needs no history.
+pub const TUNE_RESULT: Topic<TuneAnswer> = Topic::new("control/tune_result", 256, 0);
 /// What the flight-controller output stage sent, at its frame rate.
 pub const FC_OUTPUT: Topic<FcOutput> = Topic::new("fc/output", 64, 1);
 /// The simulated world's true state, for tests and tools.
@@ -569,7 +574,7 @@ pub fn remove_instance_residue_within(instance: &str, wait: Duration) -> Residue
 /// them). Only with no node alive and the segment lock held; returns how many it removed.
 fn remove_orphaned_services(config: &IoxConfig) -> Result<usize, String> {
     // Every service an instance's processes open.
-    let every = TOPIC_NAMES.iter().chain(&[RECORD.name, KEYFRAME.name, CONFIG.name]);
+    let every = TOPIC_NAMES.iter().chain(&[TUNE_RESULT.name, RECORD.name, KEYFRAME.name, CONFIG.name]);
     let left: Vec<ServiceName> = every
         .filter_map(|name| ServiceName::new(name).ok())
         .filter(|name| static_part(config, name).exists())

@@ -370,6 +370,8 @@ pub enum TuneResult {
     RejectedNotFinite = 3,
     RejectedOutOfBounds = 4,
     RejectedMinAboveMax = 5,
+    /// The output range left the PID's base (where its output rests) outside it.
+    RejectedRangeExcludesBase = 6,
 }
 
 impl TuneResult {
@@ -381,6 +383,7 @@ impl TuneResult {
             3 => Some(TuneResult::RejectedNotFinite),
             4 => Some(TuneResult::RejectedOutOfBounds),
             5 => Some(TuneResult::RejectedMinAboveMax),
+            6 => Some(TuneResult::RejectedRangeExcludesBase),
             _ => None,
         }
     }
@@ -393,7 +396,112 @@ impl TuneResult {
             TuneResult::RejectedNotFinite => "rejected: a gain or limit is NaN or infinite",
             TuneResult::RejectedOutOfBounds => "rejected: a gain or limit is outside the bounds in config [tune]",
             TuneResult::RejectedMinAboveMax => "rejected: min_us is above max_us",
+            TuneResult::RejectedRangeExcludesBase => {
+                "rejected: the output range min_us..max_us does not contain the PID's base"
+            }
         }
+    }
+}
+
+/// The bound a rejected tune command broke, in [`TuneAnswer::bound_kind`].
+#[repr(u8)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum TuneBound {
+    None = 0,
+    /// Gains are never negative.
+    Zero = 1,
+    KpMax = 2,
+    KiMax = 3,
+    KdMax = 4,
+    OutputMinUs = 5,
+    OutputMaxUs = 6,
+    /// The PID's base output.
+    BaseUs = 7,
+    /// The command's (or the PID's) upper output limit.
+    MaxUs = 8,
+}
+
+impl TuneBound {
+    pub fn from_u8(v: u8) -> Option<Self> {
+        use TuneBound::*;
+        [None, Zero, KpMax, KiMax, KdMax, OutputMinUs, OutputMaxUs, BaseUs, MaxUs].get(v as usize).copied()
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            TuneBound::None => "none",
+            TuneBound::Zero => "0",
+            TuneBound::KpMax => "config [tune] kp_max",
+            TuneBound::KiMax => "config [tune] ki_max",
+            TuneBound::KdMax => "config [tune] kd_max",
+            TuneBound::OutputMinUs => "config [tune] output_min_us",
+            TuneBound::OutputMaxUs => "config [tune] output_max_us",
+            TuneBound::BaseUs => "the PID's base_us",
+            TuneBound::MaxUs => "max_us",
+        }
+    }
+}
+
+/// `control/tune_result`: control's answer to one tune command, one per command it took, so
+/// that commands landing in the same cycle each hear theirs (telemetry shows only the last).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct TuneAnswer {
+    pub stamp_ns: u64,
+    pub seq: u64,
+    /// The command's `request_id`.
+    pub request_id: u64,
+    /// The command's `axis`, as sent.
+    pub axis: u8,
+    /// [`TuneResult`].
+    pub result: u8,
+    /// The [`TuneCommand`] field bit (`KP` .. `MAX`) a rejection is about; 0 for none.
+    pub field: u8,
+    /// [`TuneBound`] that field broke.
+    pub bound_kind: u8,
+    pub _pad: [u8; 4],
+    /// The value the field would have had.
+    pub value: f64,
+    /// The bound it broke.
+    pub bound: f64,
+    /// Gains in force for the axis after the command (zero for an unknown axis).
+    pub gains: PidGains,
+}
+
+impl TuneAnswer {
+    /// The result, with the field, its value and the bound it broke for a rejection.
+    pub fn describe(&self) -> String {
+        let result = TuneResult::from_u8(self.result);
+        let field = tune_field_name(self.field);
+        let bound = TuneBound::from_u8(self.bound_kind).unwrap_or(TuneBound::None).name();
+        let (value, limit) = (self.value, self.bound);
+        match result {
+            Some(TuneResult::RejectedNotFinite) => format!("rejected: {field} is {value}, not a finite number"),
+            Some(TuneResult::RejectedOutOfBounds) => {
+                let side = if value < limit { "below" } else { "above" };
+                format!("rejected: {field} {value} is {side} {bound} {limit}, outside the bounds in config [tune]")
+            }
+            Some(TuneResult::RejectedMinAboveMax) => format!("rejected: min_us {value} is above {bound} {limit}"),
+            Some(TuneResult::RejectedRangeExcludesBase) => {
+                let side = if value > limit { "above" } else { "below" };
+                let pid = PidAxis::from_u8(self.axis).map_or("", PidAxis::name);
+                format!("rejected: {field} {value} is {side} the {pid} PID's base {limit} us, which the output range must contain")
+            }
+            Some(other) => other.describe().to_string(),
+            Option::None => format!("unknown tune result {}", self.result),
+        }
+    }
+}
+
+/// The name of one [`TuneCommand`] field bit.
+pub fn tune_field_name(bit: u8) -> &'static str {
+    match bit {
+        TuneCommand::KP => "kp",
+        TuneCommand::KI => "ki",
+        TuneCommand::KD => "kd",
+        TuneCommand::MIN => "min_us",
+        TuneCommand::MAX => "max_us",
+        _ => "no field",
     }
 }
 
@@ -683,6 +791,7 @@ stamped!(
     PwmCommand,
     ServoGoal,
     TuneCommand,
+    TuneAnswer,
     Telemetry,
     FcOutput,
     SimTruth,

@@ -14,7 +14,8 @@ use crate::fsm::{
 use crate::kinematics::ServoMap;
 use crate::msg::{
     Body, Event, PidAxis, PoseSample, PwmCommand, PwmMode, RcSample, Rejection, ServoGoal, ServoStatus, Telemetry,
-    TuneCommand, TuneResult, GRIPPER, PWM_MAX_US, PWM_MIN_US, PWM_NEUTRAL_US, REJECTION_COUNT, SERVO_COUNT,
+    TuneAnswer, TuneBound, TuneCommand, TuneResult, GRIPPER, PWM_MAX_US, PWM_MIN_US, PWM_NEUTRAL_US, REJECTION_COUNT,
+    SERVO_COUNT,
 };
 use crate::proto::xl320::POSITION_CENTER;
 use crate::{s_to_ns, seconds_between};
@@ -61,6 +62,62 @@ pub struct Outputs {
     pub servo_goal: ServoGoal,
     #[serde(with = "crate::keyframe::pod")]
     pub telemetry: Telemetry,
+}
+
+/// Control's answers to the tune commands of the last cycle, one per command in the order
+/// applied. A cycle given more than [`MAX_TUNES_PER_CYCLE`] (control never passes more)
+/// applies them all but answers only the first ones, and counts the rest.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TuneAnswers {
+    answers: [TuneAnswer; MAX_TUNES_PER_CYCLE],
+    len: usize,
+    unanswered: u64,
+}
+
+impl TuneAnswers {
+    pub fn as_slice(&self) -> &[TuneAnswer] {
+        &self.answers[..self.len]
+    }
+
+    /// Commands of the cycle applied without an answer (beyond [`MAX_TUNES_PER_CYCLE`]).
+    pub fn unanswered(&self) -> u64 {
+        self.unanswered
+    }
+
+    fn clear(&mut self) {
+        self.len = 0;
+        self.unanswered = 0;
+    }
+
+    fn push(&mut self, answer: TuneAnswer) {
+        match self.answers.get_mut(self.len) {
+            Some(slot) => {
+                *slot = answer;
+                self.len += 1;
+            }
+            None => self.unanswered += 1,
+        }
+    }
+}
+
+/// Why a tune command was rejected: the result, the field, its value and the bound it broke.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct TuneVerdict {
+    result: TuneResult,
+    field: u8,
+    value: f64,
+    bound_kind: TuneBound,
+    bound: f64,
+}
+
+impl TuneVerdict {
+    fn plain(result: TuneResult) -> Self {
+        Self { result, field: 0, value: 0.0, bound_kind: TuneBound::None, bound: 0.0 }
+    }
+
+    fn broke(result: TuneResult, field: u8, value: f64, bound_kind: TuneBound, bound: f64) -> Self {
+        Self { result, field, value, bound_kind, bound }
+    }
 }
 
 /// The mission's state as telemetry reports it, for a run's summary: the quad, arm and failsafe
@@ -169,6 +226,9 @@ pub struct Pipeline {
     releases: u32,
     tune_result: TuneResult,
     tune_request_id: u64,
+    /// Per cycle, so not part of the state a keyframe holds.
+    #[serde(skip)]
+    tune_answers: TuneAnswers,
     out: Outputs,
 }
 
@@ -238,6 +298,7 @@ impl Pipeline {
             releases: 0,
             tune_result: TuneResult::None,
             tune_request_id: 0,
+            tune_answers: TuneAnswers::default(),
             out: Outputs::default(),
         };
         pipeline.out.pwm = PwmCommand::neutral();
@@ -249,6 +310,11 @@ impl Pipeline {
     /// The outputs of the last cycle.
     pub fn outputs(&self) -> &Outputs {
         &self.out
+    }
+
+    /// The answers to the last cycle's tune commands (their `seq` is the service's to set).
+    pub fn tune_answers(&self) -> &TuneAnswers {
+        &self.tune_answers
     }
 
     pub fn failsafe_state(&self) -> FailsafeState {
@@ -299,8 +365,9 @@ impl Pipeline {
             faults |= FaultBit::InputOverflow.mask();
         }
 
+        self.tune_answers.clear();
         for t in inputs.tune {
-            self.apply_tune(t);
+            self.apply_tune(now, t);
         }
         let mode_change = self.take_rc(now, inputs.rc);
         self.take_servo(now, inputs.servo);
@@ -808,17 +875,31 @@ impl Pipeline {
         }
     }
 
-    fn apply_tune(&mut self, t: &TuneCommand) {
+    fn apply_tune(&mut self, now: u64, t: &TuneCommand) {
+        let verdict = self.validate_and_apply_tune(t);
         self.tune_request_id = t.request_id;
-        self.tune_result = self.validate_and_apply_tune(t);
-        if self.tune_result != TuneResult::Applied {
+        self.tune_result = verdict.result;
+        if verdict.result != TuneResult::Applied {
             self.rejected[Rejection::TuneInvalid as usize] += 1;
         }
+        let gains = PidAxis::from_u8(t.axis).map(|axis| self.outer.pid(axis).gains()).unwrap_or_default();
+        self.tune_answers.push(TuneAnswer {
+            stamp_ns: now,
+            request_id: t.request_id,
+            axis: t.axis,
+            result: verdict.result as u8,
+            field: verdict.field,
+            bound_kind: verdict.bound_kind as u8,
+            value: verdict.value,
+            bound: verdict.bound,
+            gains,
+            ..TuneAnswer::default()
+        });
     }
 
-    fn validate_and_apply_tune(&mut self, t: &TuneCommand) -> TuneResult {
+    fn validate_and_apply_tune(&mut self, t: &TuneCommand) -> TuneVerdict {
         let Some(axis) = PidAxis::from_u8(t.axis) else {
-            return TuneResult::RejectedAxis;
+            return TuneVerdict::plain(TuneResult::RejectedAxis);
         };
         let b = self.tune_bounds;
         let current = *self.outer.pid(axis).config();
@@ -828,25 +909,43 @@ impl Pipeline {
         let kd = pick(TuneCommand::KD, t.kd, current.kd);
         let min = pick(TuneCommand::MIN, t.min_us, current.min_us);
         let max = pick(TuneCommand::MAX, t.max_us, current.max_us);
-        if ![kp, ki, kd, min, max].iter().all(|v| v.is_finite()) {
-            return TuneResult::RejectedNotFinite;
+        let fields = [(TuneCommand::KP, kp), (TuneCommand::KI, ki), (TuneCommand::KD, kd)];
+        let limits = [(TuneCommand::MIN, min), (TuneCommand::MAX, max)];
+        if let Some(&(field, value)) = fields.iter().chain(&limits).find(|(_, v)| !v.is_finite()) {
+            return TuneVerdict::broke(TuneResult::RejectedNotFinite, field, value, TuneBound::None, 0.0);
         }
-        let in_band = |v: f64| v >= b.output_min_us && v <= b.output_max_us;
-        if !(0.0..=b.kp_max).contains(&kp)
-            || !(0.0..=b.ki_max).contains(&ki)
-            || !(0.0..=b.kd_max).contains(&kd)
-            || !in_band(min)
-            || !in_band(max)
-            || min > current.base_us
-            || max < current.base_us
-        {
-            return TuneResult::RejectedOutOfBounds;
+        let gain_max = [(TuneBound::KpMax, b.kp_max), (TuneBound::KiMax, b.ki_max), (TuneBound::KdMax, b.kd_max)];
+        for (&(field, value), (bound_kind, bound)) in fields.iter().zip(gain_max) {
+            if value < 0.0 {
+                return TuneVerdict::broke(TuneResult::RejectedOutOfBounds, field, value, TuneBound::Zero, 0.0);
+            }
+            if value > bound {
+                return TuneVerdict::broke(TuneResult::RejectedOutOfBounds, field, value, bound_kind, bound);
+            }
         }
+        // Before the checks against the base, which an inverted range always fails one of.
         if min > max {
-            return TuneResult::RejectedMinAboveMax;
+            return TuneVerdict::broke(TuneResult::RejectedMinAboveMax, TuneCommand::MIN, min, TuneBound::MaxUs, max);
+        }
+        for (field, value) in limits {
+            if value < b.output_min_us {
+                let bound = (TuneBound::OutputMinUs, b.output_min_us);
+                return TuneVerdict::broke(TuneResult::RejectedOutOfBounds, field, value, bound.0, bound.1);
+            }
+            if value > b.output_max_us {
+                let bound = (TuneBound::OutputMaxUs, b.output_max_us);
+                return TuneVerdict::broke(TuneResult::RejectedOutOfBounds, field, value, bound.0, bound.1);
+            }
+        }
+        let excludes_base = TuneResult::RejectedRangeExcludesBase;
+        if min > current.base_us {
+            return TuneVerdict::broke(excludes_base, TuneCommand::MIN, min, TuneBound::BaseUs, current.base_us);
+        }
+        if max < current.base_us {
+            return TuneVerdict::broke(excludes_base, TuneCommand::MAX, max, TuneBound::BaseUs, current.base_us);
         }
         self.outer.pid_mut(axis).set_gains(kp, ki, kd, min, max);
-        TuneResult::Applied
+        TuneVerdict::plain(TuneResult::Applied)
     }
 
     fn write_outputs(&mut self, now: u64, d: &Decision, arm: &ArmOutput, failsafe: FailsafeState, faults: u16) {
@@ -1241,6 +1340,86 @@ mod tests {
         assert_eq!(f.p.pose.map(|p| p.stamp_ns), Some(f.now), "the newest pose is the one used");
         assert_eq!(f.p.rejected()[Rejection::InputOverflow as usize], extra as u64 + 3);
         assert_ne!(out.telemetry.faults & FaultBit::InputOverflow.mask(), 0);
+    }
+
+    fn tune(axis: PidAxis, fields: u8, values: TuneCommand) -> TuneCommand {
+        TuneCommand { axis: axis as u8, fields, request_id: 7, ..values }
+    }
+
+    fn answer_to(p: &mut Pipeline, command: TuneCommand) -> TuneAnswer {
+        p.step(100 * MS, &Inputs { tune: &[command], ..Inputs::default() });
+        assert_eq!(p.tune_answers().as_slice().len(), 1);
+        p.tune_answers().as_slice()[0]
+    }
+
+    #[test]
+    fn an_output_range_that_leaves_out_the_base_is_rejected_as_such_naming_the_base() {
+        let mut p = pipeline();
+        let base = p.outer.pid(PidAxis::Thrust).config().base_us;
+        let bounds = p.tune_bounds;
+        let min = base + 100.0;
+        assert!(min < bounds.output_max_us, "inside [tune]'s band");
+        let a = answer_to(
+            &mut p,
+            tune(PidAxis::Thrust, TuneCommand::MIN, TuneCommand { min_us: min, ..Default::default() }),
+        );
+        assert_eq!(TuneResult::from_u8(a.result), Some(TuneResult::RejectedRangeExcludesBase));
+        assert_eq!(
+            (a.field, a.value, TuneBound::from_u8(a.bound_kind), a.bound),
+            (TuneCommand::MIN, min, Some(TuneBound::BaseUs), base)
+        );
+        assert!(
+            a.describe().contains(&format!("min_us {min} is above the thrust PID's base {base} us")),
+            "{}",
+            a.describe()
+        );
+        assert_eq!(p.outputs().telemetry.tune_result, TuneResult::RejectedRangeExcludesBase as u8);
+        let max = base - 100.0;
+        let a = answer_to(
+            &mut p,
+            tune(PidAxis::Thrust, TuneCommand::MAX, TuneCommand { max_us: max, ..Default::default() }),
+        );
+        assert_eq!(TuneResult::from_u8(a.result), Some(TuneResult::RejectedRangeExcludesBase));
+        assert!(
+            a.describe().contains(&format!("max_us {max} is below the thrust PID's base {base} us")),
+            "{}",
+            a.describe()
+        );
+    }
+
+    #[test]
+    fn an_inverted_output_range_is_rejected_as_min_above_max() {
+        let mut p = pipeline();
+        let inverted = TuneCommand { min_us: 1900.0, max_us: 1100.0, ..Default::default() };
+        let a = answer_to(&mut p, tune(PidAxis::Thrust, TuneCommand::MIN | TuneCommand::MAX, inverted));
+        assert_eq!(TuneResult::from_u8(a.result), Some(TuneResult::RejectedMinAboveMax));
+        assert_eq!(a.describe(), "rejected: min_us 1900 is above max_us 1100");
+        // Out of [tune]'s band: the field and the bound named.
+        let high = TuneCommand { max_us: 2500.0, ..Default::default() };
+        let a = answer_to(&mut p, tune(PidAxis::Thrust, TuneCommand::MAX, high));
+        assert_eq!(TuneResult::from_u8(a.result), Some(TuneResult::RejectedOutOfBounds));
+        assert!(a.describe().contains("max_us 2500 is above config [tune] output_max_us"), "{}", a.describe());
+        let huge = TuneCommand { kp: 1e9, ..Default::default() };
+        let a = answer_to(&mut p, tune(PidAxis::Roll, TuneCommand::KP, huge));
+        assert!(a.describe().contains("kp 1000000000 is above config [tune] kp_max"), "{}", a.describe());
+    }
+
+    #[test]
+    fn every_tune_command_of_a_cycle_is_answered_in_order() {
+        let mut p = pipeline();
+        let good = tune(PidAxis::Pitch, TuneCommand::KP, TuneCommand { kp: 600.0, ..Default::default() });
+        let bad = TuneCommand { request_id: 8, axis: PidAxis::Roll as u8, kp: f64::NAN, ..good };
+        p.step(100 * MS, &Inputs { tune: &[good, bad], ..Inputs::default() });
+        let answers: Vec<(u64, u8, f64)> =
+            p.tune_answers().as_slice().iter().map(|a| (a.request_id, a.result, a.gains.kp)).collect();
+        let roll_kp = p.outer.pid(PidAxis::Roll).gains().kp;
+        assert_eq!(answers, [(7, TuneResult::Applied as u8, 600.0), (8, TuneResult::RejectedNotFinite as u8, roll_kp)]);
+        // More than a cycle answers: all applied, the rest counted.
+        let many = [good; MAX_TUNES_PER_CYCLE + 2];
+        p.step(110 * MS, &Inputs { tune: &many, ..Inputs::default() });
+        assert_eq!((p.tune_answers().as_slice().len(), p.tune_answers().unanswered()), (MAX_TUNES_PER_CYCLE, 2));
+        p.step(120 * MS, &Inputs::default());
+        assert!(p.tune_answers().as_slice().is_empty(), "answers are the last cycle's");
     }
 
     #[test]

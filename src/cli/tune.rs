@@ -1,10 +1,10 @@
 //! `quadpipe tune`: new gains for one PID, in flight (as the paper tuned). The control loop
 //! checks them against config `[tune]`, applies them between cycles without a bump, and answers
-//! in its telemetry; this command waits for that answer.
+//! each command on `control/tune_result`; this command waits for the answer to its own.
 
 use super::{print_json, CliError};
 use quadpipe_shared::ipc::{self, Bus};
-use quadpipe_shared::msg::{PidAxis, Telemetry, TuneCommand, TuneResult, PWM_MAX_US, PWM_MIN_US};
+use quadpipe_shared::msg::{PidAxis, TuneAnswer, TuneCommand, TuneResult, PWM_MAX_US, PWM_MIN_US};
 use quadpipe_shared::process::monotonic_ns;
 use quadpipe_shared::values::Number;
 use serde_json::json;
@@ -80,8 +80,9 @@ pub fn run(args: &TuneArgs) -> Result<(), CliError> {
     quadpipe_shared::cpus::keep_tool_off_control_cpu("quadpipe tune", args.config.as_deref())?;
     let _residue = ipc::InstanceResidue(instance.clone());
     let bus = Bus::open(&instance, "quadpipe-tune").map_err(|e| CliError::Failed(e.to_string()))?;
+    // Subscribed before the command goes, so that the answer cannot come before it.
+    let answers = bus.subscriber(&ipc::TUNE_RESULT).map_err(|e| CliError::Failed(e.to_string()))?;
     let publisher = bus.publisher(&ipc::TUNE).map_err(|e| CliError::Failed(e.to_string()))?;
-    let telemetry = bus.subscriber(&ipc::TELEMETRY).map_err(|e| CliError::Failed(e.to_string()))?;
     let now = monotonic_ns();
     cmd.stamp_ns = now;
     cmd.seq = 1;
@@ -89,11 +90,18 @@ pub fn run(args: &TuneArgs) -> Result<(), CliError> {
     ipc::publish(&publisher, &cmd).map_err(|e| CliError::Failed(e.to_string()))?;
 
     let deadline = Instant::now() + Duration::from_secs_f64(args.timeout);
-    let mut buf = [Telemetry::default(); 64];
+    let mut buf = [TuneAnswer::default(); 64];
+    let per_drain = buf.len();
     while Instant::now() < deadline {
-        let (n, _) = ipc::drain(&telemetry, &mut buf, 256);
-        if let Some(t) = buf[..n].iter().find(|t| t.tune_request_id == cmd.request_id) {
-            return report(args, axis, t);
+        // All waiting answers are looked through, 64 at a time: other requesters' come too.
+        loop {
+            let (n, _) = ipc::drain(&answers, &mut buf, per_drain);
+            if let Some(answer) = buf[..n].iter().find(|a| a.request_id == cmd.request_id) {
+                return report(args, axis, answer);
+            }
+            if n < per_drain {
+                break;
+            }
         }
         std::thread::sleep(Duration::from_millis(2));
     }
@@ -103,13 +111,14 @@ pub fn run(args: &TuneArgs) -> Result<(), CliError> {
     )))
 }
 
-fn report(args: &TuneArgs, axis: PidAxis, t: &Telemetry) -> Result<(), CliError> {
-    let result = TuneResult::from_u8(t.tune_result).unwrap_or_default();
-    let g = t.gains[axis as usize];
+fn report(args: &TuneArgs, axis: PidAxis, answer: &TuneAnswer) -> Result<(), CliError> {
+    let result = TuneResult::from_u8(answer.result).unwrap_or_default();
+    let reason = answer.describe();
+    let g = answer.gains;
     if args.json {
         print_json(&json!({
             "pid": axis.name(),
-            "result": result.describe(),
+            "result": reason,
             "applied": result == TuneResult::Applied,
             "gains": { "kp": g.kp, "ki": g.ki, "kd": g.kd, "base_us": g.base_us, "min_us": g.min_us, "max_us": g.max_us },
         }));
@@ -117,7 +126,7 @@ fn report(args: &TuneArgs, axis: PidAxis, t: &Telemetry) -> Result<(), CliError>
         println!(
             "{}: {}; in force: kp {} ki {} kd {} base {} us, output {}..{} us",
             axis.name(),
-            result.describe(),
+            reason,
             g.kp,
             g.ki,
             g.kd,
@@ -129,6 +138,6 @@ fn report(args: &TuneArgs, axis: PidAxis, t: &Telemetry) -> Result<(), CliError>
     if result == TuneResult::Applied {
         Ok(())
     } else {
-        Err(CliError::Failed(format!("{} gains not changed: {}", axis.name(), result.describe())))
+        Err(CliError::Failed(format!("{} gains not changed: {reason}", axis.name())))
     }
 }

@@ -1,12 +1,15 @@
 //! One control cycle: drain every input (never block), run `Pipeline::step`, publish PWM,
-//! servo goals and telemetry, and time each stage. Nothing here allocates.
+//! servo goals, telemetry and an answer to each tune command, and time each stage. Nothing
+//! here allocates.
 
 use crate::latency::{Stage, StageHistograms};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use quadpipe_shared::config::Config;
 use quadpipe_shared::ipc::{self, Bus, IpcError, Loan, NewestReceived, SeqTracker, Svc};
-use quadpipe_shared::msg::{PoseSample, PwmCommand, RcSample, ServoGoal, ServoStatus, Telemetry, TuneCommand};
+use quadpipe_shared::msg::{
+    PoseSample, PwmCommand, RcSample, ServoGoal, ServoStatus, Telemetry, TuneAnswer, TuneCommand,
+};
 use quadpipe_shared::pipeline::{MAX_SAMPLES_PER_CYCLE, MAX_TUNES_PER_CYCLE};
 use quadpipe_shared::process::monotonic_ns;
 use quadpipe_shared::{Inputs, Outputs, Pipeline};
@@ -40,6 +43,7 @@ pub struct Ports {
     pwm: Publisher<Svc, PwmCommand, ()>,
     goal: Publisher<Svc, ServoGoal, ()>,
     telemetry: Publisher<Svc, Telemetry, ()>,
+    tune_result: Publisher<Svc, TuneAnswer, ()>,
 }
 
 impl Ports {
@@ -50,6 +54,7 @@ impl Ports {
         let _ = self.pwm.update_connections();
         let _ = self.goal.update_connections();
         let _ = self.telemetry.update_connections();
+        let _ = self.tune_result.update_connections();
     }
 
     pub fn open(bus: &Bus) -> Result<Self, IpcError> {
@@ -61,6 +66,7 @@ impl Ports {
             pwm: bus.publisher(&ipc::PWM)?,
             goal: bus.publisher(&ipc::SERVO_GOAL)?,
             telemetry: bus.publisher(&ipc::TELEMETRY)?,
+            tune_result: bus.publisher(&ipc::TUNE_RESULT)?,
         })
     }
 }
@@ -71,6 +77,9 @@ pub struct Traffic {
     pub inputs: [SeqTracker; 4],
     /// Samples published: pwm, servo_goal, telemetry.
     pub published: [u64; 3],
+    /// Answers to tune commands, one per command taken, each published on
+    /// `control/tune_result` (one that fails counts in `publish_errors` too).
+    pub tune_answers: u64,
     pub publish_errors: u64,
 }
 
@@ -265,6 +274,8 @@ impl ControlLoop {
         let telemetry_ok = send(self.loans.telemetry.take(), &out.telemetry);
         let cycle_end = monotonic_ns();
         self.publish_hist.saturating_record((cycle_end - compute_end).max(1));
+        // After the flight outputs, which must not wait for them.
+        self.publish_tune_answers();
 
         let t = &mut self.traffic;
         for (i, ok) in [pwm_ok, goal_ok, telemetry_ok].into_iter().enumerate() {
@@ -297,6 +308,19 @@ impl ControlLoop {
             recording.publish(self.cycles - 1, wake_ns, &self.inputs.as_inputs(), &self.pipeline);
         }
         self.inputs.clear();
+    }
+}
+
+impl ControlLoop {
+    fn publish_tune_answers(&mut self) {
+        let t = &mut self.traffic;
+        for answer in self.pipeline.tune_answers().as_slice() {
+            t.tune_answers += 1;
+            let answer = TuneAnswer { stamp_ns: monotonic_ns(), seq: t.tune_answers, ..*answer };
+            if ipc::publish(&self.ports.tune_result, &answer).is_err() {
+                t.publish_errors += 1;
+            }
+        }
     }
 }
 
@@ -466,6 +490,51 @@ mod tests {
             }
             control.run_cycle(now, now);
             assert_eq!(control.pipeline.outputs().telemetry.tune_request_id, 2, "the newer tune applied last");
+        });
+    }
+
+    #[test]
+    fn every_tune_command_of_a_cycle_gets_its_own_answer() {
+        use quadpipe_shared::msg::{PidAxis, TuneResult};
+        with_control_loop("cyanswer", |control, feed| {
+            let answers = feed.subscriber(&ipc::TUNE_RESULT).unwrap();
+            let tune = feed.publisher(&ipc::TUNE).unwrap();
+            let now = monotonic_ns();
+            let pitch = TuneCommand {
+                stamp_ns: now - 2_000,
+                seq: 1,
+                request_id: 11,
+                axis: PidAxis::Pitch as u8,
+                fields: TuneCommand::KP,
+                kp: 600.0,
+                ..TuneCommand::default()
+            };
+            let roll = TuneCommand {
+                stamp_ns: now - 1_000,
+                seq: 2,
+                request_id: 12,
+                axis: PidAxis::Roll as u8,
+                kp: 1e9,
+                ..pitch
+            };
+            for command in [pitch, roll] {
+                ipc::publish(&tune, &command).unwrap();
+            }
+            control.run_cycle(now, now);
+            let mut got = [TuneAnswer::default(); 4];
+            let (n, _) = ipc::drain(&answers, &mut got, 16);
+            let got: Vec<(u64, Option<TuneResult>, u8, f64)> =
+                got[..n].iter().map(|a| (a.request_id, TuneResult::from_u8(a.result), a.axis, a.gains.kp)).collect();
+            let roll_kp = control.pipeline.outputs().telemetry.gains[PidAxis::Roll as usize].kp;
+            assert_eq!(
+                got,
+                [
+                    (11, Some(TuneResult::Applied), PidAxis::Pitch as u8, 600.0),
+                    (12, Some(TuneResult::RejectedOutOfBounds), PidAxis::Roll as u8, roll_kp)
+                ]
+            );
+            assert_eq!(control.traffic.tune_answers, 2);
+            assert_eq!(control.pipeline.outputs().telemetry.tune_request_id, 12, "telemetry keeps the last");
         });
     }
 

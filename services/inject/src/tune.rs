@@ -1,5 +1,5 @@
-//! `tune-bad`: tune commands no controller may accept, then control's acknowledgements read
-//! back from `control/telemetry`.
+//! `tune-bad`: tune commands no controller may accept, then control's answer to each read back
+//! from `control/tune_result`.
 
 use crate::context::RunContext;
 use crate::error::InjectError;
@@ -11,13 +11,18 @@ use iceoryx2::port::subscriber::Subscriber;
 use quadpipe_shared::fault_samples::bad_tune_command;
 pub use quadpipe_shared::fault_samples::BadTune;
 use quadpipe_shared::ipc::{self, Bus, Svc};
-use quadpipe_shared::msg::{PidAxis, Telemetry, TuneCommand, TuneResult};
+use quadpipe_shared::msg::{PidAxis, TuneAnswer, TuneCommand, TuneResult};
+use quadpipe_shared::pipeline::MAX_TUNES_PER_CYCLE;
 use quadpipe_shared::process::{monotonic_ns, stopping};
 
 /// How long after the last command the injector waits for its acknowledgements.
 pub const ACK_TIMEOUT_NS: u64 = 500_000_000;
-/// Telemetry samples taken per poll at most.
+/// Answers taken per poll at most.
 const MAX_RECEIVE: usize = 1024;
+/// Commands awaiting their answer at most (the newest): control answers within a cycle or two,
+/// so at any rate this covers the commands it can still answer; an older one still unanswered
+/// when its slot is needed is counted unacknowledged.
+const PENDING: usize = 1 << 16;
 
 /// Command k: the three bad kinds in turn, each on every axis (thrust first), cycling.
 pub fn bad_tune(k: u64) -> (PidAxis, BadTune) {
@@ -34,6 +39,7 @@ pub fn tune_result_name(code: u8) -> &'static str {
         Some(TuneResult::RejectedNotFinite) => "rejected_not_finite",
         Some(TuneResult::RejectedOutOfBounds) => "rejected_out_of_bounds",
         Some(TuneResult::RejectedMinAboveMax) => "rejected_min_above_max",
+        Some(TuneResult::RejectedRangeExcludesBase) => "rejected_range_excludes_base",
         None => "unknown",
     }
 }
@@ -46,77 +52,77 @@ fn is_rejection(code: u8) -> bool {
                 | TuneResult::RejectedNotFinite
                 | TuneResult::RejectedOutOfBounds
                 | TuneResult::RejectedMinAboveMax
+                | TuneResult::RejectedRangeExcludesBase
         )
     )
 }
 
 pub(crate) struct TunePorts {
     publisher: Publisher<Svc, TuneCommand, ()>,
-    telemetry: Subscriber<Svc, Telemetry, ()>,
+    answers: Subscriber<Svc, TuneAnswer, ()>,
 }
 
 impl TunePorts {
+    /// Subscribes to the answers before any command goes.
     pub fn open(bus: &Bus) -> Result<Self, InjectError> {
-        Ok(Self { publisher: bus.publisher(&ipc::TUNE)?, telemetry: bus.subscriber(&ipc::TELEMETRY)? })
+        Ok(Self { answers: bus.subscriber(&ipc::TUNE_RESULT)?, publisher: bus.publisher(&ipc::TUNE)? })
     }
 }
 
-/// One command sent and its acknowledgement, once seen.
+/// One command sent, awaiting its answer.
+#[derive(Debug, Clone, Copy)]
 struct Sent {
     request_id: u64,
     axis: PidAxis,
     kind: BadTune,
-    result: Option<u8>,
 }
 
-fn take_acks(telemetry: &Subscriber<Svc, Telemetry, ()>, sent: &mut [Sent]) {
-    for _ in 0..MAX_RECEIVE {
-        let Ok(Some(sample)) = telemetry.receive() else { break };
-        let (id, code) = (sample.payload().tune_request_id, sample.payload().tune_result);
-        if let Some(s) = sent.iter_mut().find(|s| s.request_id == id && s.result.is_none()) {
-            s.result = Some(code);
-        }
-    }
+/// The commands awaiting an answer, by request id (consecutive, from the first sent) in a ring
+/// of the newest [`PENDING`], and what the answers said.
+struct Acks {
+    pending: Vec<Option<Sent>>,
+    awaiting: usize,
+    unacknowledged: u64,
+    acks: Vec<TuneAck>,
+    problems: Vec<String>,
 }
 
-pub(crate) fn run(ports: &mut TunePorts, ctx: &RunContext) -> Result<InjectReport, InjectError> {
-    let mut report = ctx.report();
-    let count = ctx.injection.sample_count();
-    let mut sent: Vec<Sent> = Vec::with_capacity(count.min(1 << 16) as usize);
-    let telemetry = &ports.telemetry;
-    if !wait_until(ctx.start_ns, ctx.stop, &mut || take_acks(telemetry, &mut [])) {
-        report.stopped = true;
-        return Ok(report);
+impl Acks {
+    fn new(count: u64) -> Self {
+        let slots = count.clamp(1, PENDING as u64) as usize;
+        Self { pending: vec![None; slots], awaiting: 0, unacknowledged: 0, acks: Vec::new(), problems: Vec::new() }
     }
-    let mut schedule = Schedule::new(monotonic_ns(), ctx.injection.rate().unwrap_or(1.0), count);
-    let seq_base = seq::next_base();
-    while let Some(k) = schedule.next_slot(ctx.stop, &mut || take_acks(telemetry, &mut sent)) {
-        let (axis, kind) = bad_tune(k);
-        let now = monotonic_ns();
-        let command = bad_tune_command(axis, kind, seq_base + report.published, now);
-        ipc::publish(&ports.publisher, &command)?;
-        report.note_published(now, command.seq);
-        sent.push(Sent { request_id: command.request_id, axis, kind, result: None });
+
+    fn slot(&self, request_id: u64) -> usize {
+        (request_id % self.pending.len() as u64) as usize
     }
-    report.skipped = schedule.skipped;
-    report.stopped = stopping(ctx.stop) && report.published + report.skipped < count;
-    // Wait for the acknowledgements (control shows each in its telemetry within a cycle).
-    let deadline = monotonic_ns() + ACK_TIMEOUT_NS;
-    while sent.iter().any(|s| s.result.is_none()) && monotonic_ns() < deadline {
-        take_acks(telemetry, &mut sent);
-        if !wait_until((monotonic_ns() + 1_000_000).min(deadline), ctx.stop, &mut || {}) {
-            break;
+
+    fn sent(&mut self, sent: Sent) {
+        let slot = self.slot(sent.request_id);
+        if self.pending[slot].replace(sent).is_some() {
+            self.unacknowledged += 1;
+        } else {
+            self.awaiting += 1;
         }
     }
-    take_acks(telemetry, &mut sent);
-    for s in &sent {
-        let Some(code) = s.result else {
-            report.tune_unacknowledged += 1;
-            continue;
-        };
+
+    /// Takes the answers waiting; those to other requesters' commands are passed over.
+    fn take(&mut self, answers: &Subscriber<Svc, TuneAnswer, ()>) {
+        for _ in 0..MAX_RECEIVE {
+            let Ok(Some(sample)) = answers.receive() else { break };
+            let answer = *sample.payload();
+            let slot = self.slot(answer.request_id);
+            let Some(sent) = self.pending[slot].take_if(|s| s.request_id == answer.request_id) else { continue };
+            self.awaiting -= 1;
+            self.answered(&sent, &answer);
+        }
+    }
+
+    fn answered(&mut self, s: &Sent, answer: &TuneAnswer) {
+        let code = answer.result;
         let rejected = is_rejection(code);
         if !rejected {
-            report.problems.push(format!(
+            self.problems.push(format!(
                 "tune request {} ({} on {}) was not rejected: {}",
                 s.request_id,
                 s.kind.name(),
@@ -124,7 +130,7 @@ pub(crate) fn run(ports: &mut TunePorts, ctx: &RunContext) -> Result<InjectRepor
                 tune_result_name(code)
             ));
         }
-        report.tune_acks.push(TuneAck {
+        self.acks.push(TuneAck {
             request_id: s.request_id,
             axis: s.axis.name().to_string(),
             sent: s.kind.name().to_string(),
@@ -132,6 +138,58 @@ pub(crate) fn run(ports: &mut TunePorts, ctx: &RunContext) -> Result<InjectRepor
             result: tune_result_name(code).to_string(),
             rejected,
         });
+    }
+
+    /// Every command still awaiting its answer counts as unacknowledged.
+    fn give_up(&mut self) {
+        self.unacknowledged += self.awaiting as u64;
+        self.awaiting = 0;
+        self.pending.fill(None);
+    }
+}
+
+pub(crate) fn run(ports: &mut TunePorts, ctx: &RunContext) -> Result<InjectReport, InjectError> {
+    let mut report = ctx.report();
+    let count = ctx.injection.sample_count();
+    let mut acks = Acks::new(count);
+    let answers = &ports.answers;
+    if !wait_until(ctx.start_ns, ctx.stop, &mut || acks.take(answers)) {
+        report.stopped = true;
+        return Ok(report);
+    }
+    let mut schedule = Schedule::new(monotonic_ns(), ctx.injection.rate().unwrap_or(1.0), count);
+    let seq_base = seq::next_base();
+    while let Some(k) = schedule.next_slot(ctx.stop, &mut || acks.take(answers)) {
+        let (axis, kind) = bad_tune(k);
+        let now = monotonic_ns();
+        let command = bad_tune_command(axis, kind, seq_base + report.published, now);
+        ipc::publish(&ports.publisher, &command)?;
+        report.note_published(now, command.seq);
+        acks.sent(Sent { request_id: command.request_id, axis, kind });
+    }
+    report.skipped = schedule.skipped;
+    report.stopped = stopping(ctx.stop) && report.published + report.skipped < count;
+    // Wait for the answers (control answers each command it takes within a cycle).
+    let deadline = monotonic_ns() + ACK_TIMEOUT_NS;
+    while acks.awaiting > 0 && monotonic_ns() < deadline {
+        acks.take(answers);
+        if !wait_until((monotonic_ns() + 1_000_000).min(deadline), ctx.stop, &mut || {}) {
+            break;
+        }
+    }
+    acks.take(answers);
+    acks.give_up();
+    report.tune_unacknowledged = acks.unacknowledged;
+    report.tune_acks = acks.acks;
+    report.problems.extend(acks.problems);
+    if report.tune_unacknowledged > 0 {
+        report.problems.push(format!(
+            "{} of {} tune commands got no answer from control within {} s of the last (is control running? it \
+             takes at most {MAX_TUNES_PER_CYCLE} tune commands per cycle and drops the rest as input overflow)",
+            report.tune_unacknowledged,
+            report.published,
+            ACK_TIMEOUT_NS as f64 * 1e-9
+        ));
     }
     Ok(report)
 }

@@ -1,21 +1,22 @@
 //! `tune-bad` against a stand-in control that runs the real flight core (`Pipeline`) on what
-//! arrives on `control/tune` and publishes its telemetry: every command is rejected, and the
-//! report names each acknowledgement. A control that accepted them would be reported.
+//! arrives on `control/tune` and publishes its answers on `control/tune_result`: every command
+//! is rejected, and the report names each acknowledgement. A control that accepted them would
+//! be reported.
 
 mod common;
 
 use common::*;
 use quadpipe_inject::{Fault, Injection};
 use quadpipe_shared::ipc::{self, Bus};
-use quadpipe_shared::msg::{Telemetry, TuneCommand, TuneResult};
+use quadpipe_shared::msg::{TuneCommand, TuneResult};
 use quadpipe_shared::process::{monotonic_ns, sleep_until_ns};
 use quadpipe_shared::{Inputs, Pipeline};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
 use std::thread::JoinHandle;
 
-/// Control at 1 kHz: tune commands in, telemetry out. `accept_all` fakes a broken control
-/// that reports every command applied.
+/// Control cycling every `period_ns`: tune commands in, an answer to each out. `accept_all`
+/// fakes a broken control that reports every command applied.
 struct StandInControl {
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<Vec<TuneCommand>>>,
@@ -23,6 +24,10 @@ struct StandInControl {
 
 impl StandInControl {
     fn start(instance: &str, accept_all: bool) -> Self {
+        Self::cycling(instance, accept_all, MS)
+    }
+
+    fn cycling(instance: &str, accept_all: bool, period_ns: u64) -> Self {
         let stop = Arc::new(AtomicBool::new(false));
         let (tx, rx) = mpsc::channel();
         let thread = {
@@ -32,7 +37,7 @@ impl StandInControl {
                 let mut pipeline = Pipeline::new(&cfg);
                 let bus = Bus::open(&instance, "fake-control").expect("bus");
                 let tune = bus.subscriber(&ipc::TUNE).expect("tune subscriber");
-                let telemetry = bus.publisher(&ipc::TELEMETRY).expect("telemetry publisher");
+                let answers = bus.publisher(&ipc::TUNE_RESULT).expect("tune answer publisher");
                 tx.send(()).expect("ready");
                 let mut received = Vec::new();
                 let mut buf = [TuneCommand::default(); 8];
@@ -40,18 +45,17 @@ impl StandInControl {
                 let mut next = monotonic_ns();
                 while !stop.load(Ordering::Relaxed) && next < end {
                     sleep_until_ns(next);
-                    next += MS;
+                    next += period_ns;
                     let (n, _) = ipc::drain(&tune, &mut buf, 64);
                     received.extend_from_slice(&buf[..n]);
-                    let mut t: Telemetry =
-                        pipeline.step(next, &Inputs { tune: &buf[..n], ..Inputs::default() }).telemetry;
-                    if accept_all {
-                        if let Some(last) = buf[..n].last() {
-                            t.tune_result = TuneResult::Applied as u8;
-                            t.tune_request_id = last.request_id;
+                    pipeline.step(next, &Inputs { tune: &buf[..n], ..Inputs::default() });
+                    for answer in pipeline.tune_answers().as_slice() {
+                        let mut answer = *answer;
+                        if accept_all {
+                            answer.result = TuneResult::Applied as u8;
                         }
+                        ipc::publish(&answers, &answer).expect("publish tune answer");
                     }
-                    ipc::publish(&telemetry, &t).expect("publish telemetry");
                 }
                 received
             })
@@ -112,12 +116,12 @@ fn tune_bad_sends_nan_huge_and_inverted_limits_on_every_axis_and_all_are_rejecte
     for ack in &report.tune_acks {
         assert!(ids.contains(&ack.request_id), "ack for a request that was sent");
         assert!(ack.rejected, "{ack:?}");
-        let expected: &[&str] = match ack.sent.as_str() {
-            "kp_nan" => &["rejected_not_finite"],
-            "kp_huge" => &["rejected_out_of_bounds"],
-            _ => &["rejected_out_of_bounds", "rejected_min_above_max"],
+        let expected = match ack.sent.as_str() {
+            "kp_nan" => "rejected_not_finite",
+            "kp_huge" => "rejected_out_of_bounds",
+            _ => "rejected_min_above_max",
         };
-        assert!(expected.contains(&ack.result.as_str()), "{ack:?}");
+        assert_eq!(ack.result, expected, "{ack:?}");
     }
     assert!(report.ok(), "{:?}", report.problems);
 }
@@ -144,5 +148,23 @@ fn tune_bad_without_control_reports_every_command_unacknowledged() {
     let report = run(&inst, &Injection { rate_hz: Some(100.0), for_s: 0.05, ..Injection::new(Fault::TuneBad) });
     assert_eq!((report.published, report.tune_unacknowledged), (5, 5), "{report:?}");
     assert!(report.tune_acks.is_empty());
+    assert!(!report.ok(), "nothing answered is a problem");
+    assert!(report.problems[0].contains("5 of 5 tune commands got no answer from control"), "{:?}", report.problems);
     assert!(monotonic_ns() - t0 < 1_500_000_000, "the wait for acknowledgements is bounded");
+}
+
+#[test]
+fn several_commands_in_one_control_cycle_are_each_answered() {
+    let inst = instance("tuneburst");
+    let _residue = Residue(inst.clone());
+    // Control's 100 Hz: at 400 Hz, four commands a cycle (of the eight a cycle takes).
+    let control = StandInControl::cycling(&inst, false, 10 * MS);
+    let injection = Injection { rate_hz: Some(400.0), for_s: 0.05, ..Injection::new(Fault::TuneBad) };
+    let report = run(&inst, &injection);
+    let received = control.stop();
+    assert_eq!(received.len() as u64, report.published, "control got every command");
+    assert!(report.published >= 10, "{report:?}");
+    assert_eq!(report.tune_unacknowledged, 0, "{report:?}");
+    assert_eq!(report.tune_acks.len() as u64, report.published, "{report:?}");
+    assert!(report.ok(), "{:?}", report.problems);
 }
