@@ -5,22 +5,37 @@ mod common;
 
 use common::{instance, repo_root};
 use serde_json::Value;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn up_with_faults(inst: &str, mission: &str, duration: &str, faults: &str) -> (Option<i32>, Value, String) {
+    up_with_schedule(inst, mission, duration, &repo_root().join("config/faults").join(faults))
+}
+
+fn up_with_schedule(inst: &str, mission: &str, duration: &str, schedule: &Path) -> (Option<i32>, Value, String) {
     let run_dir = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("run-{inst}"));
-    let out = Command::new(common::quadpipe_bin())
-        .args(["up", "--mission", mission, "--duration", duration, "--json", "--quiet", "--instance", inst])
-        .arg("--run-dir")
-        .arg(&run_dir)
-        .arg("--faults")
-        .arg(repo_root().join("config/faults").join(faults))
-        .current_dir(repo_root())
-        .output()
-        .expect("up runs");
+    let out = common::output_within(
+        Command::new(common::quadpipe_bin())
+            .args(["up", "--mission", mission, "--duration", duration, "--json", "--quiet", "--instance", inst])
+            .arg("--run-dir")
+            .arg(&run_dir)
+            .arg("--faults")
+            .arg(schedule)
+            .current_dir(repo_root()),
+        common::QUADPIPE_DEADLINE,
+    );
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
     let json = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("no summary ({e}):\n{stderr}"));
     (out.status.code(), json, stderr)
+}
+
+/// A schedule file of `name` faults, one at each of `after_s`, each lasting `for_s`.
+fn schedule_of(test: &str, name: &str, after_s: &[f64], for_s: f64) -> PathBuf {
+    let file = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("faults-{test}-{}.toml", std::process::id()));
+    let entries: Vec<String> =
+        after_s.iter().map(|a| format!("[[fault]]\nname = \"{name}\"\nafter_s = {a}\nfor_s = {for_s}\n")).collect();
+    std::fs::write(&file, entries.join("\n")).expect("the schedule is written");
+    file
 }
 
 fn report<'a>(s: &'a Value, fault: &str) -> &'a Value {
@@ -251,4 +266,41 @@ fn processes_frozen_for_less_than_the_stall_timeout_go_on_and_the_flight_rides_t
         assert!(faults.iter().any(|x| x == f), "{f} never reported: {}", s["failsafe_events"]);
     }
     assert_safe_and_recovered(&s);
+}
+
+#[test]
+fn more_pose_faults_than_a_service_has_publishers_all_run_when_they_do_not_overlap() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("fmany");
+    let count = quadpipe_shared::ipc::POSE.max_publishers + 2;
+    let after_s: Vec<f64> = (0..count).map(|k| 0.5 + 0.1 * k as f64).collect();
+    let schedule = schedule_of("many", "pose-nan", &after_s, 0.01);
+    let (code, s, stderr) = up_with_schedule(&inst, "hover", "3.5", &schedule);
+    let reports = s["faults"].as_array().unwrap_or_else(|| panic!("no faults: {s}"));
+    assert_eq!(reports.len(), count, "{}", s["faults"]);
+    for r in reports {
+        assert!(r.get("error").is_none() && r["problems"] == serde_json::json!([]), "{r}");
+        assert!(r["published"].as_u64().is_some_and(|n| n >= 1), "{r}");
+    }
+    assert_eq!((code, s["result"].as_str()), (Some(0), Some("ok")), "{stderr}");
+    assert_eq!(s["leftover_resources"], serde_json::json!([]));
+}
+
+#[test]
+fn injections_that_fail_fail_the_run_and_the_result_names_them() {
+    let _one = common::one_up_at_a_time();
+    let inst = instance("ffull");
+    // All at once, beside the driver's: more publishers on mocap/pose than it takes.
+    let count = quadpipe_shared::ipc::POSE.max_publishers + 1;
+    let schedule = schedule_of("full", "pose-nan", &vec![0.5; count], 0.3);
+    let (code, s, stderr) = up_with_schedule(&inst, "hover", "1.5", &schedule);
+    let reports = s["faults"].as_array().unwrap_or_else(|| panic!("no faults: {s}"));
+    let failed = reports.iter().filter(|r| r.get("error").is_some()).count();
+    assert!(failed >= 2, "{}", s["faults"]);
+    assert_eq!(code, Some(1), "{stderr}");
+    let result = s["result"].as_str().unwrap_or_default();
+    let says = format!("{failed} of {count} fault injections failed: pose-nan: iceoryx2: ");
+    assert!(result.starts_with(&says), "{result}");
+    assert!(stderr.contains(&says), "the failure is told on stderr too: {stderr}");
+    assert_eq!(s["leftover_resources"], serde_json::json!([]));
 }

@@ -18,7 +18,8 @@ pub const DEFAULT_SERVO_PARAM: u32 = 1;
 #[derive(Debug, Clone, PartialEq)]
 pub struct Injection {
     pub fault: Fault,
-    /// Seconds to wait before the first sample (after the ports are open).
+    /// Seconds to wait before the first sample, from the start of the run ([`crate::inject`]
+    /// opens the ports [`crate::OPEN_AHEAD_NS`] before this, [`crate::Injector::run`] has them open).
     pub after_s: f64,
     /// Seconds the fault lasts (0: a single sample, or a one-shot device command).
     pub for_s: f64,

@@ -9,8 +9,9 @@
 //! - `kill NAME` sends SIGKILL to the service's process on the instance; `freeze NAME` stops it
 //!   (SIGSTOP) for `--for`, then lets it go on (SIGCONT).
 //!
-//! In-process use (what `quadpipe up --faults` and the tests do): [`inject`], or
-//! [`Injector::open`] then [`Injector::run`] to separate opening the ports from the run.
+//! In-process use (what `quadpipe up --faults` and the tests do): [`inject`], which opens the
+//! ports only [`OPEN_AHEAD_NS`] before the injection is due, or [`Injector::open`] then
+//! [`Injector::run`] to separate opening the ports from the run.
 //! iceoryx2 ports are not `Send`: open and run an injector on the thread that uses it.
 
 pub mod cli;
@@ -42,6 +43,7 @@ use device::DevicePorts;
 use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::msg::{PoseSample, RcSample, ServoStatus};
 use quadpipe_shared::process::{monotonic_ns, sleep_until_ns};
+use quadpipe_shared::s_to_ns;
 use samples::CopyPorts;
 use std::sync::atomic::AtomicBool;
 use tune::TunePorts;
@@ -51,6 +53,10 @@ pub const NODE_NAME: &str = "quadpipe-inject";
 /// How long an injector keeps its ports open after its last sample, so that every
 /// subscriber (polling at 20 Hz or faster) has connected and can still take it.
 pub const LINGER_NS: u64 = 50_000_000;
+/// How long before it is due [`inject`] opens an injection's node and ports: time for every
+/// subscriber (polling at 20 Hz or faster) to connect. Opened no earlier, so that a schedule's
+/// injections count against a service's port limits only while they overlap.
+pub const OPEN_AHEAD_NS: u64 = 250_000_000;
 
 enum Ports {
     Pose(Box<CopyPorts<PoseSample>>),
@@ -106,8 +112,13 @@ impl Injector {
     /// Runs the injection to completion: waits `after_s`, then acts for `for_s`. Blocking,
     /// bounded (after_s + for_s, plus up to 2 s waiting for a sample to copy, 0.5 s for tune
     /// acknowledgements, 1 s for a killed process to die, [`LINGER_NS`] with the ports open), and ends early when `stop` is set.
-    pub fn run(mut self, stop: &AtomicBool) -> Result<InjectReport, InjectError> {
-        let ctx = RunContext::new(&self.instance, &self.injection, stop, monotonic_ns());
+    pub fn run(self, stop: &AtomicBool) -> Result<InjectReport, InjectError> {
+        self.run_from(stop, monotonic_ns())
+    }
+
+    /// [`Injector::run`], with `after_s` counted from `run_ns` (CLOCK_MONOTONIC) rather than now.
+    fn run_from(mut self, stop: &AtomicBool, run_ns: u64) -> Result<InjectReport, InjectError> {
+        let ctx = RunContext::new(&self.instance, &self.injection, stop, run_ns);
         let result = match (&mut self.ports, &self.injection.fault) {
             (Ports::Pose(p), _) => samples::run_pose(p, &ctx),
             (Ports::Rc(p), _) => samples::run_rc(p, &ctx),
@@ -128,7 +139,43 @@ impl Injector {
 }
 
 /// Runs one injection to completion on `instance` (blocking; bounded by after_s + for_s and
-/// the waits listed at [`Injector::run`]; honours `stop`).
+/// the waits listed at [`Injector::run`]; honours `stop`). Its node and ports are open from
+/// [`OPEN_AHEAD_NS`] before it is due until it ends.
 pub fn inject(instance: &str, injection: &Injection, stop: &AtomicBool) -> Result<InjectReport, InjectError> {
-    Injector::open(instance, injection)?.run(stop)
+    injection.validate()?;
+    ipc::validate_instance(instance)?;
+    let run_ns = monotonic_ns();
+    let open_at_ns = (run_ns + s_to_ns(injection.after_s)).saturating_sub(OPEN_AHEAD_NS);
+    if !schedule::wait_until(open_at_ns, stop, &mut || {}) {
+        let mut report = RunContext::new(instance, injection, stop, run_ns).report();
+        report.stopped = true;
+        return Ok(report);
+    }
+    Injector::open(instance, injection)?.run_from(stop, run_ns)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::Ordering;
+
+    #[test]
+    fn an_injection_not_yet_due_holds_no_port_so_a_full_service_does_not_fail_it() {
+        let instance = format!("injopen{}", std::process::id() % 100_000);
+        let _residue = ipc::InstanceResidue(instance.clone());
+        let bus = Bus::open(&instance, "full-pose").expect("bus");
+        let all: Vec<_> =
+            (0..ipc::POSE.max_publishers).map(|_| bus.publisher(&ipc::POSE).expect("publisher")).collect();
+        assert!(bus.publisher(&ipc::POSE).is_err(), "the service is full");
+        let stop = AtomicBool::new(true);
+        let due_later = Injection { after_s: 60.0, ..Injection::new(Fault::PoseNan) };
+        let report = inject(&instance, &due_later, &stop).expect("stopped before it opened anything");
+        assert!(report.stopped && report.published == 0, "{report:?}");
+        // Due now, it opens at once, and the service's limit is met.
+        stop.store(false, Ordering::Relaxed);
+        let due_now = Injection { after_s: 0.0, for_s: 0.0, ..Injection::new(Fault::PoseNan) };
+        let failed = inject(&instance, &due_now, &stop).expect_err("no publisher left for it");
+        assert!(failed.to_string().contains("ExceedsMaxSupportedPublishers"), "{failed}");
+        drop(all);
+    }
 }

@@ -27,7 +27,7 @@ use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use summary::{collect_fault_reports, print_json, print_table, run_failure, with_times_of_the_flight};
+use summary::{collect_fault_reports, print_json, print_table, with_times_of_the_flight};
 use watch::{status_line, Taps, Watch};
 
 #[derive(clap::Args, Debug, Clone)]
@@ -398,7 +398,7 @@ impl<'a> Run<'a> {
         let mut taps = Taps::open(&self.instance);
         let (mut failure, interrupted) = self.start_flight(started);
         let injections_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let scheduled = schedule.len();
+        let scheduled: Vec<String> = schedule.iter().map(|i| i.fault.name()).collect();
         let reports = if failure.is_none() && !interrupted {
             Some(self.start_injections(schedule, &injections_stop))
         } else {
@@ -478,7 +478,7 @@ impl<'a> Run<'a> {
         }
         process::notify_stopping();
         injections_stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        let mut fault_reports = reports.map(|rx| collect_fault_reports(&rx, scheduled)).unwrap_or_default();
+        let mut fault_reports = reports.map(|rx| collect_fault_reports(&rx, &scheduled)).unwrap_or_default();
         self.stop_all();
         // Control has exited: what it sent is all in the recorder's buffer.
         self.record_report = self.recorder.take().map(|r| r.finish());
@@ -487,17 +487,14 @@ impl<'a> Run<'a> {
         }
         drop(taps);
         let flyaway = watch.truth.as_ref().is_some_and(|t| t.flyaway != 0);
-        let failure = run_failure(failure, flyaway, self.not_restarted.first().map(String::as_str));
-        // One that outlived its SIGKILL is still there, and its services with it.
-        let failure = failure
-            .or_else(|| self.children.iter().find_map(|(name, c)| Some(format!("{name} {}", c.left_behind.as_ref()?))));
+        let failure = self.failure_at_the_end(failure, flyaway, &fault_reports);
         let mut summary = self.summary(started.elapsed(), &watch, control_death.as_ref(), failure.as_deref());
         if let Some(mut meter) = host_steal {
             meter.look(started.elapsed().as_secs_f64());
             summary["host_steal"] = meter.to_json();
             summary["host_steal"]["summary"] = json!(meter.describe());
         }
-        if scheduled > 0 {
+        if !scheduled.is_empty() {
             for report in &mut fault_reports {
                 with_times_of_the_flight(report, started_ns);
             }

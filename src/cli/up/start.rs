@@ -99,15 +99,15 @@ impl Run<'_> {
         self.start("control", control_args, control_cpu)
     }
 
-    /// Starts one thread per scheduled injection (each opens its own iceoryx2 node); their
-    /// reports come back on the channel.
+    /// Starts one thread per scheduled injection (each opens its own iceoryx2 node shortly
+    /// before it is due); their reports come back on the channel, with their place in the schedule.
     pub(super) fn start_injections(
         &self,
         schedule: Vec<quadpipe_inject::Injection>,
         stop: &Arc<std::sync::atomic::AtomicBool>,
-    ) -> mpsc::Receiver<Value> {
+    ) -> mpsc::Receiver<(usize, Value)> {
         let (tx, rx) = mpsc::channel();
-        for injection in schedule {
+        for (index, injection) in schedule.into_iter().enumerate() {
             let (tx, stop, instance, log) =
                 (tx.clone(), Arc::clone(stop), self.instance.clone(), Arc::clone(&self.log));
             std::thread::spawn(move || {
@@ -121,7 +121,7 @@ impl Run<'_> {
                         json!({ "fault": injection.fault.name(), "error": e.to_string() })
                     }
                 };
-                let _ = tx.send(report);
+                let _ = tx.send((index, report));
             });
         }
         rx

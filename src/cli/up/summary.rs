@@ -123,32 +123,125 @@ impl Run<'_> {
     }
 }
 
-/// The reports of the `scheduled` injections, told to stop: each reports at once, and all of
-/// them are waited for 5 s in all, not each.
-pub(super) fn collect_fault_reports(reports: &mpsc::Receiver<Value>, scheduled: usize) -> Vec<Value> {
+/// The reports of the `scheduled` injections (their fault names, in schedule order), told to
+/// stop: each reports at once, and all of them are waited for 5 s in all, not each. In schedule
+/// order; one that did not report in time is there as an error.
+pub(super) fn collect_fault_reports(reports: &mpsc::Receiver<(usize, Value)>, scheduled: &[String]) -> Vec<Value> {
     let give_up = Instant::now() + Duration::from_secs(5);
-    let mut got = Vec::new();
-    while got.len() < scheduled {
+    let mut got: Vec<Option<Value>> = vec![None; scheduled.len()];
+    while got.iter().any(Option::is_none) {
         match reports.recv_timeout(give_up.saturating_duration_since(Instant::now())) {
-            Ok(r) => got.push(r),
+            Ok((index, r)) => {
+                if let Some(slot) = got.get_mut(index) {
+                    *slot = Some(r);
+                }
+            }
             Err(_) => break,
         }
     }
-    got
+    got.into_iter()
+        .zip(scheduled)
+        .map(|(r, fault)| {
+            r.unwrap_or_else(|| json!({ "fault": fault, "error": "no report within 5 s of being told to stop" }))
+        })
+        .collect()
+}
+
+/// Why an injection's report is a failure: its error (it could not run), or the problems it
+/// found (a tune applied, a command nobody received, a killed process still alive).
+fn fault_report_failed(report: &Value) -> Option<String> {
+    if let Some(error) = report.get("error").filter(|e| !e.is_null()) {
+        return Some(error.as_str().map_or_else(|| error.to_string(), str::to_string));
+    }
+    let problems: Vec<&str> = report["problems"].as_array().into_iter().flatten().filter_map(Value::as_str).collect();
+    (!problems.is_empty()).then(|| problems.join("; "))
+}
+
+/// The injections' failure, naming the first that failed and counting the others.
+pub(super) fn fault_failure(reports: &[Value]) -> Option<String> {
+    let failed: Vec<(&Value, String)> = reports.iter().filter_map(|r| Some((r, fault_report_failed(r)?))).collect();
+    let (first, why) = failed.first()?;
+    let more = match failed.len() - 1 {
+        0 => String::new(),
+        n => format!(" (and {n} more: see `faults` in up.json)"),
+    };
+    Some(format!(
+        "{} of {} fault injections failed: {}: {why}{more}",
+        failed.len(),
+        reports.len(),
+        first["fault"].as_str().unwrap_or("?")
+    ))
+}
+
+/// What else went wrong in a flight, besides what ended it.
+#[derive(Debug, Default)]
+pub(super) struct Found<'a> {
+    /// A driver left ended (not restarted), and why.
+    pub not_restarted: Option<&'a str>,
+    pub flyaway: bool,
+    /// Fault injections that failed ([`fault_failure`]).
+    pub faults: Option<String>,
+    /// The `--record` file's error.
+    pub recording: Option<String>,
 }
 
 /// The run's failure: what ended it (a child's death, control's, a driver given up on, an
-/// interrupted start-up), or else a driver left ended and a flyaway, both when both (the first is
-/// then likely the cause: a pose stream gone, say).
-pub(super) fn run_failure(ended_by: Option<String>, flyaway: bool, not_restarted: Option<&str>) -> Option<String> {
+/// interrupted start-up), or else all that was `found`, in order (the first is then likely the
+/// cause: a pose stream gone, say, before a flyaway).
+pub(super) fn run_failure(ended_by: Option<String>, found: Found) -> Option<String> {
     const FLYAWAY: &str =
         "flyaway: in AUTO the vehicle left the geofence, or climbed or sank faster than failsafe.max_vertical_speed_mps";
-    ended_by.or(match (not_restarted, flyaway) {
-        (Some(ended), true) => Some(format!("{ended}; {FLYAWAY}")),
-        (Some(ended), false) => Some(ended.to_string()),
-        (None, true) => Some(FLYAWAY.to_string()),
-        (None, false) => None,
+    ended_by.or_else(|| {
+        let all: Vec<String> = [
+            found.not_restarted.map(str::to_string),
+            found.flyaway.then(|| FLYAWAY.to_string()),
+            found.faults,
+            found.recording,
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        (!all.is_empty()).then(|| all.join("; "))
     })
+}
+
+impl Run<'_> {
+    /// The run's failure once every child has stopped ([`run_failure`]), or else a child that
+    /// outlived its SIGKILL (it is still there, and its services with it).
+    pub(super) fn failure_at_the_end(
+        &self,
+        ended_by: Option<String>,
+        flyaway: bool,
+        fault_reports: &[Value],
+    ) -> Option<String> {
+        let recording = self
+            .record_report
+            .as_ref()
+            .and_then(|r| Some(format!("recording {}: {}", r.path.display(), r.error.as_ref()?)));
+        let found = Found {
+            not_restarted: self.not_restarted.first().map(String::as_str),
+            flyaway,
+            faults: fault_failure(fault_reports),
+            recording,
+        };
+        run_failure(ended_by, found)
+            .or_else(|| self.children.iter().find_map(|(name, c)| Some(format!("{name} {}", c.left_behind.as_ref()?))))
+    }
+}
+
+/// One line on the scheduled injections: how many acted cleanly, failed, or never came due.
+fn faults_line(reports: &[Value]) -> String {
+    let failed = reports.iter().filter(|r| fault_report_failed(r).is_some()).count();
+    let not_reached = reports
+        .iter()
+        .filter(|r| fault_report_failed(r).is_none() && r["stopped"] == true && r["published"] == 0)
+        .count();
+    let injected = reports.len() - failed - not_reached;
+    let mut line = format!("faults: {} scheduled, {injected} injected, {failed} failed", reports.len());
+    if not_reached > 0 {
+        line.push_str(&format!(", {not_reached} not reached (the flight ended first)"));
+    }
+    line
 }
 
 /// The summary as one line of JSON on stdout, a failed write dropped as in [`print_table`].
@@ -195,6 +288,9 @@ fn write_table(out: &mut impl Write, s: &Value) -> std::io::Result<()> {
     if let Some(summary) = s.get("record").and_then(|r| r["summary"].as_str()) {
         writeln!(out, "  recorded {summary}")?;
     }
+    if let Some(reports) = s["faults"].as_array() {
+        writeln!(out, "  {}", faults_line(reports))?;
+    }
     for (name, p) in s["processes"].as_object().into_iter().flatten() {
         let starts = p["starts"].as_u64().unwrap_or(0);
         if starts > 1 || p["restarting"] == true {
@@ -240,7 +336,10 @@ fn write_latency_table(out: &mut impl Write, s: &Value) -> std::io::Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::{run_failure, write_table};
+    use super::{collect_fault_reports, fault_failure, run_failure, write_table, Found};
+    use crate::cli::record::RecordReport;
+    use crate::cli::up::test_run;
+    use serde_json::json;
 
     /// A terminal that closed: every write fails.
     struct Closed;
@@ -267,12 +366,72 @@ mod tests {
 
     #[test]
     fn a_flyaway_fails_the_run_beside_a_driver_left_ended_and_what_ended_the_run_is_told_alone() {
-        assert_eq!(run_failure(None, false, None), None, "a clean run");
-        assert!(run_failure(None, true, None).is_some_and(|f| f.starts_with("flyaway")));
-        let both = run_failure(None, true, Some("mocap ended")).unwrap();
+        assert_eq!(run_failure(None, Found::default()), None, "a clean run");
+        let flyaway = |not_restarted| Found { not_restarted, flyaway: true, ..Found::default() };
+        assert!(run_failure(None, flyaway(None)).is_some_and(|f| f.starts_with("flyaway")));
+        let both = run_failure(None, flyaway(Some("mocap ended"))).unwrap();
         assert!(both.starts_with("mocap ended; flyaway"), "{both}");
-        assert_eq!(run_failure(None, false, Some("mocap ended")).as_deref(), Some("mocap ended"));
-        let died = run_failure(Some("control died (SIGKILL)".into()), true, Some("mocap ended"));
+        let ended = Found { not_restarted: Some("mocap ended"), ..Found::default() };
+        assert_eq!(run_failure(None, ended).as_deref(), Some("mocap ended"));
+        let died = run_failure(Some("control died (SIGKILL)".into()), flyaway(Some("mocap ended")));
         assert_eq!(died.as_deref(), Some("control died (SIGKILL)"));
+    }
+
+    #[test]
+    fn a_recording_that_failed_fails_the_run_naming_the_file_and_the_error() {
+        let mut run = test_run(&["control"]);
+        assert_eq!(run.failure_at_the_end(None, false, &[]), None, "a clean run");
+        let mut report = RecordReport::default();
+        report.path = "/tmp/flight.mcap".into();
+        report.records = 10;
+        run.record_report = Some(report.clone());
+        assert_eq!(run.failure_at_the_end(None, false, &[]), None, "a recording without an error");
+        report.error = Some("writing the file: No space left on device (os error 28)".into());
+        run.record_report = Some(report);
+        let failure = run.failure_at_the_end(None, false, &[]).expect("the run fails");
+        assert_eq!(failure, "recording /tmp/flight.mcap: writing the file: No space left on device (os error 28)");
+        let with_flyaway = run.failure_at_the_end(None, true, &[]).unwrap();
+        assert!(with_flyaway.starts_with("flyaway") && with_flyaway.ends_with(&failure), "{with_flyaway}");
+    }
+
+    #[test]
+    fn an_injection_that_failed_or_found_problems_fails_the_run_and_the_table_counts_them() {
+        let clean = json!({ "fault": "pose-nan", "published": 1, "stopped": false, "problems": [] });
+        let full =
+            json!({ "fault": "pose-nan", "error": "iceoryx2: publisher on mocap/pose: ExceedsMaxSupportedPublishers" });
+        let unheard =
+            json!({ "fault": "rc-loss", "published": 2, "problems": ["nobody received the rc-loss on command"] });
+        let not_reached = json!({ "fault": "kill mocap", "published": 0, "stopped": true, "problems": [] });
+        let run = test_run(&["control"]);
+        assert_eq!(run.failure_at_the_end(None, false, &[clean.clone(), not_reached.clone()]), None);
+        let reports = [clean, full, unheard, not_reached];
+        let failure = run.failure_at_the_end(None, false, &reports).expect("the run fails");
+        assert_eq!(
+            failure,
+            "2 of 4 fault injections failed: pose-nan: iceoryx2: publisher on mocap/pose: \
+             ExceedsMaxSupportedPublishers (and 1 more: see `faults` in up.json)"
+        );
+        let problems_alone = fault_failure(&reports[2..3]).unwrap();
+        assert_eq!(problems_alone, "1 of 1 fault injections failed: rc-loss: nobody received the rc-loss on command");
+        let summary = json!({ "mission": "hover", "result": failure, "run_dir": "runs/x", "faults": reports });
+        let mut table = Vec::new();
+        write_table(&mut table, &summary).unwrap();
+        let table = String::from_utf8(table).unwrap();
+        let line = "\n  faults: 4 scheduled, 1 injected, 2 failed, 1 not reached (the flight ended first)\n";
+        assert!(table.contains(line), "{table}");
+    }
+
+    #[test]
+    fn a_report_that_never_came_is_a_failed_injection_and_the_others_keep_their_place() {
+        let (tx, rx) = std::sync::mpsc::channel();
+        tx.send((1, json!({ "fault": "kill rc", "problems": [] }))).unwrap();
+        // The thread of the first ended without a report.
+        drop(tx);
+        let scheduled = ["pose-nan".to_string(), "kill rc".to_string()];
+        let reports = collect_fault_reports(&rx, &scheduled);
+        assert_eq!(reports[0]["fault"], "pose-nan");
+        assert!(reports[0]["error"].as_str().is_some_and(|e| e.starts_with("no report within 5 s")), "{reports:?}");
+        assert_eq!(reports[1]["fault"], "kill rc");
+        assert!(fault_failure(&reports).is_some_and(|f| f.starts_with("1 of 2 fault injections failed: pose-nan")));
     }
 }
