@@ -103,7 +103,7 @@ pub const KEYFRAME: Topic<Keyframe> = Topic::new("control/keyframe", 8, 0).with_
 pub const CONFIG: Topic<ConfigSample> = Topic::new("control/config", 1, 1).with_ports(1, 1);
 
 /// Topic names, for listings and the spy tool.
-pub const TOPIC_NAMES: [&str; 10] = [
+pub const TOPIC_NAMES: [&str; 11] = [
     POSE.name,
     RC.name,
     SERVO_STATUS.name,
@@ -111,6 +111,7 @@ pub const TOPIC_NAMES: [&str; 10] = [
     SERVO_GOAL.name,
     TELEMETRY.name,
     TUNE.name,
+    TUNE_RESULT.name,
     FC_OUTPUT.name,
     SIM_TRUTH.name,
     SIM_FAULT.name,
@@ -574,7 +575,7 @@ pub fn remove_instance_residue_within(instance: &str, wait: Duration) -> Residue
 /// them). Only with no node alive and the segment lock held; returns how many it removed.
 fn remove_orphaned_services(config: &IoxConfig) -> Result<usize, String> {
     // Every service an instance's processes open.
-    let every = TOPIC_NAMES.iter().chain(&[TUNE_RESULT.name, RECORD.name, KEYFRAME.name, CONFIG.name]);
+    let every = TOPIC_NAMES.iter().chain(&[RECORD.name, KEYFRAME.name, CONFIG.name]);
     let left: Vec<ServiceName> = every
         .filter_map(|name| ServiceName::new(name).ok())
         .filter(|name| static_part(config, name).exists())

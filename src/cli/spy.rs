@@ -152,6 +152,7 @@ fn every_topic() -> Vec<Box<dyn Watch>> {
         watch(&ipc::SERVO_GOAL),
         watch(&ipc::TELEMETRY),
         watch(&ipc::TUNE),
+        watch(&ipc::TUNE_RESULT),
         watch(&ipc::FC_OUTPUT),
         watch(&ipc::SIM_TRUTH),
         watch(&ipc::SIM_FAULT),
