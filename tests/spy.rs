@@ -66,6 +66,14 @@ fn once_poses_published<R>(inst: &str, body: impl FnOnce() -> R) -> R {
     result
 }
 
+/// Removes what the instance left, waiting out other tests' node creations (which hold the lock
+/// the removal takes) and the last process's exit.
+fn remove_residue(inst: &str) {
+    common::until("the instance's residue is removed", Duration::from_secs(10), || {
+        ipc::remove_instance_residue(inst) == ipc::ResidueRemoval::Removed
+    });
+}
+
 /// The write end of a pipe whose read end is closed: every write to it fails (EPIPE), as to a
 /// terminal that is gone.
 fn closed_pipe() -> Stdio {
@@ -114,7 +122,7 @@ fn spy_counts_a_topic_finds_its_gaps_and_leaves_absent_topics_alone() {
     }
     let services = ipc::services(&inst).unwrap();
     assert!(services.is_empty(), "spy left services behind: {services:?}");
-    ipc::remove_instance_residue(&inst);
+    remove_residue(&inst);
     let residue = ipc::residual_files(&inst);
     assert!(residue.is_empty(), "files left: {residue:?}");
 }
@@ -153,7 +161,7 @@ fn spy_echoes_one_topic_and_stops_cleanly_when_its_reader_goes_away() {
     });
     assert!(echoed.iter().all(|l| l.contains("PoseSample {") && l.contains("seq: ")), "{echoed:?}");
     assert!(status.success(), "{status:?}");
-    ipc::remove_instance_residue(&inst);
+    remove_residue(&inst);
 }
 
 #[test]
@@ -170,7 +178,7 @@ fn spy_of_an_instance_with_nothing_running_fails_naming_it() {
             assert!(v["topics"].as_object().unwrap().values().all(|t| t["open"] == false), "{v}");
         }
     }
-    ipc::remove_instance_residue(&inst);
+    remove_residue(&inst);
 }
 
 #[test]
@@ -185,7 +193,7 @@ fn spy_with_its_stderr_gone_ends_with_its_own_exit_code() {
             .unwrap()
     });
     assert_eq!(status.code(), Some(0), "{status:?}");
-    ipc::remove_instance_residue(&inst);
+    remove_residue(&inst);
 }
 
 #[test]
@@ -216,7 +224,7 @@ fn spy_keeps_off_the_control_loops_cpu_of_its_configuration() {
         let v: Value = serde_json::from_slice(&out.stdout).unwrap();
         let cpus: Vec<usize> = serde_json::from_value(v["cpus"].clone()).unwrap();
         assert_eq!(cpus, common::cpus_off(control_cpu), "control's CPU is {control_cpu}: {v}");
-        ipc::remove_instance_residue(&inst);
+        remove_residue(&inst);
     }
     let missing = dir.join("missing.toml");
     let out = quadpipe(&["spy", "--seconds", "0.2", "--config", &missing.to_string_lossy()]);
