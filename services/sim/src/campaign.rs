@@ -194,7 +194,7 @@ impl Injector {
             Fault::Sample(f) => sim.set_sample_fault(on.then_some(f)),
             Fault::MocapDropout => faults.mocap_dropout = on,
             Fault::MocapUntracked => faults.mocap_untracked = on,
-            Fault::ServoUnplug => faults.servo_unplugged = on.then_some(1),
+            Fault::ServoUnplug => faults.unplug_only(on.then_some(1)),
             Fault::BlockSlip => faults.block_slip = on,
         }
     }

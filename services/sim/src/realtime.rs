@@ -181,25 +181,15 @@ fn release_gone_senders(senders: &SenderCensus, held: &mut HeldFaults) {
 
 /// Shows the faults in force on the world and the devices.
 fn show_faults(in_force: &InForce, world: &mut World, devices: &mut Devices) {
-    let waiting = show_world_faults(in_force, world.faults_mut());
-    if let (false, Some(unplugged)) = (waiting.is_empty(), world.faults_mut().servo_unplugged) {
-        eprintln!(
-            "quadpipe-sim: servo-unplug of servos {waiting:?} waits: the world unplugs one servo at a time (servo \
-             {unplugged} is)"
-        );
-    }
+    show_world_faults(in_force, world.faults_mut());
     devices.servo.set_noise(in_force.bus_noise);
 }
 
-/// Shows the faults the world holds; returns the servos held unplugged that it cannot show yet.
-fn show_world_faults(in_force: &InForce, w: &mut WorldFaults) -> Vec<usize> {
+/// Shows the faults the world holds.
+fn show_world_faults(in_force: &InForce, w: &mut WorldFaults) {
     w.mocap_dropout = in_force.mocap_dropout;
     w.mocap_untracked = in_force.mocap_untracked;
-    // The world unplugs one servo at a time: the one unplugged stays so while it is held, and
-    // another held takes its place when it is plugged back.
-    let held = |servo: usize| in_force.servo_unplugged[servo];
-    w.servo_unplugged = w.servo_unplugged.filter(|s| held(*s)).or_else(|| (0..SERVO_COUNT).find(|s| held(*s)));
-    (0..SERVO_COUNT).filter(|s| held(*s) && w.servo_unplugged != Some(*s)).collect()
+    w.servo_unplugged = in_force.servo_unplugged;
 }
 
 fn serve(args: &Args) -> Result<(), Failure> {
@@ -408,18 +398,18 @@ mod tests {
     }
 
     #[test]
-    fn servos_held_unplugged_together_are_shown_one_after_the_other() {
+    fn servos_held_unplugged_together_are_unplugged_together() {
         let mut world = WorldFaults::default();
         let mut in_force = InForce { servo_unplugged: [false, false, true, false], ..InForce::default() };
-        assert_eq!(show_world_faults(&in_force, &mut world), Vec::<usize>::new());
-        assert_eq!(world.servo_unplugged, Some(2));
+        show_world_faults(&in_force, &mut world);
+        assert_eq!(world.servo_unplugged, [false, false, true, false]);
         in_force.servo_unplugged[1] = true;
-        assert_eq!(show_world_faults(&in_force, &mut world), [1], "servo 2 stays unplugged, 1 waits");
-        assert_eq!(world.servo_unplugged, Some(2));
+        show_world_faults(&in_force, &mut world);
+        assert_eq!(world.servo_unplugged, [false, true, true, false]);
         in_force.servo_unplugged[2] = false;
-        assert_eq!(show_world_faults(&in_force, &mut world), Vec::<usize>::new());
-        assert_eq!(world.servo_unplugged, Some(1));
-        assert_eq!(show_world_faults(&InForce::default(), &mut world), Vec::<usize>::new());
+        show_world_faults(&in_force, &mut world);
+        assert_eq!(world.servo_unplugged, [false, true, false, false]);
+        show_world_faults(&InForce::default(), &mut world);
         assert_eq!(world, WorldFaults::default());
     }
 }

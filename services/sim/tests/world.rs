@@ -434,14 +434,18 @@ fn an_unplugged_servo_does_not_answer() {
     let cfg = config();
     let w = quiet_world(&cfg);
     let mut world = build(&cfg, &w, Event::Hover, SEED);
-    world.faults_mut().servo_unplugged = Some(2);
+    world.faults_mut().unplug_only(Some(2));
     assert!(world.read_servo(2).is_none());
     assert!(world.read_servo(1).is_some());
     world.faults_mut().servo_hardware_error = Some((1, 0x04));
     assert_eq!(world.read_servo(1).unwrap().hardware_error, 0x04);
     assert_eq!(world.read_servo(0).unwrap().hardware_error, 0);
-    world.faults_mut().servo_unplugged = None;
+    world.faults_mut().unplug_only(None);
     assert!(world.read_servo(2).is_some());
+    // Two at once (two injections of servo-unplug).
+    world.faults_mut().servo_unplugged = [false, true, true, false];
+    assert!(world.read_servo(1).is_none() && world.read_servo(2).is_none());
+    assert!(world.read_servo(0).is_some() && world.read_servo(3).is_some());
 }
 
 #[test]
@@ -934,7 +938,7 @@ fn ticking_and_every_call_allocate_nothing() {
         let faults = world.faults_mut();
         faults.mocap_dropout = i % 1000 < 100;
         faults.mocap_untracked = i % 1500 < 200;
-        faults.servo_unplugged = (i % 900 < 50).then_some(1);
+        faults.unplug_only((i % 900 < 50).then_some(1));
         // Grasp, hold, release and fall in the other world.
         if i == 100 {
             bench.world.set_quad_state(Vector3::new(-0.5, 1.0, 1.0), Vector3::zeros(), 0.0);

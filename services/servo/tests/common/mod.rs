@@ -177,7 +177,7 @@ fn serve_world(master: TTYPort, shared: &Mutex<Shared>, stop: &AtomicBool) {
         }
         {
             let mut s = shared.lock().unwrap_or_else(|e| e.into_inner());
-            world.faults_mut().servo_unplugged = s.unplugged;
+            world.faults_mut().unplug_only(s.unplugged);
             world.faults_mut().servo_hardware_error = s.hardware_error;
             emulator.set_noise(s.noise);
             s.applied = s.generation;

@@ -948,7 +948,7 @@ mod tests {
         let got = rig.exchange(&sync);
         assert_eq!(got.iter().map(|s| s.0).collect::<Vec<_>>(), vec![1, 2, 3, 4]);
         assert!(got.iter().all(|s| s.2.len() == 6));
-        rig.world.faults_mut().servo_unplugged = Some(1);
+        rig.world.faults_mut().unplug_only(Some(1));
         let got = rig.exchange(&sync);
         assert_eq!(got.iter().map(|s| s.0).collect::<Vec<_>>(), vec![1]);
         let got = rig.exchange(&packet(|o| encode_sync_read(37, 6, &[1, 3, 4, 2], o).unwrap()));

@@ -167,7 +167,7 @@ impl World {
     }
 
     fn step_arm(&mut self) {
-        self.servos.step(self.faults.servo_unplugged);
+        self.servos.step(&self.faults.servo_unplugged);
         self.arm.update(self.servos.joint_angles());
         let effector = self.arm.effector_world(&self.quad.position, &self.quad.attitude);
         self.effector_velocity = (effector - self.effector) / self.dt;
@@ -203,20 +203,20 @@ impl World {
 
     /// Servo 0..3 (3 = gripper); ignored for a bad index or an unplugged servo.
     pub fn set_servo_goal(&mut self, servo: usize, counts: u16) {
-        if self.faults.servo_unplugged != Some(servo) {
+        if !self.faults.is_unplugged(servo) {
             self.servos.set_goal(servo, counts);
         }
     }
 
     pub fn set_servo_torque(&mut self, servo: usize, on: bool) {
-        if self.faults.servo_unplugged != Some(servo) {
+        if !self.faults.is_unplugged(servo) {
             self.servos.set_torque(servo, on);
         }
     }
 
     /// `None` when the servo does not answer (unplugged, or no such servo).
     pub fn read_servo(&mut self, servo: usize) -> Option<ServoReadback> {
-        if servo >= SERVO_COUNT || self.faults.servo_unplugged == Some(servo) {
+        if servo >= SERVO_COUNT || self.faults.is_unplugged(servo) {
             return None;
         }
         let error = match self.faults.servo_hardware_error {

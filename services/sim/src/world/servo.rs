@@ -109,10 +109,10 @@ impl ServoBank {
     }
 
     /// Moves every powered servo towards its goal; an unplugged one stays where it is.
-    pub fn step(&mut self, unplugged: Option<usize>) {
-        for (i, s) in self.servos.iter_mut().enumerate() {
+    pub fn step(&mut self, unplugged: &[bool; SERVO_COUNT]) {
+        for (s, &unplugged) in self.servos.iter_mut().zip(unplugged) {
             s.previous = s.position;
-            if !s.torque || unplugged == Some(i) {
+            if !s.torque || unplugged {
                 continue;
             }
             let delta = f64::from(s.goal) - s.position;

@@ -1,7 +1,7 @@
 //! The values the world exchanges with its driver.
 
 use nalgebra::Vector3;
-use quadpipe_shared::msg::PWM_NEUTRAL_US;
+use quadpipe_shared::msg::{PWM_NEUTRAL_US, SERVO_COUNT};
 
 /// Stick commands as the flight controller receives them, µs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -123,10 +123,22 @@ pub struct WorldFaults {
     pub mocap_dropout: bool,
     /// The quad body is reported untracked, repeating its last tracked pose.
     pub mocap_untracked: bool,
-    /// This servo does not answer, ignores goals and stays where it is.
-    pub servo_unplugged: Option<usize>,
+    /// These servos (by index, 0..3) do not answer, ignore goals and stay where they are.
+    pub servo_unplugged: [bool; SERVO_COUNT],
     /// This servo reports these hardware error bits.
     pub servo_hardware_error: Option<(usize, u8)>,
     /// The held block slips out now; one-shot, cleared by the world on the next tick.
     pub block_slip: bool,
+}
+
+impl WorldFaults {
+    /// Whether servo `servo` is unplugged (false for an index no servo has).
+    pub fn is_unplugged(&self, servo: usize) -> bool {
+        self.servo_unplugged.get(servo).copied().unwrap_or(false)
+    }
+
+    /// Unplugs `servo` alone (an index no servo has unplugs none), or none.
+    pub fn unplug_only(&mut self, servo: Option<usize>) {
+        self.servo_unplugged = std::array::from_fn(|s| servo == Some(s));
+    }
 }
