@@ -17,7 +17,7 @@ use quadpipe_shared::config::Config;
 use quadpipe_shared::devices;
 use quadpipe_shared::failsafe::Geofence;
 use quadpipe_shared::ipc::{self, Bus, Svc};
-use quadpipe_shared::msg::{Event, FaultCommand, RcMode, SimTruth, SERVO_COUNT};
+use quadpipe_shared::msg::{Event, FaultCommand, RcMode, SimTruth};
 use quadpipe_shared::process::{self, monotonic_ns, sleep_until_ns, stopping};
 use quadpipe_shared::service::{parse_args, ServiceArgs};
 use quadpipe_shared::values;
