@@ -4,11 +4,10 @@
 
 mod common;
 
-use common::{instance, lines_of, quadpipe, quadpipe_bin, repo_root, KillOnDrop};
+use common::{closed_pipe, instance, lines_of, quadpipe, quadpipe_bin, repo_root, KillOnDrop};
 use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::record::CycleRecord;
 use serde_json::Value;
-use std::os::fd::{FromRawFd, OwnedFd};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -18,19 +17,6 @@ fn scratch(name: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir
-}
-
-/// The write end of a pipe whose read end is closed: every write to it fails (EPIPE), as to a
-/// terminal that is gone.
-fn closed_pipe() -> Stdio {
-    let mut fds = [0; 2];
-    // SAFETY: pipe2(2) fills `fds` with two new descriptors (close-on-exec, so that no other
-    // test's child inherits the read end), owned from here on by the `OwnedFd`s.
-    assert_eq!(unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC) }, 0);
-    // SAFETY: both are open and owned by nothing else.
-    let (read, write) = unsafe { (OwnedFd::from_raw_fd(fds[0]), OwnedFd::from_raw_fd(fds[1])) };
-    drop(read);
-    Stdio::from(write)
 }
 
 #[test]

@@ -4,12 +4,11 @@
 
 mod common;
 
-use common::{instance, quadpipe, quadpipe_bin};
+use common::{closed_pipe, instance, quadpipe, quadpipe_bin};
 use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::msg::PoseSample;
 use serde_json::Value;
 use std::io::{BufRead, BufReader};
-use std::os::fd::{FromRawFd, OwnedFd};
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
@@ -72,19 +71,6 @@ fn remove_residue(inst: &str) {
     common::until("the instance's residue is removed", Duration::from_secs(10), || {
         ipc::remove_instance_residue(inst) == ipc::ResidueRemoval::Removed
     });
-}
-
-/// The write end of a pipe whose read end is closed: every write to it fails (EPIPE), as to a
-/// terminal that is gone.
-fn closed_pipe() -> Stdio {
-    let mut fds = [0; 2];
-    // SAFETY: pipe2(2) fills `fds` with two new descriptors (close-on-exec, so that no other
-    // test's child inherits the read end), owned from here on by the `OwnedFd`s.
-    assert_eq!(unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC) }, 0);
-    // SAFETY: both are open and owned by nothing else.
-    let (read, write) = unsafe { (OwnedFd::from_raw_fd(fds[0]), OwnedFd::from_raw_fd(fds[1])) };
-    drop(read);
-    Stdio::from(write)
 }
 
 #[test]

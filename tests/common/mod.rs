@@ -3,6 +3,7 @@
 
 use quadpipe_control::idle_hold;
 use std::io::{BufRead, BufReader, Read};
+use std::os::fd::{FromRawFd, OwnedFd};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::sync::mpsc::{self, Receiver};
@@ -393,4 +394,17 @@ pub fn control_by_hand(program: &str, service_args: &[&str], inst: &str, seconds
             .spawn()
             .unwrap(),
     )
+}
+
+/// The write end of a pipe whose read end is closed: every write to it fails (EPIPE), as to a
+/// terminal that is gone.
+pub fn closed_pipe() -> Stdio {
+    let mut fds = [0; 2];
+    // SAFETY: pipe2(2) fills `fds` with two new descriptors (close-on-exec, so that no other
+    // test's child inherits the read end), owned from here on by the `OwnedFd`s.
+    assert_eq!(unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC) }, 0);
+    // SAFETY: both are open and owned by nothing else.
+    let (read, write) = unsafe { (OwnedFd::from_raw_fd(fds[0]), OwnedFd::from_raw_fd(fds[1])) };
+    drop(read);
+    Stdio::from(write)
 }
