@@ -241,7 +241,10 @@ impl ControlLoop {
         ipc::drain_tracked(&p.pose, &mut b.poses, DRAIN_LIMIT, &mut t.inputs[0]);
         ipc::drain_tracked(&p.rc, &mut b.rc, DRAIN_LIMIT, &mut t.inputs[1]);
         ipc::drain_tracked(&p.servo, &mut b.servo, DRAIN_LIMIT, &mut t.inputs[2]);
-        ipc::drain_tracked(&p.tune, &mut b.tune, DRAIN_LIMIT, &mut t.inputs[3]);
+        // Every tune command is answered, so none may be evicted: what a cycle has no room for
+        // waits in its publisher's queue for the next cycle.
+        let tune_room = MAX_TUNES_PER_CYCLE - b.tune.len();
+        ipc::drain_tracked(&p.tune, &mut b.tune, tune_room, &mut t.inputs[3]);
     }
 
     /// Runs one cycle that was scheduled to start at `scheduled_ns` and woke at `wake_ns`.
@@ -535,6 +538,34 @@ mod tests {
             );
             assert_eq!(control.traffic.tune_answers, 2);
             assert_eq!(control.pipeline.outputs().telemetry.tune_request_id, 12, "telemetry keeps the last");
+        });
+    }
+
+    #[test]
+    fn tune_commands_beyond_a_cycles_room_wait_for_the_next_cycle_and_are_all_answered() {
+        with_control_loop("cyroom", |control, feed| {
+            let answers = feed.subscriber(&ipc::TUNE_RESULT).unwrap();
+            let senders = [feed.publisher(&ipc::TUNE).unwrap(), feed.publisher(&ipc::TUNE).unwrap()];
+            let now = monotonic_ns();
+            let sent = MAX_TUNES_PER_CYCLE + 4;
+            for request_id in 1..=sent as u64 {
+                let seq = request_id.div_ceil(2); // each sender its own sequence
+                let command =
+                    TuneCommand { stamp_ns: now - 10_000 + request_id, seq, request_id, ..TuneCommand::default() };
+                ipc::publish(&senders[request_id as usize % 2], &command).unwrap();
+            }
+            let mut answered = Vec::new();
+            for cycle in 0..2 {
+                control.run_cycle(now + cycle * 1_000_000, now + cycle * 1_000_000);
+                let mut got = [TuneAnswer::default(); 2 * MAX_TUNES_PER_CYCLE];
+                let (n, _) = ipc::drain(&answers, &mut got, 2 * MAX_TUNES_PER_CYCLE);
+                answered.push(got[..n].iter().map(|a| a.request_id).collect::<Vec<_>>());
+            }
+            assert_eq!(answered[0].len(), MAX_TUNES_PER_CYCLE, "a full cycle: {answered:?}");
+            let mut all: Vec<u64> = answered.concat();
+            all.sort_unstable();
+            assert_eq!(all, (1..=sent as u64).collect::<Vec<_>>(), "each command answered once");
+            assert_eq!(control.traffic.inputs[3].overflowed, 0);
         });
     }
 
