@@ -217,7 +217,7 @@ impl Run<'_> {
         let recording = self
             .record_report
             .as_ref()
-            .and_then(|r| Some(format!("recording {}: {}", r.path.display(), r.error.as_ref()?)));
+            .and_then(|r| Some(format!("recording {}: {}", r.path.display(), recording_failure(r)?)));
         let found = Found {
             not_restarted: self.not_restarted.first().map(String::as_str),
             flyaway,
@@ -226,6 +226,15 @@ impl Run<'_> {
         };
         run_failure(ended_by, found)
             .or_else(|| self.children.iter().find_map(|(name, c)| Some(format!("{name} {}", c.left_behind.as_ref()?))))
+    }
+}
+
+/// Why a recording failed: its recorder's error, or a file without a single cycle in it.
+fn recording_failure(report: &crate::cli::record::RecordReport) -> Option<String> {
+    match (&report.error, report.records) {
+        (Some(error), _) => Some(error.clone()),
+        (None, 0) => Some("no cycle was recorded (control sent no record before the run ended)".into()),
+        (None, _) => None,
     }
 }
 
@@ -392,6 +401,11 @@ mod tests {
         assert_eq!(failure, "recording /tmp/flight.mcap: writing the file: No space left on device (os error 28)");
         let with_flyaway = run.failure_at_the_end(None, true, &[]).unwrap();
         assert!(with_flyaway.starts_with("flyaway") && with_flyaway.ends_with(&failure), "{with_flyaway}");
+        let mut empty = RecordReport::default();
+        empty.path = "/tmp/empty.mcap".into();
+        run.record_report = Some(empty);
+        let failure = run.failure_at_the_end(None, false, &[]).expect("an empty recording fails the run");
+        assert!(failure.starts_with("recording /tmp/empty.mcap: no cycle was recorded"), "{failure}");
     }
 
     #[test]
