@@ -1,6 +1,6 @@
 //! `quadpipe spy` against a publisher of the test's own: what it counts, the gaps it finds, the
 //! topics it leaves alone, that it stops cleanly when its reader goes away, and that an instance
-//! with nothing running is a failure.
+//! with nothing running, or an echoed topic that never appeared, is a failure.
 
 mod common;
 
@@ -179,6 +179,22 @@ fn spy_with_its_stderr_gone_ends_with_its_own_exit_code() {
             .unwrap()
     });
     assert_eq!(status.code(), Some(0), "{status:?}");
+    remove_residue(&inst);
+}
+
+#[test]
+fn spy_asked_to_echo_a_topic_that_never_appeared_fails_naming_it() {
+    let inst = instance("spyabsent");
+    let out = once_poses_published(&inst, || {
+        quadpipe(&["spy", "--instance", &inst, "--echo", "control/pwm", "--seconds", "0.3"])
+    });
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--echo control/pwm: the topic did not appear"), "{err}");
+    let echoed = once_poses_published(&inst, || {
+        quadpipe(&["spy", "--instance", &inst, "--echo", "mocap/pose", "--seconds", "0.3"])
+    });
+    assert_eq!(echoed.status.code(), Some(0), "the topic there: {echoed:?}");
     remove_residue(&inst);
 }
 

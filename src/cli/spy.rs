@@ -25,7 +25,8 @@ pub struct SpyArgs {
     /// instance's has appeared by then, the spy fails (exit 1).
     #[arg(long, value_parser = Number::run_seconds().hint(UNTIL_STOPPED))]
     seconds: Option<f64>,
-    /// Print every sample of this topic (e.g. mocap/pose) as it arrives.
+    /// Print every sample of this topic (e.g. mocap/pose) as it arrives; if the topic has not
+    /// appeared by the end (`--seconds`), the spy fails (exit 1).
     #[arg(long, value_name = "TOPIC")]
     echo: Option<String>,
     /// At the end, one line of JSON with each topic's totals (instead of the tables).
@@ -246,6 +247,14 @@ pub fn run(args: &SpyArgs) -> Result<(), CliError> {
             "no topic of instance {instance:?} appeared in {seconds:.1} s: is `quadpipe up --instance {instance}` \
              running?"
         )));
+    }
+    if let Some(echoed) = args.echo.as_deref() {
+        let appeared = topics.iter().zip(&stats).any(|(t, s)| t.name() == echoed && s.open);
+        if !appeared {
+            return Err(CliError::Failed(format!(
+                "--echo {echoed}: the topic did not appear on instance {instance:?} in {seconds:.1} s (other topics did)"
+            )));
+        }
     }
     Ok(())
 }
