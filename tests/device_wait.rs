@@ -7,7 +7,7 @@ mod common;
 use common::{instance, lines_until, repo_root, spawn_reading_lines, temp_config_dir, KillOnDrop};
 use quadpipe_shared::ipc;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Stdio};
 use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
 
@@ -116,6 +116,25 @@ fn a_device_that_never_appears_fails_the_driver_naming_the_path_and_the_key() {
         let stdout = rest(&driver.stdout);
         assert!(!stdout.iter().any(|l| l.contains("READY")), "{name} said READY without its device: {stdout:?}");
         assert_eq!(ipc::residual_files(&inst), Vec::<String>::new(), "{name} left files");
+        let _ = std::fs::remove_dir_all(device.parent().unwrap());
+    }
+}
+
+#[test]
+fn a_driver_whose_device_never_appears_with_its_stderr_gone_still_exits_with_its_own_code() {
+    let dir = temp_config_dir("devicewaitgone");
+    let config = dir.join("default.toml");
+    let text = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(&config, text.replace("device_wait_s = 5.0", "device_wait_s = 0.3")).unwrap();
+    for (name, binary) in SERIAL_DRIVERS {
+        let device = absent_device(&format!("gone-{name}"));
+        let inst = instance(&format!("dg{}", &name["quadpipe-".len()..]));
+        let _on_failure = ipc::InstanceResidue(inst.clone());
+        let mut command = Command::new(binary);
+        command.arg("--port").arg(&device).args(["--instance", &inst, "--config"]).arg(&config);
+        let mut driver = KillOnDrop::new(command.stdout(Stdio::null()).stderr(common::closed_pipe()).spawn().unwrap());
+        // 1 names the missing device (to nobody); a panic at the first line would be 101.
+        assert_eq!(driver.wait_within(Duration::from_secs(10)).code(), Some(1), "{name}");
         let _ = std::fs::remove_dir_all(device.parent().unwrap());
     }
 }

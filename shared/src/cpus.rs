@@ -6,6 +6,7 @@
 //! ([`keep_tool_off_control_cpu`]).
 
 use crate::config::{default_config_path, Config, ConfigError};
+use crate::stderr_line;
 use std::path::Path;
 
 pub fn cpu_set(cpus: &[usize]) -> libc::cpu_set_t {
@@ -137,7 +138,7 @@ pub fn keep_off_control_cpu(control_cpu: usize) -> Result<Placement, String> {
 /// and the service runs on.
 pub fn keep_off_control_cpu_or_warn(name: &str, cfg: &Config) {
     if let Err(e) = keep_off_control_cpu(cfg.control_loop.cpu) {
-        eprintln!("{name}: warning: {e}");
+        stderr_line!("{name}: warning: {e}");
     }
 }
 
@@ -150,7 +151,7 @@ pub fn keep_tool_off_control_cpu(name: &str, config: Option<&Path>) -> Result<()
     match Config::load(&path) {
         Ok(cfg) => keep_off_control_cpu_or_warn(name, &cfg),
         Err(e) if config.is_some() => return Err(e),
-        Err(e) => eprintln!("{name}: warning: cannot tell the control loop's CPU to keep off it: {e}"),
+        Err(e) => stderr_line!("{name}: warning: cannot tell the control loop's CPU to keep off it: {e}"),
     }
     Ok(())
 }

@@ -12,6 +12,7 @@
 //! The wait is a bounded poll of the path, not an inotify watch: the directory the path is in
 //! (`/dev/serial/by-id`) may itself not exist yet, and a look every 20 ms costs nothing.
 
+use crate::stderr_line;
 use std::ffi::CString;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
@@ -75,7 +76,7 @@ pub fn wait_for_device(
         return Ok(());
     }
     let waiting = format!("waiting up to {} s for {path} to appear", wait.as_secs_f64());
-    eprintln!("{driver}: {waiting}");
+    stderr_line!("{driver}: {waiting}");
     crate::process::notify_status(&waiting);
     let started = Instant::now();
     loop {
@@ -95,7 +96,7 @@ pub fn wait_for_device(
         std::thread::sleep(POLL_INTERVAL.min(wait - waited));
         if presence(path) == Presence::Usable {
             let appeared = format!("{path} appeared after {:.2} s", started.elapsed().as_secs_f64());
-            eprintln!("{driver}: {appeared}");
+            stderr_line!("{driver}: {appeared}");
             crate::process::notify_status(&appeared);
             return Ok(());
         }

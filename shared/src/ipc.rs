@@ -13,6 +13,7 @@ use crate::msg::{
 };
 use crate::newest::NewestSamples;
 use crate::record::CycleRecord;
+use crate::stderr_line;
 use core::marker::PhantomData;
 use iceoryx2::config::Config as IoxConfig;
 use iceoryx2::identifiers::UniquePublisherId;
@@ -284,10 +285,11 @@ impl Bus {
         };
         match open() {
             Err(e) if left_half_made(&e) => {
-                eprintln!(
+                stderr_line!(
                     "warning: iceoryx2 service {} of instance {} was left half made (by a process killed while it \
                      created it: {e:?}); removing it and making it again",
-                    topic.name, self.instance
+                    topic.name,
+                    self.instance
                 );
                 // SAFETY: nothing can use a service in this state: it has no dynamic part to
                 // connect to, and iceoryx2 has waited its creation timeout (1 s) for the one.

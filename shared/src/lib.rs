@@ -32,6 +32,17 @@ pub mod test_support;
 pub mod values;
 
 pub use config::{Config, ConfigError};
+
+/// `crate::stderr_line!` that never panics: a service whose stderr is gone (the supervisor reading it
+/// killed, a terminal closed) goes on flying and still stops cleanly, where `crate::stderr_line!` would
+/// panic at its next line.
+#[macro_export]
+macro_rules! stderr_line {
+    ($($arg:tt)*) => {{
+        use ::std::io::Write as _;
+        let _ = ::std::writeln!(::std::io::stderr(), $($arg)*);
+    }};
+}
 pub use pipeline::{Inputs, Outputs, Pipeline};
 
 /// Nanoseconds per second, for converting monotonic stamps.

@@ -5,6 +5,7 @@
 //! stdout once it is serving, and may end with one line of JSON (its summary); everything
 //! else goes to stderr. Under systemd (`Type=notify`), the same moments go to `$NOTIFY_SOCKET`.
 
+use crate::stderr_line;
 use sd_notify::NotifyState;
 use std::io::Write;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -32,7 +33,7 @@ pub fn shutdown_flag() -> Arc<AtomicBool> {
     let flag = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM, signal_hook::consts::SIGHUP] {
         if let Err(e) = signal_hook::flag::register(signal, Arc::clone(&flag)) {
-            eprintln!("warning: cannot handle signal {signal}: {e}; stop this process with SIGKILL");
+            stderr_line!("warning: cannot handle signal {signal}: {e}; stop this process with SIGKILL");
         }
     }
     flag
@@ -81,7 +82,10 @@ impl WatchdogFeeder {
         let socket = std::env::var_os("NOTIFY_SOCKET").filter(|_| every_ns > 0).and_then(|path| {
             notify_socket(&path)
                 .map_err(|e| {
-                    eprintln!("warning: cannot feed the watchdog at $NOTIFY_SOCKET = {}: {e}", path.to_string_lossy())
+                    stderr_line!(
+                        "warning: cannot feed the watchdog at $NOTIFY_SOCKET = {}: {e}",
+                        path.to_string_lossy()
+                    )
                 })
                 .ok()
         });
@@ -102,7 +106,7 @@ impl WatchdogFeeder {
         self.next_ns = now_ns.saturating_add(self.every_ns);
         if let Err(e) = socket.send(b"WATCHDOG=1\n") {
             if !std::mem::replace(&mut self.warned, true) {
-                eprintln!("warning: cannot feed the watchdog: {e}");
+                stderr_line!("warning: cannot feed the watchdog: {e}");
             }
         }
     }
@@ -138,7 +142,7 @@ fn notify_service_manager(states: &[NotifyState]) {
     let message: String = states.iter().map(|state| format!("{state}\n")).collect();
     if let Err(e) = notify_socket(&path).and_then(|socket| socket.send(message.as_bytes())) {
         if !WARNED.swap(true, Ordering::Relaxed) {
-            eprintln!("warning: cannot notify systemd at $NOTIFY_SOCKET = {}: {e}", path.to_string_lossy());
+            stderr_line!("warning: cannot notify systemd at $NOTIFY_SOCKET = {}: {e}", path.to_string_lossy());
         }
     }
 }

@@ -10,6 +10,7 @@
 //! policy is the same for every driver whatever its port type.
 
 use crate::process::RateLimit;
+use crate::stderr_line;
 use std::fmt::Display;
 
 /// The first reopen comes this long after the line failed (a device being re-enumerated is
@@ -82,7 +83,7 @@ impl Reconnect {
         self.backoff_ns = FIRST_RETRY_NS;
         self.next_try_ns = now_ns.saturating_add(FIRST_RETRY_NS);
         self.stats.line_failures += 1;
-        eprintln!(
+        stderr_line!(
             "{}: the line to {} failed ({error}); reopening it in {} ms, then at least once a second, until it is back",
             self.driver,
             self.path,
@@ -108,7 +109,12 @@ impl Reconnect {
                 self.down_since_ns = None;
                 self.stats.reopened += 1;
                 self.stats.longest_outage_ns = self.stats.longest_outage_ns.max(outage_ns);
-                eprintln!("{}: reopened {} after {:.0} ms without it", self.driver, self.path, outage_ns as f64 / 1e6);
+                stderr_line!(
+                    "{}: reopened {} after {:.0} ms without it",
+                    self.driver,
+                    self.path,
+                    outage_ns as f64 / 1e6
+                );
                 Some(port)
             }
             Err(e) => {
@@ -116,7 +122,7 @@ impl Reconnect {
                 self.backoff_ns = self.backoff_ns.saturating_mul(2).min(MAX_RETRY_NS);
                 self.next_try_ns = now_ns.saturating_add(self.backoff_ns);
                 if let Some(held) = self.failed_log.allow(now_ns) {
-                    eprintln!(
+                    stderr_line!(
                         "{}: {} is still not there ({e}); {} tries so far ({held} not shown), next in {} ms",
                         self.driver,
                         self.path,

@@ -4,6 +4,7 @@
 use crate::config::{default_config_path, Config};
 use crate::ipc;
 use crate::process::EXIT_CONFIG;
+use crate::stderr_line;
 use std::ffi::OsString;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -95,7 +96,7 @@ pub fn run_driver<S, D, E: std::fmt::Display, R: serde::Serialize>(
     let (settings, instance) = match loaded {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("{name}: {e}");
+            stderr_line!("{name}: {e}");
             return ExitCode::from(EXIT_CONFIG);
         }
     };
@@ -105,21 +106,21 @@ pub fn run_driver<S, D, E: std::fmt::Display, R: serde::Serialize>(
     let (_bus, mut driver) = match start(&settings, &instance, &stop) {
         Ok(started) => started,
         Err(e) if crate::process::stopping(&stop) => {
-            eprintln!("{name}: {e}");
+            stderr_line!("{name}: {e}");
             crate::process::notify_stopping();
             return ExitCode::SUCCESS;
         }
         Err(e) => {
-            eprintln!("{name}: {e}");
+            stderr_line!("{name}: {e}");
             return ExitCode::from(crate::process::EXIT_RUNTIME);
         }
     };
     let banner = banner(&settings, &instance);
-    eprintln!("{name}: {banner}");
+    stderr_line!("{name}: {banner}");
     crate::process::notify_status(&banner);
     crate::process::notify_ready();
     let counts = serve(&mut driver, &stop);
-    eprintln!("{name}: stopping");
+    stderr_line!("{name}: stopping");
     crate::process::notify_stopping();
     crate::process::print_summary(&serde_json::json!({ summary_key: counts }).to_string());
     ExitCode::SUCCESS

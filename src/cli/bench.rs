@@ -6,6 +6,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use quadpipe_control::bench;
 use quadpipe_shared::cpus::{confine_this_thread, cpus_allowed_now_except};
 use quadpipe_shared::host_steal::StealMeter;
+use quadpipe_shared::stderr_line;
 use quadpipe_shared::values::{Number, Whole};
 use quadpipe_shared::{Config, ConfigError};
 use serde_json::Value;
@@ -108,7 +109,7 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             }
             let rate = &rate.unwrap_or(cfg.control_loop.rate_hz);
             let stop = quadpipe_shared::process::shutdown_flag();
-            eprintln!(
+            stderr_line!(
                 "bench loop: {} cycles of each loop, taking turns on one {rate} Hz schedule: {:.1} s in all (Ctrl-C stops it early) ...",
                 bench::loop_pairs(*seconds, *rate),
                 2.0 * seconds
@@ -120,7 +121,7 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             })
             .map_err(CliError::Failed)?;
             if result.stopped_early {
-                eprintln!("bench loop: stopped early; the figures are of the {} cycles run", result.cycles);
+                stderr_line!("bench loop: stopped early; the figures are of the {} cycles run", result.cycles);
             }
             let (mut v, mut warnings) = (result.to_json(), result.rt.warnings.clone());
             note_host_steal(steal, &mut v, &mut warnings);
@@ -142,7 +143,7 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
         BenchKind::Noise { seconds, threshold_ns, run: RealtimeRun { no_rt, json, config } } => {
             let cfg = config.load(None)?;
             let place = if *no_rt { "unpinned".to_string() } else { format!("on CPU {}", cfg.control_loop.cpu) };
-            eprintln!("bench noise: spinning {seconds} s {place} ...");
+            stderr_line!("bench noise: spinning {seconds} s {place} ...");
             let steal = StealMeter::start();
             let result = quadpipe_control::noise::bench_noise(&cfg, *seconds, *threshold_ns, *no_rt);
             let (mut v, mut warnings) = (result.to_json(), result.rt.warnings.clone());
@@ -156,7 +157,9 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             let loan_ahead_ns = quadpipe_shared::s_to_ns(config.load(None)?.mocap.loan_ahead_us * 1e-6);
             let stop = quadpipe_shared::process::shutdown_flag();
             let gaps = gap_us.iter().map(|g| g.to_string()).collect::<Vec<_>>().join(", ");
-            eprintln!("bench ipc: {messages} messages per transport, one every {gaps} us (Ctrl-C stops it early) ...");
+            stderr_line!(
+                "bench ipc: {messages} messages per transport, one every {gaps} us (Ctrl-C stops it early) ..."
+            );
             let latency = quadpipe_control::rt::apply(&quadpipe_control::rt::RtRequest {
                 cpu: None,
                 priority: None,
@@ -172,7 +175,7 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             warnings.extend(run_warnings);
             let stopped_early = stop.load(Ordering::Relaxed);
             if stopped_early {
-                eprintln!("bench ipc: stopped early; the figures are of the samples sent");
+                stderr_line!("bench ipc: stopped early; the figures are of the samples sent");
             }
             let mut v = match &runs[..] {
                 [one] if gap_us.len() == 1 => one.clone(),
@@ -207,7 +210,7 @@ fn ipc_runs(
         let result = bench::bench_ipc(messages, *gap, loan_ahead_ns, stop, &mut |name, hop, round| {
             if hop.sent > 0 {
                 let p50_us = hop.delivered.value_at_quantile(0.5) as f64 / 1e3;
-                eprintln!(
+                stderr_line!(
                     "bench ipc: {name} done ({round} of {}){of_sweep}, p50 {p50_us:.2} us",
                     bench::IPC_TRANSPORTS.len()
                 );
@@ -290,7 +293,7 @@ fn note_host_steal(meter: Option<StealMeter>, v: &mut Value, warnings: &mut Vec<
 /// The realtime setup's warnings on stderr, then the result as JSON or as a table.
 fn report(what: &str, warnings: &[String], v: &Value, json: bool, table: fn(&Value)) {
     for w in warnings {
-        eprintln!("{what}: warning: {w}");
+        stderr_line!("{what}: warning: {w}");
     }
     if json {
         print_json(v);

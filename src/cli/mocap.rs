@@ -7,6 +7,7 @@ use quadpipe_mocap::receiver::frame_number;
 use quadpipe_mocap::{NatNetReceiver, Outcome, RejectReason, WorldBodies};
 use quadpipe_shared::devices::{role_ids, BodyReading};
 use quadpipe_shared::msg::Body;
+use quadpipe_shared::stderr_line;
 use quadpipe_shared::values::{Number, Whole};
 use serde_json::json;
 use std::net::{SocketAddr, UdpSocket};
@@ -97,7 +98,7 @@ fn probe(args: &ProbeArgs) -> Result<(), CliError> {
         )));
     }
     if printed < args.count {
-        eprintln!("quadpipe: only {printed} of {} frames arrived within {} s", args.count, args.timeout);
+        stderr_line!("quadpipe: only {printed} of {} frames arrived within {} s", args.count, args.timeout);
     }
     Ok(())
 }
@@ -140,9 +141,9 @@ fn report_rejected(rejected: &[u64; 3], server: Option<SocketAddr>) {
         }
         match (reason, server) {
             (RejectReason::WrongSource, Some(s)) => {
-                eprintln!("quadpipe: ignored {n} datagram(s) not from {s}")
+                stderr_line!("quadpipe: ignored {n} datagram(s) not from {s}")
             }
-            _ => eprintln!("quadpipe: ignored {n} {} datagram(s)", reason.name()),
+            _ => stderr_line!("quadpipe: ignored {n} {} datagram(s)", reason.name()),
         }
     }
 }

@@ -190,10 +190,7 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
     let cfg = args.config.load(args.profile.as_deref())?;
     let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
     ipc::validate_instance(&instance).map_err(|e| CliError::Usage(format!("--instance: {e}")))?;
-    // Not `keep_off_control_cpu_or_warn`: its `eprintln!` would panic with the terminal gone.
-    if let Err(e) = quadpipe_shared::cpus::keep_off_control_cpu(cfg.control_loop.cpu) {
-        let _ = writeln!(std::io::stderr(), "quadpipe record: warning: {e}");
-    }
+    quadpipe_shared::cpus::keep_off_control_cpu_or_warn("quadpipe record", &cfg);
     // SIGHUP too: a dropped terminal session ends the recording cleanly (the file gets its footer).
     // So every line is written with `writeln!`, its failure ignored: `eprintln!` to a terminal
     // that is gone would panic, leaving an unfinished file and a panic's exit code.

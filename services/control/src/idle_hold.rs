@@ -11,6 +11,7 @@
 //! them cannot interleave.
 
 use quadpipe_shared::process::{process_is_dead, process_start_ticks};
+use quadpipe_shared::stderr_line;
 use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 
@@ -109,7 +110,7 @@ pub fn release_polled_cpu() {
     let Some((cpu, before)) = held.filter(|(_, before)| before != NO_IDLE) else { return };
     let _lock = RecordLock::take();
     if let Err(e) = std::fs::write(resume_latency_path(cpu), &before) {
-        eprintln!("warning: could not put CPU {cpu}'s idle-state limit back to {before:?}: {e}");
+        stderr_line!("warning: could not put CPU {cpu}'s idle-state limit back to {before:?}: {e}");
     }
     if Hold::read(cpu).is_some_and(|hold| Some(hold.holder) == Holder::this_process()) {
         let _ = std::fs::remove_file(Hold::path(cpu));
@@ -208,7 +209,7 @@ impl IdleGuard {
         match command.spawn() {
             Ok(child) => IdleGuard(Some(child)),
             Err(e) => {
-                eprintln!(
+                stderr_line!(
                     "warning: cannot start the guard that puts back the CPU held out of idle states should this process be killed ({command:?}: {e}); `quadpipe up`, `quadpipe check` or the next control would"
                 );
                 IdleGuard(None)
@@ -265,7 +266,7 @@ pub fn guard_idle_limits_of(pid: u32) -> Vec<Result<PutBack, String>> {
         }
         Ok(_) => {}
         Err(e) => {
-            eprintln!(
+            stderr_line!(
                 "warning: cannot wait for process {pid} on a pidfd ({e}); looking every 100 ms whether it has ended"
             );
             look_every_100_ms();

@@ -25,6 +25,7 @@ use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::pipeline::mission_state_json;
 use quadpipe_shared::process::{self, monotonic_ns, stopping};
 use quadpipe_shared::service::{parse_args, ServiceArgs};
+use quadpipe_shared::stderr_line;
 use quadpipe_shared::values;
 use serde_json::{json, Value};
 use std::ffi::OsString;
@@ -86,7 +87,7 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
     match serve(&args) {
         Ok(()) => ExitCode::SUCCESS,
         Err((code, msg)) => {
-            eprintln!("quadpipe-control: {msg}");
+            stderr_line!("quadpipe-control: {msg}");
             ExitCode::from(code)
         }
     }
@@ -98,10 +99,10 @@ fn put_back_idle_limits(done: Vec<Result<idle_hold::PutBack, String>>) -> ExitCo
     let mut failed = false;
     for done in done {
         match done {
-            Ok(put_back) => eprintln!("quadpipe-control: {put_back}"),
+            Ok(put_back) => stderr_line!("quadpipe-control: {put_back}"),
             Err(e) => {
                 failed = true;
-                eprintln!("quadpipe-control: warning: {e}");
+                stderr_line!("quadpipe-control: warning: {e}");
             }
         }
     }
@@ -138,7 +139,7 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
     if args.record {
         let recording = recording::Recording::open(&bus, &cfg).map_err(|e| (process::EXIT_RUNTIME, e.to_string()))?;
         if let Some(why) = &recording.config_not_sent {
-            eprintln!(
+            stderr_line!(
                 "quadpipe-control: warning: {why}; a recorder records the configuration it is given (its \
                  --config and --profile must be control's)"
             );
@@ -158,17 +159,21 @@ fn serve(args: &Args) -> Result<(), (u8, String)> {
     let lc = &cfg.control_loop;
     let (status, _idle_guard) = rt::apply_with_idle_guard(&rt::RtRequest::from_config(lc, args.no_rt));
     for w in &status.warnings {
-        eprintln!("quadpipe-control: warning: {w}");
+        stderr_line!("quadpipe-control: warning: {w}");
     }
     if !status.warnings.is_empty() {
-        eprintln!(
+        stderr_line!(
             "quadpipe-control: `quadpipe check --config {}` says what this machine lacks, and what to change",
             cfg.system_file.display()
         );
     }
-    eprintln!(
+    stderr_line!(
         "quadpipe-control: {} Hz, profile {}, instance {instance}, cpu {:?}, SCHED_FIFO {:?}, memory locked {}",
-        lc.rate_hz, cfg.profile_name, status.pinned_cpu, status.fifo_priority, status.memory_locked
+        lc.rate_hz,
+        cfg.profile_name,
+        status.pinned_cpu,
+        status.fifo_priority,
+        status.memory_locked
     );
     process::notify_ready();
 
@@ -303,7 +308,7 @@ fn spawn_reporter(mut report: Report) -> std::thread::JoinHandle<()> {
                 ArmState::from_u8(s.arm).map_or("?", |a| a.name()),
                 FailsafeState::from_u8(s.failsafe).map_or("?", |f| f.name()),
             );
-            eprintln!("control: {line}");
+            stderr_line!("control: {line}");
             process::notify_status(&line);
         }
     })
@@ -376,15 +381,15 @@ fn summary_json(control: &ControlLoop, status: &rt::RtStatus, skipped: u64, run_
 
 fn write_run_files(dir: &std::path::Path, control: &ControlLoop, summary: &Value, run_time: Duration) {
     if let Err(e) = std::fs::create_dir_all(dir) {
-        eprintln!("quadpipe-control: warning: cannot create {}: {e}", dir.display());
+        stderr_line!("quadpipe-control: warning: cannot create {}: {e}", dir.display());
         return;
     }
     let hlog = dir.join("control.hlog");
     if let Err(e) = control.stages.write_interval_log(&hlog, run_time) {
-        eprintln!("quadpipe-control: warning: cannot write {}: {e}", hlog.display());
+        stderr_line!("quadpipe-control: warning: cannot write {}: {e}", hlog.display());
     }
     let json_path = dir.join("control.json");
     if let Err(e) = std::fs::write(&json_path, format!("{summary:#}\n")) {
-        eprintln!("quadpipe-control: warning: cannot write {}: {e}", json_path.display());
+        stderr_line!("quadpipe-control: warning: cannot write {}: {e}", json_path.display());
     }
 }

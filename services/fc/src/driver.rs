@@ -11,6 +11,7 @@ use quadpipe_shared::process::sched_fifo as try_sched_fifo;
 use quadpipe_shared::process::RateLimit;
 use quadpipe_shared::process::{monotonic_ns, sleep_until_ns, stopping};
 use quadpipe_shared::reconnect::{LineStats, Reconnect};
+use quadpipe_shared::stderr_line;
 use quadpipe_shared::{s_to_ns, Config};
 use serialport::{SerialPort, TTYPort};
 use std::fmt;
@@ -158,7 +159,7 @@ impl FcDriver {
     pub fn run(&mut self, stop: &AtomicBool) -> Stats {
         if let Some(priority) = self.settings.fifo_priority {
             if let Err(e) = try_sched_fifo(priority) {
-                eprintln!(
+                stderr_line!(
                     "quadpipe-fc: SCHED_FIFO priority {priority} not permitted ({e}); the watchdog may react late on a busy machine — run as root or grant CAP_SYS_NICE"
                 );
             }
@@ -280,7 +281,7 @@ impl FcDriver {
             Err(e) => {
                 self.stats.publish_errors += 1;
                 if let Some(held) = self.publish_log.allow(sent_ns) {
-                    eprintln!("quadpipe-fc: publishing fc/output failed: {e} ({held} more not shown)");
+                    stderr_line!("quadpipe-fc: publishing fc/output failed: {e} ({held} more not shown)");
                 }
             }
         }
@@ -307,7 +308,7 @@ fn last_on_grid(due_ns: u64, period_ns: u64, now_ns: u64) -> u64 {
 
 fn log_change(now_ns: u64, from: Option<FcSource>, to: &Selection) {
     let from = from.map_or("start", FcSource::name);
-    eprintln!(
+    stderr_line!(
         "quadpipe-fc: at {}.{:06} ms: output source {from} -> {} (PWM age {}, RC age {})",
         now_ns / 1_000_000,
         now_ns % 1_000_000,

@@ -8,6 +8,7 @@ use crate::Injector;
 use clap::Parser;
 use quadpipe_shared::ipc;
 use quadpipe_shared::process::{self, EXIT_RUNTIME};
+use quadpipe_shared::stderr_line;
 use quadpipe_shared::values::{Number, Whole};
 use quadpipe_shared::Config;
 use std::ffi::OsString;
@@ -126,7 +127,7 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
     }
     match serve(&options) {
         Ok(report) => {
-            eprintln!("quadpipe-inject: {}", report.summary_line());
+            stderr_line!("quadpipe-inject: {}", report.summary_line());
             process::print_summary(&report.to_json().to_string());
             if report.ok() {
                 ExitCode::SUCCESS
@@ -135,7 +136,7 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
             }
         }
         Err(e) => {
-            eprintln!("quadpipe-inject: {e}");
+            stderr_line!("quadpipe-inject: {e}");
             ExitCode::from(e.exit_code())
         }
     }

@@ -10,6 +10,7 @@ use quadpipe_shared::msg::PoseSample;
 use quadpipe_shared::process::RateLimit;
 use quadpipe_shared::process::{monotonic_ns, stopping};
 use quadpipe_shared::proto::natnet::NatNetError;
+use quadpipe_shared::stderr_line;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
@@ -179,7 +180,7 @@ impl MocapDriver {
     pub fn run(&mut self, stop: &AtomicBool) -> Stats {
         if let Some(priority) = self.settings.fifo_priority {
             if let Err(e) = quadpipe_shared::process::sched_fifo(priority) {
-                eprintln!(
+                stderr_line!(
                     "quadpipe-mocap: SCHED_FIFO priority {priority} not permitted ({e}); running with normal scheduling, so loans ahead and frames may be taken late — run as root, grant CAP_SYS_NICE, or set mocap.priority = 0"
                 );
             }
@@ -202,7 +203,7 @@ impl MocapDriver {
             Ok(outcome) => self.handle(&outcome),
             Err(e) => {
                 if let Some(held) = self.logs.socket.allow(monotonic_ns()) {
-                    eprintln!(
+                    stderr_line!(
                         "quadpipe-mocap: receive on {} failed: {e} ({held} more not shown)",
                         self.settings.listen
                     );
@@ -280,7 +281,7 @@ impl MocapDriver {
             Verdict::Restart { from } => {
                 self.stats.server_restarts += 1;
                 if let Some(held) = self.logs.restart.allow(monotonic_ns()) {
-                    eprintln!(
+                    stderr_line!(
                         "quadpipe-mocap: NatNet frame number went back from {from} to {frame_number}: taken as the server restarting ({} so far, {held} not shown)",
                         self.stats.server_restarts
                     );
@@ -291,7 +292,7 @@ impl MocapDriver {
             Verdict::OutOfOrder => self.stats.out_of_order_frames += 1,
         }
         if let Some(held) = self.logs.dropped.allow(monotonic_ns()) {
-            eprintln!(
+            stderr_line!(
                 "quadpipe-mocap: dropped NatNet frame {frame_number}: not newer than frame {} ({} duplicate and {} out of order so far, {held} not shown)",
                 last.unwrap_or_default(),
                 self.stats.duplicate_frames,
@@ -309,7 +310,7 @@ impl MocapDriver {
             Some(e) => format!("SO_TIMESTAMPNS could not be set: {e}"),
             None => "the kernel gave a datagram no receive timestamp".to_string(),
         };
-        eprintln!(
+        stderr_line!(
             "quadpipe-mocap: warning: {why}; frames are stamped when read, so a driver held up makes poses look younger than they are (counted in stamped_at_read; reported once)"
         );
     }
@@ -326,7 +327,7 @@ impl MocapDriver {
             Err(e) => {
                 self.stats.publish_errors += 1;
                 if let Some(held) = self.logs.publish.allow(monotonic_ns()) {
-                    eprintln!("quadpipe-mocap: publishing mocap/pose failed: {e} ({held} more not shown)");
+                    stderr_line!("quadpipe-mocap: publishing mocap/pose failed: {e} ({held} more not shown)");
                 }
             }
         }
@@ -342,15 +343,15 @@ impl MocapDriver {
         };
         let total = self.stats.rejected(reason);
         match (reason, error) {
-            (RejectReason::WrongSource, _) => eprintln!(
+            (RejectReason::WrongSource, _) => stderr_line!(
                 "quadpipe-mocap: ignored a datagram from {source}: only {} is accepted ({total} so far, {held} not shown)",
                 self.settings.server
             ),
-            (_, Some(e)) => eprintln!(
+            (_, Some(e)) => stderr_line!(
                 "quadpipe-mocap: ignored a {} datagram from {source}: {e} ({total} so far, {held} not shown)",
                 reason.name()
             ),
-            (_, None) => eprintln!(
+            (_, None) => stderr_line!(
                 "quadpipe-mocap: ignored a {} datagram from {source} ({total} so far, {held} not shown)",
                 reason.name()
             ),
@@ -359,7 +360,7 @@ impl MocapDriver {
 
     fn report_suffix(&mut self, now_ns: u64, error: &NatNetError) {
         if let Some(held) = self.logs.suffix.allow(now_ns) {
-            eprintln!(
+            stderr_line!(
                 "quadpipe-mocap: frame tail after the rigid bodies is malformed ({error}); rigid bodies used ({} so far, {held} not shown)",
                 self.stats.suffix_errors
             );

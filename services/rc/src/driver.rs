@@ -10,6 +10,7 @@ use quadpipe_shared::process::RateLimit;
 use quadpipe_shared::process::{monotonic_ns, stopping};
 use quadpipe_shared::proto::spektrum::Resolution;
 use quadpipe_shared::reconnect::{LineStats, Reconnect};
+use quadpipe_shared::stderr_line;
 use serialport::{ClearBuffer, DataBits, FlowControl, Parity, SerialPort, StopBits, TTYPort};
 use std::io::{self, Read};
 use std::sync::atomic::AtomicBool;
@@ -90,7 +91,7 @@ impl Publishing {
             Err(e) => {
                 self.errors += 1;
                 if let Some(held) = self.log.allow(stamp_ns) {
-                    eprintln!("quadpipe-rc: publishing rc/input failed: {e} ({held} more not shown)");
+                    stderr_line!("quadpipe-rc: publishing rc/input failed: {e} ({held} more not shown)");
                 }
             }
         }
@@ -211,7 +212,7 @@ impl RcDriver {
             return;
         }
         if self.rejected_log.allow(now_ns).is_some() {
-            eprintln!(
+            stderr_line!(
                 "quadpipe-rc: dropped {} frame(s) that did not decode or were cut short ({rejected} in all); resynchronising on the next gap",
                 rejected - self.rejected_reported
             );

@@ -30,6 +30,7 @@ use quadpipe_shared::device_wait::{wait_for_device, DeviceWaitError};
 use quadpipe_shared::ipc;
 use quadpipe_shared::process::{self, EXIT_CONFIG, EXIT_RUNTIME};
 use quadpipe_shared::service::ServiceArgs;
+use quadpipe_shared::stderr_line;
 use std::ffi::OsString;
 use std::process::ExitCode;
 
@@ -60,7 +61,7 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
     match wait_for_device(NAME, &args.port, cfg.supervisor.device_wait(), &cfg.system_file, &stop) {
         Ok(()) => {}
         Err(e @ DeviceWaitError::Stopped { .. }) => {
-            eprintln!("{NAME}: {e}");
+            stderr_line!("{NAME}: {e}");
             process::notify_stopping();
             return ExitCode::SUCCESS;
         }
@@ -83,7 +84,7 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
     process::notify_stopping();
     match served {
         Ok(summary) => {
-            eprintln!("{NAME}: stopped: {summary}");
+            stderr_line!("{NAME}: stopped: {summary}");
             let json = serde_json::json!({
                 "servo": {
                     "published": summary.published,
@@ -101,6 +102,6 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
 }
 
 fn fail(code: u8, message: &dyn std::fmt::Display) -> ExitCode {
-    eprintln!("{NAME}: {message}");
+    stderr_line!("{NAME}: {message}");
     ExitCode::from(code)
 }

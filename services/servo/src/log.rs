@@ -6,6 +6,7 @@ use crate::error::OnPort;
 use quadpipe_shared::msg::{ServoState, SERVO_COUNT};
 use quadpipe_shared::proto::dynamixel::DecoderStats;
 use quadpipe_shared::proto::xl320::{HardwareError, MODEL_NUMBER};
+use quadpipe_shared::stderr_line;
 use std::fmt;
 
 /// Shortest time between two counters lines.
@@ -25,14 +26,14 @@ impl StderrLog {
     }
 
     pub fn event(&mut self, event: &DriverEvent<'_>) {
-        eprintln!("{PREFIX}: {}", Shown { event, port: &self.port });
+        stderr_line!("{PREFIX}: {}", Shown { event, port: &self.port });
     }
 
     /// Prints the counters line if one is due.
     pub fn counters(&mut self, now_ns: u64, line: &CountersLine<'_>) {
         if now_ns >= self.next_counters_ns {
             self.next_counters_ns = now_ns.saturating_add(COUNTERS_EVERY_NS);
-            eprintln!("{PREFIX}: {line}");
+            stderr_line!("{PREFIX}: {line}");
         }
     }
 }

@@ -12,6 +12,7 @@ use quadpipe_shared::ipc::{self, IpcError, Svc};
 use quadpipe_shared::msg::{ServoGoal, ServoStatus};
 use quadpipe_shared::process::{monotonic_ns, sleep_until_ns, stopping};
 use quadpipe_shared::reconnect::{LineStats, Reconnect};
+use quadpipe_shared::stderr_line;
 use std::fmt;
 use std::sync::atomic::AtomicBool;
 
@@ -98,7 +99,7 @@ pub fn serve<P: Port>(
             Ok(_) => summary.published += 1,
             Err(e) => {
                 if summary.publish_errors == 0 {
-                    eprintln!("quadpipe-servo: cannot publish servo/status: {e}");
+                    stderr_line!("quadpipe-servo: cannot publish servo/status: {e}");
                 }
                 summary.publish_errors += 1;
             }

@@ -20,6 +20,7 @@ use quadpipe_shared::ipc::{self, Bus, Svc};
 use quadpipe_shared::msg::{Event, FaultCommand, RcMode, SimTruth};
 use quadpipe_shared::process::{self, monotonic_ns, sleep_until_ns, stopping};
 use quadpipe_shared::service::{parse_args, ServiceArgs};
+use quadpipe_shared::stderr_line;
 use quadpipe_shared::values;
 use serde_json::json;
 use std::ffi::OsString;
@@ -62,7 +63,7 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
     match serve(&args) {
         Ok(()) => ExitCode::SUCCESS,
         Err((code, msg)) => {
-            eprintln!("quadpipe-sim: {msg}");
+            stderr_line!("quadpipe-sim: {msg}");
             ExitCode::from(code)
         }
     }
@@ -162,7 +163,7 @@ fn take_fault_commands(subscriber: &Subscriber<Svc, FaultCommand, ()>, held: &mu
         let Ok(Some(sample)) = subscriber.receive() else { break };
         let applied = held.apply(sample.origin().value(), sample.payload(), now_ns);
         slip |= applied == Applied::Slip { on: true };
-        eprintln!("quadpipe-sim: {applied}");
+        stderr_line!("quadpipe-sim: {applied}");
     }
     slip
 }
@@ -172,10 +173,10 @@ fn release_gone_senders(senders: &SenderCensus, held: &mut HeldFaults) {
     match senders.live() {
         Ok(live) => {
             for fault in held.release_all_but(&live) {
-                eprintln!("quadpipe-sim: fault {fault} released: the injector holding it is gone");
+                stderr_line!("quadpipe-sim: fault {fault} released: the injector holding it is gone");
             }
         }
-        Err(e) => eprintln!("quadpipe-sim: cannot tell whether fault injectors are alive: {e}"),
+        Err(e) => stderr_line!("quadpipe-sim: cannot tell whether fault injectors are alive: {e}"),
     }
 }
 
@@ -223,7 +224,7 @@ fn serve(args: &Args) -> Result<(), Failure> {
     if let Some(path) = &args.devices_file {
         write_devices_file(path, &devices.description)?;
     }
-    eprintln!(
+    stderr_line!(
         "quadpipe-sim: {} world, mission {}, serving {}",
         world_cfg.description,
         mission.name(),
@@ -324,7 +325,7 @@ fn run_world(
         let auto = devices::rc_mode(&world.rc_channels(), &cfg.rc) == RcMode::Auto;
         if auto && !flyaway && (!fence.contains(&truth.position_m) || truth.velocity_mps.z.abs() > max_vz) {
             flyaway = true;
-            eprintln!("quadpipe-sim: FLYAWAY at {:?} m, {:?} m/s", truth.position_m, truth.velocity_mps);
+            stderr_line!("quadpipe-sim: FLYAWAY at {:?} m, {:?} m/s", truth.position_m, truth.velocity_mps);
         }
         if now >= next_truth {
             next_truth += truth_period;

@@ -2,6 +2,7 @@
 //! shared and removing a segment holds it exclusive, so no segment is removed between a process
 //! opening it and that process's node becoming alive (which is when the remover would see it).
 
+use crate::stderr_line;
 use std::fs::{File, OpenOptions};
 use std::os::fd::AsRawFd;
 use std::os::unix::fs::PermissionsExt;
@@ -71,7 +72,7 @@ fn open_lock_file() -> Option<File> {
         Err(e) => {
             static WARNED: AtomicBool = AtomicBool::new(false);
             if !WARNED.swap(true, Ordering::Relaxed) {
-                eprintln!(
+                stderr_line!(
                     "warning: cannot open {LOCK_PATH} ({e}): nodes are created unlocked and no instance's \
                      global segment is removed (make the file readable by this user, or remove it)"
                 );
