@@ -498,25 +498,28 @@ pub type NewestReceived<T, const N: usize> = NewestSamples<T, UniquePublisherId,
 /// Takes every waiting sample (up to `max_total`), accounts each in `tracker` and pushes it into
 /// `into`, which keeps the newest (and each publisher's newest: iceoryx2 hands out one
 /// publisher's waiting samples before the next one's, and in a flood from one the latest real
-/// sample must survive). The samples it evicts to make room count as overflow.
+/// sample must survive). The samples it evicts to make room count as overflow, and each is
+/// handed to `evicted`.
 pub fn drain_tracked<T: Payload + Stamped, const N: usize>(
     subscriber: &Subscriber<Svc, T, ()>,
     into: &mut NewestReceived<T, N>,
     max_total: usize,
     tracker: &mut SeqTracker,
+    mut evicted: impl FnMut(T),
 ) {
-    let evicted_before = into.evicted();
     for _ in 0..max_total {
         match subscriber.receive() {
             Ok(Some(sample)) => {
                 let payload = *sample.payload();
                 tracker.note(sample.origin(), payload.seq());
-                into.push(sample.origin(), payload);
+                if let Some(dropped) = into.push(sample.origin(), payload) {
+                    tracker.overflowed += 1;
+                    evicted(dropped);
+                }
             }
             Ok(None) | Err(_) => break,
         }
     }
-    tracker.overflowed += into.evicted() - evicted_before;
 }
 
 /// What [`remove_instance_residue`] did.
@@ -796,12 +799,14 @@ mod tests {
             }
             let mut kept = NewestReceived::<PoseSample, 32>::default();
             let mut tracker = SeqTracker::default();
-            drain_tracked(&subscriber, &mut kept, 256, &mut tracker);
+            let mut evicted = Vec::new();
+            drain_tracked(&subscriber, &mut kept, 256, &mut tracker, |p| evicted.push(p.seq));
             let mut seqs: Vec<u64> = kept.as_slice().iter().map(|p| p.seq).collect();
             seqs.sort();
             let newest_flood: Vec<u64> = (10..=40).collect();
             assert_eq!(seqs, [newest_flood.as_slice(), &[1000]].concat(), "real first: {real_connects_first}");
             assert_eq!((tracker.received, tracker.overflowed), (41, 9));
+            assert_eq!(evicted, (1..=9).collect::<Vec<u64>>(), "the flood's oldest, each handed back");
         }
     }
 

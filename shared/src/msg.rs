@@ -372,6 +372,10 @@ pub enum TuneResult {
     RejectedMinAboveMax = 5,
     /// The output range left the PID's base (where its output rests) outside it.
     RejectedRangeExcludesBase = 6,
+    /// Not looked at: more commands arrived for one cycle than it takes
+    /// ([`crate::pipeline::MAX_TUNES_PER_CYCLE`]), and this was among the oldest. Answered by
+    /// control's input stage, not by the core.
+    DroppedOverflow = 7,
 }
 
 impl TuneResult {
@@ -384,6 +388,7 @@ impl TuneResult {
             4 => Some(TuneResult::RejectedOutOfBounds),
             5 => Some(TuneResult::RejectedMinAboveMax),
             6 => Some(TuneResult::RejectedRangeExcludesBase),
+            7 => Some(TuneResult::DroppedOverflow),
             _ => None,
         }
     }
@@ -398,6 +403,9 @@ impl TuneResult {
             TuneResult::RejectedMinAboveMax => "rejected: min_us is above max_us",
             TuneResult::RejectedRangeExcludesBase => {
                 "rejected: the output range min_us..max_us does not contain the PID's base"
+            }
+            TuneResult::DroppedOverflow => {
+                "not applied: more tune commands arrived together than control takes in one cycle; send it again"
             }
         }
     }

@@ -49,19 +49,21 @@ impl<T: Copy + Default, O: Copy, const N: usize> Default for NewestSamples<T, O,
 
 impl<T: Copy, O: Copy + PartialEq, const N: usize> NewestSamples<T, O, N> {
     /// Takes `sample` from `origin`; when full, evicts the oldest sample taken that is not
-    /// another protected publisher's newest.
-    pub fn push(&mut self, origin: O, sample: T) {
+    /// another protected publisher's newest, and hands it back.
+    pub fn push(&mut self, origin: O, sample: T) -> Option<T> {
         self.pushes += 1;
         let taken = Taken { origin, push: self.pushes };
         self.protect(taken);
-        let slot = if self.len < N {
+        let (slot, evicted) = if self.len < N {
             self.len += 1;
-            self.len - 1
+            (self.len - 1, None)
         } else {
-            self.evict_oldest_unprotected()
+            let (slot, evicted) = self.evict_oldest_unprotected();
+            (slot, Some(evicted))
         };
         self.samples[slot] = sample;
         self.taken[slot] = Some(taken);
+        evicted
     }
 
     /// Records `taken` as its publisher's newest: in that publisher's entry, else a free one,
@@ -82,21 +84,22 @@ impl<T: Copy, O: Copy + PartialEq, const N: usize> NewestSamples<T, O, N> {
     }
 
     /// Drops the oldest sample that is not a protected publisher's newest, keeping the others
-    /// in the order taken; answers the slot freed, now the ring's newest.
-    fn evict_oldest_unprotected(&mut self) -> usize {
+    /// in the order taken; answers the slot freed, now the ring's newest, and the sample dropped.
+    fn evict_oldest_unprotected(&mut self) -> (usize, T) {
         let oldest = self.oldest;
         let at = |k: usize| (oldest + k) % N;
         // The pushing publisher's entry already names the sample being pushed, so at most
         // PROTECTED_PUBLISHERS - 1 samples here are protected, and one of the first
         // PROTECTED_PUBLISHERS is not.
         let victim = (0..N).find(|&k| !self.is_protected(at(k))).unwrap_or(0);
+        let dropped = self.samples[at(victim)];
         for k in (0..victim).rev() {
             self.samples[at(k + 1)] = self.samples[at(k)];
             self.taken[at(k + 1)] = self.taken[at(k)];
         }
         self.oldest = at(1);
         self.evicted += 1;
-        oldest
+        (oldest, dropped)
     }
 
     /// The samples kept, in no particular order until sorted.
@@ -207,18 +210,17 @@ mod tests {
     #[test]
     fn without_protected_samples_in_the_way_the_oldest_taken_goes_first() {
         let mut buf = NewestSamples::<Sample, u8, 4>::default();
-        buf.push(0, (0, 1));
-        buf.push(0, (0, 2));
-        buf.push(1, (1, 1));
-        buf.push(1, (1, 2));
-        // (0, 1) is the oldest and not 0's newest.
-        buf.push(2, (2, 1));
+        for (publisher, seq) in [(0, 1), (0, 2), (1, 1), (1, 2)] {
+            assert_eq!(buf.push(publisher, (publisher, seq)), None, "room for it");
+        }
+        // (0, 1) is the oldest and not 0's newest: it goes, and is handed back.
+        assert_eq!(buf.push(2, (2, 1)), Some((0, 1)));
         assert_eq!(sorted(&buf), [(0, 2), (1, 1), (1, 2), (2, 1)]);
         // (0, 2) is 0's newest; (1, 1) is the oldest that is not.
-        buf.push(1, (1, 3));
+        assert_eq!(buf.push(1, (1, 3)), Some((1, 1)));
         assert_eq!(sorted(&buf), [(0, 2), (1, 2), (1, 3), (2, 1)]);
         // Now (1, 2) is no longer 1's newest.
-        buf.push(2, (2, 2));
+        assert_eq!(buf.push(2, (2, 2)), Some((1, 2)));
         assert_eq!(sorted(&buf), [(0, 2), (1, 3), (2, 1), (2, 2)]);
     }
 

@@ -8,7 +8,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use quadpipe_shared::config::Config;
 use quadpipe_shared::ipc::{self, Bus, IpcError, Loan, NewestReceived, SeqTracker, Svc};
 use quadpipe_shared::msg::{
-    PoseSample, PwmCommand, RcSample, ServoGoal, ServoStatus, Telemetry, TuneAnswer, TuneCommand,
+    PidAxis, PidGains, PoseSample, PwmCommand, RcSample, ServoGoal, ServoStatus, Telemetry, TuneAnswer, TuneCommand,
+    TuneResult,
 };
 use quadpipe_shared::pipeline::{MAX_SAMPLES_PER_CYCLE, MAX_TUNES_PER_CYCLE};
 use quadpipe_shared::process::monotonic_ns;
@@ -78,8 +79,12 @@ pub struct Traffic {
     /// Samples published: pwm, servo_goal, telemetry.
     pub published: [u64; 3],
     /// Answers to tune commands, one per command taken, each published on
-    /// `control/tune_result` (one that fails counts in `publish_errors` too).
+    /// `control/tune_result` (one that fails counts in `publish_errors` too); those dropped as
+    /// overflow are answered as such.
     pub tune_answers: u64,
+    /// Tune commands dropped as overflow beyond what a cycle can answer as dropped
+    /// ([`DROPPED_TUNES_ANSWERED`]): left without an answer.
+    pub tune_unanswered: u64,
     pub publish_errors: u64,
 }
 
@@ -238,13 +243,12 @@ impl ControlLoop {
 
     fn drain_inputs(&mut self) {
         let (t, b, p) = (&mut self.traffic, &mut self.inputs, &self.ports);
-        ipc::drain_tracked(&p.pose, &mut b.poses, DRAIN_LIMIT, &mut t.inputs[0]);
-        ipc::drain_tracked(&p.rc, &mut b.rc, DRAIN_LIMIT, &mut t.inputs[1]);
-        ipc::drain_tracked(&p.servo, &mut b.servo, DRAIN_LIMIT, &mut t.inputs[2]);
-        // Every tune command is answered, so none may be evicted: what a cycle has no room for
-        // waits in its publisher's queue for the next cycle.
-        let tune_room = MAX_TUNES_PER_CYCLE - b.tune.len();
-        ipc::drain_tracked(&p.tune, &mut b.tune, tune_room, &mut t.inputs[3]);
+        ipc::drain_tracked(&p.pose, &mut b.poses, DRAIN_LIMIT, &mut t.inputs[0], |_| {});
+        ipc::drain_tracked(&p.rc, &mut b.rc, DRAIN_LIMIT, &mut t.inputs[1], |_| {});
+        ipc::drain_tracked(&p.servo, &mut b.servo, DRAIN_LIMIT, &mut t.inputs[2], |_| {});
+        // Every tune command gets an answer: those the cycle has no room for, as dropped.
+        let dropped = &mut b.dropped_tunes;
+        ipc::drain_tracked(&p.tune, &mut b.tune, DRAIN_LIMIT, &mut t.inputs[3], |command| dropped.push(command));
     }
 
     /// Runs one cycle that was scheduled to start at `scheduled_ns` and woke at `wake_ns`.
@@ -317,13 +321,69 @@ impl ControlLoop {
 impl ControlLoop {
     fn publish_tune_answers(&mut self) {
         let t = &mut self.traffic;
-        for answer in self.pipeline.tune_answers().as_slice() {
+        let gains = &self.pipeline.outputs().telemetry.gains;
+        let dropped = &mut self.inputs.dropped_tunes;
+        let answers = self.pipeline.tune_answers().as_slice().iter().copied();
+        for answer in answers.chain(dropped.as_slice().iter().map(|c| dropped_answer(c, gains))) {
             t.tune_answers += 1;
-            let answer = TuneAnswer { stamp_ns: monotonic_ns(), seq: t.tune_answers, ..*answer };
+            let answer = TuneAnswer { stamp_ns: monotonic_ns(), seq: t.tune_answers, ..answer };
             if ipc::publish(&self.ports.tune_result, &answer).is_err() {
                 t.publish_errors += 1;
             }
         }
+        t.tune_unanswered += dropped.unanswered;
+        dropped.clear();
+    }
+}
+
+/// The answer to a tune command dropped as overflow: not looked at, the axis's gains unchanged.
+fn dropped_answer(command: &TuneCommand, gains: &[PidGains; 4]) -> TuneAnswer {
+    let in_force = PidAxis::from_u8(command.axis).map_or_else(PidGains::default, |axis| gains[axis as usize]);
+    TuneAnswer {
+        request_id: command.request_id,
+        axis: command.axis,
+        result: TuneResult::DroppedOverflow as u8,
+        gains: in_force,
+        ..TuneAnswer::default()
+    }
+}
+
+/// Most tune commands answered as dropped in one cycle: what every publisher's whole queue
+/// holds (a publisher cannot have more waiting), twice over for the warm-up's drains.
+pub const DROPPED_TUNES_ANSWERED: usize = 2 * ipc::TUNE.buffer * ipc::TUNE.max_publishers;
+
+/// The tune commands of a cycle dropped as overflow, to be answered after its outputs.
+struct DroppedTunes {
+    commands: [TuneCommand; DROPPED_TUNES_ANSWERED],
+    len: usize,
+    /// Dropped beyond `commands`' room.
+    unanswered: u64,
+}
+
+impl Default for DroppedTunes {
+    fn default() -> Self {
+        Self { commands: [TuneCommand::default(); DROPPED_TUNES_ANSWERED], len: 0, unanswered: 0 }
+    }
+}
+
+impl DroppedTunes {
+    fn push(&mut self, command: TuneCommand) {
+        match self.commands.get_mut(self.len) {
+            Some(slot) => {
+                *slot = command;
+                self.len += 1;
+            }
+            None => self.unanswered += 1,
+        }
+    }
+
+    fn as_slice(&self) -> &[TuneCommand] {
+        &self.commands[..self.len]
+    }
+
+    fn clear(&mut self) {
+        self.len = 0;
+        self.unanswered = 0;
     }
 }
 
@@ -334,6 +394,7 @@ struct InputBuffers {
     rc: NewestReceived<RcSample, MAX_SAMPLES_PER_CYCLE>,
     servo: NewestReceived<ServoStatus, MAX_SAMPLES_PER_CYCLE>,
     tune: NewestReceived<TuneCommand, MAX_TUNES_PER_CYCLE>,
+    dropped_tunes: DroppedTunes,
 }
 
 impl InputBuffers {
@@ -542,30 +603,34 @@ mod tests {
     }
 
     #[test]
-    fn tune_commands_beyond_a_cycles_room_wait_for_the_next_cycle_and_are_all_answered() {
+    fn tune_commands_beyond_a_cycles_room_are_answered_as_dropped_in_the_same_cycle() {
         with_control_loop("cyroom", |control, feed| {
             let answers = feed.subscriber(&ipc::TUNE_RESULT).unwrap();
-            let senders = [feed.publisher(&ipc::TUNE).unwrap(), feed.publisher(&ipc::TUNE).unwrap()];
+            // A flood fills its publisher's whole queue; a tuner beside it sends four.
+            let (flood, tuner) = (feed.publisher(&ipc::TUNE).unwrap(), feed.publisher(&ipc::TUNE).unwrap());
             let now = monotonic_ns();
-            let sent = MAX_TUNES_PER_CYCLE + 4;
-            for request_id in 1..=sent as u64 {
-                let seq = request_id.div_ceil(2); // each sender its own sequence
+            let sent = ipc::TUNE.buffer as u64 + 4;
+            for request_id in 1..=sent {
+                let from_flood = request_id <= ipc::TUNE.buffer as u64;
+                let seq = if from_flood { request_id } else { request_id - ipc::TUNE.buffer as u64 };
                 let command =
                     TuneCommand { stamp_ns: now - 10_000 + request_id, seq, request_id, ..TuneCommand::default() };
-                ipc::publish(&senders[request_id as usize % 2], &command).unwrap();
+                ipc::publish(if from_flood { &flood } else { &tuner }, &command).unwrap();
             }
-            let mut answered = Vec::new();
-            for cycle in 0..2 {
-                control.run_cycle(now + cycle * 1_000_000, now + cycle * 1_000_000);
-                let mut got = [TuneAnswer::default(); 2 * MAX_TUNES_PER_CYCLE];
-                let (n, _) = ipc::drain(&answers, &mut got, 2 * MAX_TUNES_PER_CYCLE);
-                answered.push(got[..n].iter().map(|a| a.request_id).collect::<Vec<_>>());
-            }
-            assert_eq!(answered[0].len(), MAX_TUNES_PER_CYCLE, "a full cycle: {answered:?}");
-            let mut all: Vec<u64> = answered.concat();
-            all.sort_unstable();
-            assert_eq!(all, (1..=sent as u64).collect::<Vec<_>>(), "each command answered once");
-            assert_eq!(control.traffic.inputs[3].overflowed, 0);
+            control.run_cycle(now, now);
+            let mut got = [TuneAnswer::default(); 32];
+            let (n, _) = ipc::drain(&answers, &mut got, 32);
+            let mut answered: Vec<u64> = got[..n].iter().map(|a| a.request_id).collect();
+            answered.sort_unstable();
+            assert_eq!(answered, (1..=sent).collect::<Vec<_>>(), "each command answered once, in its cycle");
+            let dropped = |a: &&TuneAnswer| a.result == TuneResult::DroppedOverflow as u8;
+            let mut dropped_ids: Vec<u64> = got[..n].iter().filter(dropped).map(|a| a.request_id).collect();
+            dropped_ids.sort_unstable();
+            let dropped_count = sent - MAX_TUNES_PER_CYCLE as u64;
+            assert_eq!(dropped_ids, (1..=dropped_count).collect::<Vec<_>>(), "the oldest taken are dropped");
+            assert_eq!(control.traffic.inputs[3].overflowed, dropped_count);
+            assert_eq!(control.traffic.tune_unanswered, 0);
+            assert_eq!(control.pipeline.outputs().telemetry.tune_request_id, sent, "the newest applies last");
         });
     }
 

@@ -40,6 +40,7 @@ pub fn tune_result_name(code: u8) -> &'static str {
         Some(TuneResult::RejectedOutOfBounds) => "rejected_out_of_bounds",
         Some(TuneResult::RejectedMinAboveMax) => "rejected_min_above_max",
         Some(TuneResult::RejectedRangeExcludesBase) => "rejected_range_excludes_base",
+        Some(TuneResult::DroppedOverflow) => "dropped_overflow",
         None => "unknown",
     }
 }
@@ -184,8 +185,8 @@ pub(crate) fn run(ports: &mut TunePorts, ctx: &RunContext) -> Result<InjectRepor
     report.problems.extend(acks.problems);
     if report.tune_unacknowledged > 0 {
         report.problems.push(format!(
-            "{} of {} tune commands got no answer from control within {} s of the last (is control running? it \
-             takes at most {MAX_TUNES_PER_CYCLE} tune commands per cycle and drops the rest as input overflow)",
+            "{} of {} tune commands got no answer from control within {} s of the last (is control running? a \
+             command beyond control's {MAX_TUNES_PER_CYCLE} a cycle is answered as dropped, not left unanswered)",
             report.tune_unacknowledged,
             report.published,
             ACK_TIMEOUT_NS as f64 * 1e-9
