@@ -32,18 +32,23 @@ pub mod test_support;
 pub mod values;
 
 pub use config::{Config, ConfigError};
+pub use pipeline::{Inputs, Outputs, Pipeline};
 
-/// `crate::stderr_line!` that never panics: a service whose stderr is gone (the supervisor reading it
-/// killed, a terminal closed) goes on flying and still stops cleanly, where `crate::stderr_line!` would
-/// panic at its next line.
+/// `eprintln!` that never panics: a service whose stderr is gone (the supervisor reading it
+/// killed, a terminal closed) goes on flying and still stops cleanly, where `eprintln!` would
+/// panic at its next line. In unit tests it is `eprintln!`, whose output the test harness
+/// captures.
 #[macro_export]
 macro_rules! stderr_line {
     ($($arg:tt)*) => {{
-        use ::std::io::Write as _;
-        let _ = ::std::writeln!(::std::io::stderr(), $($arg)*);
+        if cfg!(test) {
+            ::std::eprintln!($($arg)*);
+        } else {
+            use ::std::io::Write as _;
+            let _ = ::std::writeln!(::std::io::stderr(), $($arg)*);
+        }
     }};
 }
-pub use pipeline::{Inputs, Outputs, Pipeline};
 
 /// Nanoseconds per second, for converting monotonic stamps.
 pub const NS_PER_S: f64 = 1e9;

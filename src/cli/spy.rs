@@ -26,7 +26,7 @@ pub struct SpyArgs {
     #[arg(long, value_parser = Number::run_seconds().hint(UNTIL_STOPPED))]
     seconds: Option<f64>,
     /// Print every sample of this topic (e.g. mocap/pose) as it arrives; if the topic has not
-    /// appeared by the end (`--seconds`), the spy fails (exit 1).
+    /// appeared by the end of the run (`--seconds`, Ctrl-C), the spy fails (exit 1).
     #[arg(long, value_name = "TOPIC")]
     echo: Option<String>,
     /// At the end, one line of JSON with each topic's totals (instead of the tables).
