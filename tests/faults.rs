@@ -88,21 +88,40 @@ fn longest_gap_between_cycles_ns(s: &Value) -> f64 {
 }
 
 /// How many real poses may be rejected as stale beside the injected ones: none, unless the host
-/// held control up for longer than the pose timeout (seen: ~100 ms stalls of control's CPU on
-/// 2026-12-24), when the poses that waited in its queue past the timeout are stale on arrival.
-/// At most the stream's poses in all the cycles skipped after late wake-ups, and one more per
-/// stall at the edges.
+/// held up control or the mocap driver for about the pose timeout or longer.
+/// - Control held up (seen: ~100 ms stalls of control's CPU on 2026-12-24): the poses that waited
+///   in its queue past the timeout are stale on arrival; at most the stream's poses in all the
+///   cycles skipped after late wake-ups, and one more per stall at the edges.
+/// - The driver's CPU held up (its steal time, in `host_steal`): the driver stamps a frame when
+///   the kernel took it in, so frames that waited in its socket through the stall are as old on
+///   arrival; at most the stream's frames over all the time stolen from the other CPUs, and one
+///   more.
 fn real_poses_gone_stale_at_most(s: &Value) -> u64 {
     let cfg = quadpipe_shared::config::Config::load_default().expect("default config");
     let timeout_ns = quadpipe_shared::s_to_ns(cfg.failsafe.pose_timeout_s) as f64;
-    if longest_gap_between_cycles_ns(s) <= timeout_ns {
-        return 0;
-    }
     let pose_rate_hz = cfg.load_world().expect("standard world").mocap.rate_hz;
-    let skipped = s["skipped_cycles"].as_f64().unwrap_or_else(|| panic!("no skipped_cycles: {s}"));
-    let stalled_s = skipped * cfg.period_ns() as f64 * 1e-9;
-    let stalls_at_most = 1.0 + skipped * cfg.period_ns() as f64 / timeout_ns;
-    (stalled_s * pose_rate_hz + stalls_at_most).ceil() as u64
+    let held_up_control = if longest_gap_between_cycles_ns(s) <= timeout_ns {
+        0
+    } else {
+        let skipped = s["skipped_cycles"].as_f64().unwrap_or_else(|| panic!("no skipped_cycles: {s}"));
+        let stalled_s = skipped * cfg.period_ns() as f64 * 1e-9;
+        let stalls_at_most = 1.0 + skipped * cfg.period_ns() as f64 / timeout_ns;
+        (stalled_s * pose_rate_hz + stalls_at_most).ceil() as u64
+    };
+    let by_cpu = s["host_steal"]["ms_by_cpu"].as_object().unwrap_or_else(|| panic!("no host_steal: {s}"));
+    let stolen_elsewhere_ms: f64 = by_cpu
+        .iter()
+        .filter(|(cpu, _)| **cpu != cfg.control_loop.cpu.to_string())
+        .map(|(_, ms)| ms.as_f64().unwrap_or(f64::INFINITY))
+        .sum();
+    // A frame also waits up to a period for control's next cycle.
+    let frame_wait_ms = cfg.period_ns() as f64 * 1e-6;
+    let held_up_driver = if stolen_elsewhere_ms + frame_wait_ms < timeout_ns * 1e-6 {
+        0
+    } else {
+        (stolen_elsewhere_ms * 1e-3 * pose_rate_hz).ceil() as u64 + 1
+    };
+    held_up_control + held_up_driver
 }
 
 /// How long after an injection ends its effects may still show: a returning pose is trusted
@@ -158,8 +177,10 @@ fn bad_samples_are_all_dropped_and_counted_and_the_flight_never_notices() {
     assert!(
         (stale_injected..=stale_allowed).contains(&stale),
         "pose_stale {stale} against pose-stale {stale_injected} (at most {stale_allowed} with the real poses a stall \
-         of control left waiting; longest gap between cycles {} ms): rejected {}, failsafe events {}",
+         of control or of the driver left waiting; longest gap between cycles {} ms, host steal {}): rejected {}, \
+         failsafe events {}",
         longest_gap_between_cycles_ns(&s) * 1e-6,
+        s["host_steal"],
         s["rejected"],
         s["failsafe_events"]
     );
