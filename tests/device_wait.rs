@@ -50,6 +50,16 @@ impl Driver {
     }
 }
 
+/// A copy of the repository's configuration, in a directory named after `test`, whose serial
+/// drivers wait 0.3 s for their device.
+fn config_waiting_0_3_s(test: &str) -> PathBuf {
+    let config = temp_config_dir(test).join("default.toml");
+    let text = std::fs::read_to_string(&config).unwrap();
+    assert!(text.contains("device_wait_s = 5.0"), "config/default.toml changed: mend this test");
+    std::fs::write(&config, text.replace("device_wait_s = 5.0", "device_wait_s = 0.3")).unwrap();
+    config
+}
+
 fn found(lines: &[String], needle: &str) -> bool {
     lines.last().is_some_and(|l| l.contains(needle))
 }
@@ -94,11 +104,7 @@ fn a_serial_driver_started_before_its_device_serves_once_the_device_appears() {
 
 #[test]
 fn a_device_that_never_appears_fails_the_driver_naming_the_path_and_the_key() {
-    let dir = temp_config_dir("devicewait");
-    let config = dir.join("default.toml");
-    let text = std::fs::read_to_string(&config).unwrap();
-    assert!(text.contains("device_wait_s = 5.0"), "config/default.toml changed: mend this test");
-    std::fs::write(&config, text.replace("device_wait_s = 5.0", "device_wait_s = 0.3")).unwrap();
+    let config = config_waiting_0_3_s("devicewait");
     for (name, binary) in SERIAL_DRIVERS {
         let device = absent_device(&format!("never-{name}"));
         let inst = instance(&format!("dn{}", &name["quadpipe-".len()..]));
@@ -122,10 +128,7 @@ fn a_device_that_never_appears_fails_the_driver_naming_the_path_and_the_key() {
 
 #[test]
 fn a_driver_whose_device_never_appears_with_its_stderr_gone_still_exits_with_its_own_code() {
-    let dir = temp_config_dir("devicewaitgone");
-    let config = dir.join("default.toml");
-    let text = std::fs::read_to_string(&config).unwrap();
-    std::fs::write(&config, text.replace("device_wait_s = 5.0", "device_wait_s = 0.3")).unwrap();
+    let config = config_waiting_0_3_s("devicewaitgone");
     for (name, binary) in SERIAL_DRIVERS {
         let device = absent_device(&format!("gone-{name}"));
         let inst = instance(&format!("dg{}", &name["quadpipe-".len()..]));
@@ -146,10 +149,7 @@ fn a_device_this_user_may_not_use_is_waited_for_and_then_named_as_such() {
         eprintln!("skipped: needs root, to run the driver as another user");
         return;
     }
-    let dir = temp_config_dir("devicemode");
-    let config = dir.join("default.toml");
-    let text = std::fs::read_to_string(&config).unwrap();
-    std::fs::write(&config, text.replace("device_wait_s = 5.0", "device_wait_s = 0.3")).unwrap();
+    let config = config_waiting_0_3_s("devicemode");
     // The node as the kernel makes it, before udev gives it its group: root's alone.
     let device = absent_device("mode");
     std::fs::write(&device, b"").unwrap();
