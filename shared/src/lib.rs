@@ -50,6 +50,35 @@ macro_rules! stderr_line {
     }};
 }
 
+/// `println!` that never panics: a one-shot command whose reader went away (`quadpipe report
+/// F | head -1`, a terminal closed) finishes its work and exits with its own code, where
+/// `println!` would end it with a panic's at its next line. In unit tests it is `println!`,
+/// whose output the test harness captures.
+#[macro_export]
+macro_rules! stdout_line {
+    ($($arg:tt)*) => {{
+        if cfg!(test) {
+            ::std::println!($($arg)*);
+        } else {
+            use ::std::io::Write as _;
+            let _ = ::std::writeln!(::std::io::stdout(), $($arg)*);
+        }
+    }};
+}
+
+/// `print!` that never panics, as [`stdout_line!`] is to `println!`.
+#[macro_export]
+macro_rules! stdout_text {
+    ($($arg:tt)*) => {{
+        if cfg!(test) {
+            ::std::print!($($arg)*);
+        } else {
+            use ::std::io::Write as _;
+            let _ = ::std::write!(::std::io::stdout(), $($arg)*);
+        }
+    }};
+}
+
 /// Nanoseconds per second, for converting monotonic stamps.
 pub const NS_PER_S: f64 = 1e9;
 

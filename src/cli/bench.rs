@@ -6,8 +6,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use quadpipe_control::bench;
 use quadpipe_shared::cpus::{confine_this_thread, cpus_allowed_now_except};
 use quadpipe_shared::host_steal::StealMeter;
-use quadpipe_shared::stderr_line;
 use quadpipe_shared::values::{Number, Whole};
+use quadpipe_shared::{stderr_line, stdout_line};
 use quadpipe_shared::{Config, ConfigError};
 use serde_json::Value;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -135,7 +135,7 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             if *json {
                 print_json(&v);
             } else {
-                println!("Pipeline::step, {} steps of {} replayed:", v["steps"], v["mission"]);
+                stdout_line!("Pipeline::step, {} steps of {} replayed:", v["steps"], v["mission"]);
                 header();
                 row("step", &v["step"]);
             }
@@ -309,7 +309,7 @@ fn us(ns: &Value) -> f64 {
 
 fn row(name: &str, h: &Value) {
     let us = |k: &str| us(&h[k]);
-    println!(
+    stdout_line!(
         "  {name:<21} {:>9} {:>9.2} {:>9.2} {:>9.2} {:>10.2}",
         h["count"].as_u64().unwrap_or(0),
         us("p50_ns"),
@@ -320,24 +320,25 @@ fn row(name: &str, h: &Value) {
 }
 
 fn header() {
-    println!("  {:<21} {:>9} {:>9} {:>9} {:>9} {:>10}", "", "count", "p50 us", "p99 us", "p99.9 us", "max us");
+    stdout_line!("  {:<21} {:>9} {:>9} {:>9} {:>9} {:>10}", "", "count", "p50 us", "p99 us", "p99.9 us", "max us");
 }
 
 fn print_loop(v: &Value) {
-    println!("wake lateness, {} cycles each:", v["cycles"]);
+    stdout_line!("wake lateness, {} cycles each:", v["cycles"]);
     header();
     row("control", &v["control"]);
     row("bare", &v["bare"]);
-    println!("  p99 ratio control/bare: {:.3}", v["p99_ratio"].as_f64().unwrap_or(0.0));
-    println!(
+    stdout_line!("  p99 ratio control/bare: {:.3}", v["p99_ratio"].as_f64().unwrap_or(0.0));
+    stdout_line!(
         "  late by more than {} us: control {}, bare {}",
         v["deadline_ns"].as_u64().unwrap_or(0) / 1000,
         v["control_misses"],
         v["bare_misses"]
     );
-    println!(
+    stdout_line!(
         "  late by more than 1 us: control {}, bare {} (p99 lies in this tail only when it holds over 1 % of cycles)",
-        v["control_late_over_1us"], v["bare_late_over_1us"]
+        v["control_late_over_1us"],
+        v["bare_late_over_1us"]
     );
     let pairs = |key: &str, what: &str| {
         let p = &v[key];
@@ -349,8 +350,8 @@ fn print_loop(v: &Value) {
             p["order_noise_95"].as_f64().unwrap_or(0.0)
         )
     };
-    println!("  late by more than 1 us, control − bare: {}", pairs("late_over_1us_pairs", "was late"));
-    println!("  missed, control − bare: {}", pairs("miss_pairs", "missed"));
+    stdout_line!("  late by more than 1 us, control − bare: {}", pairs("late_over_1us_pairs", "was late"));
+    stdout_line!("  missed, control − bare: {}", pairs("miss_pairs", "missed"));
     let t = &v["misses_target"];
     let verdict = match (t["met"].as_bool(), t["inside_order_noise"].as_bool()) {
         (Some(true), _) => "met".to_string(),
@@ -360,22 +361,22 @@ fn print_loop(v: &Value) {
         ),
         _ => "not met: control misses more than the random order explains".to_string(),
     };
-    println!(
+    stdout_line!(
         "  misses target (excess ≤ {:.1}, 0.01 % of cycles): {verdict}",
         t["allowed_excess"].as_f64().unwrap_or(0.0)
     );
-    println!("  what the late cycles were doing at the deadline (late / missed):");
+    stdout_line!("  what the late cycles were doing at the deadline (late / missed):");
     for cause in ["timer_woke_after_deadline", "early_work_ended_after_deadline", "interrupted_in_the_last_spin"] {
         let of = |side: &str| {
             let c = &v[format!("{side}_late_causes")][cause];
             format!("{} / {}", c["late"], c["missed"])
         };
-        println!("    {:<33} control {:<12} bare {}", cause.replace('_', " "), of("control"), of("bare"));
+        stdout_line!("    {:<33} control {:<12} bare {}", cause.replace('_', " "), of("control"), of("bare"));
     }
 }
 
 fn print_noise(v: &Value) {
-    println!(
+    stdout_line!(
         "interruptions of {} longer than {} ns in {} s of spinning: {:.0} per second, {:.2} % of the time",
         v["cpu"].as_u64().map_or("an unpinned thread".to_string(), |cpu| format!("CPU {cpu}")),
         v["threshold_ns"],
@@ -385,18 +386,20 @@ fn print_noise(v: &Value) {
     );
     header();
     row("length", &v["interruptions"]);
-    println!("  chance that a stage of this length is interrupted:");
+    stdout_line!("  chance that a stage of this length is interrupted:");
     for w in quadpipe_control::noise::WINDOWS_NS {
         let p = v["window_hit_probability"][w.to_string()].as_f64().unwrap_or(0.0);
-        println!("  {:>6.0} us  {:>6.2} %", w as f64 / 1000.0, 100.0 * p);
+        stdout_line!("  {:>6.0} us  {:>6.2} %", w as f64 / 1000.0, 100.0 * p);
     }
-    println!("  (above 1 %, that stage's p99 is set by the machine, not by the code)");
+    stdout_line!("  (above 1 %, that stage's p99 is set by the machine, not by the code)");
 }
 
 fn print_ipc(v: &Value) {
-    println!(
+    stdout_line!(
         "one-way hop of a {}-byte pose sample, {} messages each, one every {} us:",
-        v["payload_bytes"], v["messages"], v["gap_us"]
+        v["payload_bytes"],
+        v["messages"],
+        v["gap_us"]
     );
     header();
     for name in bench::IPC_TRANSPORTS {
@@ -404,20 +407,20 @@ fn print_ipc(v: &Value) {
     }
     match v["loan_ahead_us"].as_f64() {
         Some(lead) if lead > 0.0 => {
-            println!("  iceoryx2: its sample loaned {lead} us before it is due, as the mocap driver does")
+            stdout_line!("  iceoryx2: its sample loaned {lead} us before it is due, as the mocap driver does")
         }
-        _ => println!("  iceoryx2: its sample loaned when it is sent (no loan ahead at this gap)"),
+        _ => stdout_line!("  iceoryx2: its sample loaned when it is sent (no loan ahead at this gap)"),
     }
-    println!("  iceoryx2_blackboard: the pose as the newest value of a blackboard entry (nothing queues; what a reader of the newest sample needs)");
-    println!("  floor: the pose through one slot of shared memory, no transport (the least any shared-memory hop costs here)");
+    stdout_line!("  iceoryx2_blackboard: the pose as the newest value of a blackboard entry (nothing queues; what a reader of the newest sample needs)");
+    stdout_line!("  floor: the pose through one slot of shared memory, no transport (the least any shared-memory hop costs here)");
     if v["cpu_dma_latency_zero"].as_bool() == Some(true) {
-        println!("  /dev/cpu_dma_latency held at 0 through the run, as control holds it through `up`");
+        stdout_line!("  /dev/cpu_dma_latency held at 0 through the run, as control holds it through `up`");
     }
-    println!("  the sender's send call (stamp → returned; a socket's returns after waking the receiver):");
+    stdout_line!("  the sender's send call (stamp → returned; a socket's returns after waking the receiver):");
     for name in bench::IPC_TRANSPORTS {
         row(name, &v["send"][name]);
     }
-    println!(
+    stdout_line!(
         "  p50 ratios: udp/iceoryx2 {:.1}, uds/iceoryx2 {:.1}; udp/floor {:.1} (no shared-memory transport can be further below UDP here)",
         v["udp_over_iceoryx2_p50"].as_f64().unwrap_or(0.0),
         v["uds_over_iceoryx2_p50"].as_f64().unwrap_or(0.0),
@@ -432,7 +435,7 @@ fn print_ipc(v: &Value) {
     } else {
         String::new()
     };
-    println!(
+    stdout_line!(
         "  targets (SPEC §10): iceoryx2 p50 ≤ {:.0} us: {} ({:.2}); udp/iceoryx2 ≥ {:.0}: {} ({:.1}){floor_note}",
         us(&t["iceoryx2_p50_max_ns"]),
         verdict(&t["iceoryx2_p50_met"]),
@@ -456,9 +459,10 @@ fn verdict(met: &Value) -> &'static str {
 fn print_ipc_sweep(v: &Value) {
     let runs = v["gaps"].as_array().map(Vec::as_slice).unwrap_or_default();
     let first = runs.first().unwrap_or(&Value::Null);
-    println!(
+    stdout_line!(
         "p50 of a one-way hop of a {}-byte pose sample, {} messages each, us, by gap between messages:",
-        first["payload_bytes"], first["messages"]
+        first["payload_bytes"],
+        first["messages"]
     );
     // The two other iceoryx2 rounds by what differs: `loan_at_send`, `blackboard`.
     let label = |name: &'static str| name.strip_prefix("iceoryx2_").unwrap_or(name);
@@ -467,7 +471,7 @@ fn print_ipc_sweep(v: &Value) {
     for name in bench::IPC_TRANSPORTS {
         head += &format!(" {:>w$}", label(name), w = width(name));
     }
-    println!("{head} {:>12}  p50 ≤ 1 us", "udp/iceoryx2");
+    stdout_line!("{head} {:>12}  p50 ≤ 1 us", "udp/iceoryx2");
     for run in runs {
         let mut line = format!("  {:>9}", run["gap_us"].as_f64().unwrap_or(0.0));
         for name in bench::IPC_TRANSPORTS {
@@ -475,7 +479,7 @@ fn print_ipc_sweep(v: &Value) {
         }
         let met = verdict(&run["targets"]["iceoryx2_p50_met"]);
         let floor_over = if run["targets"]["floor_over_p50_max"] == true { " (floor over it)" } else { "" };
-        println!("{line} {:>12.1}  {met}{floor_over}", run["udp_over_iceoryx2_p50"].as_f64().unwrap_or(0.0));
+        stdout_line!("{line} {:>12.1}  {met}{floor_over}", run["udp_over_iceoryx2_p50"].as_f64().unwrap_or(0.0));
     }
 }
 

@@ -12,6 +12,7 @@
 use super::{print_json, CliError, ConfigArg};
 use quadpipe_control::{idle_hold, rt};
 use quadpipe_shared::{cpus, ipc, Config};
+use quadpipe_shared::{stdout_line, stdout_text};
 use serde::Serialize;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -111,13 +112,13 @@ pub fn run(args: &CheckArgs) -> Result<(), CliError> {
             "warned": warned,
         }));
     } else {
-        println!("quadpipe check: {file}, instance {instance}");
-        print!("{}", describe(&findings));
+        stdout_line!("quadpipe check: {file}, instance {instance}");
+        stdout_text!("{}", describe(&findings));
     }
     match failed {
         0 => {
             if !args.json {
-                println!("{warned} warning(s), nothing failed: control gets what its configuration asks for");
+                stdout_line!("{warned} warning(s), nothing failed: control gets what its configuration asks for");
             }
             Ok(())
         }

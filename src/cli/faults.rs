@@ -3,6 +3,7 @@
 
 use super::{print_json, CliError, ConfigArg};
 use indicatif::{ProgressBar, ProgressStyle};
+use quadpipe_shared::stdout_line;
 use quadpipe_shared::values::{self, Whole};
 use quadpipe_sim::campaign;
 use serde_json::Value;
@@ -58,21 +59,28 @@ pub fn run(args: &FaultsArgs) -> Result<(), CliError> {
 }
 
 fn print_table(s: &Value) {
-    println!(
+    stdout_line!(
         "fault campaign: {} seeds x every phase, {} trials, {} flyaways, {:.0} s",
         s["seeds"],
         s["trials"],
         s["flyaways"],
         s["wall_seconds"].as_f64().unwrap_or(0.0)
     );
-    println!(
+    stdout_line!(
         "  {:<19} {:>8} {:>8} {:>9} {:>9} {:>8} {:>9} {:>6}  reaction",
-        "fault", "injected", "detected", "lat p50", "lat max", "flyaway", "completed", "lost"
+        "fault",
+        "injected",
+        "detected",
+        "lat p50",
+        "lat max",
+        "flyaway",
+        "completed",
+        "lost"
     );
     for row in s["faults"].as_array().into_iter().flatten() {
         let cycles = |k: &str| row[k].as_f64().map_or("-".to_string(), |v| format!("{v:.1} cyc"));
         let reactions: Vec<&str> = row["reaction"].as_array().into_iter().flatten().filter_map(Value::as_str).collect();
-        println!(
+        stdout_line!(
             "  {:<19} {:>8} {:>8.2} {:>9} {:>9} {:>8} {:>9.2} {:>6}  {}",
             row["fault"].as_str().unwrap_or("?"),
             row["injected"],

@@ -6,6 +6,7 @@ use super::{print_json, CliError};
 use quadpipe_inject::cli::{list_json, list_text};
 use quadpipe_inject::{InjectError, InjectOptions, Injector};
 use quadpipe_shared::process;
+use quadpipe_shared::{stdout_line, stdout_text};
 
 #[derive(clap::Args, Debug)]
 pub struct InjectArgs {
@@ -27,7 +28,7 @@ pub fn run(args: &InjectArgs) -> Result<(), CliError> {
         if options.json {
             print_json(&list_json());
         } else {
-            print!("{}", list_text());
+            stdout_text!("{}", list_text());
         }
         return Ok(());
     }
@@ -40,7 +41,7 @@ pub fn run(args: &InjectArgs) -> Result<(), CliError> {
     if options.json {
         print_json(&report.to_json());
     } else {
-        println!("{}", report.summary_line());
+        stdout_line!("{}", report.summary_line());
     }
     if report.ok() {
         Ok(())

@@ -3,6 +3,7 @@
 use super::{print_json, CliError, ConfigArg};
 use nalgebra::Vector3;
 use quadpipe_shared::kinematics::DeltaGeometry;
+use quadpipe_shared::stdout_line;
 use quadpipe_shared::values::Number;
 use serde_json::json;
 
@@ -73,9 +74,14 @@ pub fn run(args: &KinArgs) -> Result<(), CliError> {
                 print_json(&json!({ "theta_rad": theta }));
             } else {
                 let deg = theta.map(f64::to_degrees);
-                println!(
+                stdout_line!(
                     "theta = [{:.6}, {:.6}, {:.6}] rad = [{:.3}, {:.3}, {:.3}] deg",
-                    theta[0], theta[1], theta[2], deg[0], deg[1], deg[2]
+                    theta[0],
+                    theta[1],
+                    theta[2],
+                    deg[0],
+                    deg[1],
+                    deg[2]
                 );
             }
         }
@@ -88,7 +94,7 @@ pub fn run(args: &KinArgs) -> Result<(), CliError> {
             if *json {
                 print_json(&json!({ "position_m": [p.x, p.y, p.z] }));
             } else {
-                println!("position = [{:.6}, {:.6}, {:.6}] m", p.x, p.y, p.z);
+                stdout_line!("position = [{:.6}, {:.6}, {:.6}] m", p.x, p.y, p.z);
             }
         }
     }

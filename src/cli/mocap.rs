@@ -7,8 +7,8 @@ use quadpipe_mocap::receiver::frame_number;
 use quadpipe_mocap::{NatNetReceiver, Outcome, RejectReason, WorldBodies};
 use quadpipe_shared::devices::{role_ids, BodyReading};
 use quadpipe_shared::msg::Body;
-use quadpipe_shared::stderr_line;
 use quadpipe_shared::values::{Number, Whole};
+use quadpipe_shared::{stderr_line, stdout_line};
 use serde_json::json;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
@@ -120,12 +120,12 @@ fn print_frame(frame: u64, bodies: &[BodyReading], roles: [u32; 3], as_json: boo
         print_json(&json!({ "frame": frame, "bodies": bodies }));
         return;
     }
-    println!("frame {frame}: {} rigid bodies (world frame, z up)", bodies.len());
+    stdout_line!("frame {frame}: {} rigid bodies (world frame, z up)", bodies.len());
     for b in bodies {
         let role = Body::ALL.iter().zip(roles).find(|(_, id)| *id == b.id).map_or("-", |(role, _)| role.name());
         let [x, y, z] = b.position_m;
         let [qx, qy, qz, qw] = b.orientation_xyzw;
-        println!(
+        stdout_line!(
             "  id {:>3} {role:<8} position [{x:+.4}, {y:+.4}, {z:+.4}] m  orientation [{qx:+.4}, {qy:+.4}, {qz:+.4}, {qw:+.4}]  {}  mean error {:.2} mm",
             b.id,
             if b.tracked { "tracked" } else { "NOT TRACKED" },

@@ -22,6 +22,7 @@ mod tune;
 mod up;
 
 use clap::{Parser, Subcommand};
+use quadpipe_shared::stdout_line;
 use quadpipe_shared::{Config, ConfigError};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -169,5 +170,5 @@ fn run_service(name: &str, args: Vec<std::ffi::OsString>) -> ExitCode {
 
 /// Prints a value as one line of JSON on stdout.
 pub fn print_json(value: &serde_json::Value) {
-    println!("{value}");
+    stdout_line!("{value}");
 }

@@ -16,6 +16,7 @@ use quadpipe_shared::config::{self, default_config_path, SHIPPED_PROFILES};
 use quadpipe_shared::keyframe::{self, Keyframe, KeyframeError};
 use quadpipe_shared::pipeline::mission_state_json;
 use quadpipe_shared::record::{CycleRecord, Divergence, Replay};
+use quadpipe_shared::stdout_line;
 use quadpipe_shared::Config;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
@@ -622,7 +623,7 @@ fn summary(
 /// `settings`: how many settings the configuration given differs from the file's in, and which.
 fn print_text(s: &Value, divergence: Option<&Divergence>, settings: Option<(usize, String)>) {
     let profile = s["profile"].as_str().unwrap_or_default();
-    println!(
+    stdout_line!(
         "quadpipe replay: {} (profile {profile}{}): {} cycles, {:.1} s of flight replayed in {:.2} s",
         s["file"].as_str().unwrap_or_default(),
         match s["config_given"] == true {
@@ -634,17 +635,17 @@ fn print_text(s: &Value, divergence: Option<&Divergence>, settings: Option<(usiz
         s["replay_seconds"].as_f64().unwrap_or(0.0),
     );
     if let Some((count, which)) = settings {
-        println!("  the configuration given differs from the file's in {count} settings: {which}");
+        stdout_line!("  the configuration given differs from the file's in {count} settings: {which}");
     }
     if let Some(k) = s["from_keyframe"].as_u64() {
-        println!(
+        stdout_line!(
             "  the file starts at cycle {}: replayed from its keyframe after cycle {k} ({} records before it not checked)",
             s["starts_at_cycle"], s["skipped"]
         );
     }
     match s["keyframes_checked"].as_u64() {
         Some(0) | None => {}
-        Some(n) => println!("  the flight core's state identical to {n} recorded keyframes"),
+        Some(n) => stdout_line!("  the flight core's state identical to {n} recorded keyframes"),
     }
     for gap in s["gaps"].as_array().into_iter().flatten() {
         let resumed = match gap["resumed_after_keyframe"].as_u64() {
@@ -655,37 +656,37 @@ fn print_text(s: &Value, divergence: Option<&Divergence>, settings: Option<(usiz
             true => "are damaged (not read)",
             false => "are missing (the recorder lost them)",
         };
-        println!("  records of cycles {}-{} {lost}: {resumed}", gap["first"], gap["last"]);
+        stdout_line!("  records of cycles {}-{} {lost}: {resumed}", gap["first"], gap["last"]);
     }
     if s["skipped_after_gaps"].as_u64() > Some(0) {
-        println!("  {} records after missing ones not checked", s["skipped_after_gaps"]);
+        stdout_line!("  {} records after missing ones not checked", s["skipped_after_gaps"]);
     }
     if let Some(why) = s["keyframe_error"].as_str() {
-        println!("  a keyframe could not be used: {why}");
+        stdout_line!("  a keyframe could not be used: {why}");
     }
     if let Some(why) = s["first_damage"].as_str() {
-        println!("  {} damaged records passed over (the first: {why})", s["damaged_records"]);
+        stdout_line!("  {} damaged records passed over (the first: {why})", s["damaged_records"]);
     }
     if let Some(how) = s["other_build"].as_str() {
-        println!("  the recording was made by another build of quadpipe ({how})");
+        stdout_line!("  the recording was made by another build of quadpipe ({how})");
     }
     if let Some(why) = s["truncated"].as_str() {
-        println!("  the file ends early ({why}): replayed what it holds");
+        stdout_line!("  the file ends early ({why}): replayed what it holds");
     }
     if let Some(why) = s["damaged"].as_str() {
-        println!("  DAMAGED: {why}; replayed the cycles before it");
+        stdout_line!("  DAMAGED: {why}; replayed the cycles before it");
     }
     match divergence {
         None if s["identical"] == true && s["complete"] == true => {
-            println!("  every output identical to the recording, bit for bit")
+            stdout_line!("  every output identical to the recording, bit for bit")
         }
-        None if s["identical"] == true => println!(
+        None if s["identical"] == true => stdout_line!(
             "  every output of the {} cycles checked (of what the file holds) identical to the recording, bit for bit",
             s["cycles"]
         ),
         None => {}
         Some(d) => {
-            println!("  DIVERGED: {d}");
+            stdout_line!("  DIVERGED: {d}");
             if let Divergence::Outputs { recorded, replayed, outputs, .. } = d {
                 for name in outputs {
                     let (a, b) = match *name {
@@ -693,15 +694,19 @@ fn print_text(s: &Value, divergence: Option<&Divergence>, settings: Option<(usiz
                         "servo_goal" => (format!("{:?}", recorded.servo_goal), format!("{:?}", replayed.servo_goal)),
                         _ => (format!("{:?}", recorded.telemetry), format!("{:?}", replayed.telemetry)),
                     };
-                    println!("  {name} recorded: {a}\n  {name} replayed: {b}");
+                    stdout_line!("  {name} recorded: {a}\n  {name} replayed: {b}");
                 }
             }
         }
     }
     let f = &s["final_state"];
-    println!(
+    stdout_line!(
         "  final state: quad {} arm {} failsafe {}, picks {} releases {}",
-        f["quad"], f["arm"], f["failsafe"], f["picks"], f["releases"]
+        f["quad"],
+        f["arm"],
+        f["failsafe"],
+        f["picks"],
+        f["releases"]
     );
 }
 

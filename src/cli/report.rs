@@ -9,6 +9,7 @@ use plotters::prelude::*;
 use quadpipe_shared::failsafe::FailsafeState;
 use quadpipe_shared::fsm::QuadState;
 use quadpipe_shared::record::CycleRecord;
+use quadpipe_shared::stdout_line;
 use quadpipe_shared::values::Claimed;
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
@@ -347,7 +348,7 @@ pub fn run(args: &ReportArgs) -> Result<(), CliError> {
 
 fn print_text(s: &Value, cut: &Cut) {
     for line in text(s, cut) {
-        println!("{line}");
+        stdout_line!("{line}");
     }
 }
 

@@ -6,6 +6,7 @@ use quadpipe_servo::port;
 use quadpipe_servo::{ServoBus, Timing};
 use quadpipe_shared::proto::dynamixel::MAX_DEVICE_ID;
 use quadpipe_shared::proto::xl320::{MODEL_NUMBER, POSITION_RANGE_DEG};
+use quadpipe_shared::stdout_line;
 use quadpipe_shared::values::Whole;
 use serde_json::json;
 use std::ops::RangeInclusive;
@@ -67,7 +68,7 @@ fn scan(path: &str, ids: RangeInclusive<u8>, config: &ConfigArg, json: bool) -> 
     bus.scan(ids.clone(), |id, info| {
         if !json {
             let model = if info.model_number == MODEL_NUMBER { " (XL-320)" } else { "" };
-            println!("id {id}: model {}{model}, firmware {}", info.model_number, info.firmware);
+            stdout_line!("id {id}: model {}{model}, firmware {}", info.model_number, info.firmware);
         }
         found.push(json!({ "id": id, "model": info.model_number, "firmware": info.firmware }));
     })
@@ -92,7 +93,7 @@ fn scan(path: &str, ids: RangeInclusive<u8>, config: &ConfigArg, json: bool) -> 
         )));
     }
     if !json {
-        println!("{} servo{} on {path} ({searched})", found.len(), if found.len() == 1 { "" } else { "s" });
+        stdout_line!("{} servo{} on {path} ({searched})", found.len(), if found.len() == 1 { "" } else { "s" });
     }
     Ok(())
 }
@@ -112,7 +113,7 @@ fn read(path: &str, id: u8, config: &ConfigArg, json: bool) -> Result<(), CliErr
         }));
     } else {
         let degrees = f64::from(r.position) * POSITION_RANGE_DEG / 1024.0;
-        println!(
+        stdout_line!(
             "id {id}: position {} ({degrees:.1} deg), speed {}, load {}, {}, hardware error {:#04x}",
             r.position,
             r.speed,

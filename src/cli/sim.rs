@@ -7,6 +7,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use quadpipe_shared::config::SHIPPED_PROFILES;
 use quadpipe_shared::keyframe::{self, Keyframe};
 use quadpipe_shared::msg::Event;
+use quadpipe_shared::stdout_line;
 use quadpipe_shared::values::{self, Claimed, Number, Whole};
 use quadpipe_sim::lockstep::Lockstep;
 use quadpipe_sim::monte_carlo::{self, RunSpec};
@@ -173,7 +174,7 @@ fn record_one_trial(
         print_json(&summary);
     } else {
         print_human(&summary);
-        println!("  recorded {records} steps to {}", path.display());
+        stdout_line!("  recorded {records} steps to {}", path.display());
     }
     match error {
         Some(e) => Err(CliError::Failed(format!("recording: {e}"))),
@@ -183,7 +184,7 @@ fn record_one_trial(
 
 fn print_human(s: &serde_json::Value) {
     let get = |k: &str| s.get(k).cloned().unwrap_or(serde_json::Value::Null);
-    println!(
+    stdout_line!(
         "{} / {}: {} trials, seed {}, success {:.3}, flyaways {}",
         get("mission").as_str().unwrap_or(""),
         get("profile").as_str().unwrap_or(""),
@@ -205,12 +206,12 @@ fn print_human(s: &serde_json::Value) {
         "drops_missed",
     ] {
         match s.get(key) {
-            Some(serde_json::Value::Null) => println!("  {key:<18} not measured (the run ended before its window)"),
-            Some(v) => println!("  {key:<18} {v}"),
+            Some(serde_json::Value::Null) => stdout_line!("  {key:<18} not measured (the run ended before its window)"),
+            Some(v) => stdout_line!("  {key:<18} {v}"),
             None => {}
         }
     }
-    println!(
+    stdout_line!(
         "  {:.1} s simulated in {:.2} s wall: {:.0}x real time",
         get("sim_seconds").as_f64().unwrap_or(0.0),
         get("wall_seconds").as_f64().unwrap_or(0.0),

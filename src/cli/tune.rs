@@ -6,6 +6,7 @@ use super::{print_json, CliError};
 use quadpipe_shared::ipc::{self, Bus};
 use quadpipe_shared::msg::{PidAxis, TuneAnswer, TuneCommand, TuneResult, PWM_MAX_US, PWM_MIN_US};
 use quadpipe_shared::process::monotonic_ns;
+use quadpipe_shared::stdout_line;
 use quadpipe_shared::values::Number;
 use serde_json::json;
 use std::time::{Duration, Instant};
@@ -123,7 +124,7 @@ fn report(args: &TuneArgs, axis: PidAxis, answer: &TuneAnswer) -> Result<(), Cli
             "gains": { "kp": g.kp, "ki": g.ki, "kd": g.kd, "base_us": g.base_us, "min_us": g.min_us, "max_us": g.max_us },
         }));
     } else {
-        println!(
+        stdout_line!(
             "{}: {}; in force: kp {} ki {} kd {} base {} us, output {}..{} us",
             axis.name(),
             reason,

@@ -8,9 +8,9 @@ use crate::Injector;
 use clap::Parser;
 use quadpipe_shared::ipc;
 use quadpipe_shared::process::{self, EXIT_RUNTIME};
-use quadpipe_shared::stderr_line;
 use quadpipe_shared::values::{Number, Whole};
 use quadpipe_shared::Config;
+use quadpipe_shared::{stderr_line, stdout_text};
 use std::ffi::OsString;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -121,7 +121,7 @@ pub fn run(args: Vec<OsString>) -> ExitCode {
         if options.json {
             process::print_summary(&list_json().to_string());
         } else {
-            print!("{}", list_text());
+            stdout_text!("{}", list_text());
         }
         return ExitCode::SUCCESS;
     }
