@@ -158,6 +158,15 @@ pub const fn seed() -> Whole<u64> {
     Whole::range(0, u64::MAX)
 }
 
+/// What a socket address must look like, for messages.
+pub const SOCKET_ADDRESS_FORM: &str = "an IP address and port, like \"127.0.0.1:1511\"";
+
+/// Parses a socket address, saying what one must look like when `text` is not one (also a
+/// clap value parser).
+pub fn socket_address(text: &str) -> Result<std::net::SocketAddr, String> {
+    text.parse().map_err(|_| format!("{text:?}: not {SOCKET_ADDRESS_FORM}"))
+}
+
 /// Worker threads, 0 for one per core.
 pub const fn threads() -> Whole<usize> {
     Whole::range(0, 1024).hint("0: one per core")

@@ -22,7 +22,8 @@ pub struct BenchArgs {
 /// What the benchmarks that run on control's CPU share.
 #[derive(clap::Args, Debug)]
 struct RealtimeRun {
-    /// Without pinning, SCHED_FIFO, mlockall and the zero CPU-latency request.
+    /// Without pinning, SCHED_FIFO, mlockall, the zero CPU-latency request and keeping
+    /// control's CPU out of idle states (`control_loop.poll_control_cpu`).
     #[arg(long)]
     no_rt: bool,
     /// Print the result as one JSON object instead of the table.
@@ -84,10 +85,12 @@ enum BenchKind {
         /// Time between messages, microseconds (1000: the control rate). A comma-separated list
         /// (`20,500,1000,8333`) runs the whole benchmark once per gap and ends with the p50s by
         /// gap; with --json, `{"gaps": [one run's JSON per gap]}`.
-        #[arg(long, value_delimiter = ',', default_value = "1000", num_args = 1)]
+        #[arg(long, value_delimiter = ',', default_value = "1000", num_args = 1,
+              value_parser = Number::from_to("µs", 1.0, 1e6))]
         gap_us: Vec<f64>,
-        /// Hold /dev/cpu_dma_latency at 0 through the run, as control does through `up`: idle
-        /// CPUs poll rather than halt, which speeds up a blocked socket receiver's wake-up.
+        /// Hold /dev/cpu_dma_latency at 0 through the run, as control does through `up` with
+        /// `control_loop.zero_cpu_dma_latency = true` (not as shipped): idle CPUs poll rather
+        /// than halt, which speeds up a blocked socket receiver's wake-up.
         #[arg(long)]
         cpu_latency_zero: bool,
         /// Print the result as one JSON object instead of the table.
@@ -151,9 +154,6 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             report("bench noise", &warnings, &v, *json, print_noise);
         }
         BenchKind::Ipc { messages, gap_us, cpu_latency_zero, json, config } => {
-            if let Some(bad) = gap_us.iter().find(|g| !(g.is_finite() && **g >= 1.0 && **g <= 1e6)) {
-                return Err(CliError::Usage(format!("--gap-us {bad}: must be from 1 to 1000000")));
-            }
             let loan_ahead_ns = quadpipe_shared::s_to_ns(config.load(None)?.mocap.loan_ahead_us * 1e-6);
             let stop = quadpipe_shared::process::shutdown_flag();
             let gaps = gap_us.iter().map(|g| g.to_string()).collect::<Vec<_>>().join(", ");
@@ -414,7 +414,9 @@ fn print_ipc(v: &Value) {
     stdout_line!("  iceoryx2_blackboard: the pose as the newest value of a blackboard entry (nothing queues; what a reader of the newest sample needs)");
     stdout_line!("  floor: the pose through one slot of shared memory, no transport (the least any shared-memory hop costs here)");
     if v["cpu_dma_latency_zero"].as_bool() == Some(true) {
-        stdout_line!("  /dev/cpu_dma_latency held at 0 through the run, as control holds it through `up`");
+        stdout_line!(
+            "  /dev/cpu_dma_latency held at 0 through the run, as control holds it with control_loop.zero_cpu_dma_latency"
+        );
     }
     stdout_line!("  the sender's send call (stamp → returned; a socket's returns after waking the receiver):");
     for name in bench::IPC_TRANSPORTS {

@@ -17,15 +17,19 @@ pub struct FaultsArgs {
 
 #[derive(clap::Subcommand, Debug)]
 enum FaultsKind {
-    /// Inject every fault during every mission phase for N seeds; one row per fault.
+    /// Inject every fault during every mission phase it applies to, for N seeds, in lockstep;
+    /// one row per fault.
     Campaign {
+        /// Trials of each fault and phase, 1 to 10000, each with its own seed.
         #[arg(long, default_value_t = 20, value_parser = Whole::<u32>::range(1, 10_000))]
         seeds: u32,
+        /// The run's seed, from which each trial's is derived: the same seed, the same result.
         #[arg(long, default_value_t = 1, value_parser = values::seed())]
         seed: u64,
         /// Worker threads [default, or 0: one per core]. The result does not depend on it.
         #[arg(long, value_parser = values::threads())]
         threads: Option<usize>,
+        /// Print the summary as one JSON object instead of the table.
         #[arg(long)]
         json: bool,
         #[command(flatten)]

@@ -70,6 +70,8 @@ fn probe(args: &ProbeArgs) -> Result<(), CliError> {
     let socket = UdpSocket::bind(listen).map_err(|e| CliError::Failed(format!("cannot bind UDP {listen}: {e}")))?;
     let mut rx = NatNetReceiver::new(socket, server, RECEIVE_SLICE)
         .map_err(|e| CliError::Failed(format!("UDP socket on {listen}: {e}")))?;
+    // Port 0 binds a free port: the messages name the one bound.
+    let listen = rx.local_addr().unwrap_or(listen);
     let deadline = Instant::now() + Duration::from_secs_f64(args.timeout);
     let mut printed = 0u64;
     let mut rejected = [0u64; 3];

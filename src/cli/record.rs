@@ -158,7 +158,7 @@ impl RecordReport {
 
 #[derive(clap::Args, Debug)]
 pub struct RecordArgs {
-    /// The recording to write (MCAP); its directory must exist.
+    /// The recording to write (MCAP): its directory must exist, the file not yet.
     #[arg(long, value_name = "FILE.mcap")]
     out: PathBuf,
     #[command(flatten)]

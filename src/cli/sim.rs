@@ -32,7 +32,8 @@ pub struct SimArgs {
     /// and --trials give the same trials.
     #[arg(long, default_value_t = 1, value_parser = values::seed())]
     seed: u64,
-    /// Controller profile (a name in config/profiles/, or a .toml path) [default: the config's].
+    /// Controller profile (a name in config/profiles/, or a .toml path) [default: the one the
+    /// system configuration names].
     #[arg(long)]
     profile: Option<String>,
     /// Simulated seconds per trial, at most 86400 [default: hover 36.5, transit 30, pick-place
@@ -45,8 +46,9 @@ pub struct SimArgs {
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
-    /// Record the trial's every step to this MCAP file, as `up --record` records a live flight
-    /// (`quadpipe replay FILE` checks it); one trial only (--trials 1, or --trial K).
+    /// Record the trial's every step to this MCAP file, which must not exist yet, as `up
+    /// --record` records a live flight (`quadpipe replay FILE` checks it); one trial only
+    /// (--trials 1, or --trial K).
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<PathBuf>,
     #[command(flatten)]

@@ -24,8 +24,8 @@ pub struct TuneArgs {
     /// The PID to change.
     #[arg(long, value_parser = ["thrust", "pitch", "roll", "yaw"])]
     pid: String,
-    /// Proportional gain: µs of stick per unit of the PID's error (m/s in the tuned profile, m
-    /// in the paper's, rad for yaw); control accepts 0 to config [tune] kp_max.
+    /// Proportional gain: µs of stick per unit of the PID's error (m/s of velocity for thrust,
+    /// pitch and roll, rad of heading for yaw); control accepts 0 to config [tune] kp_max.
     #[arg(long, value_parser = GAIN.hint("control checks it against config [tune] kp_max"))]
     kp: Option<f64>,
     /// Integral gain, µs per unit of error per second; 0 to [tune] ki_max.

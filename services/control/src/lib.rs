@@ -40,15 +40,15 @@ use std::time::{Duration, Instant};
 pub struct Args {
     #[command(flatten)]
     pub service: ServiceArgs,
-    /// Stop after this many seconds, at most 86400 [default: run until SIGINT/SIGTERM].
+    /// Stop after this many seconds, at most 86400 [default: run until SIGINT, SIGTERM or SIGHUP].
     #[arg(long, value_parser = values::Number::run_seconds().hint(values::UNTIL_STOPPED))]
     pub duration: Option<f64>,
     /// Where to write control.hlog (HdrHistogram interval log) and control.json; created (with
     /// its parents) at start, and one that cannot be is a bad argument (exit 2).
     #[arg(long, value_name = "DIR")]
     pub run_dir: Option<PathBuf>,
-    /// Do not pin, raise the priority, lock memory or request zero CPU latency (for shared
-    /// development machines).
+    /// Do not pin, raise the priority, lock memory, request zero CPU latency or keep this CPU
+    /// out of idle states (`control_loop.poll_control_cpu`), for shared development machines.
     #[arg(long)]
     pub no_rt: bool,
     /// Print no live status line.

@@ -25,7 +25,7 @@ pub struct InjectOptions {
     /// For `kill` and `freeze`: servo, rc, fc, mocap, sim or control.
     #[arg(value_name = "TARGET")]
     pub target: Option<String>,
-    /// Seconds to wait before injecting, 0 to 3600.
+    /// Seconds to wait before injecting, 0 to 3600 [default: 0].
     #[arg(long, value_name = "S", value_parser = Number::seconds_or_zero(MAX_AFTER_S))]
     pub after: Option<f64>,
     /// Seconds the fault lasts, 0 to 600 [default: per fault; 0 = one sample].
@@ -45,7 +45,8 @@ pub struct InjectOptions {
     /// else ./config/default.toml, else the source tree's].
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// Print the report as one line of JSON.
+    /// Print the report as one line of JSON (`quadpipe-inject` always does, with a line for
+    /// people on stderr); with --list, the fault names as JSON.
     #[arg(long)]
     pub json: bool,
     /// List the faults and exit.
@@ -100,7 +101,7 @@ pub fn list_json() -> serde_json::Value {
 #[command(
     name = "quadpipe-inject",
     version,
-    about = "Publish bad samples and device faults on purpose, to prove the failsafes"
+    about = "Publish bad samples, switch device faults, or kill or freeze a process on purpose, to prove the failsafes"
 )]
 struct Args {
     #[command(flatten)]

@@ -56,9 +56,7 @@ impl Injection {
         rate_hz: Option<f64>,
         param: Option<u32>,
     ) -> Result<Self, InjectError> {
-        let fault = Fault::parse(name).ok_or_else(|| {
-            InjectError::Invalid(format!("unknown fault {name:?}; one of: {}", Fault::all_names().join(", ")))
-        })?;
+        let fault = Fault::parse(name).ok_or_else(|| InjectError::Invalid(unknown_fault(name)))?;
         let mut injection = Injection::new(fault);
         if let Some(a) = after_s {
             injection.after_s = a;
@@ -116,6 +114,19 @@ impl Injection {
     }
 }
 
+/// Why `name` names no fault: a process fault without its process, or with one it cannot
+/// take, says which processes it takes; anything else lists the faults.
+fn unknown_fault(name: &str) -> String {
+    let targets = PROCESS_TARGETS.join(", ");
+    match name.split_whitespace().collect::<Vec<_>>().as_slice() {
+        [verb @ ("kill" | "freeze")] => {
+            format!("{verb} needs the process as a second word (`{verb} servo`); one of: {targets}")
+        }
+        [verb @ ("kill" | "freeze"), target] => format!("cannot {verb} {target:?}; one of: {targets}"),
+        _ => format!("unknown fault {name:?}; one of: {}", Fault::all_names().join(", ")),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -134,7 +145,7 @@ mod tests {
     #[test]
     fn out_of_range_parts_are_refused_with_the_option_named() {
         type Case = (&'static str, Option<f64>, Option<f64>, Option<f64>, Option<u32>, &'static str);
-        let cases: [Case; 8] = [
+        let cases: [Case; 11] = [
             ("pose-nan", Some(-1.0), None, None, None, "--after"),
             ("pose-nan", None, Some(f64::NAN), None, None, "--for"),
             ("pose-nan", None, Some(601.0), None, None, "--for"),
@@ -143,6 +154,16 @@ mod tests {
             ("rc-loss", None, None, Some(10.0), None, "--rate"),
             ("servo-unplug", None, None, None, Some(4), "--param"),
             ("pose-nope", None, None, None, None, "unknown fault"),
+            (
+                "kill",
+                None,
+                None,
+                None,
+                None,
+                "kill needs the process as a second word (`kill servo`); one of: servo, rc",
+            ),
+            ("freeze init", None, None, None, None, "cannot freeze \"init\"; one of: servo, rc"),
+            ("kill servo now", None, None, None, None, "unknown fault"),
         ];
         for (name, after, dur, rate, param, what) in cases {
             match Injection::from_parts(name, after, dur, rate, param) {

@@ -50,9 +50,7 @@ impl Settings {
 }
 
 pub fn parse_addr(what: &str, text: &str) -> Result<SocketAddr, DriverError> {
-    text.parse().map_err(|_| {
-        DriverError::Usage(format!("{what} {text:?}: not an IP address and port, like \"127.0.0.1:1511\""))
-    })
+    quadpipe_shared::values::socket_address(text).map_err(|e| DriverError::Usage(format!("{what} {e}")))
 }
 
 #[derive(Debug, thiserror::Error)]

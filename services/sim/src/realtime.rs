@@ -38,6 +38,7 @@ pub struct Args {
     /// Mission the pilot's transmitter selects.
     #[arg(long, default_value = "pick-place", value_parser = ["hover", "transit", "pick-place", "chase"])]
     pub mission: String,
+    /// Seed of the simulated world.
     #[arg(long, default_value_t = 1, value_parser = values::seed())]
     pub seed: u64,
     /// Write the devices served (ptys, NatNet addresses) to this file as one JSON object (a
@@ -45,12 +46,12 @@ pub struct Args {
     #[arg(long, value_name = "PATH")]
     pub devices_file: Option<PathBuf>,
     /// Address the NatNet server sends from [default: config mocap.server]; port 0 picks a free one.
-    #[arg(long)]
+    #[arg(long, value_name = "ADDR", value_parser = values::socket_address)]
     pub natnet_source: Option<SocketAddr>,
     /// Address the NatNet frames go to [default: config mocap.listen]; port 0 picks a free one.
-    #[arg(long)]
+    #[arg(long, value_name = "ADDR", value_parser = values::socket_address)]
     pub natnet_dest: Option<SocketAddr>,
-    /// Stop after this many seconds, at most 86400 [default: run until SIGINT/SIGTERM].
+    /// Stop after this many seconds, at most 86400 [default: run until SIGINT, SIGTERM or SIGHUP].
     #[arg(long, value_parser = values::Number::run_seconds().hint(values::UNTIL_STOPPED))]
     pub duration: Option<f64>,
 }

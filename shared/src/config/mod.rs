@@ -78,15 +78,21 @@ impl Config {
         let profile_file = match find_profile(system_file, Some(profile), profile) {
             Ok(found) => found,
             Err(e) if profile.ends_with(".toml") => return Err(e),
-            Err(_) => find_profile(or_beside, Some(profile), profile).map_err(|_| ConfigError::Option {
-                option: "--profile".into(),
-                value: format!("{profile:?}"),
-                allowed: format!(
-                    "must be a profile name in {} or {} (shipped: {}) or the path of a .toml file",
-                    profiles_dir(system_file).display(),
-                    profiles_dir(or_beside).display(),
-                    SHIPPED_PROFILES.join(", ")
-                ),
+            Err(_) => find_profile(or_beside, Some(profile), profile).map_err(|_| {
+                let (recorded, beside) = (profiles_dir(system_file), profiles_dir(or_beside));
+                let dirs = if recorded == beside {
+                    recorded.display().to_string()
+                } else {
+                    format!("{} or {}", recorded.display(), beside.display())
+                };
+                ConfigError::Option {
+                    option: "--profile".into(),
+                    value: format!("{profile:?}"),
+                    allowed: format!(
+                        "must be a profile name in {dirs} (shipped: {}) or the path of a .toml file",
+                        SHIPPED_PROFILES.join(", ")
+                    ),
+                }
             })?,
         };
         let profile_cfg = read_profile(&profile_file, &system)?;
@@ -156,7 +162,8 @@ pub fn load_world(path: &Path) -> Result<WorldConfig, ConfigError> {
 /// Where the standard configuration lives: `$QUADPIPE_CONFIG`, else `config/default.toml` in
 /// the working directory, else the one in the source tree this binary was built from.
 pub fn default_config_path() -> PathBuf {
-    if let Some(p) = std::env::var_os("QUADPIPE_CONFIG") {
+    // Set but empty is unset, as a shell's `QUADPIPE_CONFIG= cmd` means.
+    if let Some(p) = std::env::var_os("QUADPIPE_CONFIG").filter(|p| !p.is_empty()) {
         return PathBuf::from(p);
     }
     let local = PathBuf::from("config/default.toml");
@@ -235,10 +242,21 @@ fn read_profile(profile_file: &Path, system: &SystemFile) -> Result<ProfileConfi
 /// The checks of one file's values (its ranges), as `validate` has them.
 type Check<'a, T> = &'a dyn Fn(&T) -> Result<(), ConfigError>;
 
+/// The text of one configuration file; bytes that are not UTF-8 are said to be, with their line.
+fn read_text(path: &Path) -> Result<String, ConfigError> {
+    let unreadable = |reason: String| ConfigError::Unreadable { file: path.to_path_buf(), reason };
+    let bytes = std::fs::read(path).map_err(|e| unreadable(e.to_string()))?;
+    String::from_utf8(bytes).map_err(|e| {
+        let good = &e.as_bytes()[..e.utf8_error().valid_up_to()];
+        let line = good.iter().filter(|b| **b == b'\n').count() + 1;
+        let column = good.len() - good.iter().rposition(|b| *b == b'\n').map_or(0, |i| i + 1) + 1;
+        unreadable(format!("not UTF-8 text: line {line}, column {column} (byte {}) is not", good.len()))
+    })
+}
+
 /// Reads, deserialises and checks one TOML file (see [`parse_checked`]).
 fn read_checked<T: serde::de::DeserializeOwned>(path: &Path, check: Check<T>) -> Result<T, ConfigError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| ConfigError::Unreadable { file: path.to_path_buf(), reason: e.to_string() })?;
+    let text = read_text(path)?;
     parse_checked(path, &text, check)
 }
 
@@ -309,8 +327,7 @@ fn value_at<'a>(table: &'a mut toml::Table, key: &str) -> Option<&'a mut toml::V
 
 /// Reads and deserialises one TOML file; unknown keys and wrong types are errors.
 pub fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| ConfigError::Unreadable { file: path.to_path_buf(), reason: e.to_string() })?;
+    let text = read_text(path)?;
     parse_toml(path, &text)
 }
 
@@ -802,6 +819,62 @@ mod tests {
             &said,
             &["key `control_loop.cpu`", "expected a whole number", "must be a whole number from 0 to 1023"],
         );
+    }
+
+    #[test]
+    fn a_list_with_more_or_fewer_values_than_its_key_takes_is_refused_with_the_count() {
+        let said = refusal(&[("ids = [1, 2, 3, 4]", "ids = [1, 2, 3, 4, 5]")]);
+        assert_says(&said, &["key `servo.ids`", "line 29", "invalid length 5, expected exactly 4 values"]);
+        let said = refusal(&[("ids = [1, 2, 3, 4]", "ids = [1, 2]")]);
+        assert_says(&said, &["key `servo.ids`", "invalid length 2, expected exactly 4 values"]);
+        let file = load_edited(&[], "tuned", &[]).unwrap().world_file();
+        let text = edited(std::fs::read_to_string(&file).unwrap(), &[("quad_start_m = [", "quad_start_m = [9.0, ")]);
+        let said = parse_checked::<WorldConfig>(&file, &text, &|w| validate::world(&file, w)).unwrap_err().to_string();
+        assert_says(
+            &said,
+            &["standard.toml", "key `places.quad_start_m`", "invalid length 4, expected exactly 3 values"],
+        );
+    }
+
+    #[test]
+    fn failsafe_settings_that_could_not_work_are_refused_naming_what_they_break() {
+        let said = refusal(&[("land_thrust_us = 1440.0", "land_thrust_us = 1500.0")]);
+        assert_says(&said, &["key `failsafe.land_thrust_us` = 1500: must be below 1500 (the neutral stick)"]);
+        let said = refusal(&[("rc_timeout_s = 0.1", "rc_timeout_s = 0.03")]);
+        assert_says(&said, &["key `failsafe.rc_timeout_s` = 0.03: must be at least 2 × 22 ms = 0.044 s"]);
+        let said = refusal(&[("pose_max_jump_m = 0.3", "pose_max_jump_m = 0.05")]);
+        assert_says(
+            &said,
+            &["key `failsafe.pose_max_jump_m` = 0.05: must be more than `failsafe.max_vertical_speed_mps` (1.5)"],
+        );
+        let said = refusal(&[("pwm_watchdog_s = 0.05", "pwm_watchdog_s = 0.002")]);
+        assert_says(
+            &said,
+            &["key `failsafe.pwm_watchdog_s` = 0.002: must be at least 3 / `control_loop.rate_hz` (1000) = 0.003 s"],
+        );
+    }
+
+    #[test]
+    fn an_approach_point_the_arm_cannot_reach_is_refused() {
+        let said = refusal_with(&[], "tuned", &[("approach_above_m = 0.03", "approach_above_m = 0.15")]);
+        assert_says(&said, &["tuned.toml", "key `pick.approach_above_m` = 0.15: must put the approach point"]);
+    }
+
+    #[test]
+    fn a_world_whose_servos_are_not_xl320s_is_refused() {
+        let file = load_edited(&[], "tuned", &[]).unwrap().world_file();
+        let text = edited(std::fs::read_to_string(&file).unwrap(), &[("counts = 1024.0", "counts = 256.0")]);
+        let said = parse_checked::<WorldConfig>(&file, &text, &|w| validate::world(&file, w)).unwrap_err().to_string();
+        assert_says(&said, &["standard.toml", "key `servo.counts` = 256: must be the XL-320's: counts = 1024"]);
+    }
+
+    #[test]
+    fn a_file_that_is_not_utf8_is_refused_with_the_line_of_the_first_bad_byte() {
+        let file = std::env::temp_dir().join(format!("quadpipe-not-utf8-{}.toml", std::process::id()));
+        std::fs::write(&file, b"profile = \"tuned\"\nworld = \"w\xff\"\n").unwrap();
+        let said = read_text(&file).unwrap_err().to_string();
+        std::fs::remove_file(&file).unwrap();
+        assert_says(&said, &["quadpipe-not-utf8-", "not UTF-8 text: line 2, column 11 (byte 28) is not"]);
     }
 
     #[test]

@@ -1,7 +1,42 @@
 //! The typed configuration. Every key lives in the TOML files under `config/`; there are no
 //! defaults hidden in code, so the files are the one place a value is set.
 
-use serde::Deserialize;
+use serde::{Deserialize, Deserializer};
+
+/// A list of exactly `N` values: serde's fixed-size arrays, read from TOML, pass over any
+/// values beyond the `N`th without a word, so that a fifth servo id would be ignored. Read as a
+/// tuple, as serde reads an array, so that other formats (a keyframe's) see no difference.
+fn exactly<'de, D: Deserializer<'de>, T: Deserialize<'de>, const N: usize>(d: D) -> Result<[T; N], D::Error> {
+    d.deserialize_tuple(N, Exactly::<T, N>(std::marker::PhantomData))
+}
+
+struct Exactly<T, const N: usize>(std::marker::PhantomData<T>);
+
+impl<'de, T: Deserialize<'de>, const N: usize> serde::de::Visitor<'de> for Exactly<T, N> {
+    type Value = [T; N];
+
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        write!(f, "exactly {N} values")
+    }
+
+    fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<[T; N], A::Error> {
+        let mut values = Vec::with_capacity(N);
+        while values.len() < N {
+            match seq.next_element()? {
+                Some(v) => values.push(v),
+                None => return Err(serde::de::Error::invalid_length(values.len(), &self)),
+            }
+        }
+        let mut found = N;
+        while seq.next_element::<serde::de::IgnoredAny>()?.is_some() {
+            found += 1;
+        }
+        if found > N {
+            return Err(serde::de::Error::invalid_length(found, &self));
+        }
+        values.try_into().map_err(|_| serde::de::Error::invalid_length(N, &self))
+    }
+}
 
 /// `config/default.toml`: the vehicle, the devices, the failsafes and the loop.
 #[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
@@ -28,9 +63,11 @@ pub struct SystemFile {
 #[serde(deny_unknown_fields)]
 pub struct VehicleConfig {
     /// Arm base origin relative to the quad's centre, body frame (FLU), metres.
+    #[serde(deserialize_with = "exactly")]
     pub arm_base_offset_m: [f64; 3],
     /// Calibration: where the motion-capture rigid body's centre sits relative to the quad's
     /// true centre, body frame, metres. Subtracted from every quad pose.
+    #[serde(deserialize_with = "exactly")]
     pub marker_offset_m: [f64; 3],
 }
 
@@ -49,6 +86,7 @@ pub struct ArmConfig {
     pub joint_min_deg: f64,
     pub joint_max_deg: f64,
     /// Where RESET puts the effector, arm base frame, metres.
+    #[serde(deserialize_with = "exactly")]
     pub home_m: [f64; 3],
 }
 
@@ -56,10 +94,13 @@ pub struct ArmConfig {
 #[serde(deny_unknown_fields)]
 pub struct ServoConfig {
     /// Dynamixel IDs: joint 1, joint 2, joint 3, gripper.
+    #[serde(deserialize_with = "exactly")]
     pub ids: [u8; 4],
     /// Calibration: count at which each joint angle is zero.
+    #[serde(deserialize_with = "exactly")]
     pub zero_counts: [f64; 4],
     /// Calibration: +1 or -1 per servo.
+    #[serde(deserialize_with = "exactly")]
     pub direction: [f64; 4],
     /// Gripper jaw angle (degrees) commanded to open and to close.
     pub gripper_open_deg: f64,
@@ -106,6 +147,7 @@ pub struct RcConfig {
     /// Mode channel above this (µs) means AUTO.
     pub auto_above_us: u16,
     /// Event channel upper bounds (µs) of HOVER, TRANSIT, PICK_PLACE; above the last is CHASE.
+    #[serde(deserialize_with = "exactly")]
     pub event_upper_us: [u16; 3],
     /// Spektrum satellite resolution: 1024 (DSM2 22 ms) or 2048 (DSMX 11 ms).
     pub resolution: u16,
@@ -116,6 +158,7 @@ pub struct RcConfig {
 #[serde(deny_unknown_fields)]
 pub struct FcConfig {
     /// S.BUS channel (0-based) of thrust, roll, pitch, yaw.
+    #[serde(deserialize_with = "exactly")]
     pub channels: [usize; 4],
     /// S.BUS frame rate, Hz.
     pub rate_hz: f64,
@@ -159,6 +202,7 @@ pub struct FailsafeConfig {
 #[serde(deny_unknown_fields)]
 pub struct MissionConfig {
     /// TRANSIT's other point, world frame.
+    #[serde(deserialize_with = "exactly")]
     pub transit_target_m: [f64; 3],
     pub stay_s: f64,
     pub reached_distance_m: f64,
@@ -394,6 +438,7 @@ pub struct GripperConfig {
     /// jaws) is the pole base. From 0 up to `reached_tolerance_deg` below the close angle
     /// disables the check, as in the paper. It must end that far below the close angle, where
     /// stalled jaws no longer read as having reached it.
+    #[serde(deserialize_with = "exactly")]
     pub block_window_deg: [f64; 2],
     /// The stall must hold this long before `block grabbed`.
     pub dwell_s: f64,
@@ -467,6 +512,7 @@ pub struct WorldConfig {
     pub places: PlacesModel,
     pub rc_script: RcScript,
     /// Arm base origin relative to the quad's true centre, body frame, metres.
+    #[serde(deserialize_with = "exactly")]
     pub arm_base_offset_m: [f64; 3],
 }
 
@@ -500,6 +546,7 @@ pub struct MocapModel {
     pub position_noise_m: f64,
     pub attitude_noise_deg: f64,
     /// Rigid-body centre relative to the true centre, body frame.
+    #[serde(deserialize_with = "exactly")]
     pub marker_offset_m: [f64; 3],
 }
 
@@ -557,10 +604,13 @@ pub struct BucketModel {
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlacesModel {
+    #[serde(deserialize_with = "exactly")]
     pub quad_start_m: [f64; 3],
     /// Top of the block on the pickup holder.
+    #[serde(deserialize_with = "exactly")]
     pub pickup_block_top_m: [f64; 3],
     /// Bucket base centre.
+    #[serde(deserialize_with = "exactly")]
     pub dropoff_m: [f64; 3],
 }
 

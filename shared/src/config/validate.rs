@@ -3,8 +3,11 @@
 use super::error::{Checker, ConfigError};
 use super::schema::*;
 use crate::kinematics::{DeltaGeometry, ServoMap, MAX_COUNT, RAD_PER_COUNT};
+use crate::msg::PWM_NEUTRAL_US;
 use crate::proto::dynamixel::{encode_status, encode_sync_read, encode_sync_write, max_encoded_len, StatusError};
-use crate::proto::xl320::{POSITION_CENTER, READING_ADDRESS, READING_LEN, REG_GOAL_POSITION};
+use crate::proto::xl320::{
+    POSITION_CENTER, POSITION_MAX, POSITION_RANGE_DEG, READING_ADDRESS, READING_LEN, REG_GOAL_POSITION,
+};
 use nalgebra::Vector3;
 use std::path::Path;
 
@@ -90,6 +93,10 @@ const SERVO_BITS_PER_BYTE: f64 = 10.0;
 /// The fewest samples a failsafe timeout (`failsafe.servo_timeout_s`, `pose_timeout_s`,
 /// `rc_timeout_s`) must hold, from the real drivers and the simulated world alike.
 const SAMPLES_PER_TIMEOUT: f64 = 2.0;
+/// The longest a Spektrum satellite takes between frames, seconds (22 ms systems).
+const SLOWEST_RC_FRAME_S: f64 = 0.022;
+/// Control periods `failsafe.pwm_watchdog_s` must hold at least.
+const PWM_WATCHDOG_PERIODS: f64 = 3.0;
 
 /// Every whole-number key of the system file, the profiles and the world.
 const WHOLE: [&Whole; 23] = [
@@ -326,10 +333,33 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
     c.range("servo_timeout_s", f.servo_timeout_s, 0.001, 10.0)?;
     c.range("pwm_watchdog_s", f.pwm_watchdog_s, 0.001, 10.0)?;
     c.range("land_thrust_us", f.land_thrust_us, 1000.0, 1500.0)?;
+    if f.land_thrust_us >= f64::from(PWM_NEUTRAL_US) {
+        let allowed = format!("must be below {PWM_NEUTRAL_US} (the neutral stick): a landing must descend");
+        return Err(c.invalid("land_thrust_us", f.land_thrust_us, allowed));
+    }
     c.range("land_speed_mps", f.land_speed_mps, 0.05, 1.5)?;
     c.range("landed_height_m", f.landed_height_m, 0.0, 1.0)?;
     c.range("geofence_margin_m", f.geofence_margin_m, 0.1, 100.0)?;
     c.range("max_vertical_speed_mps", f.max_vertical_speed_mps, 0.1, 20.0)?;
+    let min_timeout_s = SAMPLES_PER_TIMEOUT * SLOWEST_RC_FRAME_S;
+    if f.rc_timeout_s < min_timeout_s {
+        let allowed = format!(
+            "must be at least {SAMPLES_PER_TIMEOUT} × {} ms = {min_timeout_s} s: a Spektrum satellite sends a frame \
+             every 11 or 22 ms, and the flight core counts the RC missing when none came for that long",
+            SLOWEST_RC_FRAME_S * 1e3
+        );
+        return Err(c.invalid("rc_timeout_s", f.rc_timeout_s, allowed));
+    }
+    let climbed_m = f.max_vertical_speed_mps * f.pose_timeout_s;
+    if f.pose_max_jump_m <= climbed_m {
+        let allowed = format!(
+            "must be more than `failsafe.max_vertical_speed_mps` ({}) × `failsafe.pose_timeout_s` ({}) = \
+             {climbed_m} m: poses up to that far apart are compared, and a vehicle climbing as fast as the failsafe \
+             lets it would have its poses refused as jumps",
+            f.max_vertical_speed_mps, f.pose_timeout_s
+        );
+        return Err(c.invalid("pose_max_jump_m", f.pose_max_jump_m, allowed));
+    }
 
     let c = at(file, "mission");
     let mi = &s.mission;
@@ -342,6 +372,16 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
     let c = at(file, "control_loop");
     let l = &s.control_loop;
     c.range("rate_hz", l.rate_hz, 10.0, super::MAX_LOOP_RATE_HZ)?;
+    let min_watchdog_s = PWM_WATCHDOG_PERIODS / l.rate_hz;
+    if f.pwm_watchdog_s < min_watchdog_s {
+        let allowed = format!(
+            "must be at least {PWM_WATCHDOG_PERIODS} / `control_loop.rate_hz` ({}) = {min_watchdog_s} s: the flight \
+             controller hands the sticks to the pilot when no PWM came for that long, which a cycle or two woken \
+             late must not do",
+            l.rate_hz
+        );
+        return Err(at(file, "failsafe").invalid("pwm_watchdog_s", f.pwm_watchdog_s, allowed));
+    }
     LOOP_CPU.check(file, l.cpu as u64)?;
     LOOP_PRIORITY.check(file, l.priority)?;
     // mocap.priority is 0 or 1..98 (checked above); a SCHED_FIFO one must also be below control's.
@@ -544,7 +584,7 @@ fn servo_timing(file: &Path, s: &SystemFile) -> R {
 fn socket_addr(c: &Checker, key: &str, v: &str) -> R {
     v.parse::<std::net::SocketAddr>()
         .map(|_| ())
-        .map_err(|_| c.invalid(key, format!("{v:?}"), "must be an IP address and port, like \"127.0.0.1:1511\""))
+        .map_err(|_| c.invalid(key, format!("{v:?}"), format!("must be {}", crate::values::SOCKET_ADDRESS_FORM)))
 }
 
 pub fn profile(file: &Path, p: &ProfileConfig, s: &SystemFile) -> R {
@@ -621,6 +661,16 @@ pub fn profile(file: &Path, p: &ProfileConfig, s: &SystemFile) -> R {
     }
     c.range("grasp_above_marker_m", k.grasp_above_marker_m, -0.5, 0.5)?;
     c.range("approach_above_m", k.approach_above_m, 0.0, 0.5)?;
+    let approach_m = k.grasp_depth_m + k.approach_above_m;
+    if let Err(e) = geometry.ik(Vector3::new(0.0, 0.0, approach_m)) {
+        let allowed = format!(
+            "must put the approach point, this above `pick.grasp_depth_m` ({}), straight below the arm's base, \
+             where the arm can reach (at {approach_m} m {e}){}",
+            k.grasp_depth_m,
+            axis_reach(&geometry)
+        );
+        return Err(c.invalid("approach_above_m", k.approach_above_m, allowed));
+    }
     c.range("start_radius_m", k.start_radius_m, 0.001, 2.0)?;
     c.range("start_speed_mps", k.start_speed_mps, 0.001, 5.0)?;
     c.range("reach_tolerance_m", k.reach_tolerance_m, 0.0001, 0.5)?;
@@ -700,8 +750,15 @@ pub fn world(file: &Path, w: &WorldConfig) -> R {
     let c = at(file, "servo");
     let s = &w.servo;
     c.range("max_speed_dps", s.max_speed_dps, 1.0, 10_000.0)?;
-    c.range("counts", s.counts, 2.0, 65536.0)?;
-    c.range("range_deg", s.range_deg, 1.0, 360.0)?;
+    let xl320_counts = f64::from(POSITION_MAX) + 1.0;
+    if s.counts != xl320_counts || s.range_deg != POSITION_RANGE_DEG {
+        let (key, value) = if s.counts != xl320_counts { ("counts", s.counts) } else { ("range_deg", s.range_deg) };
+        let allowed = format!(
+            "must be the XL-320's: counts = {xl320_counts}, range_deg = {POSITION_RANGE_DEG} (the simulator serves \
+             XL-320s, whose positions the flight core reads so)"
+        );
+        return Err(c.invalid(key, value, allowed));
+    }
     c.range("load_noise", s.load_noise, 0.0, 1023.0)?;
     c.range("stall_load", s.stall_load, 0.0, 1023.0)?;
     c.range("status_rate_hz", s.status_rate_hz, 1.0, 1000.0)?;

@@ -38,13 +38,14 @@ pub struct UpArgs {
     #[arg(long, default_value = "pick-place", value_parser = ["hover", "transit", "pick-place", "chase"])]
     pub mission: String,
     /// Stop after flying this many seconds, counted once every service is ready, at most 86400
-    /// [default: run until Ctrl-C].
+    /// [default: run until Ctrl-C, SIGTERM or SIGHUP].
     #[arg(long, value_parser = Number::run_seconds().hint(UNTIL_STOPPED))]
     pub duration: Option<f64>,
     /// Print the summary as one JSON object (logs still go to stderr and the run directory).
     #[arg(long)]
     pub json: bool,
-    /// Controller profile (a name in config/profiles/ or a .toml path).
+    /// Controller profile (a name in config/profiles/ or a .toml path) [default: the one the
+    /// system configuration names].
     #[arg(long)]
     pub profile: Option<String>,
     /// Seed of the simulated world.
@@ -57,7 +58,8 @@ pub struct UpArgs {
     /// Where logs, histograms and summaries go [default: runs/<time>-<instance>].
     #[arg(long, value_name = "DIR")]
     pub run_dir: Option<PathBuf>,
-    /// Run control without pinning, SCHED_FIFO, mlockall or the zero CPU-latency request, and
+    /// Run control without pinning, SCHED_FIFO, mlockall, the zero CPU-latency request or
+    /// keeping its CPU out of idle states (`control_loop.poll_control_cpu`), and
     /// `up` itself on any CPU (the other services still move off config control_loop.cpu, as
     /// they do however they are started).
     #[arg(long)]
@@ -69,8 +71,8 @@ pub struct UpArgs {
     /// is ready.
     #[arg(long, value_name = "FILE.toml")]
     pub faults: Option<PathBuf>,
-    /// Record every control cycle's inputs and outputs, from the first, to this MCAP file
-    /// (`quadpipe replay FILE` checks it replays bit for bit).
+    /// Record every control cycle's inputs and outputs, from the first, to this MCAP file, which
+    /// must not exist yet (`quadpipe replay FILE` checks it replays bit for bit).
     #[arg(long, value_name = "FILE.mcap")]
     pub record: Option<PathBuf>,
 }
