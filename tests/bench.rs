@@ -182,9 +182,12 @@ fn bench_ipc_with_a_list_of_gaps_runs_once_per_gap() {
     assert_eq!(rows.len(), 2, "one row per gap: {stdout}");
     assert!(rows.iter().all(|r| r.contains("met")), "{stdout}");
 
-    let out = quadpipe(&["bench", "ipc", "--gap-us", "100,0"]);
-    assert_eq!(out.status.code(), Some(2), "{out:?}");
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--gap-us 0: must be from 1 to 1000000"), "{out:?}");
+    for (gaps, said) in [("100,0", "--gap-us 0: must be"), ("100,abc", "--gap-us abc: must be")] {
+        let out = quadpipe(&["bench", "ipc", "--gap-us", gaps]);
+        assert_eq!(out.status.code(), Some(2), "{out:?}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(said) && stderr.contains("from 1 to 1000000"), "{out:?}");
+    }
 }
 
 #[test]

@@ -9,7 +9,9 @@
 //! param = 1                # optional: the servo index of servo faults
 //! ```
 
+use quadpipe_inject::injection::{MAX_AFTER_S, MAX_FOR_S, MAX_RATE_HZ};
 use quadpipe_inject::{InjectError, Injection};
+use quadpipe_shared::msg::SERVO_COUNT;
 use quadpipe_shared::ConfigError;
 use serde::Deserialize;
 use std::path::Path;
@@ -33,8 +35,22 @@ struct Entry {
 /// Reads and checks a schedule; an error names the file, the key of the entry that is wrong
 /// (`fault[0].after_s`) and its value.
 pub fn load(path: &Path) -> Result<Vec<Injection>, ConfigError> {
-    let file: ScheduleFile = quadpipe_shared::config::read_toml(path)?;
+    let file: ScheduleFile = quadpipe_shared::config::read_toml(path).map_err(with_what_the_key_takes)?;
     file.fault.iter().enumerate().map(|(i, e)| injection(path, i, e)).collect()
+}
+
+/// A key of the wrong type, or a missing one, also told what it takes (serde says only the type).
+fn with_what_the_key_takes(e: ConfigError) -> ConfigError {
+    let ConfigError::Unfit { file, key, reason } = e else { return e };
+    let takes = match key.rsplit_once('.').map_or(key.as_str(), |(_, k)| k) {
+        "name" => "a fault's name, as `quadpipe inject --list` prints them".to_string(),
+        "after_s" => format!("seconds after every service is ready, a number from 0 to {MAX_AFTER_S}"),
+        "for_s" => format!("seconds the fault lasts, a number from 0 to {MAX_FOR_S} (optional)"),
+        "rate_hz" => format!("samples per second, a number above 0, at most {MAX_RATE_HZ} (optional)"),
+        "param" => format!("the servo of servo-error and servo-unplug, from 0 to {} (optional)", SERVO_COUNT - 1),
+        _ => return ConfigError::Unfit { file, key, reason },
+    };
+    ConfigError::Unfit { file, key, reason: format!("{reason}\n    must be {takes}") }
 }
 
 /// The entry's injection. Its keys are checked in turn, each with those before it and the rest
@@ -90,6 +106,20 @@ mod tests {
             let ConfigError::Invalid { key: named, value: shown, .. } = &err else { panic!("{test}: {err:?}") };
             assert_eq!((named.as_str(), shown.as_str()), (key, value), "{test}: {err}");
             assert!(err.to_string().starts_with(&format!("{file}: key `{key}` = {value}: ")), "{test}: {err}");
+        }
+    }
+
+    #[test]
+    fn a_key_of_the_wrong_type_or_missing_is_told_what_it_takes() {
+        let cases = [
+            ("type", "[[fault]]\nname = \"pose-nan\"\nafter_s = \"soon\"\n", "fault[0].after_s", "from 0 to 3600"),
+            ("missing", "[[fault]]\nname = \"pose-nan\"\n", "fault[0].after_s", "from 0 to 3600"),
+            ("servo", "[[fault]]\nname = \"servo-error\"\nafter_s = 1\nparam = -1\n", "fault[0].param", "from 0 to 3"),
+        ];
+        for (test, entries, key, takes) in cases {
+            let (_, err) = refusal(test, entries);
+            let said = err.to_string();
+            assert!(said.contains(&format!("key `{key}`")) && said.contains(takes), "{test}: {said}");
         }
     }
 

@@ -174,6 +174,11 @@ impl Fault {
         }
     }
 
+    /// True for the faults that act on one servo, the one `--param` names.
+    pub fn uses_servo(&self) -> bool {
+        matches!(self, Fault::ServoError | Fault::Device(DeviceFault::ServoUnplug))
+    }
+
     /// True for faults that take no duration: the on command alone, or the kill.
     pub fn is_one_shot(&self) -> bool {
         matches!(self, Fault::Device(DeviceFault::BlockSlip) | Fault::Kill(_))

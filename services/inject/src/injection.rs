@@ -3,7 +3,7 @@
 use crate::error::InjectError;
 use crate::fault::{Fault, PROCESS_TARGETS};
 use quadpipe_shared::config::FailsafeConfig;
-use quadpipe_shared::msg::{DeviceFault, SERVO_COUNT};
+use quadpipe_shared::msg::SERVO_COUNT;
 use quadpipe_shared::Config;
 
 /// Longest delay before an injection starts, seconds.
@@ -57,6 +57,17 @@ impl Injection {
         param: Option<u32>,
     ) -> Result<Self, InjectError> {
         let fault = Fault::parse(name).ok_or_else(|| InjectError::Invalid(unknown_fault(name)))?;
+        // What the fault would not use is refused rather than passed over unsaid.
+        let bad = |m: String| Err(InjectError::Invalid(format!("{fault}: {m}")));
+        match (for_s, param) {
+            (Some(f), _) if fault.is_one_shot() => {
+                return bad(format!("--for (for_s) {f}: this fault happens at once and lasts no time"))
+            }
+            (_, Some(p)) if !fault.uses_servo() => {
+                return bad(format!("--param (param) {p}: only servo-error and servo-unplug take a servo index"))
+            }
+            _ => {}
+        }
         let mut injection = Injection::new(fault);
         if let Some(a) = after_s {
             injection.after_s = a;
@@ -100,8 +111,7 @@ impl Injection {
                 return bad(format!("--rate (rate_hz) {r}: must be above 0 and at most {MAX_RATE_HZ} Hz"));
             }
         }
-        let uses_servo = matches!(self.fault, Fault::ServoError | Fault::Device(DeviceFault::ServoUnplug));
-        if uses_servo && self.param as usize >= SERVO_COUNT {
+        if self.fault.uses_servo() && self.param as usize >= SERVO_COUNT {
             return bad(format!("--param (param) {}: servo index must be from 0 to {}", self.param, SERVO_COUNT - 1));
         }
         if let Fault::Kill(target) | Fault::Freeze(target) = &self.fault {
@@ -130,6 +140,7 @@ fn unknown_fault(name: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use quadpipe_shared::msg::DeviceFault;
 
     #[test]
     fn defaults_follow_the_fault() {
@@ -145,7 +156,7 @@ mod tests {
     #[test]
     fn out_of_range_parts_are_refused_with_the_option_named() {
         type Case = (&'static str, Option<f64>, Option<f64>, Option<f64>, Option<u32>, &'static str);
-        let cases: [Case; 11] = [
+        let cases: [Case; 13] = [
             ("pose-nan", Some(-1.0), None, None, None, "--after"),
             ("pose-nan", None, Some(f64::NAN), None, None, "--for"),
             ("pose-nan", None, Some(601.0), None, None, "--for"),
@@ -164,6 +175,8 @@ mod tests {
             ),
             ("freeze init", None, None, None, None, "cannot freeze \"init\"; one of: servo, rc"),
             ("kill servo now", None, None, None, None, "unknown fault"),
+            ("kill mocap", None, Some(1.0), None, None, "--for (for_s) 1: this fault happens at once"),
+            ("pose-nan", None, None, None, Some(1), "--param (param) 1: only servo-error and servo-unplug"),
         ];
         for (name, after, dur, rate, param, what) in cases {
             match Injection::from_parts(name, after, dur, rate, param) {
