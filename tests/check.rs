@@ -149,7 +149,7 @@ fn a_control_cpu_the_machine_does_not_have_fails_naming_the_key_and_file() {
     let found = cpu["found"].as_str().unwrap();
     assert!(found.contains("control_loop.cpu = 1000") && found.contains(file.to_str().unwrap()), "{found}");
     assert!(cpu["advice"].as_str().unwrap().contains("set control_loop.cpu"), "{cpu}");
-    for per_cpu in ["isolation", "frequency"] {
+    for per_cpu in ["isolation", "frequency", "cpu_latency"] {
         assert_eq!(finding(&report, per_cpu)["verdict"], "skip", "{report}");
     }
 

@@ -92,7 +92,7 @@ pub fn run(args: &CheckArgs) -> Result<(), CliError> {
         control_cpu(&cfg, &file, &online, &allowed),
         sched_fifo(&cfg, &file),
         memory_lock(&cfg, &file),
-        cpu_latency(&cfg, &file),
+        per_cpu("cpu_latency", &|| cpu_latency(&cfg, &file)),
         rt_throttle(&cfg, &file),
         per_cpu("isolation", &|| isolation(cpu, &allowed)),
         per_cpu("frequency", &|| frequency(cpu)),

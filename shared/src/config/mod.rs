@@ -355,7 +355,7 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Re
             "missing: the file is empty (no keys at all), and every key is required".to_string()
         } else {
             let said = in_plain_words(indented(e.inner()).trim_start_matches("TOML parse error "));
-            match validate::allowed_whole(&key) {
+            match validate::allowed_whole(&key).or_else(|| validate::allowed_word(&key)) {
                 Some(allowed) => format!("{said}\n    {allowed}"),
                 None => said,
             }
@@ -875,6 +875,18 @@ mod tests {
         let said = read_text(&file).unwrap_err().to_string();
         std::fs::remove_file(&file).unwrap();
         assert_says(&said, &["quadpipe-not-utf8-", "not UTF-8 text: line 2, column 11 (byte 28) is not"]);
+    }
+
+    #[test]
+    fn a_gain_or_output_limit_beyond_the_tuning_bounds_names_where_they_are_set() {
+        let said = refusal_with(&[("kp_max = ", "kp_max = 1.0 # ")], "tuned", &[]);
+        assert_says(&said, &["tuned.toml", "must be a number from 0 to 1 (the most: `tune.kp_max` of the system"]);
+    }
+
+    #[test]
+    fn a_ramp_without_its_kind_is_told_the_kinds() {
+        let said = refusal_with(&[], "tuned", &[("kind = \"continuous\"", "")]);
+        assert_says(&said, &["key `ramp.kind`", "must be \"paper\" (the paper's ramp"]);
     }
 
     #[test]

@@ -179,6 +179,16 @@ impl Whole {
 
 /// What the whole-number key `key` (dotted, as serde names it: `servo.ids[3]` for an element)
 /// allows, if it is one.
+/// What a key that takes one of a few words allows, for a message that serde gives without it
+/// (a missing tag).
+pub(crate) fn allowed_word(key: &str) -> Option<String> {
+    (key == "ramp.kind").then(|| {
+        "must be \"paper\" (the paper's ramp: deadband_m, start_mps, slope_per_s, max_mps) or \"continuous\" \
+         (gain_per_s, accel_mps2, max_xy_mps, max_z_mps)"
+            .to_string()
+    })
+}
+
 pub(crate) fn allowed_whole(key: &str) -> Option<String> {
     let (base, element) = match key.strip_suffix(']').and_then(|k| k.split_once('[')) {
         Some((base, index)) => (base, Some(index)),
@@ -587,6 +597,20 @@ fn socket_addr(c: &Checker, key: &str, v: &str) -> R {
         .map_err(|_| c.invalid(key, format!("{v:?}"), format!("must be {}", crate::values::SOCKET_ADDRESS_FORM)))
 }
 
+/// A profile's range whose bounds the system file sets, refused naming where they are set
+/// (live tuning is held to the same bounds).
+fn bounded_by(checked: R, bounds: &str) -> R {
+    checked.map_err(|e| match e {
+        ConfigError::Invalid { file, key, value, allowed } => ConfigError::Invalid {
+            file,
+            key,
+            value,
+            allowed: format!("{allowed} ({bounds} of the system configuration)"),
+        },
+        other => other,
+    })
+}
+
 pub fn profile(file: &Path, p: &ProfileConfig, s: &SystemFile) -> R {
     let c = at(file, "ramp");
     match p.ramp {
@@ -608,13 +632,14 @@ pub fn profile(file: &Path, p: &ProfileConfig, s: &SystemFile) -> R {
     {
         let prefix = format!("pid.{name}");
         let c = at(file, &prefix);
-        c.range("kp", pid.kp, 0.0, s.tune.kp_max)?;
-        c.range("ki", pid.ki, 0.0, s.tune.ki_max)?;
-        c.range("kd", pid.kd, 0.0, s.tune.kd_max)?;
+        bounded_by(c.range("kp", pid.kp, 0.0, s.tune.kp_max), "the most: `tune.kp_max`")?;
+        bounded_by(c.range("ki", pid.ki, 0.0, s.tune.ki_max), "the most: `tune.ki_max`")?;
+        bounded_by(c.range("kd", pid.kd, 0.0, s.tune.kd_max), "the most: `tune.kd_max`")?;
         c.range("derivative_filter_hz", pid.derivative_filter_hz, 0.0, 500.0)?;
         c.range("base_us", pid.base_us, 1000.0, 2000.0)?;
-        c.range("min_us", pid.min_us, s.tune.output_min_us, s.tune.output_max_us)?;
-        c.range("max_us", pid.max_us, s.tune.output_min_us, s.tune.output_max_us)?;
+        let output = "the bounds: `tune.output_min_us` and `tune.output_max_us`";
+        bounded_by(c.range("min_us", pid.min_us, s.tune.output_min_us, s.tune.output_max_us), output)?;
+        bounded_by(c.range("max_us", pid.max_us, s.tune.output_min_us, s.tune.output_max_us), output)?;
         c.ordered("min_us", pid.min_us, "max_us", pid.max_us)?;
         c.ordered("min_us", pid.min_us, "base_us", pid.base_us)?;
         c.ordered("base_us", pid.base_us, "max_us", pid.max_us)?;
