@@ -177,8 +177,6 @@ impl Whole {
     }
 }
 
-/// What the whole-number key `key` (dotted, as serde names it: `servo.ids[3]` for an element)
-/// allows, if it is one.
 /// What a key that takes one of a few words allows, for a message that serde gives without it
 /// (a missing tag).
 pub(crate) fn allowed_word(key: &str) -> Option<String> {
@@ -189,6 +187,8 @@ pub(crate) fn allowed_word(key: &str) -> Option<String> {
     })
 }
 
+/// What the whole-number key `key` (dotted, as serde names it: `servo.ids[3]` for an element)
+/// allows, if it is one.
 pub(crate) fn allowed_whole(key: &str) -> Option<String> {
     let (base, element) = match key.strip_suffix(']').and_then(|k| k.split_once('[')) {
         Some((base, index)) => (base, Some(index)),
@@ -690,7 +690,7 @@ pub fn profile(file: &Path, p: &ProfileConfig, s: &SystemFile) -> R {
     if let Err(e) = geometry.ik(Vector3::new(0.0, 0.0, approach_m)) {
         let allowed = format!(
             "must put the approach point, this above `pick.grasp_depth_m` ({}), straight below the arm's base, \
-             where the arm can reach (at {approach_m} m {e}){}",
+             where the arm can reach (at {approach_m:.3} m {e}){}",
             k.grasp_depth_m,
             axis_reach(&geometry)
         );
