@@ -40,14 +40,7 @@ pub use pipeline::{Inputs, Outputs, Pipeline};
 /// captures.
 #[macro_export]
 macro_rules! stderr_line {
-    ($($arg:tt)*) => {{
-        if cfg!(test) {
-            ::std::eprintln!($($arg)*);
-        } else {
-            use ::std::io::Write as _;
-            let _ = ::std::writeln!(::std::io::stderr(), $($arg)*);
-        }
-    }};
+    ($($arg:tt)*) => { $crate::__write_unless_gone!(eprintln, writeln, stderr, $($arg)*) };
 }
 
 /// `println!` that never panics: a one-shot command whose reader went away (`quadpipe report
@@ -56,25 +49,26 @@ macro_rules! stderr_line {
 /// whose output the test harness captures.
 #[macro_export]
 macro_rules! stdout_line {
-    ($($arg:tt)*) => {{
-        if cfg!(test) {
-            ::std::println!($($arg)*);
-        } else {
-            use ::std::io::Write as _;
-            let _ = ::std::writeln!(::std::io::stdout(), $($arg)*);
-        }
-    }};
+    ($($arg:tt)*) => { $crate::__write_unless_gone!(println, writeln, stdout, $($arg)*) };
 }
 
 /// `print!` that never panics, as [`stdout_line!`] is to `println!`.
 #[macro_export]
 macro_rules! stdout_text {
-    ($($arg:tt)*) => {{
+    ($($arg:tt)*) => { $crate::__write_unless_gone!(print, write, stdout, $($arg)*) };
+}
+
+/// The body of the three above: `$in_tests` under `cfg(test)` (expanded in the caller's crate),
+/// otherwise `$write` to `std::io::$stream()` with the error dropped.
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __write_unless_gone {
+    ($in_tests:ident, $write:ident, $stream:ident, $($arg:tt)*) => {{
         if cfg!(test) {
-            ::std::print!($($arg)*);
+            ::std::$in_tests!($($arg)*);
         } else {
             use ::std::io::Write as _;
-            let _ = ::std::write!(::std::io::stdout(), $($arg)*);
+            let _ = ::std::$write!(::std::io::$stream(), $($arg)*);
         }
     }};
 }

@@ -167,6 +167,28 @@ pub fn socket_address(text: &str) -> Result<std::net::SocketAddr, String> {
     text.parse().map_err(|_| format!("{text:?}: not {SOCKET_ADDRESS_FORM}"))
 }
 
+/// Parses the address datagrams are to come from (the NatNet server's): one a sender can have,
+/// so neither port 0 nor an unspecified IP such as 0.0.0.0, from which no datagram ever comes.
+pub fn source_address(text: &str) -> Result<std::net::SocketAddr, String> {
+    let address = socket_address(text)?;
+    match not_a_source(&address) {
+        Some(why) => Err(format!("{text:?}: {why}")),
+        None => Ok(address),
+    }
+}
+
+/// Why no datagram can come from `address`, if none can.
+pub fn not_a_source(address: &std::net::SocketAddr) -> Option<String> {
+    let never = if address.port() == 0 {
+        "port 0"
+    } else if address.ip().is_unspecified() {
+        "an unspecified address"
+    } else {
+        return None;
+    };
+    Some(format!("no datagram comes from {never}: give the sender's own address and port, like \"127.0.0.1:1510\""))
+}
+
 /// Worker threads, 0 for one per core.
 pub const fn threads() -> Whole<usize> {
     Whole::range(0, 1024).hint("0: one per core")
@@ -428,5 +450,19 @@ mod tests {
         let err = creatable("--devices-file", Path::new("/proc/d.json"), Path::new("/proc/d.tmp")).unwrap_err();
         assert!(err.starts_with("--devices-file /proc/d.json: cannot create it: "), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_source_address_must_be_one_a_datagram_can_come_from() {
+        assert_eq!(source_address("127.0.0.1:1510"), Ok("127.0.0.1:1510".parse().unwrap()));
+        for (text, why) in [
+            ("127.0.0.1:0", "port 0"),
+            ("0.0.0.0:1510", "an unspecified address"),
+            ("[::]:1510", "an unspecified address"),
+        ] {
+            let err = source_address(text).unwrap_err();
+            assert!(err.starts_with(&format!("{text:?}: no datagram comes from {why}: ")), "{err}");
+        }
+        assert!(source_address("localhost").unwrap_err().contains("not an IP address and port"));
     }
 }

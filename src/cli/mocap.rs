@@ -2,7 +2,7 @@
 //! rigid bodies in the world frame (the configured up axis converted, as the driver does).
 
 use super::{print_json, CliError, ConfigArg};
-use quadpipe_mocap::driver::parse_addr;
+use quadpipe_mocap::driver::{parse_addr, parse_source_addr};
 use quadpipe_mocap::receiver::frame_number;
 use quadpipe_mocap::{NatNetReceiver, Outcome, RejectReason, WorldBodies};
 use quadpipe_shared::devices::{role_ids, BodyReading};
@@ -60,7 +60,7 @@ fn probe(args: &ProbeArgs) -> Result<(), CliError> {
     let usage = |e: quadpipe_mocap::DriverError| CliError::Usage(e.to_string());
     let listen = parse_addr("--listen", &args.listen).map_err(usage)?;
     let server = match &args.server {
-        Some(s) => Some(parse_addr("--server", s).map_err(usage)?),
+        Some(s) => Some(parse_source_addr("--server", s).map_err(usage)?),
         None => None,
     };
     let cfg = args.config.load(None)?;

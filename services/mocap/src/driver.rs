@@ -40,7 +40,7 @@ impl Settings {
     pub fn from_config(cfg: &MocapConfig) -> Result<Self, DriverError> {
         Ok(Settings {
             listen: parse_addr("mocap.listen", &cfg.listen)?,
-            server: parse_addr("mocap.server", &cfg.server)?,
+            server: parse_source_addr("mocap.server", &cfg.server)?,
             up_axis_is_y: cfg.up_axis == "y",
             ids: role_ids(cfg),
             loan_ahead_ns: quadpipe_shared::s_to_ns(cfg.loan_ahead_us * 1e-6),
@@ -51,6 +51,11 @@ impl Settings {
 
 pub fn parse_addr(what: &str, text: &str) -> Result<SocketAddr, DriverError> {
     quadpipe_shared::values::socket_address(text).map_err(|e| DriverError::Usage(format!("{what} {e}")))
+}
+
+/// [`parse_addr`] for the address frames come from: one a sender can have.
+pub fn parse_source_addr(what: &str, text: &str) -> Result<SocketAddr, DriverError> {
+    quadpipe_shared::values::source_address(text).map_err(|e| DriverError::Usage(format!("{what} {e}")))
 }
 
 #[derive(Debug, thiserror::Error)]

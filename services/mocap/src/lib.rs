@@ -48,7 +48,7 @@ fn settings(args: &Args) -> Result<(Settings, String), String> {
         settings.listen = driver::parse_addr("--listen", listen).map_err(|e| e.to_string())?;
     }
     if let Some(server) = &args.server {
-        settings.server = driver::parse_addr("--server", server).map_err(|e| e.to_string())?;
+        settings.server = driver::parse_source_addr("--server", server).map_err(|e| e.to_string())?;
     }
     Ok((settings, instance))
 }

@@ -144,7 +144,12 @@ impl Config {
             },
             other => other,
         })?;
-        validate::world_of_system(&file, &world, &self.system_file, &self.system)?;
+        validate::world_of_system(
+            &file,
+            &world,
+            (&self.system_file, &self.system),
+            (&self.profile_file, &self.profile),
+        )?;
         Ok(world)
     }
 
@@ -340,7 +345,9 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Re
     let indented = |e: &dyn std::fmt::Display| e.to_string().trim_end().replace('\n', "\n    ");
     let table = match text.parse::<toml::Table>() {
         Ok(table) => table,
-        Err(e) => return Err(ConfigError::Malformed { file: path.to_path_buf(), reason: indented(&e) }),
+        Err(e) => {
+            return Err(ConfigError::Malformed { file: path.to_path_buf(), reason: in_plain_words(&indented(&e)) })
+        }
     };
     serde_path_to_error::deserialize(toml::Deserializer::new(text)).map_err(|e| {
         let at = e.path().to_string();
@@ -376,6 +383,10 @@ fn in_plain_words(reason: &str) -> String {
         ("expected i32", "expected a whole number"),
         ("expected f64", "expected a number (like 1.5)"),
         ("expected f32", "expected a number (like 1.5)"),
+        (
+            "number too large to fit in target type",
+            "a whole number beyond what TOML holds (−9223372036854775808 to 9223372036854775807)",
+        ),
     ]
     .iter()
     .fold(reason.to_string(), |r, (rust, plain)| r.replace(rust, plain))
@@ -741,7 +752,12 @@ mod tests {
         let file = cfg.world_file();
         let text = edited(std::fs::read_to_string(&file).unwrap(), world_edits);
         let world = parse_checked::<WorldConfig>(&file, &text, &|w| validate::world(&file, w)).unwrap();
-        match validate::world_of_system(&file, &world, &cfg.system_file, &cfg.system) {
+        match validate::world_of_system(
+            &file,
+            &world,
+            (&cfg.system_file, &cfg.system),
+            (&cfg.profile_file, &cfg.profile),
+        ) {
             Ok(()) => panic!("{world_edits:?} in the world with {edits:?} was accepted"),
             Err(e) => e.to_string(),
         }
@@ -827,9 +843,7 @@ mod tests {
         assert_says(&said, &["key `servo.ids`", "line 29", "invalid length 5, expected exactly 4 values"]);
         let said = refusal(&[("ids = [1, 2, 3, 4]", "ids = [1, 2]")]);
         assert_says(&said, &["key `servo.ids`", "invalid length 2, expected exactly 4 values"]);
-        let file = load_edited(&[], "tuned", &[]).unwrap().world_file();
-        let text = edited(std::fs::read_to_string(&file).unwrap(), &[("quad_start_m = [", "quad_start_m = [9.0, ")]);
-        let said = parse_checked::<WorldConfig>(&file, &text, &|w| validate::world(&file, w)).unwrap_err().to_string();
+        let said = world_text_refusal(&[("quad_start_m = [", "quad_start_m = [9.0, ")]);
         assert_says(
             &said,
             &["standard.toml", "key `places.quad_start_m`", "invalid length 4, expected exactly 3 values"],
@@ -862,10 +876,81 @@ mod tests {
 
     #[test]
     fn a_world_whose_servos_are_not_xl320s_is_refused() {
-        let file = load_edited(&[], "tuned", &[]).unwrap().world_file();
-        let text = edited(std::fs::read_to_string(&file).unwrap(), &[("counts = 1024.0", "counts = 256.0")]);
-        let said = parse_checked::<WorldConfig>(&file, &text, &|w| validate::world(&file, w)).unwrap_err().to_string();
+        let said = world_text_refusal(&[("counts = 1024.0", "counts = 256.0")]);
         assert_says(&said, &["standard.toml", "key `servo.counts` = 256: must be the XL-320's: counts = 1024"]);
+    }
+
+    /// What reading the shipped world with `world_edits` says as it refuses it (its own checks).
+    fn world_text_refusal(world_edits: &[(&str, &str)]) -> String {
+        let file = load_edited(&[], "tuned", &[]).unwrap().world_file();
+        let text = edited(std::fs::read_to_string(&file).unwrap(), world_edits);
+        match parse_checked::<WorldConfig>(&file, &text, &|w| validate::world(&file, w)) {
+            Ok(_) => panic!("{world_edits:?} in the world was accepted"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn a_ramp_key_of_the_wrong_type_or_missing_is_named_inside_the_ramp() {
+        let said = refusal_with(&[], "paper", &[("max_mps = 0.5", "max_mps = \"fast\"")]);
+        assert_says(&said, &["paper.toml: key `ramp.max_mps`", "expected a number (like 1.5)"]);
+        let said = refusal_with(&[], "paper", &[("max_mps = 0.5\n", "")]);
+        assert_says(&said, &["paper.toml: key `ramp.max_mps`", "missing field `max_mps`"]);
+        let said = refusal_with(&[], "tuned", &[("gain_per_s = 1.8", "gain_per_s = 1.8\nmax_mps = 0.5")]);
+        assert_says(
+            &said,
+            &["tuned.toml: key `ramp`", "`max_mps` is not a key of kind = \"continuous\", which takes `gain_per_s`"],
+        );
+        let said = refusal_with(&[], "tuned", &[("gain_per_s = 1.8", "gain_per_s = 1.8\nfast = true")]);
+        assert_says(&said, &["tuned.toml: key `ramp", "unknown field `fast`"]);
+        let said = refusal_with(&[], "tuned", &[("kind = \"continuous\"", "kind = \"steep\"")]);
+        assert_says(&said, &["key `ramp.kind`", "must be \"paper\" (the paper's ramp"]);
+    }
+
+    #[test]
+    fn a_mocap_address_no_frame_can_come_from_or_be_sent_to_is_refused() {
+        let said = refusal(&[("listen = \"127.0.0.1:1511\"", "listen = \"127.0.0.1:0\"")]);
+        assert_says(&said, &["key `mocap.listen` = \"127.0.0.1:0\": must give a port"]);
+        for server in ["127.0.0.1:0", "0.0.0.0:1510"] {
+            let said = refusal(&[("server = \"127.0.0.1:1510\"", &format!("server = \"{server}\""))]);
+            assert_says(
+                &said,
+                &[&format!("key `mocap.server` = \"{server}\": must be the NatNet server's: no datagram comes from")],
+            );
+        }
+        let every_interface =
+            load_edited(&[("listen = \"127.0.0.1:1511\"", "listen = \"0.0.0.0:1511\"")], "tuned", &[]);
+        assert!(every_interface.is_ok(), "listening on every interface is refused: {every_interface:?}");
+    }
+
+    #[test]
+    fn a_whole_number_beyond_what_toml_holds_is_said_so_with_its_line() {
+        let said = refusal(&[(LOOP_PRIORITY, "\npriority = 99999999999999999999\n")]);
+        assert_says(
+            &said,
+            &["malformed TOML", "| priority = 99999999999999999999", "a whole number beyond what TOML holds"],
+        );
+    }
+
+    #[test]
+    fn a_place_below_the_floor_is_refused() {
+        let said = refusal(&[("transit_target_m = [1.5, 0.0, 1.0]", "transit_target_m = [1.5, 0.0, -1.0]")]);
+        assert_says(&said, &["key `mission.transit_target_m` = [1.5, 0.0, -1.0]: element 2 (z) must be 0 or more"]);
+        let said = world_text_refusal(&[("dropoff_m = [-0.5, 1.0, 0.0]", "dropoff_m = [-0.5, 1.0, -0.2]")]);
+        assert_says(&said, &["standard.toml", "key `places.dropoff_m` = [-0.5, 1.0, -0.2]: element 2 (z) must be 0"]);
+    }
+
+    #[test]
+    fn a_bucket_rim_at_or_above_where_the_profile_lets_go_is_refused_naming_the_profile() {
+        let said = world_refusal(&[], &[("rim_height_m = 0.30", "rim_height_m = 0.45")]);
+        assert_says(
+            &said,
+            &[
+                "standard.toml: key `bucket.rim_height_m` = 0.45: must be below the height the profile lets the block \
+                 go at, `release.rim_height_m` + `release.above_rim_m` (0.3 + 0.1) of ",
+                "tuned.toml",
+            ],
+        );
     }
 
     #[test]

@@ -371,15 +371,78 @@ pub struct ProfileConfig {
     pub release: ReleaseConfig,
 }
 
-/// Position error → desired velocity.
+/// Position error → desired velocity. Written with its `kind` and that kind's keys; read
+/// through [`RampTable`].
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+#[serde(tag = "kind", rename_all = "snake_case", try_from = "RampTable")]
 pub enum RampConfig {
     /// The paper's ramp: `sign(e)·min(v_max, s_o + s_l·|e|)` outside a deadband, 0 inside.
     Paper { deadband_m: f64, start_mps: f64, slope_per_s: f64, max_mps: f64 },
     /// Continuous: `sign(e)·min(gain·|e|, sqrt(2·accel·|e|), max)`, separate horizontal and
     /// vertical limits.
     Continuous { gain_per_s: f64, accel_mps2: f64, max_xy_mps: f64, max_z_mps: f64 },
+}
+
+/// `[ramp]` as written: the keys of both kinds, each optional, so that a key of the wrong type
+/// is named (serde reads an internally tagged enum through a buffer that loses the key inside
+/// it), and which kind takes which keys is said once, here.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RampTable {
+    kind: RampKind,
+    deadband_m: Option<f64>,
+    start_mps: Option<f64>,
+    slope_per_s: Option<f64>,
+    max_mps: Option<f64>,
+    gain_per_s: Option<f64>,
+    accel_mps2: Option<f64>,
+    max_xy_mps: Option<f64>,
+    max_z_mps: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum RampKind {
+    Paper,
+    Continuous,
+}
+
+impl TryFrom<RampTable> for RampConfig {
+    /// serde's own wording for a missing key, so that the loader names it as `ramp.<key>`.
+    type Error = String;
+
+    fn try_from(t: RampTable) -> Result<Self, String> {
+        let paper = [
+            ("deadband_m", t.deadband_m),
+            ("start_mps", t.start_mps),
+            ("slope_per_s", t.slope_per_s),
+            ("max_mps", t.max_mps),
+        ];
+        let continuous = [
+            ("gain_per_s", t.gain_per_s),
+            ("accel_mps2", t.accel_mps2),
+            ("max_xy_mps", t.max_xy_mps),
+            ("max_z_mps", t.max_z_mps),
+        ];
+        let (kind, takes, other) = match t.kind {
+            RampKind::Paper => ("paper", paper, continuous),
+            RampKind::Continuous => ("continuous", continuous, paper),
+        };
+        if let Some((key, _)) = other.iter().find(|(_, value)| value.is_some()) {
+            let names: Vec<String> = takes.iter().map(|(name, _)| format!("`{name}`")).collect();
+            return Err(format!("`{key}` is not a key of kind = \"{kind}\", which takes {}", names.join(", ")));
+        }
+        if let Some((key, _)) = takes.iter().find(|(_, value)| value.is_none()) {
+            return Err(format!("missing field `{key}`"));
+        }
+        let [a, b, c, d] = takes.map(|(_, value)| value.unwrap_or_default());
+        Ok(match t.kind {
+            RampKind::Paper => RampConfig::Paper { deadband_m: a, start_mps: b, slope_per_s: c, max_mps: d },
+            RampKind::Continuous => {
+                RampConfig::Continuous { gain_per_s: a, accel_mps2: b, max_xy_mps: c, max_z_mps: d }
+            }
+        })
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]

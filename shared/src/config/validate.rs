@@ -275,8 +275,15 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
         &[("quad_id", m.quad_id.into()), ("pickup_id", m.pickup_id.into()), ("dropoff_id", m.dropoff_id.into())],
         "each rigid body needs its own id",
     )?;
-    socket_addr(&c, "listen", &m.listen)?;
-    socket_addr(&c, "server", &m.server)?;
+    let listen = socket_addr(&c, "listen", &m.listen)?;
+    if listen.port() == 0 {
+        let allowed = "must give a port: with 0 the kernel picks one, which the NatNet server cannot know to send to \
+                       (`--listen` takes 0, for a test that tells the sender)";
+        return Err(c.invalid("listen", format!("{:?}", m.listen), allowed));
+    }
+    if let Some(why) = crate::values::not_a_source(&socket_addr(&c, "server", &m.server)?) {
+        return Err(c.invalid("server", format!("{:?}", m.server), format!("must be the NatNet server's: {why}")));
+    }
     c.range("loan_ahead_us", m.loan_ahead_us, 0.0, 10_000.0)?;
     // Below control_loop.priority too: checked with it, once it is known to be one.
     MOCAP_PRIORITY.check(file, m.priority)?;
@@ -374,6 +381,7 @@ pub fn system(file: &Path, s: &SystemFile) -> R {
     let c = at(file, "mission");
     let mi = &s.mission;
     c.vec3("transit_target_m", mi.transit_target_m, -100.0, 100.0)?;
+    above_the_floor(&c, "transit_target_m", mi.transit_target_m)?;
     c.range("stay_s", mi.stay_s, 0.0, 600.0)?;
     c.range("reached_distance_m", mi.reached_distance_m, 0.001, 10.0)?;
     c.range("reached_speed_mps", mi.reached_speed_mps, 0.001, 10.0)?;
@@ -591,9 +599,19 @@ fn servo_timing(file: &Path, s: &SystemFile) -> R {
     Ok(())
 }
 
-fn socket_addr(c: &Checker, key: &str, v: &str) -> R {
+/// A place the quad flies to or a thing sits: not below the floor (z = 0), where the
+/// simulator's ground stops the quad and the blocks.
+fn above_the_floor(c: &Checker, key: &str, point: [f64; 3]) -> R {
+    if point[2] >= 0.0 {
+        return Ok(());
+    }
+    let allowed = "element 2 (z) must be 0 or more: the floor is at z = 0 (the simulator's ground, which stops the \
+                   quad and the blocks)";
+    Err(c.invalid(key, format!("{point:?}"), allowed))
+}
+
+fn socket_addr(c: &Checker, key: &str, v: &str) -> Result<std::net::SocketAddr, ConfigError> {
     v.parse::<std::net::SocketAddr>()
-        .map(|_| ())
         .map_err(|_| c.invalid(key, format!("{v:?}"), format!("must be {}", crate::values::SOCKET_ADDRESS_FORM)))
 }
 
@@ -714,8 +732,13 @@ pub fn profile(file: &Path, p: &ProfileConfig, s: &SystemFile) -> R {
     Ok(())
 }
 
-/// The world against the system file that names it.
-pub fn world_of_system(file: &Path, w: &WorldConfig, system_file: &Path, s: &SystemFile) -> R {
+/// The world against the system file that names it and the profile that flies in it.
+pub fn world_of_system(
+    file: &Path,
+    w: &WorldConfig,
+    (system_file, s): (&Path, &SystemFile),
+    (profile_file, p): (&Path, &ProfileConfig),
+) -> R {
     let rate_hz = s.control_loop.rate_hz;
     if w.physics_rate_hz != rate_hz {
         let allowed = format!(
@@ -741,6 +764,18 @@ pub fn world_of_system(file: &Path, w: &WorldConfig, system_file: &Path, s: &Sys
             );
             return Err(at(file, table).invalid(key, rate_hz, allowed));
         }
+    }
+    let release = &p.release;
+    let release_height_m = release.rim_height_m + release.above_rim_m;
+    if w.bucket.rim_height_m >= release_height_m {
+        let allowed = format!(
+            "must be below the height the profile lets the block go at, `release.rim_height_m` + \
+             `release.above_rim_m` ({} + {}) of {}: a block let go below the rim never falls in",
+            release.rim_height_m,
+            release.above_rim_m,
+            profile_file.display()
+        );
+        return Err(at(file, "bucket").invalid("rim_height_m", w.bucket.rim_height_m, allowed));
     }
     Ok(())
 }
@@ -825,6 +860,9 @@ pub fn world(file: &Path, w: &WorldConfig) -> R {
     c.vec3("quad_start_m", w.places.quad_start_m, -100.0, 100.0)?;
     c.vec3("pickup_block_top_m", w.places.pickup_block_top_m, -100.0, 100.0)?;
     c.vec3("dropoff_m", w.places.dropoff_m, -100.0, 100.0)?;
+    above_the_floor(&c, "quad_start_m", w.places.quad_start_m)?;
+    above_the_floor(&c, "pickup_block_top_m", w.places.pickup_block_top_m)?;
+    above_the_floor(&c, "dropoff_m", w.places.dropoff_m)?;
     let c = at(file, "rc_script");
     c.range("auto_after_s", w.rc_script.auto_after_s, 0.0, 600.0)?;
     c.range("rate_hz", w.rc_script.rate_hz, 1.0, 1000.0)?;
