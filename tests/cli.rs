@@ -466,3 +466,46 @@ fn a_command_past_its_deadline_is_killed_and_fails_the_test_naming_it() {
     assert!(said.contains("did not finish within 0.3 s"), "{said}");
     common::until("the shell's sleeps killed", Duration::from_secs(5), || !running_with(&format!("sleep {marker}")));
 }
+
+/// Whether `pid` has a handler installed for `signal` (its `SigCgt` mask in /proc).
+fn catches(pid: u32, signal: i32) -> bool {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    let mask =
+        status.lines().find_map(|l| l.strip_prefix("SigCgt:")).and_then(|m| u64::from_str_radix(m.trim(), 16).ok());
+    mask.is_some_and(|mask| mask & (1 << (signal - 1)) != 0)
+}
+
+/// Starts `quadpipe ARGS`, sends it SIGINT (as Ctrl-C does) once it handles it, and hands back
+/// its stderr lines to the one that says it stopped early, and the JSON it printed; fails unless
+/// it exits 0.
+fn interrupted(args: &[&str]) -> (Vec<String>, Value) {
+    let mut command = std::process::Command::new(common::quadpipe_bin());
+    command.args(args).current_dir(common::repo_root()).stdin(std::process::Stdio::null());
+    let (mut child, stdout, stderr) = common::spawn_reading_lines(&mut command);
+    let pid = child.0.as_ref().expect("it runs").id();
+    common::until("its Ctrl-C handler", Duration::from_secs(30), || catches(pid, libc::SIGINT));
+    common::kill(pid, libc::SIGINT);
+    let status = child.wait_within(Duration::from_secs(30));
+    assert_eq!(status.code(), Some(0), "{args:?}: {status}");
+    let said = common::lines_until(&stderr, "stopped early", Duration::from_secs(5));
+    let printed = stdout.recv_timeout(Duration::from_secs(5)).unwrap_or_else(|_| panic!("{args:?} printed nothing"));
+    (said, serde_json::from_str(&printed).unwrap())
+}
+
+#[test]
+fn long_runs_stopped_by_ctrl_c_report_what_they_did_before() {
+    let runs: [(&[&str], &str); 2] = [
+        (&["sim", "--mission", "pick-place", "--trials", "100000", "--threads", "1", "--json"], "sim"),
+        (&["faults", "campaign", "--seeds", "10000", "--threads", "1", "--json"], "faults campaign"),
+    ];
+    for (args, what) in runs {
+        let (said, summary) = interrupted(args);
+        assert!(said.iter().any(|l| l.starts_with(&format!("{what}: stopped early after "))), "{what}: {said:?}");
+        assert_eq!(summary["stopped_early"], true, "{what}: {summary}");
+        let (flown, asked) = (summary["trials"].as_u64().unwrap(), summary["trials_asked"].as_u64().unwrap());
+        assert!(flown < asked, "{what}: {flown} of {asked} trials");
+    }
+    let (said, noise) = interrupted(&["bench", "noise", "--seconds", "600", "--no-rt", "--json"]);
+    assert!(said.iter().any(|l| l == "bench noise: stopped early; the figures are of the time spun"), "{said:?}");
+    assert_eq!(noise["stopped_early"], true, "{noise}");
+}

@@ -762,3 +762,31 @@ fn report_and_replay_refuse_an_mcap_file_that_is_no_quadpipe_recording_alike() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn report_refuses_to_plot_over_the_recording_it_reads_and_a_pipe_for_one() {
+    let dir = scratch("plot-over");
+    let file = dir.join("flight.svg");
+    let out = quadpipe(&["sim", "--mission", "hover", "--duration", "2", "--record", &file.display().to_string()]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let recorded = std::fs::read(&file).unwrap();
+    let link = dir.join("link.svg");
+    std::os::unix::fs::symlink(&file, &link).unwrap();
+    for args in
+        [vec![file.display().to_string()], vec![file.display().to_string(), "--out".into(), link.display().to_string()]]
+    {
+        let args: Vec<&str> = std::iter::once("report").chain(args.iter().map(String::as_str)).collect();
+        let out = quadpipe(&args);
+        let said = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {said}");
+        assert!(said.contains("is the recording itself"), "{args:?}: {said}");
+        assert_eq!(std::fs::read(&file).unwrap(), recorded, "{args:?} changed the recording");
+    }
+    let fifo = dir.join("pipe.mcap");
+    assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    let out = quadpipe(&["report", &fifo.display().to_string()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not a regular file"), "{out:?}");
+    assert!(!dir.join("pipe.svg").exists(), "a plot was claimed for a pipe");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -186,6 +186,13 @@ pub fn cleanup_dead_nodes(instance: &str) -> Result<Cleanup, IpcError> {
     })
     .map_err(|e| iox_err("listing nodes")(&e))?;
     for view in dead {
+        // Its details gone: another process is cleaning it up this moment (they go first). Left
+        // to that one; iceoryx2 would go at it with its default configuration's paths, not the
+        // instance's, and say so on stderr.
+        if view.details().is_none() {
+            report.failed += 1;
+            continue;
+        }
         match view.try_remove_stale_resources() {
             Ok(()) => report.removed += 1,
             Err(_) => report.failed += 1,

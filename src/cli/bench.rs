@@ -146,11 +146,17 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
         BenchKind::Noise { seconds, threshold_ns, run: RealtimeRun { no_rt, json, config } } => {
             let cfg = config.load(None)?;
             let place = if *no_rt { "unpinned".to_string() } else { format!("on CPU {}", cfg.control_loop.cpu) };
-            stderr_line!("bench noise: spinning {seconds} s {place} ...");
+            stderr_line!("bench noise: spinning {seconds} s {place} (Ctrl-C stops it early) ...");
+            let stop = quadpipe_shared::process::shutdown_flag();
             let steal = StealMeter::start();
-            let result = quadpipe_control::noise::bench_noise(&cfg, *seconds, *threshold_ns, *no_rt);
+            let result = quadpipe_control::noise::bench_noise(&cfg, *seconds, *threshold_ns, *no_rt, &stop);
             let (mut v, mut warnings) = (result.to_json(), result.rt.warnings.clone());
             note_host_steal(steal, &mut v, &mut warnings);
+            let stopped_early = stop.load(Ordering::Relaxed);
+            if stopped_early {
+                stderr_line!("bench noise: stopped early; the figures are of the time spun");
+            }
+            v["stopped_early"] = stopped_early.into();
             report("bench noise", &warnings, &v, *json, print_noise);
         }
         BenchKind::Ipc { messages, gap_us, cpu_latency_zero, json, config } => {

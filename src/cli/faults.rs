@@ -7,6 +7,7 @@ use quadpipe_shared::stdout_line;
 use quadpipe_shared::values::{self, Whole};
 use quadpipe_sim::campaign;
 use serde_json::Value;
+use std::sync::atomic::Ordering;
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
@@ -51,9 +52,12 @@ pub fn run(args: &FaultsArgs) -> Result<(), CliError> {
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let started = Instant::now();
-    let outcomes = pool.install(|| campaign::run(&cfg, &world, *seeds as usize, *seed, &|| bar.inc(1)));
+    let stop = quadpipe_shared::process::shutdown_flag();
+    let outcomes = pool.install(|| campaign::run(&cfg, &world, (*seeds as usize, *seed), &stop, &|| bar.inc(1)));
     bar.finish_and_clear();
-    let summary = campaign::summary(&outcomes, *seeds as usize, *seed, started.elapsed().as_secs_f64());
+    let mut summary = campaign::summary(&outcomes, *seeds as usize, *seed, started.elapsed().as_secs_f64());
+    let asked = campaign::job_count(*seeds as usize);
+    super::note_stopped_early(&mut summary, "faults campaign", outcomes.len(), asked, stop.load(Ordering::Relaxed));
     if *json {
         print_json(&summary);
     } else {

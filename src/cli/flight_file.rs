@@ -278,6 +278,16 @@ fn chunk_records(body: &[u8]) -> Option<(&str, &[u8])> {
 
 impl FlightFile {
     pub fn open(path: &Path) -> Result<Self, String> {
+        use std::os::unix::fs::FileTypeExt;
+        // A pipe or device would give its bytes to the first of the several reads a recording
+        // takes; a directory is refused by the read.
+        let kind = std::fs::metadata(path).map(|m| m.file_type());
+        if kind.is_ok_and(|k| k.is_fifo() || k.is_socket() || k.is_char_device() || k.is_block_device()) {
+            return Err(format!(
+                "{}: not a regular file: a recording is read more than once, so give the file itself",
+                path.display()
+            ));
+        }
         let file = Self { path: path.to_path_buf() };
         file.reader()?;
         Ok(file)
@@ -318,7 +328,7 @@ impl FlightFile {
             }
             let (op, len) = (head[0], u64::from_le_bytes(head[1..].try_into().unwrap_or_default()));
             if op == op::FOOTER {
-                return Ok(Cut::End);
+                return footer_to_the_end(&mut r, len).map_err(io_err);
             }
             if op != op::CHUNK && !PARSED.contains(&op) {
                 if std::io::copy(&mut (&mut r).take(len), &mut std::io::sink()).map_err(io_err)? < len {
@@ -501,6 +511,23 @@ fn read_full(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
     Ok(n)
 }
 
+/// The file from inside its footer record (whose opcode and length were read): whole only if
+/// the footer's 20 bytes and the closing MCAP magic are all there.
+fn footer_to_the_end(r: &mut impl Read, len: u64) -> std::io::Result<Cut> {
+    const FOOTER_BODY: usize = 20;
+    if len != FOOTER_BODY as u64 {
+        return Ok(Cut::Damaged(format!("its footer claims {len} bytes, not {FOOTER_BODY}")));
+    }
+    let mut rest = [0u8; FOOTER_BODY + 8];
+    if read_full(r, &mut rest)? < rest.len() {
+        return Ok(Cut::Truncated("the file ends inside its footer".into()));
+    }
+    if rest[FOOTER_BODY..] != mcap::MAGIC[..] {
+        return Ok(Cut::Damaged("the file does not end with the MCAP magic".into()));
+    }
+    Ok(Cut::End)
+}
+
 /// How reading the cycles ended.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Cut {
@@ -618,6 +645,21 @@ mod tests {
             .unwrap();
         assert!(matches!(how, Cut::Truncated(ref why) if why.contains("footer")), "{how:?}");
         assert_eq!(n, 100);
+
+        // Cut inside the footer, or the closing magic changed: not whole either.
+        let count_to_the_end = |bytes: &[u8]| {
+            let file = dir.join("footer.mcap");
+            std::fs::write(&file, bytes).unwrap();
+            FlightFile::open(&file).unwrap().for_each_cycle(|_| true).unwrap()
+        };
+        for short in [1, 8, 20] {
+            let how = count_to_the_end(&bytes[..bytes.len() - short]);
+            assert!(matches!(how, Cut::Truncated(ref why) if why.contains("inside its footer")), "{short}: {how:?}");
+        }
+        let mut other_end = bytes.clone();
+        *other_end.last_mut().unwrap() ^= 0xff;
+        let how = count_to_the_end(&other_end);
+        assert!(matches!(how, Cut::Damaged(ref why) if why.contains("MCAP magic")), "{how:?}");
 
         // Cut off mid-file, as when the writer dies: the records before the cut are still read.
         let cut = dir.join("cut.mcap");

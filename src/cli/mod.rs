@@ -172,3 +172,15 @@ fn run_service(name: &str, args: Vec<std::ffi::OsString>) -> ExitCode {
 pub fn print_json(value: &serde_json::Value) {
     stdout_line!("{value}");
 }
+
+/// Marks the summary of a run of `asked` trials that Ctrl-C (or SIGTERM, SIGHUP) stopped after
+/// `flown` (`stopped_early`, `trials_asked`), and says so on stderr: its figures are of those.
+pub fn note_stopped_early(summary: &mut serde_json::Value, what: &str, flown: usize, asked: usize, stopped: bool) {
+    summary["stopped_early"] = stopped.into();
+    summary["trials_asked"] = asked.into();
+    if stopped {
+        quadpipe_shared::stderr_line!(
+            "{what}: stopped early after {flown} of {asked} trials; the figures are of those"
+        );
+    }
+}

@@ -440,12 +440,20 @@ impl Recorder {
         self.ended.load(Ordering::Relaxed)
     }
 
-    /// Takes what is left (call it once control has exited), closes the file.
+    /// Takes what is left (call it once control has exited), closes the file. A file that got
+    /// no cycle record is removed: it would look like a recording, and stop the same command run
+    /// again (a recording is never written over).
     pub fn finish(self) -> RecordReport {
         self.stop.store(true, Ordering::Relaxed);
-        self.thread
+        let mut report = self
+            .thread
             .join()
-            .unwrap_or_else(|_| RecordReport { error: Some("the recorder panicked".into()), ..Default::default() })
+            .unwrap_or_else(|_| RecordReport { error: Some("the recorder panicked".into()), ..Default::default() });
+        if report.records == 0 && report.no_file.is_none() && std::fs::remove_file(&report.path).is_ok() {
+            report.no_file = Some("no cycle was recorded, so the file was removed".into());
+            report.bytes = 0;
+        }
+        report
     }
 }
 

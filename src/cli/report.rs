@@ -306,10 +306,17 @@ pub fn run(args: &ReportArgs) -> Result<(), CliError> {
     if plot.extension().is_none_or(|e| !e.eq_ignore_ascii_case("svg")) {
         return Err(CliError::Usage(format!("--out {}: the plot is SVG; name a .svg file", plot.display())));
     }
+    let file = FlightFile::open(&args.file).map_err(CliError::Usage)?;
     // Opened now (not truncated): a plot that cannot be written is a bad argument, found before
     // the recording is read; one the claim created is removed if no plot is drawn.
     let claimed = Claimed::file("--out", &plot).map_err(CliError::Usage)?;
-    let file = FlightFile::open(&args.file).map_err(CliError::Usage)?;
+    if same_file(&args.file, &plot) {
+        return Err(CliError::Usage(format!(
+            "--out {}: is the recording itself ({}); the plot would be written over it: name another .svg",
+            plot.display(),
+            args.file.display()
+        )));
+    }
     file.config().map_err(CliError::Usage)?;
     let mut flight = Flight::default();
     let cut = file
@@ -480,6 +487,15 @@ fn draw(flight: &Flight, path: &Path) -> DrawResult {
     }
     root.present()?;
     Ok(())
+}
+
+/// Whether two paths name one file (one through a link, say).
+fn same_file(a: &std::path::Path, b: &std::path::Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (std::fs::metadata(a), std::fs::metadata(b)) {
+        (Ok(a), Ok(b)) => (a.dev(), a.ino()) == (b.dev(), b.ino()),
+        _ => false,
+    }
 }
 
 #[cfg(test)]

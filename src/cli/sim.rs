@@ -14,6 +14,7 @@ use quadpipe_sim::monte_carlo::{self, RunSpec};
 use quadpipe_sim::trial::default_duration_s;
 use quadpipe_sim::trial::{run_trial_with, Intervention};
 use std::path::PathBuf;
+use std::sync::atomic::Ordering;
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
@@ -103,10 +104,12 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
     );
     bar.set_message(format!("sim {} ({})", mission.name(), cfg.profile_name));
     let started = Instant::now();
-    let reports = pool.install(|| monte_carlo::run(&cfg, &world, &spec, &|| bar.inc(1)));
+    let stop = quadpipe_shared::process::shutdown_flag();
+    let reports = pool.install(|| monte_carlo::run(&cfg, &world, &spec, &stop, &|| bar.inc(1)));
     let wall = started.elapsed().as_secs_f64();
     bar.finish_and_clear();
-    let summary = monte_carlo::summary(&spec, &cfg.profile_name, &reports, wall);
+    let mut summary = monte_carlo::summary(&spec, &cfg.profile_name, &reports, wall);
+    super::note_stopped_early(&mut summary, "sim", reports.len(), spec.trials, stop.load(Ordering::Relaxed));
     if args.json {
         print_json(&summary);
     } else {

@@ -43,6 +43,13 @@ static POLLED_CPU: std::sync::Mutex<Option<(usize, String)>> = std::sync::Mutex:
 /// A CPU found held by a live holder (another control on it) or by hand is left to them; one
 /// left held by a holder that died is taken over, with the limit that holder found.
 pub fn hold_cpu_polling(cpu: usize) -> Result<(), String> {
+    let online = quadpipe_shared::cpus::online_cpus();
+    if !online.contains(&cpu) {
+        return Err(format!(
+            "CPU {cpu} is not online (online: {}): none to keep out of idle states — set control_loop.cpu",
+            quadpipe_shared::cpus::format_cpu_list(&online)
+        ));
+    }
     let path = resume_latency_path(cpu);
     let refused = |what: &Path, e: std::io::Error| {
         format!(

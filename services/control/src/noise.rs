@@ -13,6 +13,7 @@ use hdrhistogram::Histogram;
 use quadpipe_shared::config::Config;
 use quadpipe_shared::process::{monotonic_ns, sleep_until_ns};
 use serde_json::{json, Value};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Stage lengths whose chance of being interrupted is reported, ns.
 pub const WINDOWS_NS: [u64; 4] = [1_000, 2_000, 5_000, 10_000];
@@ -81,8 +82,9 @@ const SPIN_NS: u64 = 500_000;
 
 /// Spins for `seconds` in all on control's CPU (with its realtime settings unless `no_rt`), in
 /// turns of 0.5 ms spinning and 0.5 ms asleep, recording every gap between clock reads longer
-/// than `threshold_ns` while spinning.
-pub fn bench_noise(cfg: &Config, seconds: f64, threshold_ns: u64, no_rt: bool) -> NoiseBench {
+/// than `threshold_ns` while spinning. Setting `stop` (Ctrl-C) ends it after the spin under way;
+/// the figures are then of the time spun.
+pub fn bench_noise(cfg: &Config, seconds: f64, threshold_ns: u64, no_rt: bool, stop: &AtomicBool) -> NoiseBench {
     let lc = &cfg.control_loop;
     let (rt, _idle_guard) = rt::apply_with_idle_guard(&rt::RtRequest::from_config(lc, no_rt));
     let mut gaps = new_histogram();
@@ -91,6 +93,9 @@ pub fn bench_noise(cfg: &Config, seconds: f64, threshold_ns: u64, no_rt: bool) -
     let spins = (quadpipe_shared::s_to_ns(seconds) / SPIN_NS).max(1);
     let mut next_spin = monotonic_ns() + SPIN_NS;
     for _ in 0..spins {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
         sleep_until_ns(next_spin);
         let start = monotonic_ns();
         let end = start + SPIN_NS;

@@ -7,6 +7,7 @@ use crate::report::InjectReport;
 use crate::Injector;
 use clap::Parser;
 use quadpipe_shared::ipc;
+use quadpipe_shared::msg::SERVO_COUNT;
 use quadpipe_shared::process::{self, EXIT_RUNTIME};
 use quadpipe_shared::values::{Number, Whole};
 use quadpipe_shared::Config;
@@ -35,7 +36,7 @@ pub struct InjectOptions {
     #[arg(long, value_name = "HZ", value_parser = Number::hz(MAX_RATE_HZ))]
     pub rate: Option<f64>,
     /// Servo index (0..3) for servo-unplug and servo-error [default: 1].
-    #[arg(long, value_name = "N", value_parser = Whole::<u32>::range(0, u32::MAX as u64))]
+    #[arg(long, value_name = "N", value_parser = Whole::<u32>::range(0, SERVO_COUNT as u64 - 1).hint("a servo index"))]
     pub param: Option<u32>,
     /// iceoryx2 instance [default: $QUADPIPE_INSTANCE or main].
     #[arg(long, value_name = "NAME")]

@@ -19,6 +19,7 @@ use quadpipe_shared::msg::{Event, Rejection, Telemetry, GRIPPER};
 use rayon::prelude::*;
 use serde::Serialize;
 use serde_json::{json, Value};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// A fault the campaign can inject.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -366,18 +367,28 @@ pub fn run_one(cfg: &Config, world: &WorldConfig, case: &Case, phase: Phase, see
     run_case(cfg, world, *case, phase, seed)
 }
 
-/// Every case × phase × seed, in parallel on the current rayon pool.
-pub fn run(cfg: &Config, world: &WorldConfig, seeds: usize, seed: u64, on_done: &(dyn Fn() + Sync)) -> Vec<Outcome> {
+/// Every case × phase × seed, in parallel on the current rayon pool. Once `stop` is set
+/// (Ctrl-C) no trial starts, those under way finish, and the outcomes are of the trials flown.
+pub fn run(
+    cfg: &Config,
+    world: &WorldConfig,
+    (seeds, seed): (usize, u64),
+    stop: &AtomicBool,
+    on_done: &(dyn Fn() + Sync),
+) -> Vec<Outcome> {
     let jobs: Vec<(Case, Phase, u64)> = CASES
         .iter()
         .flat_map(|c| Phase::ALL.iter().filter(|p| applies(c, **p)).map(move |p| (*c, *p)))
         .flat_map(|(c, p)| (0..seeds).map(move |i| (c, p, trial_seed(seed, i))))
         .collect();
     jobs.into_par_iter()
-        .map(|(c, p, s)| {
+        .filter_map(|(c, p, s)| {
+            if stop.load(Ordering::Relaxed) {
+                return None;
+            }
             let o = run_case(cfg, world, c, p, s);
             on_done();
-            o
+            Some(o)
         })
         .collect()
 }

@@ -7,6 +7,7 @@ use quadpipe_shared::config::{Config, WorldConfig};
 use quadpipe_shared::msg::Event;
 use rayon::prelude::*;
 use serde_json::{json, Value};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunSpec {
@@ -40,14 +41,25 @@ impl RunSpec {
     }
 }
 
-/// Runs every trial on the current rayon pool; `on_trial_done` is called after each.
-pub fn run(cfg: &Config, world: &WorldConfig, spec: &RunSpec, on_trial_done: &(dyn Fn() + Sync)) -> Vec<TrialReport> {
+/// Runs every trial on the current rayon pool; `on_trial_done` is called after each. Once
+/// `stop` is set (Ctrl-C) no trial starts, those under way finish, and the reports are of the
+/// trials flown.
+pub fn run(
+    cfg: &Config,
+    world: &WorldConfig,
+    spec: &RunSpec,
+    stop: &AtomicBool,
+    on_trial_done: &(dyn Fn() + Sync),
+) -> Vec<TrialReport> {
     spec.indices()
         .into_par_iter()
-        .map(|i| {
+        .filter_map(|i| {
+            if stop.load(Ordering::Relaxed) {
+                return None;
+            }
             let report = run_trial(cfg, world, &spec.trial(i));
             on_trial_done();
-            report
+            Some(report)
         })
         .collect()
 }

@@ -4,12 +4,13 @@
 
 use quadpipe_shared::config::Config;
 use quadpipe_sim::campaign::{self, CASES};
+use std::sync::atomic::AtomicBool;
 
 #[test]
 fn transient_faults_are_detected_within_two_cycles_and_never_cause_a_flyaway() {
     let cfg = Config::load_default().unwrap();
     let world = cfg.load_world().unwrap();
-    let outcomes = campaign::run(&cfg, &world, 3, 5, &|| {});
+    let outcomes = campaign::run(&cfg, &world, (3, 5), &AtomicBool::new(false), &|| {});
     assert_eq!(outcomes.len(), campaign::job_count(3));
     for case in CASES.iter().filter(|c| c.transient) {
         let mine: Vec<_> = outcomes.iter().filter(|o| o.fault == case.name).collect();

@@ -4,6 +4,7 @@
 //! over for the grace period, then stops; a control alive but silent on the bus is killed and
 //! counts as dead), and ends with the latency summary.
 
+mod claim;
 mod restart;
 mod stalls;
 mod start;
@@ -120,6 +121,7 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
     }
     let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
     ipc::validate_instance(&instance).map_err(|e| CliError::Usage(e.to_string()))?;
+    let _claim = claim::InstanceClaim::take(&instance)?;
     let cleanup = ipc::cleanup_dead_nodes(&instance).map_err(|e| CliError::Failed(e.to_string()))?;
     let census = ipc::node_census(&instance).map_err(|e| CliError::Failed(e.to_string()))?;
     if !census.alive.is_empty() {
