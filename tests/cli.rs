@@ -164,7 +164,13 @@ fn bad_arguments_exit_2() {
     let bad_run_dir = ["up", "--instance", &instance, "--duration", "1", "--run-dir", "/proc/no-such-dir/run"];
     assert_eq!(quadpipe(&bad_run_dir).status.code(), Some(2));
     assert_eq!(quadpipe(&["report", "no-such.mcap", "--out", "plot.png"]).status.code(), Some(2), "the plot is SVG");
-    let out = quadpipe(&["report", "no-such.mcap", "--out", "/proc/no-such-dir/plot.svg"]);
+    let out = quadpipe(&["report", "no-such.mcap"]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot read no-such.mcap"), "the input first: {out:?}");
+    let recording = temp_config_dir("bad-plot").join("flight.mcap");
+    let recording = recording.to_str().unwrap();
+    assert!(quadpipe(&["sim", "--mission", "hover", "--duration", "1", "--record", recording]).status.success());
+    let out = quadpipe(&["report", recording, "--out", "/proc/no-such-dir/plot.svg"]);
     assert_eq!(out.status.code(), Some(2), "{out:?}");
     assert!(String::from_utf8_lossy(&out.stderr).contains("directory /proc/no-such-dir does not exist"), "{out:?}");
 }

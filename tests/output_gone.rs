@@ -57,3 +57,19 @@ fn a_one_shot_command_whose_reader_went_away_exits_with_its_own_code() {
         assert!(!stderr.contains("panicked"), "quadpipe {args:?} panicked: {stderr}");
     }
 }
+
+#[test]
+fn a_one_shot_command_whose_output_is_lost_to_a_full_disk_exits_1_saying_so() {
+    let full = std::fs::OpenOptions::new().write(true).open("/dev/full").expect("/dev/full opens");
+    let out = Command::new(env!("CARGO_BIN_EXE_quadpipe"))
+        .args(["kin", "fk", "0", "0", "0", "--json"])
+        .current_dir(repo_root())
+        .stdin(Stdio::null())
+        .stdout(full)
+        .stderr(Stdio::piped())
+        .output()
+        .expect("kin runs");
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{said}");
+    assert!(said.contains("quadpipe: writing stdout failed (No space left on device"), "{said}");
+}

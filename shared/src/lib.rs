@@ -40,37 +40,55 @@ pub use pipeline::{Inputs, Outputs, Pipeline};
 /// captures.
 #[macro_export]
 macro_rules! stderr_line {
-    ($($arg:tt)*) => { $crate::__write_unless_gone!(eprintln, writeln, stderr, $($arg)*) };
+    ($($arg:tt)*) => { $crate::__write_unless_gone!(eprintln, writeln, stderr, ::core::mem::drop, $($arg)*) };
 }
 
 /// `println!` that never panics: a one-shot command whose reader went away (`quadpipe report
 /// F | head -1`, a terminal closed) finishes its work and exits with its own code, where
-/// `println!` would end it with a panic's at its next line. In unit tests it is `println!`,
-/// whose output the test harness captures.
+/// `println!` would end it with a panic's at its next line. Any other failure (a full disk) is
+/// kept for [`stdout_lost`]. In unit tests it is `println!`, whose output the test harness
+/// captures.
 #[macro_export]
 macro_rules! stdout_line {
-    ($($arg:tt)*) => { $crate::__write_unless_gone!(println, writeln, stdout, $($arg)*) };
+    ($($arg:tt)*) => { $crate::__write_unless_gone!(println, writeln, stdout, $crate::note_stdout, $($arg)*) };
 }
 
 /// `print!` that never panics, as [`stdout_line!`] is to `println!`.
 #[macro_export]
 macro_rules! stdout_text {
-    ($($arg:tt)*) => { $crate::__write_unless_gone!(print, write, stdout, $($arg)*) };
+    ($($arg:tt)*) => { $crate::__write_unless_gone!(print, write, stdout, $crate::note_stdout, $($arg)*) };
 }
 
 /// The body of the three above: `$in_tests` under `cfg(test)` (expanded in the caller's crate),
-/// otherwise `$write` to `std::io::$stream()` with the error dropped.
+/// otherwise `$write` to `std::io::$stream()`, its result handed to `$then`.
 #[doc(hidden)]
 #[macro_export]
 macro_rules! __write_unless_gone {
-    ($in_tests:ident, $write:ident, $stream:ident, $($arg:tt)*) => {{
+    ($in_tests:ident, $write:ident, $stream:ident, $then:path, $($arg:tt)*) => {{
         if cfg!(test) {
             ::std::$in_tests!($($arg)*);
         } else {
             use ::std::io::Write as _;
-            let _ = ::std::$write!(::std::io::$stream(), $($arg)*);
+            $then(::std::$write!(::std::io::$stream(), $($arg)*));
         }
     }};
+}
+
+static STDOUT_LOST: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+
+/// Keeps the first failure of a write to stdout other than its reader going away (a full disk,
+/// an I/O error), for the command to exit with: output lost so must not look like success.
+pub fn note_stdout(written: std::io::Result<()>) {
+    if let Err(e) = written {
+        if e.kind() != std::io::ErrorKind::BrokenPipe {
+            let _ = STDOUT_LOST.set(e.to_string());
+        }
+    }
+}
+
+/// Why some of what was written to stdout was lost, if any was (see [`note_stdout`]).
+pub fn stdout_lost() -> Option<&'static str> {
+    STDOUT_LOST.get().map(String::as_str)
 }
 
 /// Nanoseconds per second, for converting monotonic stamps.

@@ -142,13 +142,23 @@ pub fn run() -> ExitCode {
         Some(Command::Service { name, args }) => return run_service(&name, args),
         None => up::run(&up::UpArgs::default()),
     };
+    let lost = {
+        use std::io::Write;
+        quadpipe_shared::note_stdout(std::io::stdout().flush());
+        quadpipe_shared::stdout_lost()
+    };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(()) => match lost {
+            None => ExitCode::SUCCESS,
+            Some(why) => {
+                quadpipe_shared::stderr_line!("quadpipe: writing stdout failed ({why}): the output is not all there");
+                ExitCode::from(1)
+            }
+        },
         Err(e) => {
             // Not `eprintln!`: a terminal closed (`up` stopped by SIGHUP) must not turn the
             // failure's exit code into a panic's.
-            use std::io::Write;
-            let _ = writeln!(std::io::stderr(), "quadpipe: {e}");
+            quadpipe_shared::stderr_line!("quadpipe: {e}");
             ExitCode::from(e.exit_code())
         }
     }

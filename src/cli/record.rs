@@ -288,7 +288,7 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
         }
     }
     if args.json {
-        let _ = writeln!(std::io::stdout(), "{}", report.to_json());
+        quadpipe_shared::stdout_line!("{}", report.to_json());
     } else if report.records > 0 {
         let _ = writeln!(std::io::stderr(), "record: {}", report.describe());
     }

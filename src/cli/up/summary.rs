@@ -253,15 +253,16 @@ fn faults_line(reports: &[Value]) -> String {
     line
 }
 
-/// The summary as one line of JSON on stdout, a failed write dropped as in [`print_table`].
+/// The summary as one line of JSON on stdout, a failed write as in [`print_table`].
 pub(super) fn print_json(s: &Value) {
-    let _ = writeln!(std::io::stdout().lock(), "{s}");
+    quadpipe_shared::stdout_line!("{s}");
 }
 
-/// The summary as a table on stdout. A write that fails (the terminal closed: `up` stops
-/// cleanly on SIGHUP) is dropped: the summary is in the run directory's up.json anyway.
+/// The summary as a table on stdout. A write whose reader went away (the terminal closed: `up`
+/// stops cleanly on SIGHUP) is dropped, any other failure kept for the exit code
+/// ([`quadpipe_shared::note_stdout`]); the summary is in the run directory's up.json anyway.
 pub(super) fn print_table(s: &Value) {
-    let _ = write_table(&mut std::io::stdout().lock(), s);
+    quadpipe_shared::note_stdout(write_table(&mut std::io::stdout().lock(), s));
 }
 
 /// The summary as a table.
