@@ -579,7 +579,17 @@ fn summary(
             Divergence::Outputs { seq, outputs, .. } => ("outputs", *seq, outputs.clone()),
             Divergence::State { seq } => ("state", *seq, vec![]),
         };
-        json!({ "kind": kind, "cycle": cycle, "outputs": outputs, "message": d.to_string() })
+        let fields: serde_json::Map<String, Value> = match d {
+            Divergence::Outputs { outputs, recorded, replayed, .. } => outputs
+                .iter()
+                .map(|name| {
+                    let (a, b) = output_texts(name, recorded, replayed);
+                    (name.to_string(), json!(differing_fields(&a, &b)))
+                })
+                .collect(),
+            _ => serde_json::Map::new(),
+        };
+        json!({ "kind": kind, "cycle": cycle, "outputs": outputs, "fields": fields, "message": d.to_string() })
     });
     json!({
         "file": file.display().to_string(),
@@ -689,11 +699,8 @@ fn print_text(s: &Value, divergence: Option<&Divergence>, settings: Option<(usiz
             stdout_line!("  DIVERGED: {d}");
             if let Divergence::Outputs { recorded, replayed, outputs, .. } = d {
                 for name in outputs {
-                    let (a, b) = match *name {
-                        "pwm" => (format!("{:?}", recorded.pwm), format!("{:?}", replayed.pwm)),
-                        "servo_goal" => (format!("{:?}", recorded.servo_goal), format!("{:?}", replayed.servo_goal)),
-                        _ => (format!("{:?}", recorded.telemetry), format!("{:?}", replayed.telemetry)),
-                    };
+                    let (a, b) = output_texts(name, recorded, replayed);
+                    stdout_line!("  {name} differs in: {}", differing_fields(&a, &b).join(", "));
                     stdout_line!("  {name} recorded: {a}\n  {name} replayed: {b}");
                 }
             }
@@ -710,12 +717,75 @@ fn print_text(s: &Value, divergence: Option<&Divergence>, settings: Option<(usiz
     );
 }
 
+/// The recorded and the replayed value of the output `name` (pwm, servo_goal, telemetry), as
+/// Rust prints them.
+fn output_texts(
+    name: &str,
+    recorded: &quadpipe_shared::Outputs,
+    replayed: &quadpipe_shared::Outputs,
+) -> (String, String) {
+    match name {
+        "pwm" => (format!("{:?}", recorded.pwm), format!("{:?}", replayed.pwm)),
+        "servo_goal" => (format!("{:?}", recorded.servo_goal), format!("{:?}", replayed.servo_goal)),
+        _ => (format!("{:?}", recorded.telemetry), format!("{:?}", replayed.telemetry)),
+    }
+}
+
+/// The names of the fields whose values differ between two structs as `{:?}` prints them
+/// (`Name { a: 1, b: [2, 3] }`), so that a divergence names what differs rather than leaving
+/// two long lines to compare.
+fn differing_fields(recorded: &str, replayed: &str) -> Vec<String> {
+    let (a, b) = (top_level_fields(recorded), top_level_fields(replayed));
+    let mut names: Vec<String> = a.iter().filter(|f| !b.contains(f)).map(|(name, _)| name.clone()).collect();
+    names.extend(b.iter().filter(|(name, _)| !a.iter().any(|(n, _)| n == name)).map(|(name, _)| name.clone()));
+    names
+}
+
+/// `Name { a: 1, b: [2, 3] }` → [("a", "1"), ("b", "[2, 3]")]: the fields at the outermost
+/// braces, split at the commas outside any nested bracket.
+fn top_level_fields(text: &str) -> Vec<(String, String)> {
+    let Some(inner) = text.split_once('{').and_then(|(_, rest)| rest.trim_end().strip_suffix('}')) else {
+        return Vec::new();
+    };
+    let mut fields = Vec::new();
+    let (mut depth, mut start) = (0i32, 0);
+    let mut push = |part: &str| {
+        if let Some((name, value)) = part.split_once(':') {
+            fields.push((name.trim().to_string(), value.trim().to_string()));
+        }
+    };
+    for (i, c) in inner.char_indices() {
+        match c {
+            '[' | '(' | '{' => depth += 1,
+            ']' | ')' | '}' => depth -= 1,
+            ',' if depth == 0 => {
+                push(&inner[start..i]);
+                start = i + 1;
+            }
+            _ => {}
+        }
+    }
+    push(&inner[start..]);
+    fields
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::cli::flight_file::{ConfigTexts, FlightWriter};
     use quadpipe_shared::msg::Event;
     use quadpipe_sim::lockstep::Lockstep;
+
+    #[test]
+    fn a_divergence_names_the_fields_that_differ() {
+        let recorded =
+            "Telemetry { stamp_ns: 5, position_m: [1.0, 2.0, 3.0], nested: Sticks { a: 1, b: 2 }, picks: 0 }";
+        let replayed =
+            "Telemetry { stamp_ns: 5, position_m: [1.0, 2.5, 3.0], nested: Sticks { a: 1, b: 3 }, picks: 0 }";
+        assert_eq!(differing_fields(recorded, replayed), ["position_m", "nested"]);
+        assert!(differing_fields(recorded, recorded).is_empty());
+        assert_eq!(top_level_fields("Pwm { thrust_us: 1500 }"), [("thrust_us".to_string(), "1500".to_string())]);
+    }
 
     /// A lockstep hover of `steps` cycles: every record, and a keyframe after each 1000th cycle.
     fn flight(cfg: &Config, steps: u64) -> (Vec<CycleRecord>, Vec<Keyframe>) {
