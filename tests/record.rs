@@ -176,6 +176,7 @@ fn a_live_pick_place_flight_with_injected_faults_replays_bit_for_bit_and_a_chang
     assert_eq!(r["divergence"]["kind"], "outputs");
     assert_eq!(r["divergence"]["cycle"], 4321);
     assert_eq!(r["divergence"]["outputs"], json!(["pwm"]));
+    assert_eq!(r["divergence"]["fields"], json!({"pwm": ["thrust_us"]}), "the byte at offset 24 is thrust_us");
     assert_eq!(r["cycles"], 4321);
 
     // Cut off two thirds in, as when `up` dies: what is there still replays.
