@@ -214,6 +214,11 @@ fn a_profile_path_on_the_command_line_is_the_working_directorys() {
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.starts_with("quadpipe: --profile \"no/such/profile.toml\"") && err.contains("does not exist"), "{err}");
+    // A name reaching out of profiles/ would read the system file beside it as a profile.
+    let out = quadpipe(&[&args[..], &["--profile", "../default"]].concat());
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.starts_with("quadpipe: --profile \"../default\"") && err.contains("without a '/'"), "{err}");
 }
 
 #[test]
@@ -473,14 +478,6 @@ fn a_command_past_its_deadline_is_killed_and_fails_the_test_naming_it() {
     common::until("the shell's sleeps killed", Duration::from_secs(5), || !running_with(&format!("sleep {marker}")));
 }
 
-/// Whether `pid` has a handler installed for `signal` (its `SigCgt` mask in /proc).
-fn catches(pid: u32, signal: i32) -> bool {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-    let mask =
-        status.lines().find_map(|l| l.strip_prefix("SigCgt:")).and_then(|m| u64::from_str_radix(m.trim(), 16).ok());
-    mask.is_some_and(|mask| mask & (1 << (signal - 1)) != 0)
-}
-
 /// Starts `quadpipe ARGS`, sends it SIGINT (as Ctrl-C does) once it handles it, and hands back
 /// its stderr lines to the one that says it stopped early, and the JSON it printed; fails unless
 /// it exits 0.
@@ -489,7 +486,7 @@ fn interrupted(args: &[&str]) -> (Vec<String>, Value) {
     command.args(args).current_dir(common::repo_root()).stdin(std::process::Stdio::null());
     let (mut child, stdout, stderr) = common::spawn_reading_lines(&mut command);
     let pid = child.0.as_ref().expect("it runs").id();
-    common::until("its Ctrl-C handler", Duration::from_secs(30), || catches(pid, libc::SIGINT));
+    common::until("its Ctrl-C handler", Duration::from_secs(30), || common::catches(pid, libc::SIGINT));
     common::kill(pid, libc::SIGINT);
     let status = child.wait_within(Duration::from_secs(30));
     assert_eq!(status.code(), Some(0), "{args:?}: {status}");
@@ -514,4 +511,25 @@ fn long_runs_stopped_by_ctrl_c_report_what_they_did_before() {
     let (said, noise) = interrupted(&["bench", "noise", "--seconds", "600", "--no-rt", "--json"]);
     assert!(said.iter().any(|l| l == "bench noise: stopped early; the figures are of the time spun"), "{said:?}");
     assert_eq!(noise["stopped_early"], true, "{noise}");
+
+    // One long trial ends at the step the signal comes in, not at its end (a minute away here),
+    // and is not counted: it flew part of its mission only.
+    let (said, one) = interrupted(&["sim", "--mission", "hover", "--duration", "86400", "--json"]);
+    assert!(said.iter().any(|l| l == "sim: stopped early after 0 of 1 trials; the figures are of those"), "{said:?}");
+    assert_eq!((one["trials"].as_u64(), one["stopped_early"].as_bool()), (Some(0), Some(true)), "{one}");
+
+    // A recorded one is finished where it stopped, so that it replays.
+    let recording = temp_config_dir("interrupted-record").join("flight.mcap");
+    let recording = recording.to_str().unwrap();
+    let (said, recorded) =
+        interrupted(&["sim", "--mission", "hover", "--duration", "3600", "--record", recording, "--json"]);
+    assert!(said.iter().any(|l| l.starts_with("sim: stopped early after ")), "{said:?}");
+    assert_eq!(recorded["stopped_early"], true, "{recorded}");
+    let flown = recorded["sim_seconds"].as_f64().unwrap();
+    assert!(flown < 3600.0, "flew its whole duration: {recorded}");
+    let steps = recorded["record"]["records"].as_u64().unwrap();
+    let replayed = quadpipe(&["replay", recording, "--json"]);
+    assert!(replayed.status.success(), "{replayed:?}");
+    let replayed: Value = serde_json::from_slice(&replayed.stdout).unwrap();
+    assert_eq!((replayed["cycles"].as_u64(), replayed["complete"].as_bool()), (Some(steps), Some(true)), "{replayed}");
 }

@@ -791,3 +791,47 @@ fn report_refuses_to_plot_over_the_recording_it_reads_and_a_pipe_for_one() {
     assert!(!dir.join("pipe.svg").exists(), "a plot was claimed for a pipe");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn report_and_replay_stopped_by_ctrl_c_while_reading_exit_130_and_leave_no_plot() {
+    let dir = scratch("interrupted");
+    let file = dir.join("long.mcap");
+    // 200 s of hover, ~170 MB: a few hundred ms of reading.
+    let out = quadpipe(&["sim", "--mission", "hover", "--duration", "200", "--record", &file.display().to_string()]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let (file, svg) = (file.display().to_string(), dir.join("long.svg"));
+    let plot = svg.display().to_string();
+    let runs: [(&[&str], &str, Option<&str>); 2] = [
+        (&["report", &file, "--out", &plot], "quadpipe: report: stopped by a signal while reading ", None),
+        (
+            &["replay", &file],
+            "quadpipe: replay: stopped by a signal after ",
+            Some("  stopped by a signal: every output of the "),
+        ),
+    ];
+    for (args, says, prints) in runs {
+        let mut command = Command::new(quadpipe_bin());
+        command.args(args).stdin(Stdio::null());
+        let (mut child, stdout, stderr) = spawn_reading_lines(&mut command);
+        let pid = child.0.as_ref().expect("it runs").id();
+        // Held still the moment its handler is in, signalled, then let go: the signal comes in
+        // while it reads, however fast the machine reads.
+        let deadline = std::time::Instant::now() + Duration::from_secs(30);
+        while !common::catches(pid, libc::SIGINT) {
+            assert!(std::time::Instant::now() < deadline, "{args:?}: no Ctrl-C handler within 30 s");
+        }
+        for signal in [libc::SIGSTOP, libc::SIGINT, libc::SIGCONT] {
+            common::kill(pid, signal);
+        }
+        let status = child.wait_within(Duration::from_secs(30));
+        assert_eq!(status.code(), Some(130), "{args:?}: {status}");
+        let said = lines_until(&stderr, "stopped by a signal", Duration::from_secs(5));
+        assert!(said.last().is_some_and(|l| l.starts_with(says)), "{args:?}: {said:?}");
+        if let Some(prints) = prints {
+            let printed = lines_until(&stdout, "stopped by a signal", Duration::from_secs(5));
+            assert!(printed.last().is_some_and(|l| l.starts_with(prints)), "{args:?}: {printed:?}");
+        }
+        assert!(!svg.exists(), "{args:?} left a plot");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -592,7 +592,8 @@ impl Rejection {
 pub struct Telemetry {
     pub stamp_ns: u64,
     pub seq: u64,
-    /// Control cycle counter.
+    /// Control cycles stepped, this one included: the cycle a recording and `replay` number N
+    /// (from 0, as its record's seq) reads N + 1 here.
     pub cycle: u64,
     /// [`RcMode`] in force.
     pub mode: u8,

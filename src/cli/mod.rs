@@ -111,6 +111,10 @@ pub enum CliError {
     Usage(String),
     #[error("{0}")]
     Failed(String),
+    /// Stopped by Ctrl-C (SIGINT, SIGTERM, SIGHUP) before it had a result: exit 130, as a shell
+    /// reports a command SIGINT ended.
+    #[error("{0}")]
+    Interrupted(String),
 }
 
 impl CliError {
@@ -118,6 +122,7 @@ impl CliError {
         match self {
             CliError::Config(_) | CliError::Usage(_) => ConfigError::EXIT_CODE,
             CliError::Failed(_) => 1,
+            CliError::Interrupted(_) => 130,
         }
     }
 }

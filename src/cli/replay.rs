@@ -20,6 +20,7 @@ use quadpipe_shared::stdout_line;
 use quadpipe_shared::Config;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
@@ -150,15 +151,17 @@ pub enum Built {
 /// from its first keyframe; passing a keyframe checks the state; after records missing, from
 /// the next keyframe. Stops at a divergence, or after `max_cycles`.
 pub fn replay_file(file: &FlightFile, cfg: &Config, max_cycles: Option<u64>) -> Result<Replayed, String> {
-    replay_file_built(file, cfg, Built::FromFile, max_cycles)
+    replay_file_built(file, cfg, Built::FromFile, max_cycles, &AtomicBool::new(false))
 }
 
-/// [`replay_file`], saying where `cfg` came from.
+/// [`replay_file`], saying where `cfg` came from; setting `stop` (Ctrl-C) ends it after the
+/// record in hand.
 pub fn replay_file_built(
     file: &FlightFile,
     cfg: &Config,
     built: Built,
     max_cycles: Option<u64>,
+    stop: &AtomicBool,
 ) -> Result<Replayed, String> {
     let mut replayer = Replayer {
         cfg,
@@ -189,14 +192,17 @@ pub fn replay_file_built(
         },
         damage_pending: false,
     };
-    let cut = file.for_each(|item| match item {
-        Item::Cycle(record) => replayer.record(record),
-        Item::Keyframe(keyframe) => replayer.keyframe(keyframe),
-        Item::UnreadableKeyframe(why) => {
-            replayer.out.keyframe_error.get_or_insert(why);
-            true
-        }
-        Item::Damaged { cycle, why } => replayer.damaged(cycle, why),
+    let cut = file.for_each(|item| {
+        let go_on = match item {
+            Item::Cycle(record) => replayer.record(record),
+            Item::Keyframe(keyframe) => replayer.keyframe(keyframe),
+            Item::UnreadableKeyframe(why) => {
+                replayer.out.keyframe_error.get_or_insert(why);
+                true
+            }
+            Item::Damaged { cycle, why } => replayer.damaged(cycle, why),
+        };
+        go_on && !stop.load(Ordering::Relaxed)
     })?;
     replayer.out.cut = cut;
     Ok(replayer.out)
@@ -436,8 +442,16 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
     let differences = compared.as_deref().unwrap_or_default();
     let differ = || config::describe_differences(differences, ("in the file", "given"), SETTINGS_SHOWN);
     let started = Instant::now();
-    let replayed = replay_file_built(&file, &cfg, built, None).map_err(CliError::Usage)?;
+    let stop = quadpipe_shared::process::shutdown_flag();
+    let replayed = replay_file_built(&file, &cfg, built, None, &stop).map_err(CliError::Usage)?;
     let replay_s = started.elapsed().as_secs_f64();
+    let stopped = stop.load(Ordering::Relaxed) && replayed.divergence.is_none();
+    if stopped && replayed.replay.is_none() {
+        return Err(CliError::Interrupted(format!(
+            "replay: stopped by a signal while looking for where to start in {}; nothing checked",
+            args.file.display()
+        )));
+    }
     if let (None, Some(d)) = (&replayed.replay, &replayed.divergence) {
         return Err(CliError::Failed(format!("{}: {d}", args.file.display())));
     }
@@ -514,6 +528,7 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
     let held_profile = given.then_some(held_profile.as_str());
     let mut summary = summary(&args.file, &cfg.profile_name, held_profile, &replayed, replay, flown_s, replay_s);
     summary["config_differences"] = json!(compared.as_deref().map(differences_json));
+    summary["stopped_early"] = stopped.into();
     let divergence = replayed.divergence.as_ref();
     if args.json {
         print_json(&summary);
@@ -523,6 +538,10 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
     }
     match (divergence, replayed.cycles) {
         (Some(d), _) => Err(CliError::Failed(divergence_message(d, replayed.other_build.as_deref()))),
+        (None, n) if stopped => Err(CliError::Interrupted(format!(
+            "replay: stopped by a signal after {n} cycles of {}; the rest not checked",
+            args.file.display()
+        ))),
         (None, _) if matches!(replayed.cut, Cut::Damaged(_)) => {
             Err(CliError::Failed(format!("{}: a damaged record ends the replay", args.file.display())))
         }
@@ -687,6 +706,11 @@ fn print_text(s: &Value, divergence: Option<&Divergence>, settings: Option<(usiz
         stdout_line!("  DAMAGED: {why}; replayed the cycles before it");
     }
     match divergence {
+        None if s["stopped_early"] == true => stdout_line!(
+            "  stopped by a signal: every output of the {} cycles replayed identical to the recording, the rest not \
+             checked",
+            s["cycles"]
+        ),
         None if s["identical"] == true && s["complete"] == true => {
             stdout_line!("  every output identical to the recording, bit for bit")
         }
@@ -930,13 +954,13 @@ mod tests {
         other.profile.release.dwell_s += 0.5;
         let r = replay_file(&file, &other, None).unwrap();
         assert_eq!(r.divergence, Some(Divergence::State { seq: 999 }));
-        let r = replay_file_built(&file, &other, Built::Given, None).unwrap();
+        let r = replay_file_built(&file, &other, Built::Given, None, &AtomicBool::new(false)).unwrap();
         assert!(r.divergence.is_none(), "{:?}", r.divergence.map(|d| d.to_string()));
         assert_eq!((r.cycles, r.keyframes_checked), (2500, 0));
         let why = r.keyframe_error.unwrap_or_default();
         assert!(why.contains("after cycle 999 not checked") && why.contains("than the one given"), "{why}");
         // Given the recorded configuration itself, every keyframe is checked.
-        let r = replay_file_built(&file, &cfg, Built::Given, None).unwrap();
+        let r = replay_file_built(&file, &cfg, Built::Given, None, &AtomicBool::new(false)).unwrap();
         assert_eq!((r.cycles, r.keyframes_checked, r.keyframe_error), (2500, 2, None));
     }
 

@@ -318,6 +318,7 @@ pub fn run(args: &ReportArgs) -> Result<(), CliError> {
         )));
     }
     file.config().map_err(CliError::Usage)?;
+    let stop = quadpipe_shared::process::shutdown_flag();
     let mut flight = Flight::default();
     let cut = file
         .for_each(|item| {
@@ -329,9 +330,17 @@ pub fn run(args: &ReportArgs) -> Result<(), CliError> {
                 }
                 Item::Keyframe(_) | Item::UnreadableKeyframe(_) => {}
             }
-            true
+            !quadpipe_shared::process::stopping(&stop)
         })
         .map_err(CliError::Usage)?;
+    if quadpipe_shared::process::stopping(&stop) {
+        // `claimed` goes with the return: a plot file this run created is removed.
+        return Err(CliError::Interrupted(format!(
+            "report: stopped by a signal while reading {} ({} cycle records read); no plot written",
+            args.file.display(),
+            flight.cycles
+        )));
+    }
     if flight.cycles == 0 {
         return Err(CliError::Failed(match &flight.first_damage {
             Some(why) => format!(

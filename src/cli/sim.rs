@@ -14,7 +14,8 @@ use quadpipe_sim::monte_carlo::{self, RunSpec};
 use quadpipe_sim::trial::default_duration_s;
 use quadpipe_sim::trial::{run_trial_with, Intervention};
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
@@ -125,6 +126,8 @@ struct Recorder {
     error: Option<String>,
     keyframe: Box<Keyframe>,
     keyframe_every: u64,
+    /// Set by Ctrl-C: the trial ends at the next step and the recording is finished there.
+    stop: Arc<AtomicBool>,
 }
 
 impl Intervention for Recorder {
@@ -150,6 +153,10 @@ impl Intervention for Recorder {
             }
         }
     }
+
+    fn stop_requested(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
 }
 
 /// The run's single trial (the same as without `--record`), recorded.
@@ -165,15 +172,32 @@ fn record_one_trial(
     let path = path.as_path();
     let writer = FlightWriter::on_file(file, path, &texts).map_err(CliError::Failed)?;
     let keyframe_every = keyframe::keyframe_every_cycles(cfg.control_loop.rate_hz);
-    let mut recorder =
-        Recorder { writer, records: 0, error: None, keyframe: Keyframe::of_core_built_from(cfg), keyframe_every };
+    let stop = quadpipe_shared::process::shutdown_flag();
+    let mut recorder = Recorder {
+        writer,
+        records: 0,
+        error: None,
+        keyframe: Keyframe::of_core_built_from(cfg),
+        keyframe_every,
+        stop: Arc::clone(&stop),
+    };
     let trial = spec.trial(spec.first_trial);
     let started = Instant::now();
     let report = run_trial_with(cfg, world, &trial, &mut recorder);
     let wall = started.elapsed().as_secs_f64();
     let Recorder { writer, records, error, .. } = recorder;
     let error = error.or_else(|| writer.finish().err());
+    let stopped = report.stopped_early;
     let mut summary = monte_carlo::summary(spec, &cfg.profile_name, &[report], wall);
+    summary["stopped_early"] = stopped.into();
+    if stopped {
+        quadpipe_shared::stderr_line!(
+            "sim: stopped early after {:.1} of {:.1} simulated seconds; the figures and the recording (finished, \
+             replayable) are of those",
+            summary["sim_seconds"].as_f64().unwrap_or(0.0),
+            spec.duration_s
+        );
+    }
     summary["record"] = serde_json::json!({ "file": path.display().to_string(), "records": records, "error": error });
     if json {
         print_json(&summary);

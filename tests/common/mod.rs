@@ -351,6 +351,14 @@ pub fn idle_guard_of(pid: u32) -> Option<u32> {
 }
 
 /// Waits (bounded) until `done()`, and fails naming `what` if it takes longer than `within`.
+/// Whether `pid` has a handler installed for `signal` (its `SigCgt` mask in /proc).
+pub fn catches(pid: u32, signal: i32) -> bool {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    let mask =
+        status.lines().find_map(|l| l.strip_prefix("SigCgt:")).and_then(|m| u64::from_str_radix(m.trim(), 16).ok());
+    mask.is_some_and(|mask| mask & (1 << (signal - 1)) != 0)
+}
+
 pub fn until(what: &str, within: Duration, mut done: impl FnMut() -> bool) {
     let deadline = Instant::now() + within;
     while !done() {

@@ -2,7 +2,7 @@
 //! The result depends only on the arguments: trials are seeded by index and collected in
 //! order, whatever the thread count.
 
-use crate::trial::{run_trial, TrialReport, TrialSpec};
+use crate::trial::{run_trial_until, TrialReport, TrialSpec};
 use quadpipe_shared::config::{Config, WorldConfig};
 use quadpipe_shared::msg::Event;
 use rayon::prelude::*;
@@ -42,8 +42,8 @@ impl RunSpec {
 }
 
 /// Runs every trial on the current rayon pool; `on_trial_done` is called after each. Once
-/// `stop` is set (Ctrl-C) no trial starts, those under way finish, and the reports are of the
-/// trials flown.
+/// `stop` is set (Ctrl-C) no trial starts and those under way end at their next step; the
+/// reports are of the trials flown to their end.
 pub fn run(
     cfg: &Config,
     world: &WorldConfig,
@@ -57,9 +57,10 @@ pub fn run(
             if stop.load(Ordering::Relaxed) {
                 return None;
             }
-            let report = run_trial(cfg, world, &spec.trial(i));
+            let report = run_trial_until(cfg, world, &spec.trial(i), stop);
             on_trial_done();
-            Some(report)
+            // A trial cut short measured part of its mission only: not counted.
+            (!report.stopped_early).then_some(report)
         })
         .collect()
 }

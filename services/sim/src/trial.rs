@@ -8,6 +8,7 @@ use quadpipe_shared::failsafe::Geofence;
 use quadpipe_shared::fsm::QuadState;
 use quadpipe_shared::msg::{Event, RcMode, Telemetry};
 use serde::Serialize;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// HOVER is measured over this long after settling.
 pub const HOVER_WINDOW_S: f64 = 30.0;
@@ -78,6 +79,10 @@ pub struct TrialReport {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub flyaway_reason: Option<&'static str>,
     pub sim_seconds: f64,
+    /// Ended by a stop request before its duration (or its last block): its figures are of a
+    /// part of the mission only.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub stopped_early: bool,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub hover: Option<HoverReport>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -222,18 +227,31 @@ pub trait Intervention {
     fn before_step(&mut self, sim: &mut Lockstep);
     /// After each step, with the flight core's telemetry of that step.
     fn after_step(&mut self, sim: &Lockstep, telemetry: &Telemetry);
+    /// Asked after each step: true ends the trial there (Ctrl-C), its report `stopped_early`.
+    fn stop_requested(&self) -> bool {
+        false
+    }
 }
 
-struct Untouched;
+/// Acts on nothing; ends the trial once its flag is set.
+struct UntilStopped<'a>(&'a AtomicBool);
 
-impl Intervention for Untouched {
+impl Intervention for UntilStopped<'_> {
     fn before_step(&mut self, _: &mut Lockstep) {}
     fn after_step(&mut self, _: &Lockstep, _: &Telemetry) {}
+    fn stop_requested(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
 }
 
 /// Runs one trial to its duration (PICK_PLACE and CHASE stop early once no block is left).
 pub fn run_trial(cfg: &Config, world: &WorldConfig, spec: &TrialSpec) -> TrialReport {
-    run_trial_with(cfg, world, spec, &mut Untouched)
+    run_trial_until(cfg, world, spec, &AtomicBool::new(false))
+}
+
+/// [`run_trial`], ended early once `stop` is set (its report then `stopped_early`).
+pub fn run_trial_until(cfg: &Config, world: &WorldConfig, spec: &TrialSpec, stop: &AtomicBool) -> TrialReport {
+    run_trial_with(cfg, world, spec, &mut UntilStopped(stop))
 }
 
 /// [`run_trial`] with an intervention acting on every step.
@@ -251,11 +269,16 @@ pub fn run_trial_with(cfg: &Config, world: &WorldConfig, spec: &TrialSpec, hook:
     let mut auto_start: Option<u64> = None;
     let mut last_delivery_ns: Option<u64> = None;
     let mut delivered = 0;
+    let mut stopped_early = false;
 
     while sim.now_ns() < end {
         hook.before_step(&mut sim);
         let tel = sim.step().telemetry;
         hook.after_step(&sim, &tel);
+        if hook.stop_requested() {
+            stopped_early = true;
+            break;
+        }
         let now = sim.now_ns();
         let truth = sim.truth();
         let auto = tel.mode == RcMode::Auto as u8;
@@ -290,6 +313,7 @@ pub fn run_trial_with(cfg: &Config, world: &WorldConfig, spec: &TrialSpec, hook:
         flyaway: flyaway.reason.is_some(),
         flyaway_reason: flyaway.reason,
         sim_seconds,
+        stopped_early,
         hover: None,
         transit: None,
         blocks: None,

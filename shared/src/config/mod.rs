@@ -198,14 +198,19 @@ fn find_profile(path: &Path, given: Option<&str>, chosen: &str) -> Result<PathBu
         Some(name) if name.ends_with(".toml") => PathBuf::from(name),
         _ => profile_path(path, chosen),
     };
-    if profile_file.exists() {
+    let a_name = chosen.ends_with(".toml") || !(chosen.contains('/') || chosen == "." || chosen == "..");
+    if a_name && profile_file.exists() {
         return Ok(profile_file);
     }
+    let why = match a_name {
+        true => format!("{} does not exist", profile_file.display()),
+        // `../default` would name the system file beside profiles/, read as a profile.
+        false => "a name is a file's name in that directory, without a '/'".into(),
+    };
     let allowed = format!(
-        "must be a profile name in {} (shipped: {}) or the path of a .toml file; {} does not exist",
+        "must be a profile name in {} (shipped: {}) or the path of a .toml file; {why}",
         profiles_dir(path).display(),
         SHIPPED_PROFILES.join(", "),
-        profile_file.display()
     );
     Err(match given {
         Some(_) => ConfigError::Option { option: "--profile".into(), value: format!("{chosen:?}"), allowed },
