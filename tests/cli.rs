@@ -163,6 +163,13 @@ fn bad_arguments_exit_2() {
     let instance = common::instance("badrundir");
     let bad_run_dir = ["up", "--instance", &instance, "--duration", "1", "--run-dir", "/proc/no-such-dir/run"];
     assert_eq!(quadpipe(&bad_run_dir).status.code(), Some(2));
+    // A fault the flight would end before: refused, not reported as injected with 0 samples.
+    let late = temp_config_dir("latefault").join("late.toml");
+    std::fs::write(&late, "[[fault]]\nname = \"pose-nan\"\nafter_s = 100\n").unwrap();
+    let out = quadpipe(&["up", "--instance", &instance, "--duration", "5", "--faults", late.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(said.contains("fault[0].after_s = 100: starts after the flight ends (--duration 5)"), "{said}");
     assert_eq!(quadpipe(&["report", "no-such.mcap", "--out", "plot.png"]).status.code(), Some(2), "the plot is SVG");
     let out = quadpipe(&["report", "no-such.mcap"]);
     assert_eq!(out.status.code(), Some(2), "{out:?}");
@@ -507,6 +514,10 @@ fn long_runs_stopped_by_ctrl_c_report_what_they_did_before() {
         assert_eq!(summary["stopped_early"], true, "{what}: {summary}");
         let (flown, asked) = (summary["trials"].as_u64().unwrap(), summary["trials_asked"].as_u64().unwrap());
         assert!(flown < asked, "{what}: {flown} of {asked} trials");
+        // A fault nothing was injected for measured nothing: no fractions rather than 0.
+        for row in summary["faults"].as_array().into_iter().flatten().filter(|r| r["injected"] == 0) {
+            assert!(row["detected"].is_null() && row["completed"].is_null(), "{row}");
+        }
     }
     let (said, noise) = interrupted(&["bench", "noise", "--seconds", "600", "--no-rt", "--json"]);
     assert!(said.iter().any(|l| l == "bench noise: stopped early; the figures are of the time spun"), "{said:?}");
@@ -517,6 +528,9 @@ fn long_runs_stopped_by_ctrl_c_report_what_they_did_before() {
     let (said, one) = interrupted(&["sim", "--mission", "hover", "--duration", "86400", "--json"]);
     assert!(said.iter().any(|l| l == "sim: stopped early after 0 of 1 trials; the figures are of those"), "{said:?}");
     assert_eq!((one["trials"].as_u64(), one["stopped_early"].as_bool()), (Some(0), Some(true)), "{one}");
+    assert!(one["success_rate"].is_null(), "no trial, no rate: {one}");
+    let flown = one["sim_seconds"].as_f64().unwrap();
+    assert!(flown == 0.0 && flown.is_sign_positive(), "0 s flown, not -0: {one}");
 
     // A recorded one is finished where it stopped, so that it replays.
     let recording = temp_config_dir("interrupted-record").join("flight.mcap");
@@ -532,4 +546,28 @@ fn long_runs_stopped_by_ctrl_c_report_what_they_did_before() {
     assert!(replayed.status.success(), "{replayed:?}");
     let replayed: Value = serde_json::from_slice(&replayed.stdout).unwrap();
     assert_eq!((replayed["cycles"].as_u64(), replayed["complete"].as_bool()), (Some(steps), Some(true)), "{replayed}");
+}
+
+#[test]
+fn a_user_iceoryx2s_directory_is_closed_to_is_told_whose_it_is_and_what_to_do() {
+    use std::os::unix::fs::MetadataExt;
+    // iceoryx2's directory, made by root (as every other test run as root makes it) and closed
+    // to others, read by another user.
+    let closed = std::fs::metadata("/tmp/iceoryx2").is_ok_and(|m| m.uid() == 0 && m.mode() & 0o005 != 0o005);
+    let setpriv = std::process::Command::new("setpriv").arg("--version").output().is_ok_and(|o| o.status.success());
+    // SAFETY: getuid cannot fail.
+    if unsafe { libc::getuid() } != 0 || !closed || !setpriv {
+        eprintln!("skipped: needs root, setpriv, and /tmp/iceoryx2 made by root and closed to others");
+        return;
+    }
+    let out = std::process::Command::new("setpriv")
+        .args(["--reuid", "65534", "--regid", "65534", "--clear-groups", common::quadpipe_bin()])
+        .args(["spy", "--seconds", "1", "--instance", &common::instance("closeddir")])
+        .current_dir(common::repo_root())
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{said}");
+    assert!(said.contains("this user (uid 65534) may not read iceoryx2's directory /tmp/iceoryx2/nodes"), "{said}");
+    assert!(said.contains("(/tmp/iceoryx2/ is owned by uid 0 with mode "), "{said}");
 }

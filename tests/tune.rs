@@ -29,6 +29,7 @@ fn tune_applies_good_gains_and_rejects_bad_ones_with_the_reason() {
     assert!(good.status.success(), "{good:?}");
     let v: Value = serde_json::from_slice(&good.stdout).unwrap();
     assert_eq!(v["applied"], true);
+    assert!(v["rejected"].is_null() && v["request_id"].is_u64(), "{v}");
     assert_eq!(v["gains"]["kp"], 600.0);
     assert_eq!(v["gains"]["ki"], 200.0);
 
@@ -37,6 +38,13 @@ fn tune_applies_good_gains_and_rejects_bad_ones_with_the_reason() {
     let v: Value = serde_json::from_slice(&bad.stdout).unwrap();
     assert_eq!(v["applied"], false);
     assert!(v["result"].as_str().unwrap().contains("outside the bounds"), "{v}");
+    let rejected = &v["rejected"];
+    assert_eq!(
+        (&rejected["field"], &rejected["value"], &rejected["bound"]),
+        (&"kp".into(), &1e9.into(), &"config [tune] kp_max".into()),
+        "{v}"
+    );
+    assert_eq!(rejected["bound_value"], 5000.0, "the shipped kp_max: {v}");
 
     let inverted =
         quadpipe(&["tune", "--pid", "thrust", "--min", "1900", "--max", "1100", "--instance", &inst, "--json"]);

@@ -131,9 +131,10 @@ fn iox_err(what: impl Into<String>) -> impl FnOnce(&dyn Debug) -> IpcError {
     move |e| IpcError::Iceoryx { what, detail: format!("{e:?}") }
 }
 
-/// The instance named by `$QUADPIPE_INSTANCE`, or `main`.
+/// The instance named by `$QUADPIPE_INSTANCE`, or `main` (set empty counts as unset, as an
+/// empty `$QUADPIPE_CONFIG` does).
 pub fn instance_from_env() -> String {
-    std::env::var(INSTANCE_ENV).unwrap_or_else(|_| DEFAULT_INSTANCE.to_string())
+    std::env::var(INSTANCE_ENV).ok().filter(|name| !name.is_empty()).unwrap_or_else(|| DEFAULT_INSTANCE.to_string())
 }
 
 pub fn validate_instance(instance: &str) -> Result<(), IpcError> {
@@ -184,7 +185,7 @@ pub fn cleanup_dead_nodes(instance: &str) -> Result<Cleanup, IpcError> {
         }
         CallbackProgression::Continue
     })
-    .map_err(|e| iox_err("listing nodes")(&e))?;
+    .map_err(|e| listing_failed(&config, e))?;
     for view in dead {
         // Its details gone: another process is cleaning it up this moment (they go first). Left
         // to that one; iceoryx2 would go at it with its default configuration's paths, not the
@@ -226,8 +227,35 @@ pub fn node_census(instance: &str) -> Result<NodeCensus, IpcError> {
         }
         CallbackProgression::Continue
     })
-    .map_err(|e| iox_err("listing nodes")(&e))?;
+    .map_err(|e| listing_failed(&config, e))?;
     Ok(census)
+}
+
+/// A failure to list the instance's nodes; one for want of permission names the directory and
+/// its owner (iceoryx2's directories are made by the first user that runs it, root often, and
+/// only that user may then list them).
+fn listing_failed(config: &IoxConfig, e: iceoryx2::node::NodeListFailure) -> IpcError {
+    if e != iceoryx2::node::NodeListFailure::InsufficientPermissions {
+        return iox_err("listing nodes")(&e);
+    }
+    use std::os::unix::fs::MetadataExt;
+    let (dir, root) = (config.global.node_dir().to_string(), config.global.root_path().to_string());
+    // The first of the two this user can see (the root hides the nodes' directory when it is
+    // not searchable).
+    let owner = [&dir, &root]
+        .into_iter()
+        .find_map(|path| std::fs::metadata(path).ok().map(|m| (path, m)))
+        .map(|(path, m)| format!(" ({path} is owned by uid {} with mode {:o})", m.uid(), m.mode() & 0o7777))
+        .unwrap_or_default();
+    IpcError::Iceoryx {
+        what: "listing nodes".into(),
+        detail: format!(
+            "this user (uid {}) may not read iceoryx2's directory {dir}{owner}: run as the user that \
+             made it, or give this user read and write access to {root} and what is under it",
+            // SAFETY: getuid cannot fail.
+            unsafe { libc::getuid() },
+        ),
+    }
 }
 
 /// Names of the live nodes of the instance.

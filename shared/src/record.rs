@@ -134,7 +134,8 @@ impl std::fmt::Display for Divergence {
                 left_out[0], left_out[1], left_out[2], left_out[3]
             ),
             Divergence::Outputs { seq, outputs, .. } => {
-                write!(f, "cycle {seq}: {} differ from the recording", outputs.join(", "))
+                let verb = if outputs.len() == 1 { "differs" } else { "differ" };
+                write!(f, "cycle {seq}: {} {verb} from the recording", outputs.join(", "))
             }
             Divergence::State { seq } => write!(
                 f,

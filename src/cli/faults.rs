@@ -87,16 +87,17 @@ fn print_table(s: &Value) {
     );
     for row in s["faults"].as_array().into_iter().flatten() {
         let cycles = |k: &str| row[k].as_f64().map_or("-".to_string(), |v| format!("{v:.1} cyc"));
+        let fraction = |k: &str| row[k].as_f64().map_or("-".to_string(), |v| format!("{v:.2}"));
         let reactions: Vec<&str> = row["reaction"].as_array().into_iter().flatten().filter_map(Value::as_str).collect();
         stdout_line!(
-            "  {:<19} {:>8} {:>8.2} {:>9} {:>9} {:>8} {:>9.2} {:>6}  {}",
+            "  {:<19} {:>8} {:>8} {:>9} {:>9} {:>8} {:>9} {:>6}  {}",
             row["fault"].as_str().unwrap_or("?"),
             row["injected"],
-            row["detected"].as_f64().unwrap_or(0.0),
+            fraction("detected"),
             cycles("latency_cycles_p50"),
             cycles("latency_cycles_max"),
             row["flyaways"],
-            row["completed"].as_f64().unwrap_or(0.0),
+            fraction("completed"),
             row["blocks_lost"],
             reactions.join(" | ")
         );

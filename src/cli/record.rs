@@ -263,8 +263,9 @@ pub fn run(args: &RecordArgs) -> Result<(), CliError> {
                 match differences.is_empty() {
                     true => String::new(),
                     false => format!(
-                        "; they differ in {} settings: {}",
+                        "; they differ in {} setting{}: {}",
                         differences.len(),
+                        if differences.len() == 1 { "" } else { "s" },
                         config::describe_differences(&differences, ("control's", "given"), 6)
                     ),
                 }

@@ -664,7 +664,8 @@ fn print_text(s: &Value, divergence: Option<&Divergence>, settings: Option<(usiz
         s["replay_seconds"].as_f64().unwrap_or(0.0),
     );
     if let Some((count, which)) = settings {
-        stdout_line!("  the configuration given differs from the file's in {count} settings: {which}");
+        let settings = if count == 1 { "setting" } else { "settings" };
+        stdout_line!("  the configuration given differs from the file's in {count} {settings}: {which}");
     }
     if let Some(k) = s["from_keyframe"].as_u64() {
         stdout_line!(
@@ -1102,7 +1103,7 @@ mod tests {
         assert_eq!(r.other_build, None);
         assert_eq!(
             divergence_message(r.divergence.as_ref().unwrap(), None),
-            "replay diverged: cycle 500: pwm differ from the recording"
+            "replay diverged: cycle 500: pwm differs from the recording"
         );
 
         let mut theirs = keyframes;

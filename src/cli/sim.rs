@@ -214,12 +214,12 @@ fn record_one_trial(
 fn print_human(s: &serde_json::Value) {
     let get = |k: &str| s.get(k).cloned().unwrap_or(serde_json::Value::Null);
     stdout_line!(
-        "{} / {}: {} trials, seed {}, success {:.3}, flyaways {}",
+        "{} / {}: {} trials, seed {}, success {}, flyaways {}",
         get("mission").as_str().unwrap_or(""),
         get("profile").as_str().unwrap_or(""),
         get("trials"),
         get("seed"),
-        get("success_rate").as_f64().unwrap_or(0.0),
+        get("success_rate").as_f64().map_or("none flown".into(), |rate| format!("{rate:.3}")),
         get("flyaways")
     );
     for key in [

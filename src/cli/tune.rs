@@ -4,7 +4,7 @@
 
 use super::{print_json, CliError};
 use quadpipe_shared::ipc::{self, Bus};
-use quadpipe_shared::msg::{PidAxis, TuneAnswer, TuneCommand, TuneResult, PWM_MAX_US, PWM_MIN_US};
+use quadpipe_shared::msg::{PidAxis, TuneAnswer, TuneBound, TuneCommand, TuneResult, PWM_MAX_US, PWM_MIN_US};
 use quadpipe_shared::process::monotonic_ns;
 use quadpipe_shared::stdout_line;
 use quadpipe_shared::values::Number;
@@ -117,10 +117,21 @@ fn report(args: &TuneArgs, axis: PidAxis, answer: &TuneAnswer) -> Result<(), Cli
     let reason = answer.describe();
     let g = answer.gains;
     if args.json {
+        // What a rejection was about, as control answered it (`field`, `value`, `bound`).
+        let rejected = (answer.field != 0).then(|| {
+            json!({
+                "field": quadpipe_shared::msg::tune_field_name(answer.field),
+                "value": answer.value,
+                "bound": TuneBound::from_u8(answer.bound_kind).unwrap_or(TuneBound::None).name(),
+                "bound_value": answer.bound,
+            })
+        });
         print_json(&json!({
             "pid": axis.name(),
+            "request_id": answer.request_id,
             "result": reason,
             "applied": result == TuneResult::Applied,
+            "rejected": rejected,
             "gains": { "kp": g.kp, "ki": g.ki, "kd": g.kd, "base_us": g.base_us, "min_us": g.min_us, "max_us": g.max_us },
         }));
     } else {

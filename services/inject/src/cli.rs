@@ -46,8 +46,9 @@ pub struct InjectOptions {
     /// else ./config/default.toml, else the source tree's].
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// Print the report as one line of JSON (`quadpipe-inject` always does, with a line for
-    /// people on stderr); with --list, the fault names as JSON.
+    /// Print the report as one line of JSON (`quadpipe-inject`, the service `up` starts, always
+    /// does, after a READY line once its ports are open, with a line for people on stderr); with
+    /// --list, the fault names as JSON.
     #[arg(long)]
     pub json: bool,
     /// List the faults and exit.

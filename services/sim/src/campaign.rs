@@ -419,17 +419,18 @@ pub fn summary(outcomes: &[Outcome], seeds: usize, seed: u64, wall_seconds: f64)
         reactions.sort();
         reactions.dedup();
         let completed = mine.iter().filter(|o| o.injected && o.completed).count();
-        let frac = |n: usize| if injected == 0 { 0.0 } else { n as f64 / injected as f64 };
+        // Null where nothing was injected (a campaign stopped early): not measured is not 0.
+        let frac = |n: usize| (injected > 0).then(|| n as f64 / injected as f64);
         let by_phase: serde_json::Map<String, Value> = Phase::ALL
             .iter()
             .filter(|p| applies(&case, **p))
             .map(|p| {
                 let ph: Vec<&&Outcome> = mine.iter().filter(|o| o.phase == *p).collect();
-                let n = ph.len().max(1) as f64;
+                let n = ph.len() as f64;
                 (
                     p.name().to_string(),
                     json!({
-                        "completed": ph.iter().filter(|o| o.completed).count() as f64 / n,
+                        "completed": (!ph.is_empty()).then(|| ph.iter().filter(|o| o.completed).count() as f64 / n),
                         "flyaways": ph.iter().filter(|o| o.flyaway).count(),
                     }),
                 )

@@ -75,14 +75,16 @@ fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
 /// the machine.
 pub fn summary(spec: &RunSpec, profile: &str, reports: &[TrialReport], wall_seconds: f64) -> Value {
     let n = reports.len().max(1) as f64;
-    let sim_seconds: f64 = reports.iter().map(|r| r.sim_seconds).sum();
+    // Not `sum()`: the sum of no f64 is -0.0, printed as such.
+    let sim_seconds = reports.iter().fold(0.0, |total, r| total + r.sim_seconds);
     let mut out = json!({
         "mission": spec.mission.name(),
         "profile": profile,
         "trials": reports.len(),
         "seed": spec.seed,
         "duration_s": spec.duration_s,
-        "success_rate": reports.iter().filter(|r| r.success).count() as f64 / n,
+        // None flown (a run stopped before its first trial ended): no rate rather than 0.
+        "success_rate": (!reports.is_empty()).then(|| reports.iter().filter(|r| r.success).count() as f64 / n),
         "flyaways": reports.iter().filter(|r| r.flyaway).count(),
         "sim_seconds": sim_seconds,
         "wall_seconds": wall_seconds,

@@ -115,9 +115,19 @@ pub fn run(args: &UpArgs) -> Result<(), CliError> {
         Some(path) => super::fault_schedule::load(path)?,
         None => Vec::new(),
     };
-    for injection in &mut schedule {
+    for (i, injection) in schedule.iter_mut().enumerate() {
         // A pose jump must break this flight's limits, not the shipped config's.
         injection.failsafe = Some(cfg.failsafe);
+        if let (Some(path), Some(duration)) = (&args.faults, args.duration) {
+            if injection.after_s >= duration {
+                return Err(CliError::Usage(format!(
+                    "--faults {}: fault[{i}].after_s = {}: starts after the flight ends (--duration {duration}); \
+                     give after_s below the duration, or a longer --duration",
+                    path.display(),
+                    injection.after_s
+                )));
+            }
+        }
     }
     let instance = args.instance.clone().unwrap_or_else(ipc::instance_from_env);
     ipc::validate_instance(&instance).map_err(|e| CliError::Usage(e.to_string()))?;

@@ -267,9 +267,15 @@ pub(super) fn print_table(s: &Value) {
 
 /// The summary as a table.
 fn write_table(out: &mut impl Write, s: &Value) -> std::io::Result<()> {
+    // The flight (control's run, what --duration counts) first; the whole run with start-up
+    // and shutdown after it.
+    let flown = match s["control_seconds"].as_f64() {
+        Some(flown) => format!("{flown:.1} s flown, "),
+        None => String::new(),
+    };
     writeln!(
         out,
-        "quadpipe up: {} ({}), {:.1} s, result: {}",
+        "quadpipe up: {} ({}), {flown}{:.1} s in all, result: {}",
         s["mission"].as_str().unwrap_or("?"),
         s["profile"].as_str().unwrap_or("?"),
         s["run_seconds"].as_f64().unwrap_or(0.0),
@@ -369,9 +375,14 @@ mod tests {
         let mut table = Vec::new();
         write_table(&mut table, &summary).unwrap();
         let table = String::from_utf8(table).unwrap();
-        assert!(table.starts_with("quadpipe up: hover (?), 0.0 s, result: ok\n"), "{table}");
+        assert!(table.starts_with("quadpipe up: hover (?), 0.0 s in all, result: ok\n"), "{table}");
         assert!(table.ends_with("logs, histograms and summaries: runs/x\n"), "{table}");
         assert_eq!(write_table(&mut Closed, &summary).unwrap_err().raw_os_error(), Some(libc::EIO));
+        let flown = serde_json::json!({ "mission": "hover", "control_seconds": 10.01, "run_seconds": 11.6 });
+        let mut table = Vec::new();
+        write_table(&mut table, &flown).unwrap();
+        let table = String::from_utf8(table).unwrap();
+        assert!(table.starts_with("quadpipe up: hover (?), 10.0 s flown, 11.6 s in all, result: ?\n"), "{table}");
     }
 
     #[test]
