@@ -445,7 +445,8 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
     let stop = quadpipe_shared::process::shutdown_flag();
     let replayed = replay_file_built(&file, &cfg, built, None, &stop).map_err(CliError::Usage)?;
     let replay_s = started.elapsed().as_secs_f64();
-    let stopped = stop.load(Ordering::Relaxed) && replayed.divergence.is_none();
+    // Only a replay the signal cut short: one that came after the last record checked it all.
+    let stopped = stop.load(Ordering::Relaxed) && replayed.divergence.is_none() && replayed.cut == Cut::Stopped;
     if stopped && replayed.replay.is_none() {
         return Err(CliError::Interrupted(format!(
             "replay: stopped by a signal while looking for where to start in {}; nothing checked",

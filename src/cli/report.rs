@@ -333,7 +333,7 @@ pub fn run(args: &ReportArgs) -> Result<(), CliError> {
             !quadpipe_shared::process::stopping(&stop)
         })
         .map_err(CliError::Usage)?;
-    if quadpipe_shared::process::stopping(&stop) {
+    if quadpipe_shared::process::stopping(&stop) && cut == Cut::Stopped {
         // `claimed` goes with the return: a plot file this run created is removed.
         return Err(CliError::Interrupted(format!(
             "report: stopped by a signal while reading {} ({} cycle records read); no plot written",
