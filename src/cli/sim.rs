@@ -172,14 +172,13 @@ fn record_one_trial(
     let path = path.as_path();
     let writer = FlightWriter::on_file(file, path, &texts).map_err(CliError::Failed)?;
     let keyframe_every = keyframe::keyframe_every_cycles(cfg.control_loop.rate_hz);
-    let stop = quadpipe_shared::process::shutdown_flag();
     let mut recorder = Recorder {
         writer,
         records: 0,
         error: None,
         keyframe: Keyframe::of_core_built_from(cfg),
         keyframe_every,
-        stop: Arc::clone(&stop),
+        stop: quadpipe_shared::process::shutdown_flag(),
     };
     let trial = spec.trial(spec.first_trial);
     let started = Instant::now();
